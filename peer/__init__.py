@@ -1,0 +1,1 @@
+"""The phone side of Have a Look: features, two-view geometry, guidance, live overlay, Zenoh node, CLI."""

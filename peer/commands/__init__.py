@@ -1,0 +1,1 @@
+"""Sub-commands of `havealook` (one module each, each with register(subparsers))."""

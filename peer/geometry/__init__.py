@@ -1,0 +1,1 @@
+"""Two-view geometry: cameras, fundamental matrices, epipolar point transfer, homographies, rotations."""

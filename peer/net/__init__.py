@@ -1,0 +1,1 @@
+"""The Zenoh node: session config, publishing, replicas, look requests."""

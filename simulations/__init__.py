@@ -1,0 +1,1 @@
+"""Synthetic worlds with ground truth, simulated users, crowd scenarios, evaluation and benchmarks."""

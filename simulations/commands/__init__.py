@@ -1,0 +1,1 @@
+"""Sub-commands contributed to `havealook` through the havealook.commands entry points."""

@@ -1,0 +1,1 @@
+"""The SOFA store: visual dictionary, word observations, rank aggregation, intervals, SQLite persistence."""

@@ -1,0 +1,18 @@
+"""Shared fixtures: where the real photo sets are, and skipping cleanly when they are not."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED_DATA = ROOT.parent / "shared" / "data"
+
+
+@pytest.fixture(scope="session")
+def shared_data() -> Path:
+    """../shared/data (the real photo sets with ground-truth cameras); skip when absent."""
+    if not (SHARED_DATA / "herz-jesus-p25" / "cameras.json").is_file():
+        pytest.skip(f"real photo sets not found at {SHARED_DATA}")
+    return SHARED_DATA
