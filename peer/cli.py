@@ -36,7 +36,10 @@ def _load_registrars() -> list:
             raise
         registrars.append(module.register)
     for ep in sorted(entry_points(group="havealook.commands"), key=lambda e: e.name):
-        registrars.append(ep.load())
+        try:
+            registrars.append(ep.load())
+        except ModuleNotFoundError as exc:  # plug-in module not present in this checkout
+            logging.getLogger(__name__).debug("skipping command %s: %s", ep.name, exc)
     return registrars
 
 
