@@ -1,1 +1,44 @@
-"""Wire protocol: message dataclasses, msgpack codec, authentication, key expressions. No zenoh, cv2 or sqlite here."""
+"""Wire protocol: message dataclasses, msgpack codec, authentication, key expressions.
+
+Pure: no zenoh, cv2 or sqlite here.
+"""
+
+from protocol import keys, limits
+from protocol.auth import seal, session_key, sign, unseal, verify
+from protocol.codec import decode, encode
+from protocol.errors import ProtocolError
+from protocol.messages import (
+    MESSAGE_TYPES,
+    PROTOCOL_VERSION,
+    Cancelled,
+    GuidanceDone,
+    GuidanceUpdate,
+    LookRequest,
+    Message,
+    PeerInfo,
+    PhotoFeatures,
+    PhotoPublished,
+)
+
+__all__ = [
+    "MESSAGE_TYPES",
+    "PROTOCOL_VERSION",
+    "Cancelled",
+    "GuidanceDone",
+    "GuidanceUpdate",
+    "LookRequest",
+    "Message",
+    "PeerInfo",
+    "PhotoFeatures",
+    "PhotoPublished",
+    "ProtocolError",
+    "decode",
+    "encode",
+    "keys",
+    "limits",
+    "seal",
+    "session_key",
+    "sign",
+    "unseal",
+    "verify",
+]

@@ -1,0 +1,19 @@
+"""Size and shape limits of the wire protocol, one place for each.
+
+A message over any limit is refused with ProtocolError before it is stored or even fully decoded
+(msgpack's own unpacker limits are set from these numbers too).
+"""
+
+from __future__ import annotations
+
+MAX_MESSAGE_BYTES = 24 * 1024 * 1024  # whole signed message on the wire (a 12 MP JPEG + 20k features fits)
+MAX_JPEG_BYTES = 16 * 1024 * 1024  # one published photo's JPEG
+MAX_OVERLAY_BYTES = 512 * 1024  # the small overlay JPEG in a guidance update
+MAX_IMAGE_SIDE = 16384  # width/height of a photo, pixels
+MAX_FEATURES = 60_000  # keypoints per photo
+MAX_ARRAY_BYTES = 16 * 1024 * 1024  # raw bytes of one numpy array
+MAX_ARRAY_DIMS = 3  # ndim of one numpy array
+MAX_STRING = 4096  # any free-text field (reasons, names), characters
+MAX_ID = 64  # photo / peer / request / session ids, characters
+MAX_LIST = 4096  # items of any list field
+MAX_STEPS = 10_000  # guidance step counter

@@ -1,0 +1,328 @@
+"""Versioned message types of a Have-a-Look session (frozen dataclasses, validated on construction).
+
+Every message validates its fields in ``__post_init__`` and raises ProtocolError with the field's
+name when one is wrong, so a malformed message can neither be built locally nor decoded from the
+wire. Arrays are numpy arrays with a fixed dtype/shape per field; the codec carries them as a
+msgpack ExtType.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+
+from protocol.errors import ProtocolError
+from protocol.keys import split_global_photo_id, validate_id
+from protocol.limits import (
+    MAX_FEATURES,
+    MAX_IMAGE_SIDE,
+    MAX_JPEG_BYTES,
+    MAX_LIST,
+    MAX_OVERLAY_BYTES,
+    MAX_STEPS,
+    MAX_STRING,
+)
+
+PROTOCOL_VERSION = 1  # bump on any incompatible change of a message; decoders refuse other versions
+
+
+def _set(obj: Any, name: str, value: Any) -> None:
+    object.__setattr__(obj, name, value)
+
+
+def _str(v: Any, what: str, max_len: int = MAX_STRING) -> str:
+    if not isinstance(v, str):
+        raise ProtocolError(f"{what} must be a string, got {type(v).__name__}")
+    if len(v) > max_len:
+        raise ProtocolError(f"{what} is {len(v)} characters, limit {max_len}")
+    return v
+
+
+def _int(v: Any, what: str, lo: int, hi: int) -> int:
+    if isinstance(v, bool) or not isinstance(v, int | np.integer):
+        raise ProtocolError(f"{what} must be an integer, got {type(v).__name__}")
+    if not lo <= int(v) <= hi:
+        raise ProtocolError(f"{what} = {v} outside [{lo}, {hi}]")
+    return int(v)
+
+
+def _float(v: Any, what: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float | np.floating | np.integer):
+        raise ProtocolError(f"{what} must be a number, got {type(v).__name__}")
+    f = float(v)
+    if not math.isfinite(f):
+        raise ProtocolError(f"{what} must be finite, got {f}")
+    return f
+
+
+def _opt_float(v: Any, what: str) -> float | None:
+    return None if v is None else _float(v, what)
+
+
+def _bool(v: Any, what: str) -> bool:
+    if not isinstance(v, bool | np.bool_):
+        raise ProtocolError(f"{what} must be a boolean, got {type(v).__name__}")
+    return bool(v)
+
+
+def _bytes(v: Any, what: str, max_len: int) -> bytes:
+    if not isinstance(v, bytes | bytearray | memoryview):
+        raise ProtocolError(f"{what} must be bytes, got {type(v).__name__}")
+    b = bytes(v)
+    if len(b) > max_len:
+        raise ProtocolError(f"{what} is {len(b)} bytes, limit {max_len}")
+    return b
+
+
+def _xy(v: Any, what: str) -> tuple[float, float] | None:
+    if v is None:
+        return None
+    if isinstance(v, np.ndarray):
+        v = v.tolist()
+    if not isinstance(v, list | tuple) or len(v) != 2:
+        raise ProtocolError(f"{what} must be a pair (x, y), got {v!r:.80}")
+    return (_float(v[0], f"{what}[0]"), _float(v[1], f"{what}[1]"))
+
+
+def _array(v: Any, what: str, dtypes: tuple[str, ...], shape: tuple[int | None, ...]) -> np.ndarray:
+    """Check a numpy array's dtype (one of ``dtypes``) and shape (None = any length)."""
+    if not isinstance(v, np.ndarray):
+        raise ProtocolError(f"{what} must be a numpy array, got {type(v).__name__}")
+    if v.dtype.name not in dtypes:
+        raise ProtocolError(f"{what} must have dtype {'/'.join(dtypes)}, got {v.dtype}")
+    if v.ndim != len(shape) or any(s is not None and s != n for s, n in zip(shape, v.shape, strict=True)):
+        want = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
+        raise ProtocolError(f"{what} must have shape {want}, got {v.shape}")
+    if v.dtype.kind == "f" and not np.all(np.isfinite(v)):
+        raise ProtocolError(f"{what} contains NaN or infinite values")
+    return v
+
+
+def _K(v: Any, what: str = "K") -> np.ndarray | None:
+    if v is None:
+        return None
+    return _array(v, what, ("float64", "float32"), (3, 3)).astype(np.float64)
+
+
+def _meta(v: Any) -> dict[str, Any]:
+    """Small flat dict of scalars (str/int/float/bool) for free-form metadata."""
+    if v is None:
+        return {}
+    if not isinstance(v, dict) or len(v) > 64:
+        raise ProtocolError("meta must be a dict of at most 64 scalar entries")
+    out: dict[str, Any] = {}
+    for k, x in v.items():
+        key = _str(k, "meta key", 64)
+        if isinstance(x, bool | int | float | str) and not (isinstance(x, str) and len(x) > MAX_STRING):
+            out[key] = x
+        else:
+            raise ProtocolError(f"meta[{key!r}] must be a short str/int/float/bool, got {type(x).__name__}")
+    return out
+
+
+def _size(w: Any, h: Any) -> tuple[int, int]:
+    return _int(w, "width", 1, MAX_IMAGE_SIDE), _int(h, "height", 1, MAX_IMAGE_SIDE)
+
+
+@dataclass(frozen=True)
+class PeerInfo:
+    """Who a peer is; put once on joining (presence itself is a liveliness token)."""
+
+    KIND: ClassVar[str] = "peer_info"
+    peer_id: str  # the peer's id, [A-Za-z0-9_-]
+    name: str = ""  # human-readable name
+    photos: int = 0  # number of own photos it serves
+    source: str = ""  # kind of image source ("world", "folder", "video", "none")
+    can_answer: bool = False  # has a live camera, so it can answer look requests
+    timestamp: float = 0.0  # seconds since the epoch, sender's clock
+
+    def __post_init__(self) -> None:
+        validate_id(self.peer_id, "peer_id")
+        _set(self, "name", _str(self.name, "name", 256))
+        _set(self, "photos", _int(self.photos, "photos", 0, 10**9))
+        _set(self, "source", _str(self.source, "source", 64))
+        _set(self, "can_answer", _bool(self.can_answer, "can_answer"))
+        _set(self, "timestamp", _float(self.timestamp, "timestamp"))
+
+
+@dataclass(frozen=True, eq=False)
+class PhotoPublished:
+    """One photo a peer shares: its JPEG and metadata (receivers ingest PhotoFeatures, not this)."""
+
+    KIND: ClassVar[str] = "photo"
+    peer_id: str  # publishing peer
+    photo_id: str  # id of the photo within that peer
+    width: int  # pixels
+    height: int  # pixels
+    jpeg: bytes  # the JPEG file
+    K: np.ndarray | None = None  # (3, 3) float64 intrinsics, pixels, when known
+    timestamp: float = 0.0  # capture time, seconds since the epoch
+
+    def __post_init__(self) -> None:
+        validate_id(self.peer_id, "peer_id")
+        validate_id(self.photo_id, "photo_id")
+        w, h = _size(self.width, self.height)
+        _set(self, "width", w)
+        _set(self, "height", h)
+        jpeg = _bytes(self.jpeg, "jpeg", MAX_JPEG_BYTES)
+        if not jpeg.startswith(b"\xff\xd8"):
+            raise ProtocolError("jpeg does not start with a JPEG SOI marker")
+        _set(self, "jpeg", jpeg)
+        _set(self, "K", _K(self.K))
+        _set(self, "timestamp", _float(self.timestamp, "timestamp"))
+
+
+@dataclass(frozen=True, eq=False)
+class PhotoFeatures:
+    """A photo's features in compact form: what every replica's store ingests.
+
+    Keypoints stay float32 (float16 would quantise pixels above 1024 to whole pixels); scales and
+    angles may be float16 (0.06 px / 0.25 degree steps are far below SIFT's own noise).
+    """
+
+    KIND: ClassVar[str] = "features"
+    peer_id: str  # publishing peer
+    photo_id: str  # id of the photo within that peer
+    width: int  # photo width, pixels
+    height: int  # photo height, pixels
+    keypoints: np.ndarray  # (N, 2) float32 pixel x, y
+    descriptors: np.ndarray  # (N, 128) uint8 RootSIFT (see sofa_store.features)
+    scales: np.ndarray  # (N,) float16 or float32, keypoint size, pixels
+    angles: np.ndarray  # (N,) float16 or float32, orientation, degrees
+    K: np.ndarray | None = None  # (3, 3) float64 intrinsics, pixels, when known
+    timestamp: float = 0.0  # capture time, seconds since the epoch
+    meta: dict[str, Any] = field(default_factory=dict)  # small flat scalar metadata for the store
+
+    def __post_init__(self) -> None:
+        validate_id(self.peer_id, "peer_id")
+        validate_id(self.photo_id, "photo_id")
+        w, h = _size(self.width, self.height)
+        _set(self, "width", w)
+        _set(self, "height", h)
+        kp = _array(self.keypoints, "keypoints", ("float32",), (None, 2))
+        n = len(kp)
+        if n > MAX_FEATURES:
+            raise ProtocolError(f"{n} features, limit {MAX_FEATURES}")
+        _array(self.descriptors, "descriptors", ("uint8",), (n, 128))
+        _array(self.scales, "scales", ("float16", "float32"), (n,))
+        _array(self.angles, "angles", ("float16", "float32"), (n,))
+        _set(self, "K", _K(self.K))
+        _set(self, "timestamp", _float(self.timestamp, "timestamp"))
+        _set(self, "meta", _meta(self.meta))
+
+    def __len__(self) -> int:
+        return len(self.keypoints)
+
+
+@dataclass(frozen=True)
+class LookRequest:
+    """ "Have a look at what I see": guide everyone to the target pixel of one photo."""
+
+    KIND: ClassVar[str] = "look"
+    request_id: str  # unique per request, [A-Za-z0-9_-]
+    requester: str  # peer id of the asker
+    photo_id: str  # global photo id "<peer>.<photo>" of the destination photo
+    target: tuple[float, float] | None = None  # pixel (x, y) in that photo; None = its centre
+    timestamp: float = 0.0  # seconds since the epoch
+
+    def __post_init__(self) -> None:
+        validate_id(self.request_id, "request_id")
+        validate_id(self.requester, "requester")
+        try:
+            split_global_photo_id(self.photo_id)
+        except ProtocolError as exc:
+            raise ProtocolError(f"photo_id: {exc}") from None
+        _set(self, "target", _xy(self.target, "target"))
+        _set(self, "timestamp", _float(self.timestamp, "timestamp"))
+
+
+@dataclass(frozen=True, eq=False)
+class GuidanceUpdate:
+    """One step of a responder's guidance session, streamed back to the requester."""
+
+    KIND: ClassVar[str] = "update"
+    request_id: str  # the LookRequest answered
+    responder: str  # peer id of the guided peer
+    state: str  # "ok" | "intermediate" | a failure reason (StepResult.status)
+    step: int  # 0 = first view, then one per captured view
+    direction: tuple[float, float] | None = None  # unit (dx, dy) to turn towards, image axes
+    rotation_deg: float | None = None  # rotation still needed, degrees
+    centred: bool = False  # the target is in the centre region of the current view
+    point: tuple[float, float] | None = None  # target estimate in the current view, pixels
+    confidence: float | None = None  # guidance's own confidence, 0..1
+    overlay_jpeg: bytes | None = None  # small JPEG of the overlay on the responder's preview
+    timestamp: float = 0.0  # seconds since the epoch
+
+    def __post_init__(self) -> None:
+        validate_id(self.request_id, "request_id")
+        validate_id(self.responder, "responder")
+        _set(self, "state", _str(self.state, "state", 512))
+        _set(self, "step", _int(self.step, "step", 0, MAX_STEPS))
+        _set(self, "direction", _xy(self.direction, "direction"))
+        _set(self, "rotation_deg", _opt_float(self.rotation_deg, "rotation_deg"))
+        _set(self, "centred", _bool(self.centred, "centred"))
+        _set(self, "point", _xy(self.point, "point"))
+        _set(self, "confidence", _opt_float(self.confidence, "confidence"))
+        if self.overlay_jpeg is not None:
+            _set(self, "overlay_jpeg", _bytes(self.overlay_jpeg, "overlay_jpeg", MAX_OVERLAY_BYTES))
+        _set(self, "timestamp", _float(self.timestamp, "timestamp"))
+
+
+@dataclass(frozen=True)
+class GuidanceDone:
+    """A responder's final result (also sent, with the reason, by a peer that cannot help)."""
+
+    KIND: ClassVar[str] = "done"
+    request_id: str  # the LookRequest answered
+    responder: str  # peer id of the guided peer
+    outcome: str  # "success" | the reason it stopped or could not help
+    steps: int = 0  # captured views used
+    centred: bool = False  # the target ended in the centre region
+    support: tuple[str, ...] = ()  # store photo ids used as support in the last step
+    detail: str = ""  # free text for humans
+    timestamp: float = 0.0  # seconds since the epoch
+
+    def __post_init__(self) -> None:
+        validate_id(self.request_id, "request_id")
+        validate_id(self.responder, "responder")
+        _set(self, "outcome", _str(self.outcome, "outcome", 512))
+        _set(self, "steps", _int(self.steps, "steps", 0, MAX_STEPS))
+        _set(self, "centred", _bool(self.centred, "centred"))
+        sup = self.support
+        if not isinstance(sup, list | tuple) or len(sup) > MAX_LIST:
+            raise ProtocolError(f"support must be a list of at most {MAX_LIST} photo ids")
+        _set(self, "support", tuple(_str(s, "support item", 256) for s in sup))
+        _set(self, "detail", _str(self.detail, "detail"))
+        _set(self, "timestamp", _float(self.timestamp, "timestamp"))
+
+    @property
+    def success(self) -> bool:
+        return self.outcome == "success"
+
+
+@dataclass(frozen=True)
+class Cancelled:
+    """The requester withdraws a LookRequest; responders stop their sessions."""
+
+    KIND: ClassVar[str] = "cancel"
+    request_id: str  # the LookRequest withdrawn
+    requester: str  # must be the peer that asked
+    reason: str = ""  # free text
+    timestamp: float = 0.0  # seconds since the epoch
+
+    def __post_init__(self) -> None:
+        validate_id(self.request_id, "request_id")
+        validate_id(self.requester, "requester")
+        _set(self, "reason", _str(self.reason, "reason"))
+        _set(self, "timestamp", _float(self.timestamp, "timestamp"))
+
+
+Message = PeerInfo | PhotoPublished | PhotoFeatures | LookRequest | GuidanceUpdate | GuidanceDone | Cancelled
+
+MESSAGE_TYPES: dict[str, type] = {
+    t.KIND: t
+    for t in (PeerInfo, PhotoPublished, PhotoFeatures, LookRequest, GuidanceUpdate, GuidanceDone, Cancelled)
+}
