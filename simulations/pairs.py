@@ -1,0 +1,329 @@
+"""Initial/destination pairs for the paper's Experiment 1, with ground truth.
+
+A pair is Bob's initial view I^0 (a crowd seat that is not in the store, turned to some initial
+heading) and Alice's destination photo I_d (a crowd photo). The target P_T is the 3D point behind
+I_d's centre pixel (from the renderer's point map). Pairs are chosen so that I^0 and I_d do not
+overlap, some need more than 100 degrees of rotation, and some have P_T occluded from Bob's seat
+(tested with the renderer's depth when Bob faces P_T).
+
+Pure geometry against ground truth apart from the renders the world gives; deterministic by seed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from peer.geometry.camera import Camera
+
+# Angle beyond which a pair counts as a "large gap" pair (paper 5: "over 100 degrees").
+LARGE_ROTATION_DEG = 100.0
+
+
+@dataclass(frozen=True)
+class PairConfig:
+    n_pairs: int = 12  # pairs per scene (paper: 12)
+    n_large: int = 3  # at least this many pairs needing > LARGE_ROTATION_DEG (if the world allows)
+    n_occluded: int = 2  # at least this many pairs with P_T occluded from Bob's seat (when the world allows)
+    max_overlap: float = 0.0  # largest share of I_d's scene points that may fall inside I^0's frame
+    min_rotation_deg: float = 25.0  # smallest rotation from I^0 to face P_T (smaller pairs would overlap)
+    max_rotation_deg: float = 150.0  # largest rotation (Bob stays facing the scene's side)
+    occlusion_tol: float = 0.02  # relative depth difference beyond which P_T counts as hidden
+    n_seats: int = 24  # Bob seats drawn from the world (World.bob_cameras)
+    heading_tries: int = 12  # random initial headings tried per (seat, destination)
+    overlap_grid: int = 24  # grid size (per axis) of I_d's points used for the overlap test
+
+
+@dataclass(frozen=True)
+class Pair:
+    scene: str  # world name
+    index: int  # pair number within the scene
+    seat: int  # index of Bob's seat in World.bob_cameras(n_seats, seed)
+    initial: Camera  # Bob's camera for I^0 (seat centre, initial heading)
+    destination: int  # crowd photo index of I_d
+    target: tuple[float, float, float]  # P_T, world coordinates
+    target_pixel_d: tuple[float, float]  # P_T's pixel in I_d (its centre pixel)
+    rotation_deg: float  # angle between I^0's optical axis and the ray to P_T, degrees
+    occluded: bool  # P_T hidden from Bob's seat (depth test when facing it)
+    overlap: float  # share of I_d's scene points inside I^0's frame (0 = no overlap)
+    tags: tuple[str, ...] = field(default_factory=tuple)  # "large", "occluded"
+
+    @property
+    def target_array(self) -> np.ndarray:
+        return np.asarray(self.target, float)
+
+    def to_json(self) -> dict:
+        return {
+            "scene": self.scene,
+            "index": self.index,
+            "seat": self.seat,
+            "initial": self.initial.to_json(),
+            "destination": self.destination,
+            "target": list(self.target),
+            "target_pixel_d": list(self.target_pixel_d),
+            "rotation_deg": self.rotation_deg,
+            "occluded": self.occluded,
+            "overlap": self.overlap,
+            "tags": list(self.tags),
+        }
+
+    @classmethod
+    def from_json(cls, d: dict) -> Pair:
+        return cls(
+            scene=d["scene"],
+            index=int(d["index"]),
+            seat=int(d["seat"]),
+            initial=Camera.from_json(d["initial"]),
+            destination=int(d["destination"]),
+            target=tuple(float(v) for v in d["target"]),
+            target_pixel_d=tuple(float(v) for v in d["target_pixel_d"]),
+            rotation_deg=float(d["rotation_deg"]),
+            occluded=bool(d["occluded"]),
+            overlap=float(d["overlap"]),
+            tags=tuple(d.get("tags", ())),
+        )
+
+
+# --- pure geometry ---------------------------------------------------------------------------
+
+
+def optical_axis(camera: Camera) -> np.ndarray:
+    """Unit viewing direction through the principal point, world coordinates (3,)."""
+    return camera.rays(np.asarray(camera.K, float)[:2, 2].reshape(1, 2))[0]
+
+
+def centre_ray(camera: Camera) -> np.ndarray:
+    """Unit viewing direction through the image centre ((W-1)/2, (H-1)/2), world (3,)."""
+    c = np.array([[(camera.width - 1) / 2.0, (camera.height - 1) / 2.0]])
+    return camera.rays(c)[0]
+
+
+def rotation_to_face(camera: Camera, X: np.ndarray) -> float:
+    """Degrees between the camera's centre ray and the ray from its centre to world point X (3,)."""
+    d = np.asarray(X, float).reshape(3) - camera.center
+    d = d / np.linalg.norm(d)
+    return float(np.degrees(np.arccos(np.clip(centre_ray(camera) @ d, -1.0, 1.0))))
+
+
+def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Smallest rotation (3, 3) taking unit vector a to unit vector b (Rodrigues)."""
+    a = a / np.linalg.norm(a)
+    b = b / np.linalg.norm(b)
+    v = np.cross(a, b)
+    s = np.linalg.norm(v)
+    c = float(a @ b)
+    if s < 1e-12:
+        if c > 0:
+            return np.eye(3)
+        # Opposite: any perpendicular axis, half turn.
+        p = np.cross(a, [1.0, 0.0, 0.0])
+        if np.linalg.norm(p) < 1e-6:
+            p = np.cross(a, [0.0, 1.0, 0.0])
+        p /= np.linalg.norm(p)
+        return 2.0 * np.outer(p, p) - np.eye(3)
+    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return np.eye(3) + vx + vx @ vx * ((1 - c) / s**2)
+
+
+def face_point(camera: Camera, X: np.ndarray) -> Camera:
+    """The camera turned by the smallest rotation that puts world point X (3,) at its image centre."""
+    d_world = np.asarray(X, float).reshape(3) - camera.center
+    d_world = d_world / np.linalg.norm(d_world)
+    # New camera-frame coordinates are R_delta @ old: R_delta must take the ray to X onto the centre ray.
+    c_cam = np.asarray(camera.R, float) @ centre_ray(camera)
+    x_cam = np.asarray(camera.R, float) @ d_world
+    return camera.rotated(_rotation_between(x_cam, c_cam))
+
+
+def in_frame(camera: Camera, X: np.ndarray, margin: float = 0.0) -> np.ndarray:
+    """Boolean (N,): world points X (N, 3) in front of the camera and inside its frame."""
+    px, z = camera.project(np.atleast_2d(X))
+    with np.errstate(invalid="ignore"):
+        return (
+            (z > 0)
+            & (px[:, 0] >= -margin)
+            & (px[:, 0] <= camera.width - 1 + margin)
+            & (px[:, 1] >= -margin)
+            & (px[:, 1] <= camera.height - 1 + margin)
+        )
+
+
+def overlap_share(camera: Camera, points: np.ndarray) -> float:
+    """Share of the scene points (N, 3) (finite ones) that fall inside camera's frame.
+
+    Occlusion is ignored, so this is an upper bound of the true overlap: 0 means surely no overlap.
+    """
+    P = np.asarray(points, float).reshape(-1, 3)
+    P = P[np.all(np.isfinite(P), axis=1)]
+    if len(P) == 0:
+        return 0.0
+    return float(np.mean(in_frame(camera, P)))
+
+
+def grid_points(point_map: np.ndarray, n: int) -> np.ndarray:
+    """An n x n grid of the point map (H, W, 3) -> (n*n, 3); background (non-finite) rows kept as NaN."""
+    H, W = point_map.shape[:2]
+    ys = np.linspace(0, H - 1, n).round().astype(int)
+    xs = np.linspace(0, W - 1, n).round().astype(int)
+    return point_map[np.ix_(ys, xs)].reshape(-1, 3)
+
+
+def centre_pixel(camera: Camera) -> tuple[int, int]:
+    """Integer pixel at the image centre (x, y)."""
+    return (camera.width - 1) // 2, (camera.height - 1) // 2
+
+
+def is_occluded(depth_map: np.ndarray, camera: Camera, X: np.ndarray, tol: float) -> bool:
+    """Whether world point X (3,) is hidden in a render of `camera` with depth map (H, W).
+
+    Depth maps hold the camera-frame z of the nearest surface (inf/nan = background). X is hidden
+    when the surface at its pixel is nearer than X by more than tol * depth(X). A point outside the
+    frame or behind the camera counts as hidden (it cannot be seen).
+    """
+    px, z = camera.project(np.asarray(X, float).reshape(1, 3))
+    if z[0] <= 0 or not in_frame(camera, X)[0]:
+        return True
+    u, v = int(round(px[0, 0])), int(round(px[0, 1]))
+    H, W = depth_map.shape[:2]
+    u, v = min(max(u, 0), W - 1), min(max(v, 0), H - 1)
+    # Use the nearest surface in a small window: the target pixel sits on a thin structure at worst.
+    win = depth_map[max(v - 1, 0) : v + 2, max(u - 1, 0) : u + 2].astype(float)
+    win = win[np.isfinite(win)]
+    if len(win) == 0:
+        return False
+    return bool(np.median(win) < z[0] * (1.0 - tol))
+
+
+def heading_camera(seat: Camera, yaw_deg: float, pitch_deg: float) -> Camera:
+    """The seat camera turned by a yaw (about its own y axis) then a pitch (about its x axis)."""
+    a, b = np.radians(yaw_deg), np.radians(pitch_deg)
+    Ry = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    Rx = np.array([[1, 0, 0], [0, np.cos(b), -np.sin(b)], [0, np.sin(b), np.cos(b)]])
+    return seat.rotated(Rx @ Ry)
+
+
+# --- selection in a world --------------------------------------------------------------------
+
+
+@dataclass
+class _Candidate:
+    seat: int
+    camera: Camera
+    dest: int
+    X: np.ndarray
+    px_d: tuple[float, float]
+    rot: float
+    overlap: float
+    occluded: bool | None = None
+
+
+def choose_pairs(world, scene: str, seed: int = 0, config: PairConfig = PairConfig(),
+                 n_photos: int | None = None) -> list[Pair]:
+    """Choose config.n_pairs pairs in `world` (simulations.world.World), deterministic by seed.
+
+    Destinations are crowd photos among the first n_photos (those the store will hold). Bob's
+    initial camera is a seat from World.bob_cameras turned to a random heading that keeps the
+    scene in view but does not overlap I_d. The set mixes large-rotation and occluded pairs.
+    """
+    rng = np.random.default_rng(seed)
+    crowd = world.crowd_cameras(n_photos)
+    seats = world.bob_cameras(config.n_seats, seed)
+    if not crowd or not seats:
+        raise ValueError(f"{scene}: the world has no crowd photos or no Bob seats")
+
+    dest_info: dict[int, tuple[np.ndarray, tuple[float, float], np.ndarray]] = {}
+
+    def dest(i: int):
+        if i not in dest_info:
+            cam = crowd[i]
+            r = world.render(cam, index=i, people=False)
+            u, v = centre_pixel(cam)
+            X = np.asarray(r.points[v, u], float)
+            dest_info[i] = (X, (float(u), float(v)), grid_points(np.asarray(r.points), config.overlap_grid))
+        return dest_info[i]
+
+    # Candidate pool: random (seat, destination, heading) triples with valid geometry.
+    order_d = rng.permutation(len(crowd))
+    order_s = rng.permutation(len(seats))
+    pool: list[_Candidate] = []
+    attempts = 0
+    target_pool = 6 * config.n_pairs
+    for k in range(len(order_d) * 4):
+        if len(pool) >= target_pool or attempts > 40 * config.n_pairs:
+            break
+        attempts += 1
+        di = int(order_d[k % len(order_d)])
+        si = int(order_s[k % len(order_s)])
+        X, px_d, pts_d = dest(di)
+        if not np.all(np.isfinite(X)):
+            continue  # I_d's centre sees the sky/background: no target
+        seat = seats[si]
+        for _ in range(config.heading_tries):
+            yaw = float(rng.uniform(-75.0, 75.0))
+            pitch = float(rng.uniform(-8.0, 8.0))
+            cam = heading_camera(seat, yaw, pitch)
+            rot = rotation_to_face(cam, X)
+            if not (config.min_rotation_deg <= rot <= config.max_rotation_deg):
+                continue
+            ov = overlap_share(cam, pts_d)
+            if ov > config.max_overlap:
+                continue
+            pool.append(_Candidate(si, cam, di, X, px_d, rot, ov))
+            break
+
+    if len(pool) < config.n_pairs:
+        raise ValueError(f"{scene}: found only {len(pool)} valid pairs of {config.n_pairs} (seed {seed})")
+
+    def occluded(c: _Candidate) -> bool:
+        if c.occluded is None:
+            facing = face_point(c.camera, c.X)
+            r = world.render(facing, index=0, people=False)
+            c.occluded = is_occluded(np.asarray(r.depth), facing, c.X, config.occlusion_tol)
+        return c.occluded
+
+    chosen: list[_Candidate] = []
+    used: set[int] = set()
+
+    def take(idx: int) -> None:
+        chosen.append(pool[idx])
+        used.add(idx)
+
+    # Large rotations first (largest first), then occluded targets, then the rest at random.
+    by_rot = sorted(range(len(pool)), key=lambda i: -pool[i].rot)
+    for i in by_rot:
+        if sum(c.rot > LARGE_ROTATION_DEG for c in chosen) >= config.n_large:
+            break
+        if pool[i].rot > LARGE_ROTATION_DEG:
+            take(i)
+    for i in range(len(pool)):
+        if sum(bool(c.occluded) for c in chosen) >= config.n_occluded or len(chosen) >= config.n_pairs:
+            break
+        if i not in used and occluded(pool[i]):
+            take(i)
+    for i in range(len(pool)):
+        if len(chosen) >= config.n_pairs:
+            break
+        if i not in used:
+            take(i)
+
+    pairs = []
+    for k, c in enumerate(chosen):
+        occ = occluded(c)
+        tags = tuple(t for t, on in (("large", c.rot > LARGE_ROTATION_DEG), ("occluded", occ)) if on)
+        pairs.append(
+            Pair(
+                scene=scene,
+                index=k,
+                seat=c.seat,
+                initial=c.camera,
+                destination=c.dest,
+                target=tuple(float(v) for v in c.X),
+                target_pixel_d=c.px_d,
+                rotation_deg=float(c.rot),
+                occluded=bool(occ),
+                overlap=float(c.overlap),
+                tags=tags,
+            )
+        )
+    return pairs
