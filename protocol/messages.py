@@ -135,6 +135,7 @@ class PeerInfo:
     peer_id: str  # the peer's id, [A-Za-z0-9_-]
     name: str = ""  # human-readable name
     photos: int = 0  # number of own photos it serves
+    photo_ids: tuple[str, ...] = ()  # ids (within the peer) of the photos it serves: lets others catch up
     source: str = ""  # kind of image source ("world", "folder", "video", "none")
     can_answer: bool = False  # has a live camera, so it can answer look requests
     timestamp: float = 0.0  # seconds since the epoch, sender's clock
@@ -143,6 +144,10 @@ class PeerInfo:
         validate_id(self.peer_id, "peer_id")
         _set(self, "name", _str(self.name, "name", 256))
         _set(self, "photos", _int(self.photos, "photos", 0, 10**9))
+        ids = self.photo_ids
+        if not isinstance(ids, list | tuple) or len(ids) > MAX_LIST:
+            raise ProtocolError(f"photo_ids must be a list of at most {MAX_LIST} ids")
+        _set(self, "photo_ids", tuple(validate_id(i, "photo_ids item") for i in ids))
         _set(self, "source", _str(self.source, "source", 64))
         _set(self, "can_answer", _bool(self.can_answer, "can_answer"))
         _set(self, "timestamp", _float(self.timestamp, "timestamp"))

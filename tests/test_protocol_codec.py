@@ -47,7 +47,8 @@ def _features(n: int = 50, seed: int = 0, half: bool = True) -> PhotoFeatures:
 
 def _all_messages() -> list:
     return [
-        PeerInfo("alice", name="Alice", photos=3, source="world", can_answer=True, timestamp=2.0),
+        PeerInfo("alice", name="Alice", photos=3, photo_ids=("a", "b-2", "c"), source="world",
+                 can_answer=True, timestamp=2.0),
         PhotoPublished("alice", "p-007", 1280, 720, JPEG, K=np.eye(3), timestamp=3.0),
         PhotoPublished("bob", "x", 10, 10, JPEG),
         _features(),
@@ -166,6 +167,8 @@ BAD = {
     "long reason": _raw({"v": PROTOCOL_VERSION, "k": "cancel", "m": {
         "request_id": "r", "requester": "a", "reason": "x" * (limits.MAX_STRING + 1)}}),
     "meta nested": _raw(_feat_body(meta={"a": {"b": 1}})),
+    "bad photo id in info": _raw({"v": PROTOCOL_VERSION, "k": "peer_info",
+                                  "m": {"peer_id": "a", "photo_ids": ["ok", "../x"]}}),
     "non-str map key": _raw({"v": PROTOCOL_VERSION, "k": "peer_info", "m": {1: "a"}}),
 }
 

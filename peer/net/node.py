@@ -1,0 +1,951 @@
+"""The Peer: one phone on a Have-a-Look session over Zenoh.
+
+What it does
+- Presence: a liveliness token ``havealook/<s>/peer/<me>``; a liveliness subscriber (with history)
+  tells it who is there and who left (a SIGKILLed peer's token goes within ~10 ms).
+- Sharing: each own photo is published twice with CongestionControl.BLOCK: PhotoFeatures (what
+  replicas ingest) and PhotoPublished (the JPEG). Own photos go through the same signed
+  encode/decode path into the own store, so every replica holds bit-identical features.
+- Replica: every PhotoFeatures received is verified (HMAC), decoded, checked against its key and
+  ingested into the peer's own SQLite Store exactly once (dedup by global id before decoding);
+  anything forged or malformed is logged ("rejected ...") and dropped, nothing is stored.
+- Catch-up (late joiners, peers coming back, messages lost): each peer serves its OWN photos from
+  queryables (features/<me>/*, photo/<me>/*) and its PeerInfo (info/<me>, also re-put as a
+  heartbeat) which lists its photo ids. Whoever sees a PeerInfo listing ids it lacks fetches
+  exactly those with get() (QueryTarget.ALL, ConsolidationMode.NONE). Why not zenoh.ext
+  AdvancedPublisher history: it lives only in the publisher's memory (lost on restart, bounded by
+  a sample count) and replays everything to every late joiner; the id list makes the fetch
+  incremental and the queryable serves whatever the peer has, restarted or not.
+- Look requests: ``look(photo_id)`` publishes a LookRequest; every other peer runs a guidance
+  session on its own camera in its guidance thread and streams GuidanceUpdate then GuidanceDone
+  on ``answer/<request>/<me>``; the requester's LookHandle gathers them and can cancel.
+
+Threads: Zenoh callbacks only verify small control messages and enqueue; one ingest thread owns
+the Store (SQLite objects stay in the thread that made them); one guidance thread opens its own
+Store on the same file (WAL) for each request; one heartbeat thread.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import queue
+import threading
+import time
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from peer.config import NetworkConfig
+from peer.sources.base import ImageSource, SourcePhoto
+from protocol import (
+    Cancelled,
+    GuidanceDone,
+    GuidanceUpdate,
+    LookRequest,
+    PeerInfo,
+    PhotoFeatures,
+    PhotoPublished,
+    ProtocolError,
+    keys,
+    seal,
+    session_key,
+    unseal,
+)
+
+log = logging.getLogger("havealook.peer")
+
+HEARTBEAT_S = 2.0  # PeerInfo re-put interval: anti-entropy for lost puts
+REFETCH_AFTER_S = 15.0  # a fetch not answered by then may be asked again
+DEFAULT_NET = NetworkConfig()
+
+
+def _now() -> float:
+    return time.time()
+
+
+def encode_jpeg(image: np.ndarray, quality: int = 90, width: int | None = None) -> bytes:
+    """JPEG bytes of a (H, W[, 3]) uint8 image, optionally downscaled to ``width`` px."""
+    import cv2
+
+    img = np.asarray(image)
+    if width and img.shape[1] > width:
+        h = max(1, round(img.shape[0] * width / img.shape[1]))
+        img = cv2.resize(img, (width, h), interpolation=cv2.INTER_AREA)
+    ok, buf = cv2.imencode(".jpg", img, [int(cv2.IMWRITE_JPEG_QUALITY), int(quality)])
+    if not ok:
+        raise ValueError("JPEG encoding failed")
+    return buf.tobytes()
+
+
+def features_message(
+    peer_id: str, photo_id: str, feats: Any, K: np.ndarray | None, meta: dict
+) -> PhotoFeatures:
+    """The compact wire form of a sofa_store Features (scales/angles as float16)."""
+    return PhotoFeatures(
+        peer_id=peer_id,
+        photo_id=photo_id,
+        width=int(feats.width),
+        height=int(feats.height),
+        keypoints=np.asarray(feats.keypoints, np.float32),
+        descriptors=np.asarray(feats.descriptors, np.uint8),
+        scales=np.asarray(feats.scales).astype(np.float16),
+        angles=np.asarray(feats.angles).astype(np.float16),
+        K=None if K is None else np.asarray(K, float),
+        timestamp=_now(),
+        meta=meta,
+    )
+
+
+def store_features(msg: PhotoFeatures):
+    """sofa_store Features from a PhotoFeatures message (float32 scales/angles)."""
+    from sofa_store.features import Features
+
+    return Features(
+        keypoints=msg.keypoints.astype(np.float32),
+        descriptors=msg.descriptors,
+        scales=msg.scales.astype(np.float32),
+        angles=msg.angles.astype(np.float32),
+        width=msg.width,
+        height=msg.height,
+    )
+
+
+@dataclass
+class LookHandle:
+    """The requester's view of one look request: answers as they come, per responder."""
+
+    request: LookRequest
+    peer: Peer
+    expected: set[str]  # peers present when the request was published (they should all answer)
+    t0: float = field(default_factory=time.monotonic)  # monotonic time of the put
+    inbox: queue.Queue = field(default_factory=queue.Queue)  # (t_recv, message)
+    updates: dict[str, list[GuidanceUpdate]] = field(default_factory=dict)
+    done: dict[str, GuidanceDone] = field(default_factory=dict)
+    first_update_s: dict[str, float] = field(default_factory=dict)  # responder -> seconds after the put
+    _subscriber: Any = None
+
+    @property
+    def request_id(self) -> str:
+        return self.request.request_id
+
+    def _receive(self, msg: GuidanceUpdate | GuidanceDone) -> None:
+        t = time.monotonic()
+        if isinstance(msg, GuidanceUpdate):
+            self.updates.setdefault(msg.responder, []).append(msg)
+            self.first_update_s.setdefault(msg.responder, t - self.t0)
+        else:
+            self.done[msg.responder] = msg
+        self.inbox.put((t, msg))
+
+    def next(self, timeout: float | None = None) -> GuidanceUpdate | GuidanceDone | None:
+        """The next answer, or None after ``timeout`` seconds without one."""
+        try:
+            return self.inbox.get(timeout=timeout)[1]
+        except queue.Empty:
+            return None
+
+    def pending(self) -> set[str]:
+        """Expected responders still present that have not sent their final result."""
+        return (self.expected & self.peer.present()) - set(self.done)
+
+    def wait(self, timeout: float | None = None) -> bool:
+        """Wait until every expected (and still present) responder is done; False on timeout."""
+        end = time.monotonic() + (self.peer.net.look_timeout_s if timeout is None else timeout)
+        while self.pending():
+            if time.monotonic() > end:
+                return False
+            time.sleep(0.05)
+        return True
+
+    def cancel(self, reason: str = "cancelled by the requester") -> None:
+        self.peer._put(
+            keys.cancel(self.peer.session, self.request_id),
+            Cancelled(self.request_id, self.peer.peer_id, reason=reason, timestamp=_now()),
+        )
+
+    def close(self) -> None:
+        if self._subscriber is not None:
+            try:
+                self._subscriber.undeclare()
+            except Exception:  # session already closed
+                pass
+            self._subscriber = None
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "request_id": self.request_id,
+            "photo_id": self.request.photo_id,
+            "expected": sorted(self.expected),
+            "answered": sorted(set(self.updates) | set(self.done)),
+            "done": {
+                r: {"outcome": d.outcome, "steps": d.steps, "centred": d.centred}
+                for r, d in self.done.items()
+            },
+            "successes": sum(d.success for d in self.done.values()),
+            "first_update_s": dict(self.first_update_s),
+        }
+
+
+class _Stop(Exception):
+    """Raised inside a guidance loop when the request was cancelled or the peer is closing."""
+
+
+class _ReportingSession:
+    """Wraps a GuidanceSession: every step it takes is streamed to the requester as a GuidanceUpdate."""
+
+    def __init__(self, peer: Peer, req: LookRequest, inner: Any, frame: np.ndarray) -> None:
+        self.peer, self.req, self.inner = peer, req, inner
+        self.step = 0
+        self.last_centred = False
+        self.peer._send_update(req, inner.step_result, frame, 0, inner)
+
+    def _check(self) -> None:
+        if self.peer._closing.is_set() or self.req.request_id in self.peer._cancelled:
+            raise _Stop()
+
+    @property
+    def step_result(self) -> Any:
+        return self.inner.step_result
+
+    @property
+    def done(self) -> bool:
+        return bool(self.inner.done)
+
+    @property
+    def outcome(self) -> str:
+        return str(self.inner.outcome)
+
+    def feed(self, frame: np.ndarray) -> Any:
+        self._check()
+        return self.inner.feed(frame)
+
+    def capture(self, frame: np.ndarray) -> Any:
+        self._check()
+        res = self.inner.capture(frame)
+        self.step += 1
+        self.last_centred = self.peer._send_update(self.req, res, frame, self.step, self.inner)
+        return res
+
+
+class Peer:
+    """A peer of session ``session``; use as a context manager (the Zenoh session is always closed)."""
+
+    def __init__(
+        self,
+        session: str,
+        secret: str,
+        peer_id: str | None = None,
+        *,
+        db: str | os.PathLike = ":memory:",
+        source: ImageSource | None = None,
+        zconf: zenoh.Config | None = None,
+        net: NetworkConfig = DEFAULT_NET,
+        status_path: str | os.PathLike | None = None,
+        store_config: Any = None,
+        name: str = "",
+        replica: bool = True,
+    ) -> None:
+        keys.validate_id(session, "session")
+        self.session = session
+        self.peer_id = keys.validate_id(peer_id or f"p{uuid.uuid4().hex[:10]}", "peer id")
+        self.key = session_key(session, secret)
+        self.db = str(db)
+        self.source = source
+        self.net = net
+        self.name = name or self.peer_id
+        self.status_path = Path(status_path) if status_path else None
+        self.store_config = store_config
+        self.replica = replica  # False: a bystander (e.g. `havealook look`) that keeps no replica
+        if zconf is None:
+            from peer.net.zenoh_config import make_config
+
+            zconf = make_config(net.mode, None, net.connect, net)
+        self._zconf = zconf
+        self.jpeg_dir: Path | None = None
+        if net.keep_jpegs and replica and self.db != ":memory:":
+            self.jpeg_dir = Path(self.db + ".photos")
+        # state shared between threads (guarded by _lock where mutated from several)
+        self._lock = threading.Lock()
+        self._closing = threading.Event()
+        self._ingest_q: queue.Queue = queue.Queue()
+        self._guide_q: queue.Queue = queue.Queue()
+        self._own: dict[str, tuple[bytes, bytes]] = {}  # own photo id -> (sealed features, sealed photo)
+        self._have: set[str] = set()  # global ids in the store
+        self._have_jpeg: set[str] = set()
+        self._asked: dict[str, float] = {}  # key -> monotonic time a fetch was sent
+        self._present: set[str] = set()
+        self._infos: dict[str, PeerInfo] = {}
+        self._looks: dict[str, LookHandle] = {}
+        self._cancelled: set[str] = set()
+        self.counters: dict[str, int] = {
+            "received": 0,
+            "ingested": 0,
+            "duplicates": 0,
+            "rejected": 0,
+            "jpegs": 0,
+            "ingest_errors": 0,
+        }
+        self.ingest_times: dict[str, float] = {}  # global id -> wall time it was ingested
+        self._ready = threading.Event()
+        self._store_error: str | None = None
+        self._threads: list[threading.Thread] = []
+        self._z: Any = None
+        self._decls: list[Any] = []
+        self._store_stats: dict[str, Any] = {}
+        self._last_status = 0.0
+
+    # --- lifecycle ----------------------------------------------------------------------------
+
+    def __enter__(self) -> Peer:
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def open(self) -> None:
+        self._z = zenoh.open(self._zconf)
+        try:
+            self._start()
+        except BaseException:
+            self.close()
+            raise
+
+    def _start(self) -> None:
+        z, s, me = self._z, self.session, self.peer_id
+        self._threads = [
+            threading.Thread(target=self._ingest_loop, name=f"ingest-{me}", daemon=True),
+            threading.Thread(target=self._guide_loop, name=f"guide-{me}", daemon=True),
+        ]
+        self._threads[0].start()
+        if not self._ready.wait(60) or self._store_error is not None:
+            raise RuntimeError(f"the store {self.db} did not open: {self._store_error or 'timeout'}")
+        self._threads[1].start()
+        # Subscribers before the token: whoever sees us present can already reach us.
+        if self.replica:
+            self._decls += [
+                z.declare_subscriber(keys.features_all(s), lambda smp: self._on_data(smp, "features")),
+                z.declare_subscriber(keys.infos(s), self._on_info_sample),
+            ]
+        self._decls += [
+            z.declare_subscriber(keys.looks(s), self._on_look_sample),
+            z.declare_subscriber(keys.cancels(s), self._on_cancel_sample),
+            z.declare_queryable(keys.features_all(s, me), self._serve_features),
+            z.declare_queryable(keys.photos(s, me), self._serve_photos),
+            z.declare_queryable(keys.info(s, me), self._serve_info),
+        ]
+        if self.jpeg_dir is not None:
+            self._decls.append(z.declare_subscriber(keys.photos(s), lambda smp: self._on_data(smp, "photo")))
+        self._decls.append(
+            z.liveliness().declare_subscriber(keys.peer_tokens(s), self._on_presence, history=True)
+        )
+        self._token = z.liveliness().declare_token(keys.peer_token(s, me))
+        hb = threading.Thread(target=self._heartbeat_loop, name=f"heartbeat-{me}", daemon=True)
+        hb.start()
+        self._threads.append(hb)
+        log.info("peer %s joined session %s (zid %s)", me, s, z.zid())
+
+    def close(self) -> None:
+        if self._closing.is_set():
+            return
+        self._closing.set()
+        for h in list(self._looks.values()):
+            h.close()
+        self._ingest_q.put(None)
+        self._guide_q.put(None)
+        for t in self._threads:
+            t.join(timeout=10)
+        if self._z is not None:
+            try:
+                self._z.close()
+            except Exception as exc:  # pragma: no cover - closing twice
+                log.debug("zenoh close: %s", exc)
+            self._z = None
+        self._write_status(force=True)
+        if self.source is not None:
+            self.source.close()
+        log.info("peer %s left session %s", self.peer_id, self.session)
+
+    # --- Zenoh helpers ------------------------------------------------------------------------
+
+    def _put(self, key: str, msg: Any, sealed: bytes | None = None) -> None:
+        if self._z is None:
+            raise RuntimeError("peer is not open")
+        self._z.put(
+            key,
+            sealed if sealed is not None else seal(self.key, msg),
+            congestion_control=zenoh.CongestionControl.BLOCK,
+        )
+
+    def _get(self, selector: str) -> None:
+        """Ask every matching queryable; replies land in the ingest queue (non-blocking)."""
+
+        def on_reply(reply: Any) -> None:
+            ok = reply.ok
+            if ok is None:
+                return
+            key = str(ok.key_expr)
+            try:
+                kind = keys.parse(key, self.session)[0]
+            except ProtocolError as exc:
+                self._reject(key, exc)
+                return
+            self._ingest_q.put((kind, key, ok.payload.to_bytes()))
+
+        self._z.get(
+            selector,
+            on_reply,
+            target=zenoh.QueryTarget.ALL,
+            consolidation=zenoh.QueryConsolidation(zenoh.ConsolidationMode.NONE),
+            timeout=self.net.catchup_timeout_s,
+            congestion_control=zenoh.CongestionControl.BLOCK,
+        )
+
+    def _reject(self, key: str, exc: Exception) -> None:
+        with self._lock:
+            self.counters["rejected"] += 1
+        log.warning("rejected message on %s: %s", key, exc)
+
+    def _open_msg(self, key: str, payload: bytes, kind: str, want: type) -> Any:
+        """Verify, decode and check a message against its key; None (logged) if anything is wrong."""
+        try:
+            k, ids = keys.parse(key, self.session)
+            if k != kind:
+                raise ProtocolError(f"expected a {kind} key")
+            msg = unseal(self.key, payload)
+            if not isinstance(msg, want):
+                raise ProtocolError(f"a {type(msg).__name__} on a {kind} key")
+            return msg, ids
+        except ProtocolError as exc:
+            self._reject(key, exc)
+            return None
+
+    # --- callbacks (Zenoh threads: keep short) --------------------------------------------------
+
+    def _on_data(self, sample: Any, kind: str) -> None:
+        self._ingest_q.put((kind, str(sample.key_expr), sample.payload.to_bytes()))
+
+    def _on_info_sample(self, sample: Any) -> None:
+        self._ingest_q.put(("info", str(sample.key_expr), sample.payload.to_bytes()))
+
+    def _on_presence(self, sample: Any) -> None:
+        try:
+            _, (pid,) = keys.parse(str(sample.key_expr), self.session)
+        except (ProtocolError, ValueError):
+            return
+        if pid == self.peer_id:
+            return
+        if sample.kind == zenoh.SampleKind.PUT:
+            with self._lock:
+                self._present.add(pid)
+            log.info("peer %s present", pid)
+            # Catch up with it: its PeerInfo lists its photos; missing ones are then fetched.
+            if self.replica:
+                self._ingest_q.put(("ask_info", pid, b""))
+        else:
+            with self._lock:
+                self._present.discard(pid)
+            log.info("peer %s left", pid)
+
+    def _on_look_sample(self, sample: Any) -> None:
+        r = self._open_msg(str(sample.key_expr), sample.payload.to_bytes(), "look", LookRequest)
+        if r is None:
+            return
+        msg, (requester, rid) = r
+        if msg.requester != requester or msg.request_id != rid:
+            self._reject(str(sample.key_expr), ProtocolError("look request does not match its key"))
+            return
+        if requester != self.peer_id:
+            self._guide_q.put(msg)
+
+    def _on_cancel_sample(self, sample: Any) -> None:
+        r = self._open_msg(str(sample.key_expr), sample.payload.to_bytes(), "cancel", Cancelled)
+        if r is not None:
+            with self._lock:
+                self._cancelled.add(r[0].request_id)
+
+    def _on_answer_sample(self, handle: LookHandle, sample: Any) -> None:
+        r = self._open_msg(
+            str(sample.key_expr), sample.payload.to_bytes(), "answer", GuidanceUpdate | GuidanceDone
+        )
+        if r is None:
+            return
+        msg, (rid, responder) = r
+        if msg.request_id != rid or msg.responder != responder:
+            self._reject(str(sample.key_expr), ProtocolError("answer does not match its key"))
+            return
+        handle._receive(msg)
+
+    def _serve_features(self, query: Any) -> None:
+        with query:
+            for key, sealed in self._matching_own(query, 0):
+                query.reply(key, sealed)
+
+    def _serve_photos(self, query: Any) -> None:
+        with query:
+            for key, sealed in self._matching_own(query, 1):
+                query.reply(key, sealed)
+
+    def _matching_own(self, query: Any, which: int) -> list[tuple[str, bytes]]:
+        """(key, sealed message) of own photos whose features (0) or photo (1) key the query asks for."""
+        with self._lock:
+            own = list(self._own.items())
+        keyfn = keys.features if which == 0 else keys.photo
+        ke = query.key_expr
+        out = []
+        for pid, sealed in own:
+            key = keyfn(self.session, self.peer_id, pid)
+            if ke.intersects(key):
+                out.append((key, sealed[which]))
+        return out
+
+    def _serve_info(self, query: Any) -> None:
+        with query:
+            query.reply(keys.info(self.session, self.peer_id), seal(self.key, self.info()))
+
+    # --- ingest thread ------------------------------------------------------------------------
+
+    def _open_store(self) -> Any:
+        from sofa_store import Store
+
+        if self.store_config is not None:
+            return Store(self.db, config=self.store_config)
+        return Store(self.db)
+
+    def _ingest_loop(self) -> None:
+        try:
+            store = self._open_store()
+        except Exception as exc:
+            self._store_error = f"{type(exc).__name__}: {exc}"
+            self._ready.set()
+            return
+        try:
+            self._have = set(store.photo_ids())
+            self._store_stats = _safe_stats(store)
+            if self.jpeg_dir is not None:
+                self.jpeg_dir.mkdir(parents=True, exist_ok=True)
+                self._have_jpeg = {p.stem for p in self.jpeg_dir.glob("*.jpg")}
+            self._ready.set()
+            while True:
+                try:
+                    item = self._ingest_q.get(timeout=self.net.status_interval_s)
+                except queue.Empty:
+                    self._write_status()
+                    continue
+                if item is None:
+                    break
+                try:
+                    self._ingest_one(store, *item)
+                except Exception as exc:  # one bad photo must not stop the replica
+                    with self._lock:
+                        self.counters["ingest_errors"] += 1
+                    log.exception("ingest of %s failed: %s", item[1], exc)
+                if self._ingest_q.empty():
+                    self._write_status()
+        finally:
+            self._ready.set()
+            self._store_stats = _safe_stats(store)
+            store.close()
+
+    def _ingest_one(self, store: Any, kind: str, key: str, payload: bytes) -> None:
+        if kind == "ask_info":
+            if self._z is not None and not self._closing.is_set():
+                self._get(keys.info(self.session, key))
+            return
+        if kind == "info":
+            r = self._open_msg(key, payload, "info", PeerInfo)
+            if r is None:
+                return
+            info, (pid,) = r
+            if info.peer_id != pid:
+                self._reject(key, ProtocolError("peer info does not match its key"))
+                return
+            if pid != self.peer_id:
+                self._infos[pid] = info
+                self._fetch_missing(info)
+            return
+        self.counters["received"] += 1
+        try:
+            k, ids = keys.parse(key, self.session)
+        except ProtocolError as exc:
+            self._reject(key, exc)
+            return
+        if k != kind:
+            self._reject(key, ProtocolError(f"a {kind} arrived on a {k} key"))
+            return
+        gid = keys.global_photo_id(*ids)
+        # Dedup before verifying/decoding: a photo arrives live, from catch-up, from heartbeats...
+        if (kind == "features" and gid in self._have) or (kind == "photo" and gid in self._have_jpeg):
+            self.counters["duplicates"] += 1
+            return
+        want = PhotoFeatures if kind == "features" else PhotoPublished
+        r = self._open_msg(key, payload, kind, want)
+        if r is None:
+            return
+        msg = r[0]
+        if (msg.peer_id, msg.photo_id) != tuple(ids):
+            self._reject(
+                key, ProtocolError(f"{kind} message for {msg.peer_id}.{msg.photo_id} on key of {gid}")
+            )
+            return
+        if kind == "photo":
+            assert self.jpeg_dir is not None
+            tmp = self.jpeg_dir / f".{gid}.tmp"
+            tmp.write_bytes(msg.jpeg)
+            os.replace(tmp, self.jpeg_dir / f"{gid}.jpg")
+            self._have_jpeg.add(gid)
+            self.counters["jpegs"] += 1
+            return
+        meta = dict(msg.meta)
+        meta.update({"peer": msg.peer_id, "photo": msg.photo_id, "timestamp": msg.timestamp})
+        try:
+            store.add_photo(gid, store_features(msg), K=msg.K, meta=meta)
+        except ValueError as exc:  # same id, other content: keep what we have
+            self._reject(key, ProtocolError(f"conflicting content for {gid}: {exc}"))
+            return
+        with self._lock:
+            self._have.add(gid)
+        self.ingest_times[gid] = _now()
+        self.counters["ingested"] += 1
+        log.debug("ingested %s (%d features)", gid, len(msg))
+
+    def _fetch_missing(self, info: PeerInfo) -> None:
+        now = time.monotonic()
+        for pid in info.photo_ids:
+            gid = keys.global_photo_id(info.peer_id, pid)
+            wanted = [("features", keys.features(self.session, info.peer_id, pid), gid in self._have)]
+            if self.jpeg_dir is not None:
+                wanted.append(("photo", keys.photo(self.session, info.peer_id, pid), gid in self._have_jpeg))
+            for _, key, have in wanted:
+                if have or now - self._asked.get(key, -1e9) < REFETCH_AFTER_S:
+                    continue
+                self._asked[key] = now
+                self._get(key)
+
+    # --- publishing ---------------------------------------------------------------------------
+
+    def publish_photo(
+        self,
+        photo_id: str,
+        image: np.ndarray,
+        K: np.ndarray | None = None,
+        meta: dict | None = None,
+        features: Any = None,
+    ) -> str:
+        """Share one photo: extract features (unless given), put features then JPEG; returns its global id."""
+        from peer.features import extract_features
+
+        keys.validate_id(photo_id, "photo id")
+        img = np.asarray(image)
+        feats = features if features is not None else extract_features(img)
+        h, w = img.shape[:2]
+        fmsg = features_message(self.peer_id, photo_id, feats, K, dict(meta or {}))
+        pmsg = PhotoPublished(
+            self.peer_id,
+            photo_id,
+            w,
+            h,
+            encode_jpeg(img, self.net.photo_jpeg_quality),
+            K=fmsg.K,
+            timestamp=fmsg.timestamp,
+        )
+        sf, sp = seal(self.key, fmsg), seal(self.key, pmsg)
+        with self._lock:
+            self._own[photo_id] = (sf, sp)
+        fkey, pkey = (
+            keys.features(self.session, self.peer_id, photo_id),
+            keys.photo(self.session, self.peer_id, photo_id),
+        )
+        self._ingest_q.put(("features", fkey, sf))  # own replica: same bytes as everyone else's
+        if self.jpeg_dir is not None:
+            self._ingest_q.put(("photo", pkey, sp))
+        self._put(fkey, None, sf)
+        self._put(pkey, None, sp)
+        return keys.global_photo_id(self.peer_id, photo_id)
+
+    def publish_source_photos(self) -> list[str]:
+        """Publish every photo of the image source; then announce the new catalogue."""
+        if self.source is None:
+            return []
+        out = []
+        for p in self.source.photos():
+            out.append(self._publish_source_photo(p))
+        self._put(keys.info(self.session, self.peer_id), self.info())
+        return out
+
+    def _publish_source_photo(self, p: SourcePhoto) -> str:
+        return self.publish_photo(p.photo_id, p.image, p.K, p.meta)
+
+    def info(self) -> PeerInfo:
+        with self._lock:
+            ids = tuple(sorted(self._own))
+        return PeerInfo(
+            self.peer_id,
+            name=self.name,
+            photos=len(ids),
+            photo_ids=ids,
+            source=self.source.kind if self.source is not None else "none",
+            can_answer=self.source is not None,
+            timestamp=_now(),
+        )
+
+    def _heartbeat_loop(self) -> None:
+        while not self._closing.wait(HEARTBEAT_S):
+            try:
+                self._put(keys.info(self.session, self.peer_id), self.info())
+            except Exception as exc:  # session closing
+                log.debug("heartbeat: %s", exc)
+
+    # --- queries of the local state ---------------------------------------------------------------
+
+    def present(self) -> set[str]:
+        """Ids of the other peers present now (liveliness)."""
+        with self._lock:
+            return set(self._present)
+
+    def photo_ids(self) -> list[str]:
+        """Global ids of the photos in this peer's replica."""
+        with self._lock:
+            return sorted(self._have)
+
+    def wait_for_photos(self, n: int, timeout: float) -> bool:
+        end = time.monotonic() + timeout
+        while len(self._have) < n:
+            if time.monotonic() > end:
+                return False
+            time.sleep(0.05)
+        return True
+
+    def status(self) -> dict[str, Any]:
+        with self._lock:
+            return {
+                "peer_id": self.peer_id,
+                "session": self.session,
+                "photos": sorted(self._have),
+                "n_photos": len(self._have),
+                "jpegs": len(self._have_jpeg),
+                "own": sorted(self._own),
+                "present": sorted(self._present),
+                "counters": dict(self.counters),
+                "store": dict(self._store_stats),
+                "time": _now(),
+                "pid": os.getpid(),
+            }
+
+    def _write_status(self, force: bool = False) -> None:
+        if self.status_path is None:
+            return
+        now = time.monotonic()
+        if not force and now - self._last_status < self.net.status_interval_s:
+            return
+        self._last_status = now
+        tmp = self.status_path.with_name(self.status_path.name + ".tmp")
+        tmp.write_text(json.dumps(self.status(), default=str))
+        os.replace(tmp, self.status_path)
+
+    # --- look requests: asking ----------------------------------------------------------------
+
+    def look(
+        self, photo_id: str, target: tuple[float, float] | None = None, request_id: str | None = None
+    ) -> LookHandle:
+        """Publish "have a look at photo_id" (global "<peer>.<photo>"); the handle gathers the answers."""
+        rid = request_id or uuid.uuid4().hex[:12]
+        req = LookRequest(rid, self.peer_id, photo_id, target=target, timestamp=_now())
+        handle = LookHandle(req, self, expected=self.present())
+        handle._subscriber = self._z.declare_subscriber(
+            keys.answers(self.session, rid), lambda smp: self._on_answer_sample(handle, smp)
+        )
+        self._looks[rid] = handle
+        handle.t0 = time.monotonic()
+        self._put(keys.look(self.session, self.peer_id, rid), req)
+        return handle
+
+    # --- look requests: answering (guidance thread) ---------------------------------------------
+
+    def _guide_loop(self) -> None:
+        while True:
+            req = self._guide_q.get()
+            if req is None or self._closing.is_set():
+                return
+            try:
+                self._answer(req)
+            except _Stop:
+                self._send_done(req, "cancelled" if req.request_id in self._cancelled else "peer closing")
+            except Exception as exc:
+                log.exception("guidance for %s failed", req.request_id)
+                self._send_done(req, f"error: {type(exc).__name__}: {exc}"[:500])
+
+    def _send_done(
+        self,
+        req: LookRequest,
+        outcome: str,
+        steps: int = 0,
+        centred: bool = False,
+        support: tuple[str, ...] = (),
+        detail: str = "",
+    ) -> None:
+        try:
+            self._put(
+                keys.answer(self.session, req.request_id, self.peer_id),
+                GuidanceDone(
+                    req.request_id,
+                    self.peer_id,
+                    outcome[:500],
+                    steps=steps,
+                    centred=centred,
+                    support=tuple(str(s) for s in support)[:64],
+                    detail=detail[:4000],
+                    timestamp=_now(),
+                ),
+            )
+        except Exception as exc:  # closing
+            log.debug("done not sent: %s", exc)
+
+    def _cannot(self, req: LookRequest, reason: str) -> None:
+        """A peer that cannot help says why: one update with the reason, then done."""
+        self._put(
+            keys.answer(self.session, req.request_id, self.peer_id),
+            GuidanceUpdate(req.request_id, self.peer_id, reason, 0, timestamp=_now()),
+        )
+        self._send_done(req, reason)
+
+    def _answer(self, req: LookRequest) -> None:
+        if req.request_id in self._cancelled:
+            self._send_done(req, "cancelled")
+            return
+        if self.source is None:
+            self._cannot(req, "cannot help: this peer has no camera")
+            return
+        if req.photo_id not in self._have:
+            self._cannot(req, f"cannot help: photo {req.photo_id} is not in my store")
+            return
+        try:
+            from peer.guidance import GuidanceSession
+        except ImportError as exc:
+            self._cannot(req, f"guidance unavailable: {exc}")
+            return
+        if self.db == ":memory:":
+            self._cannot(req, "cannot help: an in-memory store cannot be shared with the guidance thread")
+            return
+        store = self._open_store()
+        try:
+            K = self.source.K
+            holder: dict[str, _ReportingSession] = {}
+
+            def make_session(frame: np.ndarray) -> _ReportingSession:
+                inner = GuidanceSession(store, frame, K, req.photo_id, target=req.target)
+                holder["s"] = _ReportingSession(self, req, inner, frame)
+                return holder["s"]
+
+            ended = self.source.guide(make_session, max_steps=self.net.max_guidance_steps)
+            s = holder.get("s")
+            if s is None:
+                self._cannot(req, f"cannot help: {ended}")
+                return
+            outcome = s.outcome if s.done else str(ended)
+            res = s.step_result
+            self._send_done(
+                req,
+                outcome,
+                steps=s.step,
+                centred=s.last_centred,
+                support=tuple(getattr(res, "support", ()) or ()),
+            )
+        finally:
+            store.close()
+
+    def _send_update(self, req: LookRequest, res: Any, frame: np.ndarray, step: int, inner: Any) -> bool:
+        """Stream one step; returns whether the target is centred in this view."""
+        h, w = frame.shape[:2]
+        point = getattr(res, "point", None)
+        point = None if point is None else tuple(float(v) for v in np.asarray(point, float).reshape(2))
+        if point is not None and not all(np.isfinite(point)):
+            point = None
+        centred = False
+        overlay = None
+        try:
+            from peer.live.overlay import draw_overlay, in_centre_region
+
+            centred = bool(getattr(res, "final", False)) and in_centre_region(
+                None if point is None else np.array(point), w, h
+            )
+            state = inner.feed(frame)
+            overlay = encode_jpeg(
+                draw_overlay(frame, state), self.net.overlay_quality, self.net.overlay_width
+            )
+        except Exception as exc:  # overlay is a nicety; guidance still goes on
+            log.debug("overlay not drawn: %s", exc)
+        direction = getattr(res, "direction", None)
+        if direction is not None:
+            d = np.asarray(direction, float).reshape(-1)
+            direction = tuple(float(v) for v in d[:2]) if d.size >= 2 and np.all(np.isfinite(d[:2])) else None
+        rot = getattr(res, "rotation_deg", None)
+        conf = getattr(res, "confidence", None)
+        rot = float(rot) if rot is not None and np.isfinite(rot) else None
+        conf = float(conf) if conf is not None and np.isfinite(conf) else None
+        if overlay is not None and len(overlay) > 400_000:
+            overlay = None
+        self._put(
+            keys.answer(self.session, req.request_id, self.peer_id),
+            GuidanceUpdate(
+                req.request_id,
+                self.peer_id,
+                str(getattr(res, "status", "?"))[:500],
+                step,
+                direction=direction,
+                rotation_deg=rot,
+                centred=centred,
+                point=point,
+                confidence=conf,
+                overlay_jpeg=overlay,
+                timestamp=_now(),
+            ),
+        )
+        return centred
+
+
+def _safe_stats(store: Any) -> dict[str, Any]:
+    try:
+        st = store.stats()
+        return {
+            k: (v if isinstance(v, int | float | str | bool) or v is None else str(v)) for k, v in st.items()
+        }
+    except Exception as exc:  # a store without a dictionary yet may not have every figure
+        return {"error": str(exc)}
+
+
+def run_peer(
+    session: str,
+    secret: str,
+    peer_id: str,
+    *,
+    db: str,
+    source_factory: Callable[[], ImageSource | None] | None = None,
+    zconf: zenoh.Config | None = None,
+    net: NetworkConfig = DEFAULT_NET,
+    status_path: str | None = None,
+    duration_s: float | None = None,
+    stop: threading.Event | None = None,
+) -> dict[str, Any]:
+    """Run one peer until ``duration_s`` passes or ``stop`` is set; returns its final status.
+
+    Suitable as a multiprocessing (spawn) target: everything it needs is passed in.
+    """
+    source = source_factory() if source_factory is not None else None
+    stop = stop or threading.Event()
+    with Peer(
+        session, secret, peer_id, db=db, source=source, zconf=zconf, net=net, status_path=status_path
+    ) as p:
+        p.publish_source_photos()
+        end = None if duration_s is None else time.monotonic() + duration_s
+        while not stop.wait(0.2):
+            if end is not None and time.monotonic() > end:
+                break
+        return p.status()
