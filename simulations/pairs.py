@@ -27,12 +27,13 @@ class PairConfig:
     n_large: int = 3  # at least this many pairs needing > LARGE_ROTATION_DEG (if the world allows)
     n_occluded: int = 2  # at least this many pairs with P_T occluded from Bob's seat (when the world allows)
     max_overlap: float = 0.0  # largest share of I_d's scene points that may fall inside I^0's frame
-    min_rotation_deg: float = 25.0  # smallest rotation from I^0 to face P_T (smaller pairs would overlap)
+    min_rotation_deg: float = 30.0  # smallest rotation from I^0 to face P_T (smaller pairs would overlap)
     max_rotation_deg: float = 150.0  # largest rotation (Bob stays facing the scene's side)
     occlusion_tol: float = 0.02  # relative depth difference beyond which P_T counts as hidden
     n_seats: int = 24  # Bob seats drawn from the world (World.bob_cameras)
     heading_tries: int = 12  # random initial headings tried per (seat, destination)
-    overlap_grid: int = 24  # grid size (per axis) of I_d's points used for the overlap test
+    min_centre_height: float = 0.5  # Bob's centre ray must hit the scene this high (m): not sky or floor
+    overlap_grid: tuple[int, int] = (16, 9)  # pixel grid of the overlap test (World.overlap)
 
 
 @dataclass(frozen=True)
@@ -218,13 +219,34 @@ class _Candidate:
     occluded: bool | None = None
 
 
+def target_of(world, camera: Camera) -> tuple[np.ndarray, tuple[float, float]]:
+    """P_T (3,) behind the centre pixel of a crowd photo (static scene: people move) and that pixel."""
+    u, v = camera.width / 2.0, camera.height / 2.0
+    return np.asarray(world.point_at(camera, np.array([u, v]), None), float), (u, v)
+
+
+def target_occluded(world, camera: Camera, X: np.ndarray, tol: float) -> bool:
+    """Whether P_T is hidden from Bob's seat: facing it, the static scene hides it (trees, poles, walls)."""
+    facing = face_point(camera, X)
+    return not bool(world.visible(facing, np.asarray(X, float)[None], None, tol)[0])
+
+
+def views_overlap(world, a: Camera, b: Camera, grid: tuple[int, int] = (16, 9)) -> float:
+    """Largest of the two overlap shares (a's view points seen by b and the reverse), static scene."""
+    ab = float(world.overlap(a, b, grid=grid, index=None))
+    return max(ab, float(world.overlap(b, a, grid=grid, index=None)))
+
+
 def choose_pairs(world, scene: str, seed: int = 0, config: PairConfig = PairConfig(),
                  n_photos: int | None = None) -> list[Pair]:
     """Choose config.n_pairs pairs in `world` (simulations.world.World), deterministic by seed.
 
-    Destinations are crowd photos among the first n_photos (those the store will hold). Bob's
-    initial camera is a seat from World.bob_cameras turned to a random heading that keeps the
-    scene in view but does not overlap I_d. The set mixes large-rotation and occluded pairs.
+    Destinations are crowd photos among the first n_photos (those the store holds). Bob's initial
+    camera is a seat from World.bob_cameras (not a crowd photo) turned to a random heading; the
+    pair is kept when I^0 and I_d do not overlap (World.overlap both ways, static scene), Bob sees
+    scene (not sky) at his centre and the rotation to face P_T lies in the configured range. The set
+    holds at least config.n_large pairs needing > 100 degrees and config.n_occluded pairs whose
+    P_T is hidden from Bob's seat, when the world offers them.
     """
     rng = np.random.default_rng(seed)
     crowd = world.crowd_cameras(n_photos)
@@ -232,41 +254,36 @@ def choose_pairs(world, scene: str, seed: int = 0, config: PairConfig = PairConf
     if not crowd or not seats:
         raise ValueError(f"{scene}: the world has no crowd photos or no Bob seats")
 
-    dest_info: dict[int, tuple[np.ndarray, tuple[float, float], np.ndarray]] = {}
-
-    def dest(i: int):
-        if i not in dest_info:
-            cam = crowd[i]
-            r = world.render(cam, index=i, people=False)
-            u, v = centre_pixel(cam)
-            X = np.asarray(r.points[v, u], float)
-            dest_info[i] = (X, (float(u), float(v)), grid_points(np.asarray(r.points), config.overlap_grid))
-        return dest_info[i]
-
-    # Candidate pool: random (seat, destination, heading) triples with valid geometry.
-    order_d = rng.permutation(len(crowd))
-    order_s = rng.permutation(len(seats))
     pool: list[_Candidate] = []
-    attempts = 0
-    target_pool = 6 * config.n_pairs
-    for k in range(len(order_d) * 4):
-        if len(pool) >= target_pool or attempts > 40 * config.n_pairs:
+    order_d = rng.permutation(len(crowd))
+    target_pool = 5 * config.n_pairs
+    for k in range(len(order_d) * 3):
+        if len(pool) >= target_pool:
             break
-        attempts += 1
         di = int(order_d[k % len(order_d)])
-        si = int(order_s[k % len(order_s)])
-        X, px_d, pts_d = dest(di)
+        si = int(rng.integers(len(seats)))
+        X, px_d = target_of(world, crowd[di])
         if not np.all(np.isfinite(X)):
-            continue  # I_d's centre sees the sky/background: no target
+            continue  # I_d's centre sees the sky: no target
         seat = seats[si]
+        facing = face_point(seat, X)
         for _ in range(config.heading_tries):
-            yaw = float(rng.uniform(-75.0, 75.0))
-            pitch = float(rng.uniform(-8.0, 8.0))
-            cam = heading_camera(seat, yaw, pitch)
+            # Bob's initial heading: turned away from P_T by a rotation drawn evenly over the
+            # configured range (left or right), a little pitch; he must still see the scene.
+            want = float(rng.uniform(config.min_rotation_deg, config.max_rotation_deg))
+            yaw = want if rng.random() < 0.5 else -want
+            cam = heading_camera(facing, yaw, float(rng.uniform(-6.0, 6.0)))
             rot = rotation_to_face(cam, X)
             if not (config.min_rotation_deg <= rot <= config.max_rotation_deg):
                 continue
-            ov = overlap_share(cam, pts_d)
+            # Bob must see a scene object (not sky, not the floor) at his centre, else no store
+            # photo could overlap I^0 and the pair would test nothing.
+            Xc = world.point_at(cam, np.array([cam.width / 2.0, cam.height / 2.0]), None)
+            if not np.all(np.isfinite(Xc)) or Xc[2] < config.min_centre_height:
+                continue
+            if overlap_share(cam, X[None]) > 0:
+                continue  # P_T itself inside I^0: not the hard case
+            ov = views_overlap(world, cam, crowd[di], config.overlap_grid)
             if ov > config.max_overlap:
                 continue
             pool.append(_Candidate(si, cam, di, X, px_d, rot, ov))
@@ -277,38 +294,30 @@ def choose_pairs(world, scene: str, seed: int = 0, config: PairConfig = PairConf
 
     def occluded(c: _Candidate) -> bool:
         if c.occluded is None:
-            facing = face_point(c.camera, c.X)
-            r = world.render(facing, index=0, people=False)
-            c.occluded = is_occluded(np.asarray(r.depth), facing, c.X, config.occlusion_tol)
+            c.occluded = target_occluded(world, c.camera, c.X, config.occlusion_tol)
         return c.occluded
 
-    chosen: list[_Candidate] = []
-    used: set[int] = set()
-
-    def take(idx: int) -> None:
-        chosen.append(pool[idx])
-        used.add(idx)
-
-    # Large rotations first (largest first), then occluded targets, then the rest at random.
-    by_rot = sorted(range(len(pool)), key=lambda i: -pool[i].rot)
-    for i in by_rot:
-        if sum(c.rot > LARGE_ROTATION_DEG for c in chosen) >= config.n_large:
+    chosen: list[int] = []
+    # Large rotations first (largest first), then occluded targets, then the rest in pool order.
+    for i in sorted(range(len(pool)), key=lambda i: -pool[i].rot):
+        if sum(pool[j].rot > LARGE_ROTATION_DEG for j in chosen) >= config.n_large:
             break
-        if pool[i].rot > LARGE_ROTATION_DEG:
-            take(i)
+        if pool[i].rot > LARGE_ROTATION_DEG and len(chosen) < config.n_pairs:
+            chosen.append(i)
     for i in range(len(pool)):
-        if sum(bool(c.occluded) for c in chosen) >= config.n_occluded or len(chosen) >= config.n_pairs:
+        if sum(occluded(pool[j]) for j in chosen) >= config.n_occluded or len(chosen) >= config.n_pairs:
             break
-        if i not in used and occluded(pool[i]):
-            take(i)
+        if i not in chosen and occluded(pool[i]):
+            chosen.append(i)
     for i in range(len(pool)):
         if len(chosen) >= config.n_pairs:
             break
-        if i not in used:
-            take(i)
+        if i not in chosen:
+            chosen.append(i)
 
     pairs = []
-    for k, c in enumerate(chosen):
+    for k, i in enumerate(chosen):
+        c = pool[i]
         occ = occluded(c)
         tags = tuple(t for t, on in (("large", c.rot > LARGE_ROTATION_DEG), ("occluded", occ)) if on)
         pairs.append(

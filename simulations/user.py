@@ -153,20 +153,21 @@ def overlay_goal(state, width: int, height: int) -> tuple[str, np.ndarray | None
     In the frame a circle is drawn at the point; outside it only an arrow: the user sees the
     direction, not the distance, so he turns at full speed along it.
     """
-    if state is None:
-        return "none", None
+    if state is None or _get(state, "tracking", default=True) is False:
+        return "none", None  # tracker lost: the overlay shows nothing reliable, he holds still
     p = _get(state, "point")
     in_view = _get(state, "in_view", default=None)
+    behind = bool(_get(state, "behind", default=False))  # p is then the mirror pixel of the point
     if p is not None:
         p = np.asarray(p, float).reshape(2)
         if not np.all(np.isfinite(p)):
             p = None
     if p is not None:
         inside = (0 <= p[0] < width and 0 <= p[1] < height) if in_view is None else bool(in_view)
-        if inside:
+        if inside and not behind:
             return "point", p
         c = np.array([(width - 1) / 2.0, (height - 1) / 2.0])
-        d = p - c
+        d = c - p if behind else p - c
         n = np.linalg.norm(d)
         if n > 1e-9:
             return "arrow", d / n

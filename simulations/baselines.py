@@ -1,0 +1,405 @@
+"""Baselines on the same pairs as Experiment 1 (paper 3 and 5).
+
+1. Homography transfer, which the paper rejects (section 3, "Image based panoramas" in 5): map
+   I_d's centre into I^0 with a homography, p_T^0 ~ H p_T^d. I^0 and I_d do not overlap, so H is
+   chained through store photos: the chain with the fewest hops (ties: the most inliers) in the
+   graph whose edges are RANSAC homographies on word correspondences (the store's dictionary).
+2. Guidance through SfM with pycolmap (optional `sfm` extra, imported lazily, skipped when absent):
+   reconstruct a subset of 20-120 store photos together with I^0, find P_T as the sparse point seen
+   nearest I_d's centre, project it into I^0 with the recovered cameras (paper Table 2).
+
+Both give one transferred point in I^0; a perfect user then centres it, and the run succeeds when
+P_T's true projection lies in the centre region of that view (the same test as ours). Their time is
+measured beside ours and the speed ratio reported.
+"""
+
+from __future__ import annotations
+
+import heapq
+import json
+import shutil
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from peer.geometry.camera import Camera
+from simulations.evaluate import (
+    EvalConfig,
+    PhotoCache,
+    photo_id,
+    target_centred,
+)
+from simulations.pairs import Pair, PairConfig, choose_pairs
+
+
+@dataclass(frozen=True)
+class HomographyConfig:
+    min_shared_words: int = 25  # shared words before a photo pair is tried as an edge
+    min_inliers: int = 15  # RANSAC inliers for an edge to count
+    ransac_px: float = 4.0  # RANSAC reprojection threshold, pixels
+    max_hops: int = 6  # longest chain I_d -> ... -> I^0
+
+
+@dataclass
+class BaselineResult:
+    method: str  # "homography" or "sfm"
+    scene: str
+    pair: int
+    ok: bool  # the method produced a point
+    success: bool  # a perfect user centring that point gets P_T into the centre region
+    angle_error_deg: float  # angle between the transferred ray and the true ray to P_T (inf if none)
+    seconds: float  # the method's compute time for this pair (SfM: the reconstruction)
+    hops: int = 0  # homography chain length (I_d -> ... -> I^0)
+    note: str = ""
+
+
+# --- pure geometry ---------------------------------------------------------------------------
+
+
+def ray_of_homogeneous(camera: Camera, p_h: np.ndarray) -> np.ndarray:
+    """World unit ray (3,) of homogeneous pixel p_h (3,) (w < 0: the point lies behind the camera)."""
+    d_cam = np.linalg.solve(np.asarray(camera.K, float), np.asarray(p_h, float).reshape(3))
+    d = np.asarray(camera.R, float).T @ d_cam
+    return d / np.linalg.norm(d)
+
+
+def judge_transfer(camera: Camera, p_h: np.ndarray | None, X: np.ndarray) -> tuple[bool, float]:
+    """(success, angle error in degrees) of a transferred homogeneous point p_h (3,) in camera's image.
+
+    Success: turning the camera to centre the transferred direction (perfect user) puts the true
+    P_T in the centre region.
+    """
+    if p_h is None or not np.all(np.isfinite(p_h)):
+        return False, float("inf")
+    from simulations.pairs import face_point
+
+    d = ray_of_homogeneous(camera, p_h)
+    true = np.asarray(X, float) - camera.center
+    true /= np.linalg.norm(true)
+    err = float(np.degrees(np.arccos(np.clip(d @ true, -1, 1))))
+    faced = face_point(camera, camera.center + d)
+    return target_centred(faced, X), err
+
+
+def _unit_det(H: np.ndarray) -> np.ndarray:
+    d = np.linalg.det(H)
+    return H / np.cbrt(d) if abs(d) > 1e-300 else H
+
+
+# --- homography chains -----------------------------------------------------------------------
+
+
+class HomographyTransfer:
+    """Chained homographies over store photos by shared visual words (no SfM, no epipolar geometry)."""
+
+    def __init__(self, store, config: HomographyConfig = HomographyConfig()) -> None:
+        self.store = store
+        self.config = config
+        self.ids = store.photo_ids()
+        self.kp = {}
+        self.words = {}
+        for pid in self.ids:
+            self.kp[pid] = np.asarray(store.features(pid).keypoints, float)
+            self.words[pid] = np.asarray(store.words_of(pid), np.int64)
+        self._edges: dict[tuple[str, str], tuple[np.ndarray, int] | None] = {}
+
+    def _fit(self, kp_a, w_a, kp_b, w_b) -> tuple[np.ndarray, int] | None:
+        """H (3, 3) mapping a's pixels to b's and its inlier count, from features sharing a word."""
+        cfg = self.config
+        va, vb = w_a >= 0, w_b >= 0
+        common, ia, ib = np.intersect1d(w_a[va], w_b[vb], return_indices=True)
+        if len(common) < max(cfg.min_shared_words, 4):
+            return None
+        pa = kp_a[np.flatnonzero(va)[ia]].astype(np.float32)
+        pb = kp_b[np.flatnonzero(vb)[ib]].astype(np.float32)
+        H, mask = cv2.findHomography(pa, pb, cv2.RANSAC, cfg.ransac_px, maxIters=2000, confidence=0.995)
+        if H is None or mask is None:
+            return None
+        n = int(mask.sum())
+        if n < cfg.min_inliers:
+            return None
+        return _unit_det(H), n
+
+    def transfer(self, kp0: np.ndarray, words0: np.ndarray, dest_id: str,
+                 target_d: np.ndarray) -> tuple[np.ndarray | None, int, str]:
+        """p_T^0 (3,) homogeneous in I^0 from the target pixel of store photo dest_id; (p, hops, note)."""
+        cfg = self.config
+        # Edges into I^0: store photos sharing enough words with it (computed once per query).
+        to0 = {}
+        for pid in self.ids:
+            e = self._fit(self.kp[pid], self.words[pid], kp0, words0)
+            if e is not None:
+                to0[pid] = e
+        if not to0:
+            return None, 0, "I^0 has no homography to any store photo"
+        # Dijkstra from dest over store photos (cost: hops, then fewer inliers cost more).
+        start = dest_id
+        best = {start: (0, 0.0)}
+        prev: dict[str, str] = {}
+        heap = [(0, 0.0, start)]
+        found = None
+        while heap:
+            hops, pen, u = heapq.heappop(heap)
+            if best.get(u, (1e9, 1e9)) < (hops, pen):
+                continue
+            if u in to0:
+                found = u
+                break
+            if hops >= cfg.max_hops:
+                continue
+            for v in self.ids:
+                if v == u:
+                    continue
+                key = (u, v)
+                if key not in self._edges:
+                    self._edges[key] = self._fit(self.kp[u], self.words[u], self.kp[v], self.words[v])
+                e = self._edges[key]
+                if e is None:
+                    continue
+                cand = (hops + 1, pen + 1.0 / e[1])
+                if cand < best.get(v, (1e9, 1e9)):
+                    best[v] = cand
+                    prev[v] = u
+                    heapq.heappush(heap, (cand[0], cand[1], v))
+        if found is None:
+            return None, 0, "no homography chain from I_d to I^0"
+        path = [found]
+        while path[-1] != start:
+            path.append(prev[path[-1]])
+        path.reverse()  # dest ... found
+        H = np.eye(3)
+        for a, b in zip(path[:-1], path[1:], strict=True):
+            H = self._edges[(a, b)][0] @ H
+        H = to0[found][0] @ H
+        p = H @ np.array([target_d[0], target_d[1], 1.0])
+        return p, len(path), ""
+
+
+# --- SfM through pycolmap ----------------------------------------------------------------------
+
+
+def have_pycolmap() -> bool:
+    try:
+        import pycolmap  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def sfm_transfer(images: dict[str, np.ndarray], initial_name: str, dest_name: str, workdir: Path,
+                 target_d: np.ndarray) -> tuple[np.ndarray | None, dict]:
+    """Reconstruct `images` with pycolmap and transfer I_d's target pixel into I^0.
+
+    images: name -> BGR image (I^0 and I_d among them). Returns (p_T^0 homogeneous (3,) or None,
+    info with 'seconds', 'registered', 'images'). P_T is the sparse 3D point observed in I_d
+    nearest to target_d; its projection with the recovered I^0 camera is the transfer.
+    """
+    import pycolmap
+
+    workdir = Path(workdir)
+    shutil.rmtree(workdir, ignore_errors=True)
+    img_dir = workdir / "images"
+    img_dir.mkdir(parents=True)
+    for name, img in images.items():
+        cv2.imwrite(str(img_dir / name), img)
+    db = workdir / "database.db"
+    t0 = time.perf_counter()
+    opts = pycolmap.FeatureExtractionOptions()
+    opts.num_threads = 2
+    pycolmap.extract_features(db, img_dir, camera_mode=pycolmap.CameraMode.SINGLE,
+                              extraction_options=opts, device=pycolmap.Device.cpu)
+    pycolmap.match_exhaustive(db, device=pycolmap.Device.cpu)
+    mopts = pycolmap.IncrementalPipelineOptions()
+    mopts.num_threads = 2
+    mopts.random_seed = 0
+    (workdir / "sparse").mkdir()
+    maps = pycolmap.incremental_mapping(db, img_dir, workdir / "sparse", options=mopts)
+    seconds = time.perf_counter() - t0
+    info = {"seconds": seconds, "images": len(images), "registered": 0}
+    if not maps:
+        return None, info
+    rec = max(maps.values(), key=lambda r: r.num_reg_images())
+    info["registered"] = int(rec.num_reg_images())
+    by_name = {im.name: im for im in rec.images.values()}
+    if initial_name not in by_name or dest_name not in by_name:
+        info["note"] = "I^0 or I_d not registered"
+        return None, info
+    im_d, im_0 = by_name[dest_name], by_name[initial_name]
+    best, best_d = None, np.inf
+    for p2d in im_d.points2D:
+        if not p2d.has_point3D():
+            continue
+        dd = np.linalg.norm(np.asarray(p2d.xy) - np.asarray(target_d, float))
+        if dd < best_d:
+            best, best_d = p2d.point3D_id, dd
+    if best is None:
+        info["note"] = "I_d has no 3D points"
+        return None, info
+    X = np.asarray(rec.points3D[best].xyz, float)
+    cam0 = rec.cameras[im_0.camera_id]
+    pose = im_0.cam_from_world() if callable(im_0.cam_from_world) else im_0.cam_from_world
+    M = np.asarray(pose.matrix(), float)  # (3, 4) world -> camera
+    Xc = M[:, :3] @ X + M[:, 3]
+    K = np.asarray(cam0.calibration_matrix())
+    p = K @ Xc
+    info["target_pixel_offset"] = float(best_d)
+    return p, info
+
+
+# --- running them on the evaluation's pairs --------------------------------------------------------
+
+
+def homography_baseline(scene: str, out: Path, config: EvalConfig, progress=None) -> list[BaselineResult]:
+    """The homography transfer on the scene's pairs (same store and pairs as Experiment 1)."""
+    from peer.features import extract_features
+    from simulations.world import make_world
+    from sofa_store import Store
+
+    say = progress or (lambda m: None)
+    out = Path(out)
+    world = make_world(scene, seed=config.seed)
+    n_all = len(world.crowd_cameras())
+    n = min(config.photos, n_all) if config.photos else n_all
+    db = out / scene / "store.sqlite"
+    if not db.is_file():
+        raise ValueError(f"{db} not found: run the evaluation of {scene} first")
+    pairs_p = out / scene / "pairs.json"
+    pairs = ([Pair.from_json(d) for d in json.loads(pairs_p.read_text())] if pairs_p.is_file()
+             else choose_pairs(world, scene, config.seed, PairConfig(n_pairs=config.n_pairs), n_photos=n))
+    store = Store(str(db))
+    results = []
+    try:
+        t0 = time.perf_counter()
+        ht = HomographyTransfer(store)
+        setup = time.perf_counter() - t0
+        for pair in pairs:
+            img0 = world.render(pair.initial, index=10_000 + pair.index).image
+            t0 = time.perf_counter()
+            f0 = extract_features(img0)
+            w0 = np.asarray(store.quantize(f0), np.int64)
+            p, hops, note = ht.transfer(np.asarray(f0.keypoints, float), w0,
+                                        photo_id(scene, pair.destination), np.asarray(pair.target_pixel_d))
+            dt = time.perf_counter() - t0
+            ok, err = judge_transfer(pair.initial, p, pair.target_array)
+            results.append(
+                BaselineResult("homography", scene, pair.index, p is not None, ok, err, dt, hops, note)
+            )
+            say(f"{scene} pair {pair.index} homography: success={ok} error {err:.1f} deg hops {hops} "
+                f"{dt:.1f} s {note}")
+    finally:
+        store.close()
+    say(f"{scene}: homography setup {setup:.1f} s")
+    return results
+
+
+def sfm_baseline(scene: str, out: Path, config: EvalConfig, sizes: list[int], progress=None,
+                 pairs_per_size: int = 1) -> list[dict]:
+    """Paper Table 2: SfM (pycolmap) on random subsets of the crowd photos plus I^0; time and success."""
+    from simulations.world import make_world
+
+    say = progress or (lambda m: None)
+    if not have_pycolmap():
+        say("sfm baseline skipped: pycolmap is not installed (pip install '.[sfm]')")
+        return [{"skipped": "pycolmap not installed"}]
+    out = Path(out)
+    world = make_world(scene, seed=config.seed)
+    n_all = len(world.crowd_cameras())
+    n = min(config.photos, n_all) if config.photos else n_all
+    pairs_p = out / scene / "pairs.json"
+    pairs = ([Pair.from_json(d) for d in json.loads(pairs_p.read_text())] if pairs_p.is_file()
+             else choose_pairs(world, scene, config.seed, PairConfig(n_pairs=config.n_pairs), n_photos=n))
+    cache = PhotoCache(out / "cache", world, scene, config.seed)
+    rng = np.random.default_rng(config.seed + 17)
+    rows = []
+    for size in sizes:
+        size = min(size, n)
+        for k in range(pairs_per_size):
+            pair = pairs[(k + size) % len(pairs)]
+            others = [i for i in range(n) if i != pair.destination]
+            pick = sorted(rng.choice(others, size=size - 1, replace=False).tolist()) + [pair.destination]
+            images = {f"{i:04d}.png": cache.image(i)[0] for i in pick}
+            images["initial.png"] = world.render(pair.initial, index=10_000 + pair.index).image
+            p, info = sfm_transfer(images, "initial.png", f"{pair.destination:04d}.png",
+                                   out / "sfm" / f"{scene}-{size}-{k}", np.asarray(pair.target_pixel_d))
+            ok, err = judge_transfer(pair.initial, p, pair.target_array)
+            row = {"scene": scene, "size": size, "pair": pair.index, "success": ok, "angle_error_deg": err,
+                   **info}
+            rows.append(row)
+            say(f"{scene} sfm {size} photos pair {pair.index}: success={ok}, registered "
+                f"{info.get('registered')}/{info.get('images')}, {info['seconds']:.0f} s")
+    return rows
+
+
+def run_baselines(scenes: list[str], out: Path, config: EvalConfig, which: list[str], progress=None,
+                  subset_sizes: list[int] | None = None) -> dict:
+    out = Path(out)
+    res: dict = {}
+    ours = {}
+    rp = out / "results.json"
+    if rp.is_file():
+        for s in json.loads(rp.read_text())["scenes"]:
+            ours[s["scene"]] = s
+    if "homography" in which:
+        rows = []
+        for scene in scenes:
+            rows += [asdict(r) for r in homography_baseline(scene, out, config, progress)]
+        res["homography"] = rows
+    if "sfm" in which:
+        sfm_scene = "park3" if "park3" in scenes else scenes[-1]
+        sizes = subset_sizes or [20, 40, 60, 80, 100, 120]
+        res["sfm"] = sfm_baseline(sfm_scene, out, config, sizes, progress)
+        res["sfm_scene"] = sfm_scene
+    res["ours"] = ours
+    (out / "baselines.json").write_text(json.dumps(res, indent=1, default=float))
+    return res
+
+
+def append_report(report: Path, baselines: dict | None, real: dict | None) -> None:
+    """Add the baseline and real-photo sections to report.md."""
+    lines = []
+    if baselines:
+        ours = baselines.get("ours", {})
+        if "homography" in baselines:
+            lines += ["", "## Baseline: homography transfer (paper 3, 5)", "",
+                      "Chained RANSAC homographies over store photos by shared words; a perfect user centres "
+                      "the transferred point; success as ours.", "",
+                      "| scene | homography success | median angle error (deg) | median time (s) "
+                      "| ours success | ours guidance time (s) |", "| --- | --- | --- | --- | --- | --- |"]
+            by = {}
+            for r in baselines["homography"]:
+                by.setdefault(r["scene"], []).append(r)
+            for scene, rows in by.items():
+                o = ours.get(scene, {})
+                errs = [r["angle_error_deg"] for r in rows]
+                lines.append(
+                    f"| {scene} | {sum(r['success'] for r in rows)}/{len(rows)} | {np.median(errs):.1f} "
+                    f"| {np.median([r['seconds'] for r in rows]):.2f} "
+                    f"| {o.get('successes', '-')}/{o.get('pairs', '-')} "
+                    f"| {o.get('guidance_seconds_mean', float('nan')):.2f} |"
+                )
+        if "sfm" in baselines:
+            rows = [r for r in baselines["sfm"] if "size" in r]
+            scene = baselines.get("sfm_scene")
+            o = ours.get(scene, {})
+            lines += ["", f"## Baseline: guidance through SfM (pycolmap), scene {scene} (paper Table 2)", ""]
+            if not rows:
+                lines.append("Skipped: pycolmap is not installed (`pip install '.[sfm]'`).")
+            else:
+                nan = float("nan")
+                ours_t = o.get("dictionary_seconds", nan) + o.get("guidance_seconds_mean", nan)
+                lines += ["| photos | SfM time (s) | registered | SfM success "
+                          "| ours: dictionary + one run (s) | speed ratio SfM / ours |",
+                          "| --- | --- | --- | --- | --- | --- |"]
+                for r in rows:
+                    lines.append(
+                        f"| {r['size']} | {r['seconds']:.0f} | {r['registered']}/{r['images']} "
+                        f"| {'yes' if r['success'] else 'no'} | {ours_t:.0f} | {r['seconds'] / ours_t:.1f} |"
+                    )
+    if real:
+        lines += ["", "## Real photos (herz-jesus-p25), single step", ""]
+        lines += [f"- {k}: {v}" for k, v in real.items() if not isinstance(v, list)]
+    with open(report, "a") as fh:
+        fh.write("\n".join(lines) + "\n")

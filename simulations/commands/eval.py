@@ -1,0 +1,92 @@
+"""`havealook eval`: the paper's Experiment 1 (Table 1) in the synthetic worlds, plus baselines.
+
+    havealook eval [--scenes urban1,...,park3] [--pairs 12] [--seed S] [--photos N] --out DIR [--json]
+                   [--baselines homography,sfm] [--real]
+
+Progress goes to stderr; the report is DIR/report.md (Table 1, per-run rows, Figure-1 strips);
+with --json the last stdout line is one JSON object with the per-scene figures.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+ALL_SCENES = "urban1,urban2,urban3,park1,park2,park3"
+
+
+def _clean(v):
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    if isinstance(v, dict):
+        return {k: _clean(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_clean(x) for x in v]
+    return v
+
+
+def run(args) -> int:
+    from simulations.evaluate import EvalConfig, evaluate, stderr_progress, write_report
+    from simulations.user import UserConfig
+
+    scenes = [s.strip() for s in args.scenes.split(",") if s.strip()]
+    if not scenes:
+        raise ValueError("--scenes is empty")
+    if args.pairs < 1:
+        raise ValueError(f"--pairs must be at least 1, got {args.pairs}")
+    if args.photos is not None and args.photos < 10:
+        raise ValueError(f"--photos must be at least 10, got {args.photos}")
+    from simulations.world import SCENES
+
+    unknown = [s for s in scenes if s not in SCENES]
+    if unknown:
+        raise ValueError(f"unknown scene(s) {', '.join(unknown)}; known: {', '.join(SCENES)}")
+    out = Path(args.out)
+    cfg = EvalConfig(n_pairs=args.pairs, seed=args.seed, photos=args.photos,
+                     user=UserConfig(max_captures=args.max_captures),
+                     destination_as_image=args.destination_image)
+    results = evaluate(scenes, out, cfg, progress=stderr_progress)
+    summary = {"scenes": [r.summary() for r in results], "report": str(out / "report.md")}
+    baselines = [b for b in (args.baselines or "").split(",") if b]
+    if baselines:
+        from simulations.baselines import run_baselines
+
+        summary["baselines"] = run_baselines(scenes, out, cfg, baselines, progress=stderr_progress,
+                                             subset_sizes=[int(v) for v in args.sfm_sizes.split(",") if v])
+    if args.real:
+        from simulations.real_eval import evaluate_real
+
+        summary["real"] = evaluate_real(out=out / "real", progress=stderr_progress)
+    write_report(results, out, cfg)
+    if baselines or args.real:
+        from simulations.baselines import append_report
+
+        append_report(out / "report.md", summary.get("baselines"), summary.get("real"))
+    for s in summary["scenes"]:
+        print(
+            f"{s['scene']}: photos {s['photos']}, success {s['successes']}/{s['pairs']} "
+            f"({s['success_rate']:.0%}), mean intermediate views {s['mean_intermediate_views']:.2f}, "
+            f"guidance {s['guidance_seconds_mean']:.2f} s/run, dictionary {s['dictionary_seconds']:.1f} s"
+        )
+    print(f"report: {out / 'report.md'}")
+    if args.json:
+        print(json.dumps(_clean(summary), default=float))
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("eval", help="Experiment 1 (paper Table 1) in the synthetic worlds")
+    p.add_argument("--scenes", default=ALL_SCENES, help=f"comma-separated scenes (default {ALL_SCENES})")
+    p.add_argument("--pairs", type=int, default=12, help="initial/destination pairs per scene (default 12)")
+    p.add_argument("--seed", type=int, default=0, help="world, pair and user seed (default 0)")
+    p.add_argument("--photos", type=int, default=None, help="use only the first N crowd photos (quick runs)")
+    p.add_argument("--max-captures", type=int, default=8, help="captures per run before the user stops")
+    p.add_argument("--destination-image", action="store_true",
+                   help="pass I_d as an image (Alice's photo) rather than its store id")
+    p.add_argument("--baselines", default="", help="also run baselines: homography,sfm (sfm needs pycolmap)")
+    p.add_argument("--sfm-sizes", default="20,40,60,80,100,120", help="SfM subset sizes")
+    p.add_argument("--real", action="store_true", help="also the real-photo transfer error (herz-jesus-p25)")
+    p.add_argument("--out", required=True, help="output folder (report.md, results.json, strips, cache)")
+    p.add_argument("--json", action="store_true", help="last stdout line: one JSON object with the figures")
+    p.set_defaults(func=run)

@@ -1,0 +1,442 @@
+"""The paper's Experiment 1 (section 5, Table 1) in the synthetic worlds.
+
+Per scene: render the crowd's photos, extract their features (both cached on disk under the output
+folder so reruns are fast), build the SOFA store from them (timed: the "dictionary time"), choose
+the initial/destination pairs with ground truth (simulations.pairs) and run each pair in closed
+loop with the simulated user (simulations.user). A run succeeds, as in the paper, when the true
+projection of P_T falls in the centre region of the final view I^m (the region is defined once,
+peer.config.OverlayConfig.centre_fraction: the central 20% of width and height) and the session
+itself ended with success. Writes a Markdown report with a Table 1 and Figure-1 strips (PNG).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from peer.config import OverlayConfig
+from peer.geometry.camera import Camera
+from simulations.pairs import Pair, PairConfig, choose_pairs
+from simulations.user import SimulatedUser, UserConfig, UserRun
+
+CENTRE_FRACTION = OverlayConfig().centre_fraction
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    n_pairs: int = 12  # pairs per scene (paper: 12)
+    seed: int = 0  # world, pair and user seed
+    photos: int | None = None  # use only the first N crowd photos of each scene (None = all)
+    user: UserConfig = field(default_factory=UserConfig)  # the simulated user's behaviour
+    pairs: PairConfig = field(default_factory=PairConfig)  # pair selection
+    destination_as_image: bool = False  # pass I_d as an image (Alice's photo) instead of its store id
+    strips: int = 3  # Figure-1 strips written per scene
+
+
+# --- the success criterion (pure geometry) ---------------------------------------------------
+
+
+def target_centred(camera: Camera, X: np.ndarray) -> bool:
+    """Whether world point X (3,) projects, in front of the camera, into the centre region of its view.
+
+    The region is the project's one definition (peer.live.overlay.in_centre_region, from
+    peer.config.OverlayConfig.centre_fraction): the central 20% of width and height by default.
+    """
+    from peer.live.overlay import in_centre_region
+
+    px, z = camera.project(np.asarray(X, float).reshape(1, 3))
+    if not z[0] > 0:
+        return False
+    return in_centre_region(px[0], camera.width, camera.height)
+
+
+def target_offset(camera: Camera, X: np.ndarray) -> float:
+    """Distance of P_T's true projection from the image centre, as a share of the width (inf if behind)."""
+    px, z = camera.project(np.asarray(X, float).reshape(1, 3))
+    if not z[0] > 0:
+        return float("inf")
+    c = np.array([camera.width / 2.0, camera.height / 2.0])
+    return float(np.linalg.norm(px[0] - c) / camera.width)
+
+
+# --- results ---------------------------------------------------------------------------------
+
+
+@dataclass
+class PairResult:
+    scene: str
+    index: int
+    rotation_deg: float  # rotation from I^0 to face P_T (ground truth)
+    occluded: bool  # P_T hidden from Bob's seat
+    outcome: str  # session outcome: "success" or a failure reason, or the user's "budget"
+    centred: bool  # ground truth: P_T in the centre region of the final view
+    success: bool  # outcome == "success" and centred (the paper's success)
+    intermediate_views: int  # views between I^0 and I^m
+    captures: int  # views captured after I^0
+    frames: int  # preview frames fed
+    guidance_seconds: float  # guidance compute time (session start + every capture step)
+    feed_seconds: float  # tracker + overlay transfer time over all preview frames
+    final_offset: float  # |p_T - centre| / width in the final view (ground truth)
+    statuses: list[str]  # StepResult.status of each view, I^0 first
+
+
+@dataclass
+class SceneResult:
+    scene: str
+    photos: int  # photos in the store
+    pairs: list[PairResult]
+    dictionary_seconds: float  # store build: add all photos + rebuild (features cached apart)
+    feature_seconds: float  # SIFT over the crowd photos (0 when all came from the cache)
+    render_seconds: float  # rendering the crowd photos (0 when cached)
+
+    @property
+    def success_rate(self) -> float:
+        return float(np.mean([p.success for p in self.pairs])) if self.pairs else float("nan")
+
+    @property
+    def mean_intermediate(self) -> float:
+        ok = [p.intermediate_views for p in self.pairs if p.success]
+        return float(np.mean(ok)) if ok else float("nan")
+
+    @property
+    def mean_guidance_seconds(self) -> float:
+        return float(np.mean([p.guidance_seconds for p in self.pairs])) if self.pairs else float("nan")
+
+    def summary(self) -> dict:
+        return {
+            "scene": self.scene,
+            "photos": self.photos,
+            "pairs": len(self.pairs),
+            "successes": int(sum(p.success for p in self.pairs)),
+            "success_rate": self.success_rate,
+            "mean_intermediate_views": self.mean_intermediate,
+            "mean_intermediate_views_all": float(np.mean([p.intermediate_views for p in self.pairs]))
+            if self.pairs
+            else float("nan"),
+            "guidance_seconds_mean": self.mean_guidance_seconds,
+            "guidance_seconds_median": float(np.median([p.guidance_seconds for p in self.pairs]))
+            if self.pairs
+            else float("nan"),
+            "dictionary_seconds": self.dictionary_seconds,
+            "feature_seconds": self.feature_seconds,
+            "large_pairs": int(sum(p.rotation_deg > 100 for p in self.pairs)),
+            "large_successes": int(sum(p.success for p in self.pairs if p.rotation_deg > 100)),
+            "occluded_pairs": int(sum(p.occluded for p in self.pairs)),
+            "occluded_successes": int(sum(p.success for p in self.pairs if p.occluded)),
+            "outcomes": _count([p.outcome for p in self.pairs]),
+        }
+
+
+def _count(xs: list[str]) -> dict:
+    out: dict[str, int] = {}
+    for x in xs:
+        out[x] = out.get(x, 0) + 1
+    return out
+
+
+def photo_id(scene: str, i: int) -> str:
+    return f"{scene}-{i:04d}"
+
+
+# --- cached photos and features ----------------------------------------------------------------
+
+
+def _features_to_npz(path: Path, f) -> None:
+    np.savez(path, keypoints=f.keypoints, descriptors=f.descriptors, scales=f.scales, angles=f.angles,
+             size=np.array([f.width, f.height]))
+
+
+def _features_from_npz(path: Path):
+    from sofa_store import Features
+
+    with np.load(path) as z:
+        w, h = (int(v) for v in z["size"])
+        return Features(z["keypoints"], z["descriptors"], z["scales"], z["angles"], w, h)
+
+
+class PhotoCache:
+    """Crowd photos (JPEG as the world writes them) and their features, on disk per scene/seed."""
+
+    def __init__(self, root: Path, world, scene: str, seed: int) -> None:
+        self.dir = Path(root) / f"{scene}-s{seed}"
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.world = world
+        self.render_seconds = 0.0
+        self.feature_seconds = 0.0
+
+    def image(self, i: int) -> tuple[np.ndarray, Camera]:
+        img_p, cam_p = self.dir / f"{i:04d}.png", self.dir / f"{i:04d}.json"
+        if img_p.is_file() and cam_p.is_file():
+            img = cv2.imread(str(img_p), cv2.IMREAD_COLOR)
+            if img is not None:
+                return img, Camera.from_json(json.loads(cam_p.read_text()))
+        t0 = time.perf_counter()
+        img, cam = self.world.photo(i)
+        self.render_seconds += time.perf_counter() - t0
+        cv2.imwrite(str(img_p), img)  # PNG: lossless copy of the world's (already JPEG'd) photo
+        cam_p.write_text(json.dumps(cam.to_json()))
+        return img, cam
+
+    def features(self, i: int):
+        p = self.dir / f"{i:04d}.features.npz"
+        if p.is_file():
+            return _features_from_npz(p)
+        from peer.features import extract_features
+
+        img, _ = self.image(i)
+        t0 = time.perf_counter()
+        f = extract_features(img)
+        self.feature_seconds += time.perf_counter() - t0
+        _features_to_npz(p, f)
+        return f
+
+
+def build_store(cache: PhotoCache, scene: str, n: int, db_path: Path, progress=None):
+    """A fresh SOFA store of the first n crowd photos; returns (store, build seconds)."""
+    from sofa_store import Store
+
+    for suffix in ("", "-wal", "-shm"):
+        Path(str(db_path) + suffix).unlink(missing_ok=True)
+    feats, Ks = [], []
+    for i in range(n):
+        feats.append(cache.features(i))
+        Ks.append(cache.image(i)[1].K)
+        if progress and (i + 1) % 20 == 0:
+            progress(f"{scene}: features {i + 1}/{n}")
+    store = Store(str(db_path))
+    t0 = time.perf_counter()
+    for i in range(n):
+        store.add_photo(photo_id(scene, i), feats[i], K=Ks[i])
+    store.rebuild()
+    return store, time.perf_counter() - t0
+
+
+# --- one pair in closed loop -------------------------------------------------------------------
+
+
+def run_pair(world, store, pair: Pair, dest_image: np.ndarray, config: EvalConfig,
+             guidance_config=None) -> tuple[PairResult, UserRun]:
+    """Pair in closed loop with the simulated user; the result is judged on ground truth."""
+    from peer.guidance import GuidanceConfig, GuidanceSession
+    from simulations.rotating import RotatingCamera
+
+    gcfg = guidance_config if guidance_config is not None else GuidanceConfig()
+    bob = RotatingCamera(world, pair.initial, seed=config.seed * 1000 + pair.index)
+    dest = dest_image if config.destination_as_image else photo_id(pair.scene, pair.destination)
+
+    def make_session(frame):
+        return GuidanceSession(store, frame, pair.initial.K, dest, target=None, config=gcfg)
+
+    user = SimulatedUser(bob, config.user, seed=config.seed * 7919 + pair.index)
+    try:
+        run = user.run(make_session)
+    except Exception as exc:  # an exception in guidance is a failure of this pair, reported by name
+        run = UserRun(outcome=f"error:{type(exc).__name__}: {exc}")
+        from simulations.user import StepRecord
+
+        run.steps.append(StepRecord(bob.camera, run.outcome, False, None, 0.0, 0))
+    final = run.final_camera
+    X = pair.target_array
+    centred = target_centred(final, X)
+    res = PairResult(
+        scene=pair.scene,
+        index=pair.index,
+        rotation_deg=pair.rotation_deg,
+        occluded=pair.occluded,
+        outcome=run.outcome,
+        centred=centred,
+        success=bool(run.outcome == "success" and centred),
+        intermediate_views=run.intermediate_views,
+        captures=max(len(run.steps) - 1, 0),
+        frames=run.frames,
+        guidance_seconds=run.guidance_seconds,
+        feed_seconds=run.feed_seconds,
+        final_offset=target_offset(final, X),
+        statuses=[s.status for s in run.steps],
+    )
+    return res, run
+
+
+# --- figure strips ---------------------------------------------------------------------------
+
+
+def _panel(img: np.ndarray | None, label: str, width: int) -> np.ndarray:
+    if img is None:
+        h = int(round(width * 9 / 16))
+        p = np.full((h, width, 3), 40, np.uint8)
+    else:
+        s = width / img.shape[1]
+        p = cv2.resize(img, (width, int(round(img.shape[0] * s))), interpolation=cv2.INTER_AREA)
+    bar = np.full((24, width, 3), 255, np.uint8)
+    cv2.putText(bar, label, (6, 17), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+    return np.vstack([p, bar])
+
+
+def figure_strip(run: UserRun, dest_image: np.ndarray, width: int = 320) -> np.ndarray:
+    """Figure 1 of the paper: I^0, I^0 + interface, I^1 + interface, I^m, I_d side by side."""
+    from peer.live.overlay import draw_overlay
+
+    def drawn(pair):
+        if pair is None:
+            return None
+        frame, state = pair
+        return draw_overlay(frame, state) if state is not None else frame
+
+    panels = [
+        (run.images.get("I0"), "I^0"),
+        (drawn(run.first_overlay), "I^0 + interface"),
+        (drawn(run.second_overlay), "I^1 + interface"),
+        (run.images.get("Im"), "I^m"),
+        (dest_image, "I_d"),
+    ]
+    ps = [_panel(img, label, width) for img, label in panels]
+    h = max(p.shape[0] for p in ps)
+    ps = [np.vstack([p, np.full((h - p.shape[0], width, 3), 255, np.uint8)]) for p in ps]
+    gap = np.full((h, 4, 3), 255, np.uint8)
+    out = ps[0]
+    for p in ps[1:]:
+        out = np.hstack([out, gap, p])
+    return out
+
+
+# --- a scene and the report ------------------------------------------------------------------
+
+
+def evaluate_scene(scene: str, out: Path, config: EvalConfig = EvalConfig(), progress=None,
+                   guidance_config=None) -> SceneResult:
+    from simulations.world import SCENES, make_world
+
+    if scene not in SCENES:
+        raise ValueError(f"unknown scene {scene!r}; known: {', '.join(SCENES)}")
+    say = progress or (lambda msg: None)
+    out = Path(out)
+    world = make_world(scene, seed=config.seed)
+    n_all = len(world.crowd_cameras())
+    n = min(config.photos, n_all) if config.photos else n_all
+    cache = PhotoCache(out / "cache", world, scene, config.seed)
+    say(f"{scene}: {n} photos (render + features, cached)")
+    scene_dir = out / scene
+    scene_dir.mkdir(parents=True, exist_ok=True)
+    store, dict_s = build_store(cache, scene, n, scene_dir / "store.sqlite", progress=say)
+    say(f"{scene}: store built in {dict_s:.1f} s; choosing {config.n_pairs} pairs")
+    pcfg = _with(config.pairs, n_pairs=config.n_pairs)
+    pairs = choose_pairs(world, scene, seed=config.seed, config=pcfg, n_photos=n)
+    (scene_dir / "pairs.json").write_text(json.dumps([p.to_json() for p in pairs], indent=1))
+    results = []
+    try:
+        for pair in pairs:
+            dest_img, _ = cache.image(pair.destination)
+            res, run = run_pair(world, store, pair, dest_img, config, guidance_config)
+            results.append(res)
+            say(
+                f"{scene} pair {pair.index}: rot {pair.rotation_deg:.0f} deg"
+                f"{' occluded' if pair.occluded else ''} -> {res.outcome}, centred={res.centred}, "
+                f"views {res.intermediate_views}, {res.guidance_seconds:.1f} s; statuses {res.statuses}"
+            )
+            if pair.index < config.strips:
+                try:
+                    strip = figure_strip(run, dest_img)
+                    cv2.imwrite(str(scene_dir / f"strip_{pair.index:02d}.png"), strip)
+                except Exception as exc:  # the figure must not lose the measured row
+                    say(f"{scene} pair {pair.index}: strip failed: {exc}")
+    finally:
+        store.close()
+    return SceneResult(scene, n, results, dict_s, cache.feature_seconds, cache.render_seconds)
+
+
+def _with(cfg, **kw):
+    from dataclasses import replace
+
+    return replace(cfg, **kw)
+
+
+def _fmt(v: float, nd: int = 2) -> str:
+    return "-" if v is None or not np.isfinite(v) else f"{v:.{nd}f}"
+
+
+def write_report(results: list[SceneResult], out: Path, config: EvalConfig) -> Path:
+    """report.md (Table 1 + per-pair rows + strips) and results.json in out."""
+    out = Path(out)
+    lines = [
+        "# Experiment 1 in simulation (paper Table 1)",
+        "",
+        f"Seed {config.seed}; {config.n_pairs} pairs per scene; success = the session ended with success "
+        f"and the true projection of P_T lies in the centre region of the final view I^m: the central "
+        f"{CENTRE_FRACTION:.0%} of width and height (|x - W/2| <= {CENTRE_FRACTION / 2:.0%} W, "
+        f"|y - H/2| <= {CENTRE_FRACTION / 2:.0%} H; peer.config.OverlayConfig).",
+        "Intermediate views are counted over successful runs (views between I^0 and I^m). Guidance "
+        "compute time is the sum of the session's step times per run (features of the view, F of the "
+        "supporting set, transfer, planner), without the user's turning or the preview tracker. Dictionary "
+        "time is the store build (add every photo + rebuild) from cached features.",
+        "",
+        "| scene | photos | success rate | mean intermediate views | guidance compute time (s) "
+        "| dictionary time (s) | > 100 deg ok | occluded ok |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in results:
+        s = r.summary()
+        lines.append(
+            f"| {r.scene} | {r.photos} | {s['successes']}/{s['pairs']} ({s['success_rate']:.0%}) "
+            f"| {_fmt(s['mean_intermediate_views'])} | {_fmt(s['guidance_seconds_mean'])} "
+            f"| {_fmt(r.dictionary_seconds, 1)} | {s['large_successes']}/{s['large_pairs']} "
+            f"| {s['occluded_successes']}/{s['occluded_pairs']} |"
+        )
+    lines += ["", "## Runs", "",
+              "| scene | pair | rotation (deg) | occluded | outcome | P_T centred | success | views "
+              "| final offset (share of W) | guidance (s) | statuses |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in results:
+        for p in r.pairs:
+            lines.append(
+                f"| {p.scene} | {p.index} | {p.rotation_deg:.0f} | {'yes' if p.occluded else ''} "
+                f"| {p.outcome} | {'yes' if p.centred else 'no'} | {'yes' if p.success else 'no'} "
+                f"| {p.intermediate_views} | {_fmt(p.final_offset, 3)} | {p.guidance_seconds:.2f} "
+                f"| {' > '.join(p.statuses)} |"
+            )
+    lines += ["", "## Figure strips (I^0, I^0 + interface, I^1 + interface, I^m, I_d)", ""]
+    for r in results:
+        for f in sorted((out / r.scene).glob("strip_*.png")):
+            lines.append(f"![{r.scene} {f.stem}]({r.scene}/{f.name})")
+            lines.append("")
+    report = out / "report.md"
+    report.write_text("\n".join(lines) + "\n")
+    (out / "results.json").write_text(
+        json.dumps(
+            {
+                "config": {"seed": config.seed, "n_pairs": config.n_pairs, "photos": config.photos,
+                           "centre_fraction": CENTRE_FRACTION, "user": asdict(config.user)},
+                "scenes": [
+                    {**r.summary(), "pairs_detail": [asdict(p) for p in r.pairs]} for r in results
+                ],
+            },
+            indent=1,
+            default=float,
+        )
+    )
+    return report
+
+
+def evaluate(scenes: list[str], out: Path, config: EvalConfig = EvalConfig(), progress=None,
+             guidance_config=None) -> list[SceneResult]:
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    results = []
+    for scene in scenes:
+        results.append(evaluate_scene(scene, out, config, progress, guidance_config))
+        write_report(results, out, config)  # after each scene: a long run leaves partial results
+    return results
+
+
+def stderr_progress(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def remove_cache(out: Path) -> None:
+    shutil.rmtree(Path(out) / "cache", ignore_errors=True)
