@@ -65,3 +65,33 @@ def test_is_occluded_by_depth_map():
     assert not is_occluded(far, cam, X, 0.02)
     assert is_occluded(near, cam, X, 0.02)
     assert is_occluded(far, cam, np.array([0.0, 0.0, -10.0]), 0.02)  # behind: not visible
+
+
+@pytest.mark.slow
+def test_pairs_in_a_world_are_valid_against_ground_truth():
+    from simulations.pairs import LARGE_ROTATION_DEG, Pair, PairConfig, choose_pairs, face_point
+    from simulations.world import make_world
+
+    world = make_world("park1", seed=0)
+    cfg = PairConfig(n_pairs=4, n_large=1, n_occluded=1, n_seats=8)
+    pairs = choose_pairs(world, "park1", seed=3, config=cfg, n_photos=40)
+    again = choose_pairs(world, "park1", seed=3, config=cfg, n_photos=40)
+    assert [p.to_json() for p in pairs] == [q.to_json() for q in again]  # deterministic by seed
+    assert len(pairs) == 4
+    crowd = world.crowd_cameras(40)
+    assert any(p.rotation_deg > LARGE_ROTATION_DEG for p in pairs)
+    for p in pairs:
+        assert Pair.from_json(p.to_json()).to_json() == p.to_json()
+        cd = crowd[p.destination]
+        # P_T is the scene point behind I_d's centre pixel: it projects there, in front of I_d
+        px, z = cd.project(p.target_array[None])
+        assert z[0] > 0 and np.allclose(px[0], [cd.width / 2, cd.height / 2], atol=0.5)
+        # Outside I^0, with no overlap between the two views (independent check by rendering I_d)
+        assert not in_frame(p.initial, p.target_array[None])[0]
+        pts = world.render(cd, index=0, people=False, photometric=False).points[::40, ::40].reshape(-1, 3)
+        assert overlap_share(p.initial, pts) == 0.0 or world.overlap(p.initial, cd) == 0.0
+        assert rotation_to_face(p.initial, p.target_array) == pytest.approx(p.rotation_deg)
+        # The occlusion flag agrees with the renderer's depth when Bob faces P_T
+        facing = face_point(p.initial, p.target_array)
+        depth = world.render(facing, index=0, people=False, photometric=False).depth
+        assert is_occluded(depth, facing, p.target_array, 0.02) == p.occluded
