@@ -14,6 +14,46 @@ from dataclasses import dataclass
 
 # --- live tracker and overlay ---------------------------------------------------------------
 
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Frame-to-frame tracker of the live preview (paper 3.4), peer/live/tracker.py."""
+
+    work_width: int = 640  # frames are converted to grey and downscaled to this width (px) before tracking
+    max_corners: int = 500  # Shi-Tomasi corners detected on a keyframe (more: less drift, 300 drifted 2x)
+    corner_quality: float = 0.005  # goodFeaturesToTrack qualityLevel (relative to the strongest corner)
+    corner_min_distance: int = 10  # minimum distance between detected corners, work-scale px
+    lk_window: int = 15  # KLT window side, work-scale px
+    lk_levels: int = 3  # KLT pyramid levels above the base (covers fast pans of ~8% of the width per frame)
+    fb_max_error: float = 1.0  # forward-backward KLT check: max round-trip error, work-scale px
+    ransac_threshold: float = 1.5  # homography RANSAC reprojection threshold, work-scale px
+    min_inliers: int = 15  # fewer homography inliers than this: the frame is lost (update returns None)
+    min_inlier_ratio: float = 0.4  # lower share of inliers among tracked points: lost
+    redetect_below: int = 330  # fewer live points: new keyframe (early, so H is not extrapolated far)
+    redetect_coverage: float = 0.35  # or when live points' bounding box covers less of the frame than this
+
+
+@dataclass(frozen=True)
+class OverlayConfig:
+    """The overlay drawn on the live preview and THE centre region (one definition for the project).
+
+    The centre region is the central `centre_fraction` of the width and of the height: a point is
+    centred when |x - W/2| <= centre_fraction/2 * W and |y - H/2| <= centre_fraction/2 * H (with the
+    default 0.2: |dx| <= 0.1 W and |dy| <= 0.1 H). Success of a guidance (paper 5) is the true
+    projection of P_T inside this region of the final view.
+    """
+
+    centre_fraction: float = 0.2  # side of the centre region as a share of the frame width and height
+    circle_radius: int = 14  # radius of the circle marking the point, px at 1280 width (scaled)
+    arrow_margin: int = 40  # arrow tip distance from the frame border, px at 1280 width
+    arrow_length: int = 160  # arrow length, px at 1280 width
+    line_thickness: int = 2  # epipolar lines, px at 1280 width
+    inlier_colour: tuple[int, int, int] = (0, 200, 0)  # BGR green: inlier epipolar lines
+    outlier_colour: tuple[int, int, int] = (0, 0, 230)  # BGR red: outlier epipolar lines
+    point_colour: tuple[int, int, int] = (0, 220, 255)  # BGR yellow: circle and arrow
+    centred_colour: tuple[int, int, int] = (0, 255, 0)  # BGR green: circle, box and text once centred
+    box_colour: tuple[int, int, int] = (255, 255, 255)  # BGR white: centre region box
+
 # --- network --------------------------------------------------------------------------------
 
 
