@@ -1,0 +1,163 @@
+"""Epipolar point transfer (paper 3.1): the point where the epipolar lines of a target meet.
+
+Each supporting photo j gives a line l_j = F_0j p_T^j in the current view. The transferred point is
+the intersection with the most (weighted) inlier lines: every pair of lines proposes a point
+(all pairs when there are few, RANSAC over random pairs when there are many), the proposal whose
+lines agree best wins, and a weighted least-squares intersection of its inliers refines it.
+Lines of a crowd standing on one side are often nearly parallel; the refinement reports how well
+the point is pinned down: ``conditioning`` (0 = parallel, 1 = perpendicular) and ``sigma_px``,
+the standard deviation along the worst direction. The point may lie far outside the view.
+Pure numpy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from peer.geometry.fundamental import normalize_lines
+
+
+@dataclass(frozen=True)
+class Transfer:
+    """Result of an epipolar point transfer in one view."""
+
+    point: np.ndarray | None  # (2,) pixels in the view (may lie outside it); None if undetermined
+    inliers: np.ndarray  # (K,) bool, lines that pass near the point
+    residuals: np.ndarray  # (K,) pixels, distance from the point to each line (inf when no point)
+    conditioning: float  # sqrt(lambda_min / lambda_max) of the weighted line-normal matrix, 0..1
+    sigma_px: float  # standard deviation of the point along its worst direction, pixels (inf if unknown)
+    weak_axis: np.ndarray  # (2,) unit direction in which the point is least determined
+    reason: str  # "ok" or why there is no point ("too few lines", "parallel lines", ...)
+
+    @property
+    def n_inliers(self) -> int:
+        return int(np.sum(self.inliers))
+
+
+def intersect(l1: np.ndarray, l2: np.ndarray) -> np.ndarray | None:
+    """Intersection (2,) of two lines (3,), None when they are parallel."""
+    x = np.cross(l1, l2)
+    if abs(x[2]) < 1e-12 * max(1.0, float(np.abs(x[:2]).max())):
+        return None
+    return x[:2] / x[2]
+
+
+def line_residuals(lines: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Pixel distances (K,) from point p (2,) to normalised lines (K, 3)."""
+    return np.abs(lines[:, :2] @ p + lines[:, 2])
+
+
+def weighted_intersection(lines: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray | None, np.ndarray]:
+    """Weighted least-squares point minimising sum w_i (n_i . p + c_i)^2 and the 2x2 normal matrix.
+
+    lines (K, 3) normalised, weights (K,) >= 0. Returns (point (2,) or None, normal matrix (2, 2)).
+    """
+    n = lines[:, :2]
+    N = (n * weights[:, None]).T @ n
+    b = -(n * weights[:, None]).T @ lines[:, 2]
+    ev = np.linalg.eigvalsh(N)
+    if ev[-1] <= 0 or ev[0] <= 1e-10 * ev[-1]:
+        return None, N
+    return np.linalg.solve(N, b), N
+
+
+def _threshold(p: np.ndarray, inlier_px: float, inlier_rel: float, center: np.ndarray | None) -> float:
+    """Inlier distance at p: lines extrapolated far from the view deserve a wider band."""
+    if center is None:
+        return inlier_px
+    return inlier_px + inlier_rel * float(np.linalg.norm(p - center))
+
+
+def transfer_point(
+    lines: np.ndarray,
+    weights: np.ndarray | None = None,
+    *,
+    inlier_px: float = 6.0,
+    inlier_rel: float = 0.02,
+    center: np.ndarray | None = None,
+    min_angle_deg: float = 0.3,
+    ransac_above: int = 12,
+    ransac_iters: int = 300,
+    line_sigma_px: float | None = None,
+    seed: int = 0,
+) -> Transfer:
+    """Transfer a point from its epipolar lines.
+
+    lines: (K, 3) homogeneous lines in the view (any scale); weights: (K,) confidence of each line
+    (default 1). A line is an inlier of point p when its distance is below
+    ``inlier_px + inlier_rel * |p - center|`` (``center`` = the view centre, or None for a fixed band).
+    Pairs meeting at less than ``min_angle_deg`` propose no point (their intersection is noise).
+    Above ``ransac_above`` lines, ``ransac_iters`` random pairs (seeded) are tried instead of all.
+    ``line_sigma_px`` sets the line noise for ``sigma_px``; default: from the inlier residuals.
+    """
+    lines = normalize_lines(np.asarray(lines, np.float64).reshape(-1, 3)) if len(lines) else np.zeros((0, 3))
+    k = len(lines)
+    w = np.ones(k) if weights is None else np.asarray(weights, np.float64).reshape(k)
+    if np.any(w < 0) or not np.all(np.isfinite(lines)):
+        raise ValueError("line weights must be >= 0 and lines finite")
+    none = Transfer(None, np.zeros(k, bool), np.full(k, np.inf), 0.0, np.inf, np.array([1.0, 0.0]), "")
+    if k < 2:
+        return _with_reason(none, "too few lines")
+    c = None if center is None else np.asarray(center, np.float64).reshape(2)
+    if k <= ransac_above:
+        ii, jj = np.triu_indices(k, 1)
+    else:
+        rng = np.random.default_rng(seed)
+        ii = rng.integers(0, k, ransac_iters)
+        jj = rng.integers(0, k, ransac_iters)
+        keep = ii != jj
+        ii, jj = ii[keep], jj[keep]
+    sin_min = np.sin(np.radians(min_angle_deg))
+    best: tuple[float, float, np.ndarray] | None = None
+    for a, b in zip(ii, jj, strict=True):
+        s = abs(lines[a, 0] * lines[b, 1] - lines[a, 1] * lines[b, 0])
+        if s < sin_min:
+            continue
+        p = intersect(lines[a], lines[b])
+        if p is None:
+            continue
+        r = line_residuals(lines, p)
+        thr = _threshold(p, inlier_px, inlier_rel, c)
+        inl = r < thr
+        score = float(w[inl].sum())
+        cost = float(np.sum(np.minimum(r, thr) * w))  # MSAC-like tie break
+        if best is None or score > best[0] + 1e-9 or (abs(score - best[0]) <= 1e-9 and cost < best[1]):
+            best = (score, cost, p)
+    if best is None:
+        return _with_reason(none, "parallel lines")
+    p = best[2]
+    inl = line_residuals(lines, p) < _threshold(p, inlier_px, inlier_rel, c)
+    N = np.eye(2)
+    for _ in range(3):  # refine on the inliers, re-select, refine again
+        q, N = weighted_intersection(lines[inl], w[inl])
+        if q is None:
+            break
+        p = q
+        new = line_residuals(lines, p) < _threshold(p, inlier_px, inlier_rel, c)
+        if new.sum() < 2 or np.array_equal(new, inl):
+            break
+        inl = new
+    r = line_residuals(lines, p)
+    _, N = weighted_intersection(lines[inl], w[inl])
+    ev, evec = np.linalg.eigh(N)
+    cond = float(np.sqrt(max(ev[0], 0.0) / ev[1])) if ev[1] > 0 else 0.0
+    if line_sigma_px is None:
+        dof = int(inl.sum()) - 2
+        if dof > 0:
+            mse = np.sum(w[inl] * r[inl] ** 2) / max(w[inl].sum(), 1e-12)
+            sig = float(np.sqrt(mse * inl.sum() / dof))
+        else:
+            sig = inlier_px
+        sig = max(sig, 0.5)
+    else:
+        sig = float(line_sigma_px)
+    # Var along the weak axis of the weighted LS (weights normalised to mean 1 over the inliers).
+    mean_w = float(w[inl].mean()) if inl.any() else 1.0
+    sigma = float(sig * np.sqrt(mean_w / ev[0])) if ev[0] > 0 else np.inf
+    return Transfer(p, inl, r, cond, sigma, evec[:, 0], "ok")
+
+
+def _with_reason(t: Transfer, reason: str) -> Transfer:
+    return Transfer(t.point, t.inliers, t.residuals, t.conditioning, t.sigma_px, t.weak_axis, reason)

@@ -1,0 +1,274 @@
+"""One guidance step and the multi-step planner (paper 3.1, 3.2, 3.3.3).
+
+From the current view: the photos that overlap it (shared SOFA words, then a reliable F), the
+target transferred from its supporting set when one exists (status "ok", final), otherwise the
+next intermediate point: B_c (words at the view's centre) and B_T (words at the target in I_d)
+give ranks alpha, alpha' and gamma, gamma'; every ranked word between them on both axes is a
+candidate, sorted by d(B) = |sx(B) - gamma| + |sy(B) - gamma'|, and the first with a supporting
+set is transferred (status "intermediate"). A view that overlaps no stored photo is the failure
+the paper names ("no overlapping photo"). The store is only read.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from peer.config import GuidanceConfig
+from peer.geometry.fundamental import TwoView, two_view
+from peer.guidance.support import SupportedPoint, link_view, transfer_supported
+from peer.guidance.target import locate_in_photo
+from sofa_store.features import Features
+
+NO_OVERLAP = "no overlapping photo"
+NO_SUPPORT = "no supporting set"
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """The answer of one guidance step, in the pixels of the view it was computed from."""
+
+    status: str  # "ok" (the target), "intermediate" (a point towards it) or a failure reason
+    point: np.ndarray | None  # (2,) px in the view, may lie outside it; None on failure
+    in_view: bool  # the point lies inside the view
+    final: bool  # the point is P_T itself (False: intermediate point, or failure)
+    support: list[str]  # photo ids of the supporting set
+    inlier_lines: np.ndarray  # (K, 3) epipolar lines of the supporting set, a x + b y + c = 0, unit normal
+    outlier_lines: np.ndarray  # (K, 3) candidate lines rejected by the transfer
+    direction: np.ndarray | None  # (2,) unit (dx, dy) from the view centre to the point, y down
+    rotation_deg: float | None  # rotation that centres the point (paper 3.4), when K is known
+    confidence: float  # 0..1, from the supporting set's size and the transfer's conditioning
+    sigma_px: float = float("inf")  # std of the point along its worst direction, px
+    conditioning: float = 0.0  # 0 (parallel lines) .. 1 (perpendicular)
+    word: int | None = None  # the intermediate word B (None for the target)
+    extra: dict = field(default_factory=dict)  # diagnostics (candidate counts, timings)
+
+    def to_json(self) -> dict:
+        def arr(a):
+            return None if a is None else [float(v) for v in np.asarray(a).ravel()]
+
+        return {
+            "status": self.status,
+            "point": arr(self.point),
+            "in_view": bool(self.in_view),
+            "final": bool(self.final),
+            "support": list(self.support),
+            "inlier_lines": np.asarray(self.inlier_lines, float).tolist(),
+            "outlier_lines": np.asarray(self.outlier_lines, float).tolist(),
+            "direction": arr(self.direction),
+            "rotation_deg": None if self.rotation_deg is None else float(self.rotation_deg),
+            "confidence": float(self.confidence),
+            "sigma_px": float(self.sigma_px) if np.isfinite(self.sigma_px) else None,
+            "conditioning": float(self.conditioning),
+            "word": self.word,
+            **{k: v for k, v in self.extra.items() if isinstance(v, int | float | str | list | bool)},
+        }
+
+
+def failure(reason: str, extra: dict | None = None) -> StepResult:
+    z = np.zeros((0, 3))
+    return StepResult(reason, None, False, False, [], z, z, None, None, 0.0, extra=extra or {})
+
+
+def _result(sp: SupportedPoint, view_size: tuple[int, int], K: np.ndarray | None, *, final: bool,
+            word: int | None, config: GuidanceConfig, extra: dict) -> StepResult:
+    w, h = view_size
+    p = np.asarray(sp.point, float)
+    v = p - np.array([w / 2.0, h / 2.0])
+    n = float(np.linalg.norm(v))
+    direction = v / n if n > 1e-9 else np.zeros(2)
+    rot = None
+    if K is not None:
+        from peer.geometry.rotation import axis_angle_to_center
+
+        rot = float(axis_angle_to_center(np.asarray(K, float), p)[1])
+    t = sp.transfer
+    conf = min(1.0, len(sp.support) / max(config.max_support, 1)) / (1.0 + t.sigma_px / (0.05 * w))
+    return StepResult(
+        status="ok" if final else "intermediate", point=p,
+        in_view=bool(0 <= p[0] < w and 0 <= p[1] < h), final=final, support=list(sp.support),
+        inlier_lines=sp.inlier_lines, outlier_lines=sp.outlier_lines, direction=direction,
+        rotation_deg=rot, confidence=float(conf), sigma_px=float(t.sigma_px),
+        conditioning=float(t.conditioning), word=word, extra=extra,
+    )
+
+
+_DEFAULT = GuidanceConfig()
+
+
+class StepPlanner:
+    """Reads the store for one session: photo features (cached), words, ranks.
+
+    ``target_points``: photo id -> (pixel of P_T in that photo, weight), from peer.guidance.target.
+    ``target_ranks``: (gamma, gamma') SOFA ranks of B_T, or None when I_d has no ranked word.
+    ``dest``: features of I_d and the target pixel, to find the target directly in a view that
+    sees it (the most precise observation once Bob looks at it).
+    """
+
+    def __init__(self, store, target_points: Mapping[str, tuple[np.ndarray, float]],
+                 target_ranks: tuple[float, float] | None, config: GuidanceConfig = _DEFAULT,
+                 dest: tuple[Features, np.ndarray] | None = None) -> None:
+        self.store = store
+        self.config = config
+        self.target_points = dict(target_points)
+        self.target_ranks = target_ranks
+        self.dest = dest
+        self._features: dict[str, Features] = {}
+        self._words: dict[str, np.ndarray] = {}
+
+    def features(self, pid: str) -> Features:
+        f = self._features.get(pid)
+        if f is None:
+            f = self._features[pid] = self.store.features(pid)
+        return f
+
+    def words_of(self, pid: str) -> np.ndarray:
+        w = self._words.get(pid)
+        if w is None:
+            try:
+                w = self.store.words_of(pid)
+            except Exception:  # no dictionary yet: no words
+                w = np.full(len(self.features(pid)), -1, np.int64)
+            self._words[pid] = w
+        return w
+
+    def _quantize(self, view: Features) -> np.ndarray:
+        try:
+            return np.asarray(self.store.quantize(view), np.int64)
+        except Exception:  # store without a dictionary: guidance falls back to descriptor matching
+            return np.full(len(view), -1, np.int64)
+
+    def overlap_order(self, view_words: np.ndarray) -> list[tuple[str, int]]:
+        """Stored photos by the number of words they share with the view, best first."""
+        vw = np.unique(view_words[view_words >= 0])
+        out = []
+        for pid in self.store.photo_ids():
+            shared = int(np.isin(self.words_of(pid), vw, assume_unique=False).sum()) if len(vw) else 0
+            out.append((pid, shared))
+        out.sort(key=lambda t: (-t[1], t[0]))
+        return out
+
+    def word_pairs(self, pid: str, view_words: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        pw = self.words_of(pid)
+        valid_v = np.flatnonzero(view_words >= 0)
+        valid_p = np.flatnonzero(pw >= 0)
+        _, ip, iv = np.intersect1d(pw[valid_p], view_words[valid_v], return_indices=True)
+        return valid_p[ip], valid_v[iv]
+
+    # --- one step -----------------------------------------------------------------------------
+
+    def step(self, view: Features, K: np.ndarray | None = None) -> StepResult:
+        cfg = self.config
+        size = (int(view.width), int(view.height))
+        vw = self._quantize(view)
+        order = self.overlap_order(vw)
+        have_words = any(s > 0 for _, s in order)
+        # Photos to link: those holding the target first (most shared words first), then others.
+        ranked = [pid for pid, s in order if s > 0 or not have_words]
+        tgt = [p for p in ranked if p in self.target_points][: cfg.max_f_candidates]
+        photos = {p: self.features(p) for p in ranked}
+        wp = {p: self.word_pairs(p, vw) for p in ranked} if have_words else None
+        cache: dict[str, TwoView | None] = {}
+        links = link_view(view, photos, tgt, cfg, wp, cache)
+        extra = {"linked": len(links), "shared_word_photos": sum(1 for _, s in order if s > 0)}
+        sp = transfer_supported(links, self.target_points, size, cfg)
+        direct = self._direct(view)
+        if direct is not None:
+            extra["direct"] = True
+        if sp.point is not None and len(sp.support) >= cfg.min_support:
+            if direct is not None and np.linalg.norm(direct - sp.point) < 0.1 * size[0]:
+                sp = _replace_point(sp, direct)
+            return _result(sp, size, K, final=True, word=None, config=cfg, extra=extra)
+        if direct is not None:  # the target is seen in the view: no lines needed
+            z = np.zeros((0, 3))
+            from peer.geometry.ept import Transfer
+
+            t = Transfer(direct, np.zeros(0, bool), np.zeros(0), 1.0, 1.0, np.array([1.0, 0.0]), "ok")
+            return _result(SupportedPoint(t, [], z, sp.inlier_lines, sp.candidates), size, K,
+                           final=True, word=None, config=cfg, extra=extra)
+        # Intermediate point: link the other overlapping photos as well.
+        others = [p for p in ranked if p not in cache][: max(0, cfg.max_f_candidates * 2 - len(cache))]
+        links.update(link_view(view, photos, others, cfg, wp, cache))
+        extra["linked"] = len(links)
+        if not links:
+            return failure(NO_OVERLAP, extra)
+        inter = self._intermediate(view, vw, links, size, K, extra)
+        if inter is not None:
+            return inter
+        return failure(NO_SUPPORT, extra)
+
+    def _direct(self, view: Features) -> np.ndarray | None:
+        """The target found in the view itself from I_d (when the view sees its neighbourhood)."""
+        if self.dest is None:
+            return None
+        df, t = self.dest
+        cfg = self.config
+        pair = two_view(df.keypoints, df.descriptors_float(), view.keypoints, view.descriptors_float(),
+                        ratio=cfg.ratio, threshold_px=cfg.f_threshold_px, min_inliers=cfg.min_f_inliers,
+                        seed=cfg.seed)
+        if pair is None:
+            return None
+        diag = float(np.hypot(df.width, df.height))
+        loc = locate_in_photo(t, pair, min_local=max(12, cfg.target_min_local),
+                              max_radius_px=cfg.target_radius * diag, seed=cfg.seed)
+        return None if loc is None else loc.point
+
+    def _intermediate(self, view: Features, vw: np.ndarray, links: Mapping[str, TwoView],
+                      size: tuple[int, int], K: np.ndarray | None, extra: dict) -> StepResult | None:
+        cfg = self.config
+        if self.target_ranks is None:
+            return None
+        w, h = size
+        ok = vw >= 0
+        if not ok.any():
+            return None
+        rx, ry = self.store.rank_of(vw[ok])
+        d = np.linalg.norm(view.keypoints[ok] - np.array([w / 2, h / 2]), axis=1)
+        fin = np.isfinite(rx)
+        if not fin.any():
+            return None
+        near = np.argsort(np.where(fin, d, np.inf))[: min(10, int(fin.sum()))]
+        alpha, alpha_p = float(np.median(rx[near])), float(np.median(ry[near]))
+        gamma, gamma_p = self.target_ranks
+        words, sx, sy = self.store.ranks()
+        lo_x, hi_x = sorted((alpha, gamma))
+        lo_y, hi_y = sorted((alpha_p, gamma_p))
+        sel = (sx >= lo_x) & (sx <= hi_x) & (sy >= lo_y) & (sy <= hi_y)
+        cand = words[sel]
+        dB = np.abs(sx[sel] - gamma) + np.abs(sy[sel] - gamma_p)
+        cand = cand[np.argsort(dB, kind="stable")]
+        # word -> observations in the linked photos, built once for this step
+        obs: dict[int, dict[str, np.ndarray]] = {}
+        for pid in links:
+            pw = self.words_of(pid)
+            kp = self.features(pid).keypoints
+            for i in np.flatnonzero(pw >= 0):
+                obs.setdefault(int(pw[i]), {})[pid] = kp[i].astype(np.float64)
+        tried = 0
+        for b in cand:
+            o = obs.get(int(b))
+            if o is None or len(o) < cfg.min_support:
+                continue
+            tried += 1
+            if tried > cfg.max_candidates:
+                break
+            sp = transfer_supported(links, {p: (xy, 1.0) for p, xy in o.items()}, size, cfg)
+            if sp.point is None or len(sp.support) < cfg.min_support:
+                continue
+            if sp.transfer.sigma_px > cfg.max_sigma_rel * w * 4:
+                continue
+            p = sp.point
+            # progress: the point must lead away from the centre (else Bob would not move)
+            if abs(p[0] - w / 2) < 0.1 * w and abs(p[1] - h / 2) < 0.1 * h:
+                continue
+            extra = dict(extra, candidates_tried=tried)
+            return _result(sp, size, K, final=False, word=int(b), config=cfg, extra=extra)
+        return None
+
+
+def _replace_point(sp: SupportedPoint, p: np.ndarray) -> SupportedPoint:
+    from dataclasses import replace
+
+    return replace(sp, transfer=replace(sp.transfer, point=np.asarray(p, float)))

@@ -1,0 +1,166 @@
+"""The guidance session (contracts.md): start from Bob's current frame and Alice's destination,
+feed preview frames to move the answer with the live tracker, capture to take the next step.
+
+    s = GuidanceSession(store, frame, K, destination, target=None)
+    s.step_result            # StepResult of the current captured view
+    s.feed(frame)            # OverlayState in that preview frame (tracked homography)
+    s.capture(frame)         # the next StepResult, from the newly captured view
+    s.done, s.outcome        # "success" once the target itself is centred in a captured view
+
+The session ends with success when a captured view has the transferred target in its centre
+region, with a failure reason when a step fails, and with "too many steps" after
+``config.max_steps`` captures (it never loops forever).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from peer.config import GuidanceConfig
+from peer.guidance.planner import StepPlanner, StepResult
+from peer.guidance.target import locate_targets
+from sofa_store.features import Features
+
+TOO_MANY_STEPS = "too many steps"
+
+
+def _features(image: np.ndarray) -> Features:
+    from peer.features import extract_features
+
+    return extract_features(image)
+
+
+def _centred(point: np.ndarray | None, w: int, h: int, frac: float = 0.2) -> bool:
+    if point is None:
+        return False
+    return bool(abs(point[0] - w / 2) <= frac / 2 * w and abs(point[1] - h / 2) <= frac / 2 * h)
+
+
+_DEFAULT = GuidanceConfig()
+
+
+class GuidanceSession:
+    """One guidance from a first captured view to the destination's target (see module doc)."""
+
+    def __init__(self, store, frame: np.ndarray, K: np.ndarray | None, destination: np.ndarray | str,
+                 target: tuple[float, float] | np.ndarray | None = None,
+                 config: GuidanceConfig = _DEFAULT) -> None:
+        self.store = store
+        self.config = config
+        self.K = None if K is None else np.asarray(K, float)
+        if self.K is not None and self.K.shape != (3, 3):
+            raise ValueError(f"K must be (3, 3), got {self.K.shape}")
+        t0 = time.perf_counter()
+        dest_id: str | None = None
+        if isinstance(destination, str):
+            if destination not in store.photo_ids():
+                raise ValueError(f"destination photo {destination!r} is not in the store")
+            dest_id = destination
+            dest = store.features(destination)
+        else:
+            dest = _features(np.asarray(destination))
+        if target is None:
+            tgt = np.array([dest.width / 2.0, dest.height / 2.0])
+        else:
+            tgt = np.asarray(target, float).reshape(2)
+            if not np.all(np.isfinite(tgt)):
+                raise ValueError(f"target must be a finite pixel, got {target}")
+        self.destination_id = dest_id
+        self.target = tgt
+        planner = StepPlanner(store, {}, None, config, dest=None if dest_id else (dest, tgt))
+        dw = planner._quantize(dest)
+        order = planner.overlap_order(dw)
+        ids = [p for p, s in order if s > 0] or [p for p, _ in order]
+        if dest_id is not None and dest_id in ids:
+            ids.remove(dest_id)
+        if dest_id is not None:
+            ids.insert(0, dest_id)
+        photos = {p: planner.features(p) for p in ids}
+        planner.target_points = locate_targets(dest, tgt, photos, ids, dest_photo_id=dest_id, config=config)
+        planner.target_ranks = self._target_ranks(dest, dw, tgt, dest_id)
+        self.planner = planner
+        self.setup_s = time.perf_counter() - t0
+        self.steps: list[StepResult] = []
+        self.outcome: str | None = None
+        self._tracker = None
+        self._frame = None
+        self.capture(frame, K=self.K)
+
+    @property
+    def step_result(self) -> StepResult:
+        return self.steps[-1]
+
+    @property
+    def done(self) -> bool:
+        return self.outcome is not None
+
+    def _target_ranks(self, dest: Features, dw: np.ndarray, t: np.ndarray,
+                      dest_id: str | None) -> tuple[float, float] | None:
+        try:
+            if dest_id is not None:
+                words = self.store.words_near(dest_id, t, k=10)
+            else:
+                ok = np.flatnonzero(dw >= 0)
+                d = np.linalg.norm(dest.keypoints[ok] - t, axis=1)
+                words = dw[ok[np.argsort(d)[:10]]]
+            rx, ry = self.store.rank_of(words)
+        except Exception:
+            return None
+        fin = np.isfinite(rx) & np.isfinite(ry)
+        if not fin.any():
+            return None
+        return float(np.median(rx[fin])), float(np.median(ry[fin]))
+
+    def capture(self, frame: np.ndarray, K: np.ndarray | None = None) -> StepResult:
+        """Take the next guidance step from a newly captured view (H, W[, 3]) uint8."""
+        if self.done:
+            return self.steps[-1]
+        frame = np.asarray(frame)
+        K = self.K if K is None else np.asarray(K, float)
+        t0 = time.perf_counter()
+        view = _features(frame)
+        res = self.planner.step(view, K)
+        res.extra["step_s"] = time.perf_counter() - t0
+        res.extra["step"] = len(self.steps)
+        self.steps.append(res)
+        h, w = frame.shape[:2]
+        if res.point is None:
+            self.outcome = res.status
+        elif res.final and _centred(res.point, w, h):
+            self.outcome = "success"
+        elif len(self.steps) > self.config.max_steps:
+            self.outcome = TOO_MANY_STEPS
+        self._frame = frame
+        self._tracker = None
+        return res
+
+    def overlay_state(self):
+        """OverlayState of the last captured view (None when peer.live is not available)."""
+        try:
+            from peer.live.overlay import OverlayState, with_frame_status
+        except ImportError:
+            return None
+        r = self.steps[-1]
+        st = OverlayState(point=r.point, inlier_lines=r.inlier_lines, outlier_lines=r.outlier_lines,
+                          step=len(self.steps) - 1, final=r.final)
+        h, w = self._frame.shape[:2]
+        return with_frame_status(st, w, h)
+
+    def feed(self, frame: np.ndarray):
+        """The overlay state moved into preview frame ``frame`` by the live tracker's homography.
+
+        Without peer.live the state of the captured view is returned un-tracked.
+        """
+        state = self.overlay_state()
+        try:
+            from peer.live.overlay import state_in_frame
+            from peer.live.tracker import FrameTracker
+        except ImportError:
+            return state
+        if self._tracker is None:
+            self._tracker = FrameTracker(self._frame, K=self.K)
+        H = self._tracker.update(np.asarray(frame))
+        h, w = np.asarray(frame).shape[:2]
+        return state_in_frame(state, H, (w, h))

@@ -1,0 +1,137 @@
+"""Supporting sets (paper 3.1): store photos that overlap the view enough for a reliable F and that
+contain the point to transfer, and the transfer from their epipolar lines.
+
+All candidate lines go through the robust EPT first (outlier lines are rejected there); the
+supporting set is then the ``max_support`` inlier photos whose lines cross at the best angles
+(greedy on the smallest eigenvalue of the weighted line-normal matrix): a crowd on one side of a
+scene gives nearly parallel lines, and the conditioning of the set, not its size, decides how well
+the point is pinned down along them. The point is refined on the supporting set's lines.
+Pure arrays: photos come in as Features, nothing here reads the store.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from peer.config import GuidanceConfig
+from peer.geometry.ept import Transfer, transfer_point, weighted_intersection
+from peer.geometry.fundamental import TwoView, epipolar_lines, two_view
+from sofa_store.features import Features
+
+_DEFAULT = GuidanceConfig()
+
+
+@dataclass(frozen=True)
+class SupportedPoint:
+    """A point transferred into the view from a supporting set."""
+
+    transfer: Transfer  # EPT on the supporting set's lines (point None when it failed)
+    support: list[str]  # photo ids of the supporting set (their lines are the inlier lines)
+    inlier_lines: np.ndarray  # (S, 3) lines of the supporting set in the view, unit normals
+    outlier_lines: np.ndarray  # (O, 3) candidate lines rejected by the EPT
+    candidates: list[str]  # every photo that gave a line (support + unused inliers + outliers)
+
+    @property
+    def point(self) -> np.ndarray | None:
+        return self.transfer.point
+
+
+def link_view(
+    view: Features,
+    photos: Mapping[str, Features],
+    ids: Sequence[str],
+    config: GuidanceConfig = _DEFAULT,
+    word_pairs: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None,
+    cache: dict[str, TwoView | None] | None = None,
+) -> dict[str, TwoView]:
+    """Robust F from each photo in ``ids`` to the view (a = photo, b = view); only reliable ones.
+
+    ``word_pairs``: photo id -> (photo feature idx, view feature idx) of shared words, merged into
+    the descriptor matches. ``cache`` (photo id -> TwoView or None) avoids re-estimating within a
+    step. A photo is kept when F has at least ``config.min_f_inliers`` inliers.
+    """
+    dv = view.descriptors_float()
+    out: dict[str, TwoView] = {}
+    for pid in ids:
+        if cache is not None and pid in cache:
+            tv = cache[pid]
+        else:
+            f = photos[pid]
+            tv = two_view(f.keypoints, f.descriptors_float(), view.keypoints, dv,
+                          seed_pairs=None if word_pairs is None else word_pairs.get(pid),
+                          ratio=config.ratio, threshold_px=config.f_threshold_px,
+                          min_inliers=config.min_f_inliers, seed=config.seed)
+            if cache is not None:
+                cache[pid] = tv
+        if tv is not None and tv.n_inliers >= config.min_f_inliers:
+            out[pid] = tv
+    return out
+
+
+def choose_diverse(lines: np.ndarray, weights: np.ndarray, k: int) -> np.ndarray:
+    """Indices of at most k lines (K, 3) maximising the smallest eigenvalue of sum w n n^T.
+
+    Greedy: the best crossing pair first (largest w_a w_b sin^2 of their angle), then each line
+    that raises the weakest direction most. Lines must have unit normals.
+    """
+    n = lines[:, :2]
+    K = len(lines)
+    if K <= k:
+        return np.arange(K)
+    s2 = (n[:, None, 0] * n[None, :, 1] - n[:, None, 1] * n[None, :, 0]) ** 2
+    score = s2 * weights[:, None] * weights[None, :]
+    a, b = np.unravel_index(int(np.argmax(score)), score.shape)
+    chosen = [int(a), int(b)]
+    while len(chosen) < k:
+        best, best_val = -1, -np.inf
+        for i in range(K):
+            if i in chosen:
+                continue
+            idx = chosen + [i]
+            N = (n[idx] * weights[idx, None]).T @ n[idx]
+            val = float(np.linalg.eigvalsh(N)[0])
+            if val > best_val:
+                best, best_val = i, val
+        chosen.append(best)
+    return np.array(chosen)
+
+
+def transfer_supported(
+    links: Mapping[str, TwoView],
+    points: Mapping[str, tuple[np.ndarray, float]],
+    view_size: tuple[int, int],
+    config: GuidanceConfig = _DEFAULT,
+) -> SupportedPoint:
+    """Transfer one scene point into the view from every linked photo that holds it.
+
+    links: photo id -> TwoView (photo -> view). points: photo id -> (pixel (2,) of the point in
+    that photo, weight of that observation in (0, 1]). view_size (width, height).
+    Line weight = sqrt(F inliers) * observation weight.
+    """
+    w, h = view_size
+    ids = [pid for pid in sorted(points) if pid in links]
+    if not ids:
+        t = transfer_point(np.zeros((0, 3)))
+        return SupportedPoint(t, [], np.zeros((0, 3)), np.zeros((0, 3)), [])
+    lines = np.vstack([epipolar_lines(links[p].F, np.asarray(points[p][0])[None]) for p in ids])
+    wts = np.array([np.sqrt(links[p].n_inliers) * float(points[p][1]) for p in ids])
+    centre = np.array([w / 2.0, h / 2.0])
+    kw = dict(inlier_px=config.line_inlier_px, inlier_rel=config.line_inlier_rel, center=centre,
+              seed=config.seed)
+    full = transfer_point(lines, wts, **kw)
+    if full.point is None:
+        return SupportedPoint(full, [], np.zeros((0, 3)), lines, ids)
+    inl = np.flatnonzero(full.inliers)
+    pick = inl[choose_diverse(lines[inl], wts[inl], config.max_support)]
+    sub = transfer_point(lines[pick], wts[pick], **kw)
+    if sub.point is None or sub.n_inliers < len(pick):
+        # the diverse subset alone is degenerate: keep the refinement on all inliers
+        q, _ = weighted_intersection(lines[inl], wts[inl])
+        sub = full if q is None else full
+        pick = inl
+    support = [ids[i] for i in pick]
+    outl = np.flatnonzero(~full.inliers)
+    return SupportedPoint(sub, support, lines[pick], lines[outl], ids)

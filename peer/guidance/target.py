@@ -1,0 +1,238 @@
+"""Locating the target point p_T^j of the destination view in another photo (paper 3.1, 3.3.3).
+
+The paper takes the word B_T at the centre of I_d and reads its feature in each photo. Here the
+point is transferred more precisely: descriptor matches between I_d and photo j (cleaned by a
+robust F), the correspondences nearest to the target in I_d, and a local affine map fitted to
+them by RANSAC moves the target into j; the result is then snapped onto the epipolar line of the
+target in j (the affine map is approximate, the epipolar constraint is exact). Pure arrays.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import cv2
+import numpy as np
+
+from peer.geometry.fundamental import TwoView, epipolar_lines
+
+if TYPE_CHECKING:
+    from peer.config import GuidanceConfig
+    from sofa_store.features import Features
+
+
+@dataclass(frozen=True)
+class Located:
+    """The target found in one photo."""
+
+    point: np.ndarray  # (2,) pixels in the photo
+    n_local: int  # local correspondences that agree with the affine map
+    radius_px: float  # distance in I_d from the target to the farthest correspondence used
+    residual_px: float  # median residual of the local affine fit, pixels in the photo
+    snapped_px: float  # how far the epipolar snap moved the point, pixels
+
+
+def locate_in_photo(
+    target: np.ndarray,
+    pair: TwoView,
+    *,
+    k_near: int = 16,
+    min_local: int = 6,
+    max_radius_px: float = 250.0,
+    affine_px: float = 4.0,
+    seed: int = 0,
+) -> Located | None:
+    """Map ``target`` (2,) pixels in image a into image b using the inliers of ``pair`` (a -> b).
+
+    Uses the ``k_near`` inlier correspondences nearest to the target in a (only those within
+    ``max_radius_px``); needs ``min_local`` of them to agree with a RANSAC affine (``affine_px``).
+    Returns None when the target's neighbourhood is not matched in b (not visible or no texture).
+    """
+    t = np.asarray(target, np.float64).reshape(2)
+    if pair.n_inliers < min_local:
+        return None
+    d = np.linalg.norm(pair.pts_a - t, axis=1)
+    order = np.argsort(d)
+    near = order[d[order] <= max_radius_px][: max(k_near, min_local)]
+    if len(near) < min_local:
+        return None
+    src = pair.pts_a[near].astype(np.float32)
+    dst = pair.pts_b[near].astype(np.float32)
+    cv2.setRNGSeed(int(seed))
+    A, mask = cv2.estimateAffine2D(src, dst, method=cv2.RANSAC, ransacReprojThreshold=affine_px,
+                                   maxIters=2000, confidence=0.999)
+    if A is None or mask is None:
+        return None
+    m = mask.ravel().astype(bool)
+    if m.sum() < min_local:
+        return None
+    # Refit on the inliers with weights falling with the distance to the target (locality).
+    A = _weighted_affine(src[m].astype(np.float64), dst[m].astype(np.float64), d[near][m])
+    res = np.linalg.norm(src[m] @ A[:, :2].T + A[:, 2] - dst[m], axis=1)
+    p = A[:, :2] @ t + A[:, 2]
+    line = epipolar_lines(pair.F, t[None])[0]
+    dist = float(line[:2] @ p + line[2])
+    q = p - dist * line[:2]
+    return Located(point=q, n_local=int(m.sum()), radius_px=float(d[near][m].max()),
+                   residual_px=float(np.median(res)), snapped_px=abs(dist))
+
+
+def _weighted_affine(src: np.ndarray, dst: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """Weighted least-squares affine (2, 3) src -> dst, weight 1 / (1 + (dist / median)^2)."""
+    s = max(float(np.median(dist)), 1.0)
+    w = 1.0 / (1.0 + (dist / s) ** 2)
+    X = np.c_[src, np.ones(len(src))] * np.sqrt(w)[:, None]
+    Y = dst * np.sqrt(w)[:, None]
+    sol, *_ = np.linalg.lstsq(X, Y, rcond=None)
+    return sol.T
+
+
+def locate_local(
+    point: np.ndarray,
+    kp_a: np.ndarray,
+    desc_a: np.ndarray,
+    kp_b: np.ndarray,
+    desc_b: np.ndarray,
+    *,
+    radius_px: float = 250.0,
+    ratio: float = 0.85,
+    k_near: int = 16,
+    min_local: int = 8,
+    affine_px: float = 4.0,
+    seed: int = 0,
+) -> Located | None:
+    """Map ``point`` (2,) of image a into image b from descriptor matches of a's features near it.
+
+    Only a's features within ``radius_px`` of the point are matched against all of b (cheap, and
+    local: the neighbourhood of the target is what must be seen in b). A RANSAC affine fitted to
+    the ``k_near`` nearest matches moves the point; None when fewer than ``min_local`` agree.
+    """
+    from peer.geometry.fundamental import match_descriptors
+
+    p = np.asarray(point, np.float64).reshape(2)
+    d = np.linalg.norm(np.asarray(kp_a, np.float64) - p, axis=1)
+    sel = np.flatnonzero(d <= radius_px)
+    if len(sel) < min_local:
+        return None
+    ia, ib = match_descriptors(desc_a[sel], desc_b, ratio=ratio, mutual=False)
+    if len(ia) < min_local:
+        return None
+    ia = sel[ia]
+    order = np.argsort(d[ia])[: max(3 * k_near, min_local)]
+    src = np.asarray(kp_a, np.float64)[ia[order]]
+    dst = np.asarray(kp_b, np.float64)[ib[order]]
+    dd = d[ia[order]]
+    cv2.setRNGSeed(int(seed))
+    A, mask = cv2.estimateAffine2D(src.astype(np.float32), dst.astype(np.float32), method=cv2.RANSAC,
+                                   ransacReprojThreshold=affine_px, maxIters=2000, confidence=0.999)
+    if A is None or mask is None:
+        return None
+    m = mask.ravel().astype(bool)
+    if m.sum() < min_local:
+        return None
+    # Keep the k_near nearest agreeing matches: locality matters more than count.
+    idx = np.flatnonzero(m)[:k_near]
+    A = _weighted_affine(src[idx], dst[idx], dd[idx])
+    res = np.linalg.norm(src[idx] @ A[:, :2].T + A[:, 2] - dst[idx], axis=1)
+    q = A[:, :2] @ p + A[:, 2]
+    return Located(point=q, n_local=int(m.sum()), radius_px=float(dd[idx].max()),
+                   residual_px=float(np.median(res)), snapped_px=0.0)
+
+
+def propagate(
+    located: dict[str, Located],
+    features: dict[str, tuple[np.ndarray, np.ndarray]],
+    *,
+    rounds: int = 3,
+    sources_per_photo: int = 3,
+    min_local: int = 10,
+    radius_px: float = 250.0,
+    seed: int = 0,
+) -> dict[str, tuple[Located, int]]:
+    """Carry the target from the photos where it was found to the other photos, hop by hop.
+
+    ``located``: photo id -> the target found directly from I_d (hop 0). ``features``: photo id ->
+    (keypoints (N, 2), descriptors (N, D) float32) of every candidate photo. Each round tries, for
+    every photo still without the target, the ``sources_per_photo`` best located photos (most
+    local agreements, fewest hops). Returns photo id -> (Located, hops). Like a visual word tracked
+    across the store, this reaches photos that share no view with I_d.
+    """
+    out: dict[str, tuple[Located, int]] = {k: (v, 0) for k, v in located.items()}
+    for hop in range(1, rounds + 1):
+        sources = sorted(out.items(), key=lambda kv: (kv[1][1], -kv[1][0].n_local))
+        new: dict[str, tuple[Located, int]] = {}
+        for pid in sorted(features):
+            if pid in out:
+                continue
+            best: Located | None = None
+            for sid, (loc, _h) in sources[:sources_per_photo * 3]:
+                if sid not in features:
+                    continue
+                ka, da = features[sid]
+                kb, db = features[pid]
+                got = locate_local(loc.point, ka, da, kb, db, radius_px=radius_px, min_local=min_local,
+                                   seed=seed)
+                if got is not None and (best is None or got.n_local > best.n_local):
+                    best = got
+                    if got.n_local >= 3 * min_local:
+                        break
+            if best is not None:
+                new[pid] = (best, hop)
+        if not new:
+            break
+        out.update(new)
+    return out
+
+
+def locate_targets(
+    dest: Features,
+    target: np.ndarray,
+    photos: dict[str, Features],
+    ids: list[str],
+    *,
+    dest_photo_id: str | None = None,
+    config: GuidanceConfig | None = None,
+) -> dict[str, tuple[np.ndarray, float]]:
+    """Where the target lies in each store photo: photo id -> (pixel (2,), weight in (0, 1]).
+
+    dest: features of I_d; target: (2,) pixels in I_d; photos: features of the candidate photos
+    ``ids`` (best overlap with I_d first). When I_d is itself a store photo (``dest_photo_id``) the
+    target is exact there. Photos matched to I_d by a reliable F get the target by
+    ``locate_in_photo`` (hop 0); the rest get it carried from those (``propagate``). Weight falls
+    with hops and rises with local agreement.
+    """
+    from peer.config import GuidanceConfig
+    from peer.geometry.fundamental import two_view
+
+    cfg = config or GuidanceConfig()
+    t = np.asarray(target, np.float64).reshape(2)
+    if not (np.all(np.isfinite(t))):
+        raise ValueError(f"target must be a finite pixel, got {target}")
+    dd = dest.descriptors_float()
+    diag = float(np.hypot(dest.width, dest.height))
+    direct: dict[str, Located] = {}
+    for pid in ids[: cfg.target_max_photos]:
+        f = photos[pid]
+        if pid == dest_photo_id:
+            direct[pid] = Located(point=t.copy(), n_local=10**6, radius_px=0.0, residual_px=0.0,
+                                  snapped_px=0.0)
+            continue
+        pair = two_view(dest.keypoints, dd, f.keypoints, f.descriptors_float(), ratio=cfg.ratio,
+                        threshold_px=cfg.f_threshold_px, min_inliers=cfg.target_min_f_inliers, seed=cfg.seed)
+        if pair is None:
+            continue
+        loc = locate_in_photo(t, pair, min_local=cfg.target_min_local,
+                              max_radius_px=cfg.target_radius * diag, seed=cfg.seed)
+        if loc is not None:
+            direct[pid] = loc
+    feats = {pid: (photos[pid].keypoints.astype(np.float64), photos[pid].descriptors_float()) for pid in ids}
+    diags = [np.hypot(photos[p].width, photos[p].height) for p in ids]
+    radius = cfg.target_radius * float(np.median(diags)) if ids else 250.0
+    allloc = propagate(direct, feats, rounds=cfg.propagate_rounds, min_local=max(cfg.target_min_local, 10),
+                       radius_px=radius, seed=cfg.seed)
+    out: dict[str, tuple[np.ndarray, float]] = {}
+    for pid, (loc, hop) in allloc.items():
+        agree = min(1.0, loc.n_local / 16.0)
+        out[pid] = (loc.point, agree / (1.0 + hop))
+    return out
