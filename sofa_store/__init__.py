@@ -1,1 +1,7 @@
 """The SOFA store: visual dictionary, word observations, rank aggregation, intervals, SQLite persistence."""
+
+from sofa_store.config import StoreConfig
+from sofa_store.features import Features
+from sofa_store.store import Store
+
+__all__ = ["Features", "Store", "StoreConfig"]

@@ -1,0 +1,48 @@
+"""Defaults of the SOFA store, one place for each (paper §3.3 and §4, ../shared/DESIGN.md)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class StoreConfig:
+    # --- visual dictionary (vocabulary tree, paper §4) ---
+    t_k: float = 0.9  # k = t_k * w leaves for w features of all photos; high = precision over recall
+    depth: int = 3  # levels of the hierarchical k-means; branching K = ceil(k ** (1 / depth))
+    kmeans_iters: int = 6  # Lloyd iterations per node (few: the tree only has to be a consistent partition)
+    kmeans_train_max: int = 60_000  # training subsample per node (first level is the only big one)
+    seed: int = 0  # all randomness of the dictionary (subsampling, k-means++ seeds)
+    min_photos_to_build: int = 2  # the dictionary is built automatically once this many photos are in
+    # --- rebuild policy (when the tree no longer fits, see Store.add_photo) ---
+    auto_rebuild: bool = True  # rebuild inside add_photo when the policy below says so
+    rebuild_growth: float = 1.5  # rebuild when photos >= growth * photos the tree was trained on ...
+    rebuild_min_new: int = 4  # ... and at least this many photos were added since
+    rebuild_fit_drop: float = 0.5  # or when the recent photos' share of worded features falls below
+    #                                this fraction of the share measured at build time
+    rebuild_fit_window: int = 5  # number of recent incremental photos averaged for the fit test
+    # --- word cleaning (geometry; decides SOFA quality, DESIGN.md) ---
+    word_radius: float = 0.2  # a feature joins its leaf's word only within this distance of the centroid
+    #                            (unit-norm RootSIFT; a 2-feature word then has descriptors < ~0.4 apart)
+    min_photos_per_word: int = 2  # a word is a scene point seen in at least this many photos
+    geo_check: bool = True  # reject word observations that contradict a per-pair fundamental matrix
+    geo_min_shared: int = 20  # check a photo pair only when it shares at least this many words
+    geo_max_partners: int = 8  # per photo, check at most this many partners (those sharing most words)
+    geo_threshold_px: float = 3.0  # MAGSAC threshold on the epipolar (Sampson) error, pixels
+    geo_max_iters: int = 2000  # MAGSAC iterations per pair
+    geo_confidence: float = 0.999  # MAGSAC confidence
+    geo_min_inlier_share: float = 0.15  # a pair whose F keeps fewer inliers than this is ignored
+    rank_clean: bool = True  # after a first rank fit, drop observations with large rank residuals
+    rank_clean_sigma: float = 3.0  # drop residuals beyond this many robust sigmas (MAD * 1.4826)
+    rank_clean_min: float = 0.02  # ... but never drop residuals below this share of the photo width
+    # --- rank aggregation ---
+    aggregator: str = "lsq"  # "lsq" (robust sparse least squares, default) or "markov" (paper §3.3.2)
+    lsq_rounds: int = 4  # alternations of (ranks, offsets) / (per-photo scale) with Huber IRLS weights
+    lsq_huber: float = 1.5  # Huber threshold in robust sigmas of the residuals
+    lsq_iter_lim: int = 150  # lsqr iterations per round
+    incr_rounds: int = 3  # local alternations for a new photo (warm start)
+    markov_time_limit_s: float = 60.0  # the reference chain stops here; the rest is ordered by the last y
+    markov_power_iters: int = 100  # power iterations per removed state (stops earlier at steady state)
+    markov_tol: float = 1e-9  # L1 change of the distribution that counts as steady state
+    # --- intervals (paper §3.3.3) ---
+    interval_decile: float = 0.1  # interval = [median of first decile, median of last decile]

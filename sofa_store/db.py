@@ -1,0 +1,197 @@
+"""SQLite persistence of the store (all SQL of sofa_store lives here), through sqlite-utils.
+
+WAL journal; a schema version in table ``meta``; one transaction per photo ingest (the photo,
+its word assignment and the updated SOFA state commit together or not at all), so a killed
+process leaves every photo whose ingest returned and nothing half-written. Arrays are stored as
+BLOBs in ``.npy`` format (self-describing dtype and shape).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import sqlite3
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+import sqlite_utils
+
+SCHEMA_VERSION = 1
+
+
+def pack(a: np.ndarray | None) -> bytes | None:
+    if a is None:
+        return None
+    buf = io.BytesIO()
+    np.save(buf, np.ascontiguousarray(a), allow_pickle=False)
+    return buf.getvalue()
+
+
+def unpack(b: bytes | None) -> np.ndarray | None:
+    if b is None:
+        return None
+    return np.load(io.BytesIO(b), allow_pickle=False)
+
+
+class StoreDB:
+    """The store's SQLite file (or ``":memory:"``)."""
+
+    def __init__(self, path: str | os.PathLike) -> None:
+        self.path = str(path)
+        memory = self.path == ":memory:"
+        if not memory:
+            d = os.path.dirname(os.path.abspath(self.path))
+            if not os.path.isdir(d):
+                raise FileNotFoundError(f"directory of the store does not exist: {d}")
+        try:
+            conn = sqlite3.connect(self.path, timeout=30.0)
+            self.db = sqlite_utils.Database(memory=True) if memory else sqlite_utils.Database(conn)
+            if memory:
+                conn.close()
+            if not memory:
+                self.db.enable_wal()
+                self.db.execute("PRAGMA synchronous=NORMAL")
+            self._create()
+        except sqlite3.DatabaseError as exc:
+            raise ValueError(f"not a usable store file: {self.path}: {exc}") from exc
+
+    # --- schema -------------------------------------------------------------------------------
+    def _create(self) -> None:
+        with self.db.atomic():
+            self.db.execute("CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT)")
+            row = self.db.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
+            if row is None:
+                self.db.execute(
+                    "INSERT INTO meta (key, value) VALUES ('schema_version', ?)", [str(SCHEMA_VERSION)]
+                )
+            elif int(row[0]) != SCHEMA_VERSION:
+                raise ValueError(
+                    f"store schema version {row[0]} is not supported (this code: {SCHEMA_VERSION})"
+                )
+            self.db.execute(
+                """CREATE TABLE IF NOT EXISTS photos (
+                    id TEXT PRIMARY KEY, seq INTEGER NOT NULL, n INTEGER NOT NULL,
+                    width INTEGER NOT NULL, height INTEGER NOT NULL,
+                    keypoints BLOB NOT NULL, descriptors BLOB NOT NULL, scales BLOB NOT NULL,
+                    angles BLOB NOT NULL, K BLOB, meta TEXT, digest TEXT NOT NULL)"""
+            )
+            self.db.execute(
+                """CREATE TABLE IF NOT EXISTS photo_words (
+                    id TEXT PRIMARY KEY REFERENCES photos(id), gen INTEGER NOT NULL,
+                    leaf BLOB NOT NULL, dist BLOB NOT NULL, ok BLOB NOT NULL)"""
+            )
+            self.db.execute("CREATE TABLE IF NOT EXISTS state (key TEXT PRIMARY KEY, value BLOB)")
+
+    def schema_version(self) -> int:
+        return int(self.db.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()[0])
+
+    # --- reads --------------------------------------------------------------------------------
+    def digest(self, photo_id: str) -> str | None:
+        row = self.db.execute("SELECT digest FROM photos WHERE id=?", [photo_id]).fetchone()
+        return None if row is None else row[0]
+
+    def count_photos(self) -> int:
+        return int(self.db.execute("SELECT count(*) FROM photos").fetchone()[0])
+
+    def photos(self) -> Iterator[dict[str, Any]]:
+        """All photos in ingest order, arrays unpacked."""
+        cur = self.db.execute(
+            "SELECT id, seq, width, height, keypoints, descriptors, scales, angles, K, meta, digest "
+            "FROM photos ORDER BY seq"
+        )
+        for r in cur:
+            yield {
+                "id": r[0],
+                "seq": r[1],
+                "width": r[2],
+                "height": r[3],
+                "keypoints": unpack(r[4]),
+                "descriptors": unpack(r[5]),
+                "scales": unpack(r[6]),
+                "angles": unpack(r[7]),
+                "K": unpack(r[8]),
+                "meta": json.loads(r[9]) if r[9] else None,
+                "digest": r[10],
+            }
+
+    def words(self) -> dict[str, tuple[int, np.ndarray, np.ndarray, np.ndarray]]:
+        """photo id -> (dictionary generation, leaf (N,), dist (N,), ok (N,))."""
+        cur = self.db.execute("SELECT id, gen, leaf, dist, ok FROM photo_words")
+        return {r[0]: (int(r[1]), unpack(r[2]), unpack(r[3]), unpack(r[4])) for r in cur}
+
+    def get_state(self, key: str) -> bytes | None:
+        row = self.db.execute("SELECT value FROM state WHERE key=?", [key]).fetchone()
+        return None if row is None else row[0]
+
+    def next_seq(self) -> int:
+        row = self.db.execute("SELECT max(seq) FROM photos").fetchone()
+        return 0 if row[0] is None else int(row[0]) + 1
+
+    # --- writes (each call one transaction) ---------------------------------------------------
+    def ingest(
+        self,
+        photo: dict[str, Any],
+        words: dict[str, tuple[int, np.ndarray, np.ndarray, np.ndarray]],
+        state: dict[str, bytes | None],
+    ) -> None:
+        """Insert one photo, (re)write word rows of the given photos and state keys atomically."""
+        with self.db.atomic():
+            self.db.execute(
+                "INSERT INTO photos (id, seq, n, width, height, keypoints, descriptors, scales, angles, K, "
+                "meta, digest) VALUES (?,?,?,?,?,?,?,?,?,?,?,?)",
+                [
+                    photo["id"],
+                    photo["seq"],
+                    len(photo["keypoints"]),
+                    photo["width"],
+                    photo["height"],
+                    pack(photo["keypoints"]),
+                    pack(photo["descriptors"]),
+                    pack(photo["scales"]),
+                    pack(photo["angles"]),
+                    pack(photo["K"]),
+                    None if photo["meta"] is None else json.dumps(photo["meta"], sort_keys=True),
+                    photo["digest"],
+                ],
+            )
+            self._write_words(words)
+            self._write_state(state)
+
+    def replace_derived(
+        self, words: dict[str, tuple[int, np.ndarray, np.ndarray, np.ndarray]], state: dict[str, bytes | None]
+    ) -> None:
+        """Rewrite all word rows and state (after a rebuild) in one transaction."""
+        with self.db.atomic():
+            self.db.execute("DELETE FROM photo_words")
+            self._write_words(words)
+            self._write_state(state)
+
+    def update(
+        self, words: dict[str, tuple[int, np.ndarray, np.ndarray, np.ndarray]], state: dict[str, bytes | None]
+    ) -> None:
+        with self.db.atomic():
+            self._write_words(words)
+            self._write_state(state)
+
+    def _write_words(self, words) -> None:
+        for pid, (gen, leaf, dist, ok) in words.items():
+            self.db.execute(
+                "INSERT OR REPLACE INTO photo_words (id, gen, leaf, dist, ok) VALUES (?,?,?,?,?)",
+                [pid, int(gen), pack(leaf), pack(dist), pack(ok)],
+            )
+
+    def _write_state(self, state) -> None:
+        for k, v in state.items():
+            if v is None:
+                self.db.execute("DELETE FROM state WHERE key=?", [k])
+            else:
+                self.db.execute("INSERT OR REPLACE INTO state (key, value) VALUES (?, ?)", [k, v])
+
+    # --- maintenance --------------------------------------------------------------------------
+    def integrity_check(self) -> str:
+        return str(self.db.execute("PRAGMA integrity_check").fetchone()[0])
+
+    def close(self) -> None:
+        self.db.close()

@@ -1,0 +1,278 @@
+"""Vocabulary tree: hierarchical k-means on descriptors (paper §3.3.1 and §4).
+
+depth levels, branching K = ceil(k ** (1/depth)), k = t_k * w. Node j at level l (0-based
+levels, level 0 = the K children of the root) has flat index parent * K + child, so a leaf id
+is the base-K number of its path; absent nodes (a group with fewer than K points gets fewer
+children) are marked invalid and never chosen. A leaf is a visual word candidate.
+
+Building uses Lloyd's k-means on each node's points (subsampled to ``train_max`` for training,
+then every point assigned to the nearest final centroid), with random distinct initial centres
+drawn from a seeded generator: deterministic for the same input in the same order. Small
+groups (the last level, ~k/K^(depth-1) points each) are solved in batches of similar size with
+padding, so that the thousands of tiny k-means problems cost a few large array operations.
+Distances are Euclidean on the uint8 RootSIFT values as float32.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+_CHUNK_ELEMS = 24_000_000  # float32 elements per temporary distance/gather block (~96 MB)
+
+
+def branching(n_features: int, t_k: float, depth: int) -> int:
+    """K = ceil((t_k * w) ** (1/depth)), at least 2."""
+    k = max(2.0, t_k * n_features)
+    return max(2, math.ceil(k ** (1.0 / depth) - 1e-9))
+
+
+@dataclass
+class VocabTree:
+    K: int  # branching factor
+    depth: int  # number of levels
+    centroids: list[np.ndarray]  # per level (K**(l+1), 128): float32 for inner levels, uint8 for the leaves
+    valid: list[np.ndarray]  # per level (K**(l+1),) bool: node exists
+    n_train: int  # number of descriptors the tree was built from
+
+    @property
+    def n_leaves(self) -> int:
+        return int(self.valid[-1].sum())
+
+    def quantize(self, desc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Descend the tree. desc: (N, 128) uint8. Returns (leaf ids (N,) int64, squared distance
+        to the leaf centroid (N,) float32)."""
+        X = np.asarray(desc, np.float32)
+        n = len(X)
+        node = np.zeros(n, np.int64)
+        dist = np.zeros(n, np.float32)
+        if n == 0:
+            return node, dist
+        for lev in range(self.depth):
+            C = self.centroids[lev]
+            V = self.valid[lev]
+            if lev == 0:
+                d = _sqdist(X, C.astype(np.float32))
+                d[:, ~V] = np.inf
+                best = np.argmin(d, axis=1)
+                node = best.astype(np.int64)
+                dist = d[np.arange(n), best]
+                continue
+            base = node * self.K
+            child = np.empty(n, np.int64)
+            step = max(1, _CHUNK_ELEMS // (self.K * X.shape[1]))
+            offs = np.arange(self.K)
+            for s in range(0, n, step):
+                idx = base[s : s + step, None] + offs[None, :]  # (b, K)
+                Cg = C[idx].astype(np.float32)  # (b, K, D)
+                xs = X[s : s + step]
+                d = (Cg * Cg).sum(-1) - 2.0 * np.einsum("bkd,bd->bk", Cg, xs) + (xs * xs).sum(-1)[:, None]
+                d[~V[idx]] = np.inf
+                b = np.argmin(d, axis=1)
+                child[s : s + step] = b
+                dist[s : s + step] = d[np.arange(len(b)), b]
+            node = base + child
+        return node, np.maximum(dist, 0.0)
+
+    def to_bytes(self) -> bytes:
+        buf = io.BytesIO()
+        arrs = {"K": np.int64(self.K), "depth": np.int64(self.depth), "n_train": np.int64(self.n_train)}
+        for lev in range(self.depth):
+            arrs[f"c{lev}"] = self.centroids[lev]
+            arrs[f"v{lev}"] = self.valid[lev]
+        np.savez(buf, **arrs)
+        return buf.getvalue()
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> VocabTree:
+        z = np.load(io.BytesIO(data), allow_pickle=False)
+        depth = int(z["depth"])
+        return cls(
+            K=int(z["K"]),
+            depth=depth,
+            centroids=[z[f"c{lev}"] for lev in range(depth)],
+            valid=[z[f"v{lev}"] for lev in range(depth)],
+            n_train=int(z["n_train"]),
+        )
+
+
+def _sqdist(X: np.ndarray, C: np.ndarray) -> np.ndarray:
+    """(N, D), (M, D) float32 -> (N, M) squared Euclidean distances."""
+    return (X * X).sum(1)[:, None] - 2.0 * (X @ C.T) + (C * C).sum(1)[None, :]
+
+
+def build_tree(
+    desc: np.ndarray,
+    t_k: float = 0.9,
+    depth: int = 3,
+    iters: int = 6,
+    train_max: int = 60_000,
+    seed: int = 0,
+    leaf_iters: int = 3,
+    train_per_center: int = 16,
+) -> tuple[VocabTree, np.ndarray, np.ndarray]:
+    """Hierarchical k-means of (N, 128) uint8 descriptors.
+
+    Returns (tree, leaf id of every input descriptor (N,) int64, squared distance to its leaf
+    centroid (N,) float32). The assignment is the nearest final centroid at every level, i.e.
+    what ``tree.quantize`` gives up to float rounding. ``iters`` Lloyd iterations at inner
+    levels, ``leaf_iters`` at the last (its groups hold about K points, so a few suffice); the
+    root trains on at most ``train_max`` points, deeper nodes on at most ``train_per_center * K``.
+    """
+    X = np.asarray(desc, np.float32)
+    n, D = X.shape
+    if n < 2:
+        raise ValueError(f"need at least 2 descriptors to build a vocabulary, got {n}")
+    K = branching(n, t_k, depth)
+    rng = np.random.default_rng(seed)
+    group = np.zeros(n, np.int64)  # node index of each point at the previous level (root = 0)
+    n_groups = 1
+    centroids: list[np.ndarray] = []
+    valid: list[np.ndarray] = []
+    dist = np.zeros(n, np.float32)
+    for lev in range(depth):
+        it = leaf_iters if lev == depth - 1 else iters
+        tm = train_max if lev == 0 else min(train_max, train_per_center * K)
+        C, V, child, dist = _kmeans_groups(X, group, n_groups, K, it, tm, rng)
+        centroids.append(C.reshape(n_groups * K, D))
+        valid.append(V.reshape(n_groups * K))
+        group = group * K + child
+        n_groups *= K
+    if depth >= 1:
+        # leaves are kept as uint8; re-measure distances against the stored (rounded) centroids
+        Cl = np.rint(centroids[-1]).astype(np.uint8) if centroids[-1].dtype != np.uint8 else centroids[-1]
+        centroids[-1] = Cl
+        diff = X - Cl[group].astype(np.float32)
+        dist = np.einsum("nd,nd->n", diff, diff)
+    tree = VocabTree(K=K, depth=depth, centroids=centroids, valid=valid, n_train=n)
+    return tree, group, dist.astype(np.float32)
+
+
+def _kmeans_groups(
+    X: np.ndarray,
+    group: np.ndarray,
+    n_groups: int,
+    K: int,
+    iters: int,
+    train_max: int,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """K-means with K centres inside each group of points.
+
+    Returns centroids (G, K, D) float32, valid (G, K) bool, child index of every point (N,),
+    squared distance to it (N,).
+    """
+    n, D = X.shape
+    C = np.zeros((n_groups, K, D), np.float32)
+    V = np.zeros((n_groups, K), bool)
+    child = np.zeros(n, np.int64)
+    dist = np.zeros(n, np.float32)
+    order = np.argsort(group, kind="stable")
+    sizes = np.bincount(group, minlength=n_groups)
+    starts = np.concatenate([[0], np.cumsum(sizes)])
+    members = [order[starts[g] : starts[g + 1]] for g in range(n_groups)]
+    # big groups one by one (dense GEMM), small ones batched by similar size
+    big = [g for g in range(n_groups) if sizes[g] > 4 * K]
+    small = [g for g in range(n_groups) if 0 < sizes[g] <= 4 * K]
+    for g in big:
+        idx = members[g]
+        Cg, Vg, lab, dg = _kmeans_one(X[idx], K, iters, train_max, rng)
+        C[g], V[g], child[idx], dist[idx] = Cg, Vg, lab, dg
+    if small:
+        small.sort(key=lambda g: (sizes[g], g))
+        i = 0
+        while i < len(small):
+            P = int(sizes[small[min(len(small) - 1, i)]])
+            # batch of groups whose padded size is the size of the last in the batch
+            j = i
+            budget = max(1, _CHUNK_ELEMS // (K * D))  # padded points per batch
+            while j < len(small) and (j - i + 1) * int(sizes[small[j]]) <= budget:
+                j += 1
+            j = max(j, i + 1)
+            batch = small[i:j]
+            P = int(sizes[batch[-1]])
+            _kmeans_batch(X, [members[g] for g in batch], batch, P, K, iters, rng, C, V, child, dist)
+            i = j
+    return C, V, child, dist
+
+
+def _kmeans_one(
+    Xg: np.ndarray, K: int, iters: int, train_max: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    m = len(Xg)
+    train = Xg if m <= train_max else Xg[np.sort(rng.choice(m, train_max, replace=False))]
+    mt = len(train)
+    Cg = train[np.sort(rng.choice(mt, K, replace=False))].copy()
+    ones = np.ones(mt, np.float32)
+    for _ in range(iters):
+        lab = np.argmin(_sqdist(train, Cg), axis=1)
+        A = sp.csr_matrix((ones, (lab, np.arange(mt))), shape=(K, mt))
+        cnt = np.asarray(A.sum(axis=1)).ravel()
+        S = A @ train
+        nz = cnt > 0
+        Cg[nz] = S[nz] / cnt[nz, None]
+    # final assignment of every member against the final centres
+    lab = np.empty(m, np.int64)
+    dg = np.empty(m, np.float32)
+    step = max(1, _CHUNK_ELEMS // K)
+    for s in range(0, m, step):
+        d = _sqdist(Xg[s : s + step], Cg)
+        b = np.argmin(d, axis=1)
+        lab[s : s + step] = b
+        dg[s : s + step] = d[np.arange(len(b)), b]
+    Vg = np.bincount(lab, minlength=K) > 0
+    return Cg, Vg, lab, np.maximum(dg, 0.0)
+
+
+def _kmeans_batch(X, member_lists, gids, P, K, iters, rng, C, V, child, dist) -> None:
+    """Padded batched k-means of several small groups (each at most P points)."""
+    B = len(gids)
+    D = X.shape[1]
+    Xp = np.zeros((B, P, D), np.float32)
+    mask = np.zeros((B, P), bool)
+    sizes = np.array([len(m) for m in member_lists])
+    for b, idx in enumerate(member_lists):
+        Xp[b, : len(idx)] = X[idx]
+        mask[b, : len(idx)] = True
+    kk = min(K, P)
+    # initial centres: kk distinct members per group (groups with <= K points: every member)
+    init = np.zeros((B, kk), np.int64)
+    cvalid = np.zeros((B, kk), bool)
+    for b, m in enumerate(sizes):
+        if m <= kk:
+            init[b, :m] = np.arange(m)
+            cvalid[b, :m] = True
+        else:
+            init[b] = np.sort(rng.choice(m, kk, replace=False))
+            cvalid[b] = True
+    Cb = np.take_along_axis(Xp, init[:, :, None], axis=1)  # (B, kk, D)
+    xx = (Xp * Xp).sum(-1)
+    need_iter = sizes > kk
+    for _ in range(iters if need_iter.any() else 0):
+        d = (Cb * Cb).sum(-1)[:, None, :] - 2.0 * np.matmul(Xp, Cb.transpose(0, 2, 1))
+        d[~np.broadcast_to(cvalid[:, None, :], d.shape)] = np.inf
+        lab = np.argmin(d, axis=2)  # (B, P)
+        flat = (np.arange(B)[:, None] * kk + lab)[mask]
+        cnt = np.bincount(flat, minlength=B * kk).astype(np.float32)
+        A = sp.csr_matrix(
+            (np.ones(len(flat), np.float32), (flat, np.arange(len(flat)))), shape=(B * kk, len(flat))
+        )
+        S = (A @ Xp[mask]).reshape(B, kk, D)
+        cnt = cnt.reshape(B, kk)
+        upd = (cnt > 0) & need_iter[:, None]
+        Cb[upd] = S[upd] / cnt[upd][:, None]
+    d = (Cb * Cb).sum(-1)[:, None, :] - 2.0 * np.matmul(Xp, Cb.transpose(0, 2, 1))
+    d[~np.broadcast_to(cvalid[:, None, :], d.shape)] = np.inf
+    lab = np.argmin(d, axis=2)
+    dmin = np.take_along_axis(d, lab[:, :, None], axis=2)[:, :, 0] + xx
+    for b, (g, idx) in enumerate(zip(gids, member_lists, strict=True)):
+        m = len(idx)
+        C[g, :kk] = Cb[b]
+        used = np.bincount(lab[b, :m], minlength=kk) > 0
+        V[g, :kk] = used & cvalid[b]
+        child[idx] = lab[b, :m]
+        dist[idx] = np.maximum(dmin[b, :m], 0.0)

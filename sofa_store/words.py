@@ -1,0 +1,169 @@
+"""Word observations: which feature of which photo sees which visual word, and word cleaning.
+
+A leaf of the vocabulary tree becomes a *word* (one scene point) when features of at least two
+photos fall into it; each photo contributes at most one feature per word, the one nearest the
+leaf centroid. Raw words at the paper's t_k = 0.9 are only ~2/3 right on real photos
+(DESIGN.md), so observations are cleaned geometrically: for photo pairs sharing many words, a
+fundamental matrix is fitted robustly (OpenCV USAC MAGSAC) to their word correspondences and
+each observation collects inlier/outlier votes; an observation with more outlier than inlier
+votes is rejected. Pure arrays in, arrays out (cv2 only for the robust F fit).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import scipy.sparse as sp
+
+
+def representatives(leaf: np.ndarray, dist: np.ndarray, max_dist2: float = np.inf) -> np.ndarray:
+    """One feature per photo per leaf.
+
+    leaf: (N,) int64 leaf id of each feature of ONE photo; dist: (N,) squared distance to the
+    leaf centroid (uint8 descriptor units). Returns (N,) int64: the leaf id for the feature
+    nearest its leaf's centroid (ties: lowest feature index), -1 for the others and for
+    features farther than sqrt(max_dist2) from the centroid (a leaf of a tree with ~1 feature
+    per leaf also holds unrelated descriptors: the radius keeps only near-duplicates).
+    """
+    leaf = np.where(np.asarray(dist) <= max_dist2, np.asarray(leaf, np.int64), -1)
+    out = np.full(len(leaf), -1, np.int64)
+    if len(leaf) == 0:
+        return out
+    order = np.lexsort((np.arange(len(leaf)), np.asarray(dist), leaf))
+    first = np.ones(len(order), bool)
+    first[1:] = leaf[order[1:]] != leaf[order[:-1]]
+    keep = order[first]
+    keep = keep[leaf[keep] >= 0]
+    out[keep] = leaf[keep]
+    return out
+
+
+@dataclass(frozen=True)
+class Observations:
+    """Flat table of word observations (one row per (photo, word)), sorted by (photo, feature)."""
+
+    photo: np.ndarray  # (M,) int64 photo index (position in the sorted photo list)
+    feature: np.ndarray  # (M,) int64 feature index inside the photo
+    word: np.ndarray  # (M,) int64 leaf id
+    xy: np.ndarray  # (M, 2) float64 pixel position
+    size: np.ndarray  # (M, 2) float64 photo width, height (for normalising positions)
+
+    def __len__(self) -> int:
+        return len(self.photo)
+
+    def subset(self, mask: np.ndarray) -> Observations:
+        return Observations(
+            self.photo[mask], self.feature[mask], self.word[mask], self.xy[mask], self.size[mask]
+        )
+
+
+def multi_view_mask(
+    obs_photo: np.ndarray, obs_word: np.ndarray, ok: np.ndarray, min_photos: int = 2
+) -> np.ndarray:
+    """(M,) bool: observation is ok and its word has >= min_photos ok observations (one per photo)."""
+    m = np.zeros(len(obs_word), bool)
+    if not ok.any():
+        return m
+    w, inv, cnt = np.unique(obs_word[ok], return_inverse=True, return_counts=True)
+    good = cnt[inv] >= min_photos
+    m[np.flatnonzero(ok)[good]] = True
+    return m
+
+
+def shared_counts(obs_photo: np.ndarray, obs_word: np.ndarray, n_photos: int) -> sp.csr_matrix:
+    """(P, P) sparse counts of words shared by each photo pair (diagonal = words per photo)."""
+    if len(obs_word) == 0:
+        return sp.csr_matrix((n_photos, n_photos), dtype=np.int64)
+    _, wi = np.unique(obs_word, return_inverse=True)
+    A = sp.csr_matrix((np.ones(len(wi), np.int64), (obs_photo, wi)), shape=(n_photos, int(wi.max()) + 1))
+    return (A @ A.T).tocsr()
+
+
+def choose_pairs(
+    S: sp.csr_matrix, min_shared: int, max_partners: int, only: np.ndarray | None = None
+) -> list[tuple[int, int]]:
+    """Photo pairs (a < b) to verify: for each photo (or each in ``only``), its partners sharing at
+    least min_shared words, the max_partners sharing most (ties by index). Sorted, unique."""
+    pairs: set[tuple[int, int]] = set()
+    rows = range(S.shape[0]) if only is None else [int(i) for i in only]
+    for a in rows:
+        start, end = S.indptr[a], S.indptr[a + 1]
+        cols = S.indices[start:end]
+        vals = S.data[start:end]
+        sel = (cols != a) & (vals >= min_shared)
+        cols, vals = cols[sel], vals[sel]
+        if len(cols) == 0:
+            continue
+        order = np.lexsort((cols, -vals))[:max_partners]
+        for b in cols[order]:
+            pairs.add((min(a, int(b)), max(a, int(b))))
+    return sorted(pairs)
+
+
+def pair_inliers(
+    xa: np.ndarray, xb: np.ndarray, threshold: float = 3.0, max_iters: int = 2000, confidence: float = 0.999
+) -> np.ndarray | None:
+    """USAC MAGSAC fundamental matrix on correspondences xa (M,2) <-> xb (M,2) pixels.
+
+    Returns (M,) bool inlier mask, or None when no F could be fitted (too few or degenerate)."""
+    if len(xa) < 8:
+        return None
+    F, mask = cv2.findFundamentalMat(
+        np.ascontiguousarray(xa, np.float64),
+        np.ascontiguousarray(xb, np.float64),
+        cv2.USAC_MAGSAC,
+        threshold,
+        confidence,
+        max_iters,
+    )
+    if F is None or mask is None or F.shape != (3, 3):
+        return None
+    return mask.ravel().astype(bool)
+
+
+def geometric_votes(
+    obs_photo: np.ndarray,
+    obs_word: np.ndarray,
+    obs_xy: np.ndarray,
+    n_photos: int,
+    *,
+    min_shared: int = 20,
+    max_partners: int = 8,
+    threshold: float = 3.0,
+    max_iters: int = 2000,
+    confidence: float = 0.999,
+    min_inlier_share: float = 0.15,
+    only: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """Inlier and outlier votes (M,) int64 of each observation, and the number of pairs fitted.
+
+    Observations are the rows of multi-view words (one per photo per word). With ``only`` (photo
+    indices) just the pairs of those photos are checked (incremental ingest).
+    """
+    M = len(obs_word)
+    inl = np.zeros(M, np.int64)
+    outl = np.zeros(M, np.int64)
+    S = shared_counts(obs_photo, obs_word, n_photos)
+    pairs = choose_pairs(S, min_shared, max_partners, only)
+    # per photo: its observation rows sorted by word, for fast intersection
+    order = np.lexsort((obs_word, obs_photo))
+    bounds = np.searchsorted(obs_photo[order], np.arange(n_photos + 1))
+    per_photo = [order[bounds[p] : bounds[p + 1]] for p in range(n_photos)]
+    fitted = 0
+    for a, b in pairs:
+        ra, rb = per_photo[a], per_photo[b]
+        _, ia, ib = np.intersect1d(obs_word[ra], obs_word[rb], assume_unique=True, return_indices=True)
+        if len(ia) < max(8, min_shared):
+            continue
+        ra, rb = ra[ia], rb[ib]
+        mask = pair_inliers(obs_xy[ra], obs_xy[rb], threshold, max_iters, confidence)
+        if mask is None or mask.mean() < min_inlier_share:
+            continue
+        fitted += 1
+        np.add.at(inl, ra[mask], 1)
+        np.add.at(inl, rb[mask], 1)
+        np.add.at(outl, ra[~mask], 1)
+        np.add.at(outl, rb[~mask], 1)
+    return inl, outl, fitted
