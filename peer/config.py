@@ -10,6 +10,19 @@ from dataclasses import dataclass
 
 # --- features -------------------------------------------------------------------------------
 
+
+@dataclass(frozen=True)
+class FeatureConfig:
+    max_features: int = 4000  # SIFT keypoints kept per photo (strongest first); herz-jesus gives ~3.8k
+    contrast_threshold: float = 0.04  # OpenCV SIFT contrastThreshold (lower -> more, weaker keypoints)
+    edge_threshold: float = 10.0  # OpenCV SIFT edgeThreshold (higher -> keeps more edge-like keypoints)
+    sigma: float = 1.6  # OpenCV SIFT Gaussian sigma of octave 0
+    n_octave_layers: int = 3  # OpenCV SIFT layers per octave
+    max_side: int = 0  # downscale so the longer side is at most this (0 = keep size); keypoints in input px
+    descriptor_scale: float = 510.0  # RootSIFT component v in [0, 0.5] -> uint8 round(v * 510) (255 ~ 0.5)
+
+
+
 # --- guidance -------------------------------------------------------------------------------
 
 
