@@ -136,7 +136,12 @@ def test_point_turning_behind_the_camera_keeps_its_direction():
 def test_lost_tracking_state():
     s = state_in_frame(OverlayState(point=np.array([W / 2, H / 2])), None, (W, H))
     assert not s.tracking and not s.centred and "lost" in s.status
-    draw_overlay(_frame(), s)
+    s = OverlayState(point=np.array([150.0, 250.0]), inlier_lines=np.array([[0.0, 1.0, -40.0]]),
+                     tracking=False, status="lost")
+    out = draw_overlay(_frame(), s)  # stale coordinates are not drawn
+    assert not _has_colour(out, CFG.point_colour, slice(0, H), slice(0, W))
+    assert not _has_colour(out, CFG.inlier_colour, slice(0, H), slice(0, W), tol=30)
+    s = state_in_frame(OverlayState(point=np.array([W / 2, H / 2])), None, (W, H))
     js = s.to_json()
     assert js["tracking"] is False and js["point"] == [W / 2, H / 2]
 

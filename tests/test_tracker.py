@@ -97,6 +97,18 @@ def test_rotation_model_with_K_is_tighter(synthetic_view):
     tr = FrameTracker(synthetic_view.frame(Rs[0]), K=synthetic_view.K)
     err = _errors(synthetic_view, Rs, tr)
     assert np.all(err < 1.0), err
+    assert tr.rotation_frames >= 0.8 * tr.frames
+
+
+def test_wrong_K_falls_back_to_the_homography(synthetic_view):
+    Rs = _sweep(36, -1.0, 0.2, pan0=17)
+    K_bad = synthetic_view.K.copy()
+    K_bad[0, 0] *= 1.03  # a focal length 3% off would drift tens of px with the rotation model
+    K_bad[1, 1] *= 1.03
+    tr = FrameTracker(synthetic_view.frame(Rs[0]), K=K_bad)
+    err = _errors(synthetic_view, Rs, tr, reduce=np.mean)
+    assert tr.rotation_frames <= 0.1 * tr.frames
+    assert np.all(err < 1.5), err
 
 
 def test_downscaled_1280x720_sequence():

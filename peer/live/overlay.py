@@ -229,7 +229,8 @@ def draw_overlay(
 
     Lines first (inliers green, outliers red), then the centre region box, then the circle (point
     inside the frame) or the arrow (outside / behind: from the centre towards the point, its tip at
-    the border), then the status text. Green box and circle when state.centred.
+    the border), then the status text. Green box and circle when state.centred. A state with
+    tracking=False (tracker lost) shows only the box and its status.
     """
     frame = np.asarray(frame)
     if frame.dtype != np.uint8 or frame.ndim not in (2, 3) or (frame.ndim == 3 and frame.shape[2] != 3):
@@ -239,6 +240,8 @@ def draw_overlay(
     s = max(w / 1280.0, 0.25)  # sizes in the config are for a 1280-wide frame
     thick = max(2, round(config.line_thickness * s))  # 1-px anti-aliased lines vanish on a phone
     layers = ((state.inlier_lines, config.inlier_colour), (state.outlier_lines, config.outlier_colour))
+    if not state.tracking:  # the coordinates are those of another frame: show only box and status
+        layers = ()
     for lines, colour in layers:
         for line in lines:
             seg = _clip_line(line, w, h)
@@ -248,7 +251,9 @@ def draw_overlay(
     box_colour = config.centred_colour if state.centred else config.box_colour
     cv2.rectangle(out, (round(x0), round(y0)), (round(x1), round(y1)), box_colour, thick, cv2.LINE_AA)
     colour = config.centred_colour if state.centred else config.point_colour
-    if state.point is not None and not state.behind and in_frame(state.point, w, h):
+    if not state.tracking:
+        pass
+    elif state.point is not None and not state.behind and in_frame(state.point, w, h):
         c = (round(state.point[0]), round(state.point[1]))
         r = max(3, round(config.circle_radius * s))
         cv2.circle(out, c, r, colour, max(2, thick + 1), cv2.LINE_AA)

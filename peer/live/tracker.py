@@ -10,7 +10,8 @@ corners survive or they cover too little of the frame, the current frame becomes
 (compose, re-detect). Everything runs on a grey frame downscaled to TrackerConfig.work_width.
 
 With K known the motion model is a rotation (3 degrees of freedom, H = K R K^-1 fitted to the
-inliers' rays), which drifts less than a free homography over long sweeps.
+inliers' rays), which drifts less than a free homography over long sweeps; a frame whose rotation
+fit is clearly worse than the homography (K wrong) keeps the homography.
 
 A frame that cannot be registered (blank, covered, unrelated, too fast) gives None; later frames
 are tried against the last keyframe (KLT from the last good position, then ORB matching), so the
@@ -23,7 +24,7 @@ import cv2
 import numpy as np
 
 from peer.config import TrackerConfig
-from peer.geometry.homography import find_homography, normalize_homography
+from peer.geometry.homography import find_homography, normalize_homography, reprojection_errors
 
 _DEFAULT = TrackerConfig()  # frozen, shared default
 
@@ -69,6 +70,7 @@ class FrameTracker:
         self.frames = 0  # frames given to update
         self.keyframes = 0  # keyframe switches since the reference
         self.lost_frames = 0  # frames that gave None
+        self.rotation_frames = 0  # frames fitted with the rotation model (K given and consistent)
         self.lost = False  # the last frame was lost
         self._start_keyframe(self._prepare(ref), np.eye(3))
         self.H: np.ndarray | None = np.eye(3)  # last H returned (reference -> last frame), full px
@@ -122,7 +124,14 @@ class FrameTracker:
             b = np.c_[dst[inl], np.ones(inl.sum())] @ self._Kw_inv.T
             a /= np.linalg.norm(a, axis=1, keepdims=True)
             b /= np.linalg.norm(b, axis=1, keepdims=True)
-            H = normalize_homography(self._Kw @ _kabsch(a, b) @ self._Kw_inv)
+            H_rot = normalize_homography(self._Kw @ _kabsch(a, b) @ self._Kw_inv)
+            # A wrong K (1% in f already drifts ~7 px over 60 deg) shows as residuals the free
+            # homography does not have (exact K: rms ratio ~1.006; 1% off: ~1.19): keep the homography.
+            r_rot = np.sqrt(np.mean(reprojection_errors(H_rot, src[inl], dst[inl]) ** 2))
+            r_h = np.sqrt(np.mean(reprojection_errors(H, src[inl], dst[inl]) ** 2))
+            if r_rot <= r_h * (1.0 + c.rotation_slack):
+                H = H_rot
+                self.rotation_frames += 1
         return H, inl
 
     def _track(self, grey: np.ndarray, init: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
