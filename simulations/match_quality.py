@@ -1,0 +1,162 @@
+"""How hard is a photo set? The share of SIFT ratio-test matches that are correct by ground truth.
+
+The same method for synthetic and real sets (it needs only images and cameras): SIFT
+(OpenCV, 3000 features), brute-force 2-NN matching, Lowe's ratio test at 0.8, and a match counts
+as correct when it lies within 2 px of the ground-truth epipolar line (F from the cameras).
+This is the figure ../shared/tools/check_world.py prints for a real set. Pairs: every pair whose
+optical axes are within ``max_angle_deg`` (so most could overlap), a deterministic sample of at
+most ``max_pairs``; matches are pooled over the pairs.
+
+    python -m simulations.match_quality            # urban1, park1 and herz-jesus-p25
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from peer.geometry.camera import Camera, fundamental_from_cameras
+
+RATIO = 0.8  # Lowe's ratio test
+THRESHOLD_PX = 2.0  # a match within this distance of its ground-truth epipolar line is correct
+N_FEATURES = 3000  # SIFT features per image (as ../shared/tools/check_world.py)
+
+
+@dataclass
+class MatchQuality:
+    """Pooled figures over the evaluated pairs."""
+
+    matches: int  # ratio-test matches
+    correct: int  # of them within THRESHOLD_PX of the ground-truth epipolar line
+    pairs: list[tuple[int, int]]  # evaluated pairs (indices into the set)
+    per_pair: list[tuple[int, int]] = field(default_factory=list)  # (matches, correct) per pair
+    inlier_median_px: float = float("nan")  # median GT epipolar distance of MAGSAC inliers
+
+    @property
+    def share(self) -> float:
+        return self.correct / self.matches if self.matches else float("nan")
+
+
+def sift_features(image: np.ndarray, n_features: int = N_FEATURES) -> tuple[np.ndarray, np.ndarray]:
+    """SIFT keypoints (N, 2) float64 pixels and descriptors (N, 128) float32 of a BGR or grey image."""
+    grey = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    kp, desc = cv2.SIFT_create(n_features).detectAndCompute(grey, None)
+    if desc is None:
+        return np.zeros((0, 2)), np.zeros((0, 128), np.float32)
+    return np.array([k.pt for k in kp], float), desc
+
+
+def ratio_matches(da: np.ndarray, db: np.ndarray, ratio: float = RATIO) -> tuple[np.ndarray, np.ndarray]:
+    """Indices (M,), (M,) of the 2-NN matches a -> b that pass the ratio test."""
+    if len(da) < 2 or len(db) < 2:
+        return np.zeros(0, int), np.zeros(0, int)
+    knn = cv2.BFMatcher(cv2.NORM_L2).knnMatch(da, db, k=2)
+    good = [m[0] for m in knn if len(m) == 2 and m[0].distance < ratio * m[1].distance]
+    return np.array([m.queryIdx for m in good], int), np.array([m.trainIdx for m in good], int)
+
+
+def epipolar_distance(F: np.ndarray, pa: np.ndarray, pb: np.ndarray) -> np.ndarray:
+    """Distance (N,) in pixels of pb (N, 2) to the epipolar lines F pa of pa (N, 2)."""
+    lines = np.c_[pa, np.ones(len(pa))] @ F.T
+    return np.abs(np.sum(lines * np.c_[pb, np.ones(len(pb))], 1)) / np.hypot(lines[:, 0], lines[:, 1])
+
+
+def candidate_pairs(
+    cameras: Sequence[Camera], max_angle_deg: float = 30.0, max_pairs: int = 40, seed: int = 0
+) -> list[tuple[int, int]]:
+    """Pairs (i < j) whose optical axes are within max_angle_deg; a deterministic sample of max_pairs."""
+    axes = np.array([c.R[2] for c in cameras])
+    ang = np.degrees(np.arccos(np.clip(axes @ axes.T, -1, 1)))
+    pairs = [(i, j) for i in range(len(cameras)) for j in range(i + 1, len(cameras)) if ang[i, j] < max_angle_deg]
+    if len(pairs) > max_pairs:
+        pick = np.random.default_rng(seed).choice(len(pairs), max_pairs, replace=False)
+        pairs = [pairs[k] for k in sorted(pick)]
+    return pairs
+
+
+def match_quality(
+    image: Callable[[int], np.ndarray],
+    cameras: Sequence[Camera],
+    pairs: Sequence[tuple[int, int]],
+    n_features: int = N_FEATURES,
+    ratio: float = RATIO,
+    threshold_px: float = THRESHOLD_PX,
+) -> MatchQuality:
+    """Pooled share of ratio-test matches within threshold_px of the GT epipolar lines over `pairs`.
+
+    image(i) returns photo i (BGR uint8); cameras[i] is its ground-truth camera.
+    """
+    feats: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    total = good = 0
+    per_pair = []
+    inlier_d: list[np.ndarray] = []
+    for i, j in pairs:
+        for k in (i, j):
+            if k not in feats:
+                feats[k] = sift_features(image(k), n_features)
+        (ka, da), (kb, db) = feats[i], feats[j]
+        ia, ib = ratio_matches(da, db, ratio)
+        if len(ia) == 0:
+            per_pair.append((0, 0))
+            continue
+        F = fundamental_from_cameras(cameras[i], cameras[j])
+        d = epipolar_distance(F, ka[ia], kb[ib])
+        c = int((d < threshold_px).sum())
+        total += len(ia)
+        good += c
+        per_pair.append((len(ia), c))
+        if len(ia) >= 15:
+            _, mask = cv2.findFundamentalMat(ka[ia], kb[ib], cv2.USAC_MAGSAC, 1.0, 0.999)
+            if mask is not None:
+                inlier_d.append(d[mask.ravel() == 1])
+    med = float(np.median(np.concatenate(inlier_d))) if inlier_d else float("nan")
+    return MatchQuality(total, good, list(pairs), per_pair, med)
+
+
+def world_quality(name: str, seed: int = 0, n_photos: int = 40, max_pairs: int = 40) -> MatchQuality:
+    """match_quality on the first n_photos crowd photos of a synthetic world (JPEG as shared)."""
+    from simulations.world import make_world
+
+    w = make_world(name, seed)
+    cams = w.crowd_cameras(n_photos)
+    pairs = candidate_pairs(cams, max_pairs=max_pairs, seed=seed)
+    return match_quality(lambda i: w.photo(i)[0], cams, pairs)
+
+
+def real_quality(set_name: str = "herz-jesus-p25", max_pairs: int = 40) -> MatchQuality:
+    """match_quality on a real photo set from ../shared/data."""
+    from simulations.real_photos import load_photo_set
+
+    ps = load_photo_set(set_name)
+    cams = [ps.cameras[n] for n in ps.names]
+    pairs = candidate_pairs(cams, max_pairs=max_pairs)
+    return match_quality(lambda i: ps.image(ps.names[i]), cams, pairs)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    cv2.setNumThreads(1)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    sets = argv or ["urban1", "park1", "herz-jesus-p25"]
+    print(
+        f"share of SIFT ratio-test matches within {THRESHOLD_PX} px of the GT epipolar line "
+        f"(SIFT {N_FEATURES}, ratio {RATIO}, pairs with optical axes within 30 deg, <= 40 pairs)"
+    )
+    for s in sets:
+        t = time.perf_counter()
+        q = world_quality(s) if not s.startswith(("herz", "lund", "sacre")) and "/" not in s else real_quality(s)
+        print(
+            f"  {s:16s} share {100 * q.share:5.1f}%  ({q.correct}/{q.matches} matches, {len(q.pairs)} pairs, "
+            f"MAGSAC-inlier median GT epipolar distance {q.inlier_median_px:.2f} px, "
+            f"{time.perf_counter() - t:.0f} s)",
+            flush=True,
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
