@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -79,6 +80,9 @@ def run(args: argparse.Namespace) -> int:
         while len(peer.present()) < args.wait_peers and time.monotonic() < end:
             time.sleep(0.05)
         time.sleep(0.3)  # let the last joiners' declarations settle
+        if not peer.present():
+            print(f"havealook look: error: no peer present in session {args.session}", file=sys.stderr)
+            return 1
         handle = peer.look(args.photo, target=tuple(args.target) if args.target else None)
         if not args.json:
             print(

@@ -62,6 +62,7 @@ from protocol import (
 log = logging.getLogger("havealook.peer")
 
 HEARTBEAT_S = 2.0  # PeerInfo re-put interval: anti-entropy for lost puts
+ACCEPTED = "accepted"  # state of the first update a responder sends: it has started guidance
 REFETCH_AFTER_S = 15.0  # a fetch not answered by then may be asked again
 DEFAULT_NET = NetworkConfig()
 
@@ -84,9 +85,7 @@ def encode_jpeg(image: np.ndarray, quality: int = 90, width: int | None = None) 
     return buf.tobytes()
 
 
-def features_message(
-    peer_id: str, photo_id: str, feats: Any, K: np.ndarray | None, meta: dict
-) -> PhotoFeatures:
+def features_message(peer_id: str, photo_id: str, feats: Any, K: np.ndarray | None, meta: dict) -> PhotoFeatures:
     """The compact wire form of a sofa_store Features (scales/angles as float16)."""
     return PhotoFeatures(
         peer_id=peer_id,
@@ -128,7 +127,8 @@ class LookHandle:
     inbox: queue.Queue = field(default_factory=queue.Queue)  # (t_recv, message)
     updates: dict[str, list[GuidanceUpdate]] = field(default_factory=dict)
     done: dict[str, GuidanceDone] = field(default_factory=dict)
-    first_update_s: dict[str, float] = field(default_factory=dict)  # responder -> seconds after the put
+    first_update_s: dict[str, float] = field(default_factory=dict)  # responder -> s from the put to its 1st update
+    first_step_s: dict[str, float] = field(default_factory=dict)  # ... to its first guidance step (not "accepted")
     _subscriber: Any = None
 
     @property
@@ -140,6 +140,8 @@ class LookHandle:
         if isinstance(msg, GuidanceUpdate):
             self.updates.setdefault(msg.responder, []).append(msg)
             self.first_update_s.setdefault(msg.responder, t - self.t0)
+            if msg.state != ACCEPTED:
+                self.first_step_s.setdefault(msg.responder, t - self.t0)
         else:
             self.done[msg.responder] = msg
         self.inbox.put((t, msg))
@@ -184,12 +186,10 @@ class LookHandle:
             "photo_id": self.request.photo_id,
             "expected": sorted(self.expected),
             "answered": sorted(set(self.updates) | set(self.done)),
-            "done": {
-                r: {"outcome": d.outcome, "steps": d.steps, "centred": d.centred}
-                for r, d in self.done.items()
-            },
+            "done": {r: {"outcome": d.outcome, "steps": d.steps, "centred": d.centred} for r, d in self.done.items()},
             "successes": sum(d.success for d in self.done.values()),
             "first_update_s": dict(self.first_update_s),
+            "first_step_s": dict(self.first_step_s),
         }
 
 
@@ -204,7 +204,8 @@ class _ReportingSession:
         self.peer, self.req, self.inner = peer, req, inner
         self.step = 0
         self.last_centred = False
-        self.peer._send_update(req, inner.step_result, frame, 0, inner)
+        with peer._store_lock:
+            self.last_centred = self.peer._send_update(req, inner.step_result, frame, 0, inner)
 
     def _check(self) -> None:
         if self.peer._closing.is_set() or self.req.request_id in self.peer._cancelled:
@@ -224,13 +225,16 @@ class _ReportingSession:
 
     def feed(self, frame: np.ndarray) -> Any:
         self._check()
-        return self.inner.feed(frame)
+        with self.peer._store_lock:
+            return self.inner.feed(frame)
 
     def capture(self, frame: np.ndarray) -> Any:
         self._check()
-        res = self.inner.capture(frame)
+        with self.peer._store_lock:
+            res = self.inner.capture(frame)
         self.step += 1
-        self.last_centred = self.peer._send_update(self.req, res, frame, self.step, self.inner)
+        with self.peer._store_lock:
+            self.last_centred = self.peer._send_update(self.req, res, frame, self.step, self.inner)
         return res
 
 
@@ -295,6 +299,8 @@ class Peer:
         self.ingest_times: dict[str, float] = {}  # global id -> wall time it was ingested
         self._ready = threading.Event()
         self._store_error: str | None = None
+        self._store: Any = None  # opened by the ingest thread; guidance reads it under _store_lock
+        self._store_lock = threading.RLock()  # add_photo (ingest) vs guidance steps (in-memory reads)
         self._threads: list[threading.Thread] = []
         self._z: Any = None
         self._decls: list[Any] = []
@@ -343,9 +349,7 @@ class Peer:
         ]
         if self.jpeg_dir is not None:
             self._decls.append(z.declare_subscriber(keys.photos(s), lambda smp: self._on_data(smp, "photo")))
-        self._decls.append(
-            z.liveliness().declare_subscriber(keys.peer_tokens(s), self._on_presence, history=True)
-        )
+        self._decls.append(z.liveliness().declare_subscriber(keys.peer_tokens(s), self._on_presence, history=True))
         self._token = z.liveliness().declare_token(keys.peer_token(s, me))
         hb = threading.Thread(target=self._heartbeat_loop, name=f"heartbeat-{me}", daemon=True)
         hb.start()
@@ -472,9 +476,7 @@ class Peer:
                 self._cancelled.add(r[0].request_id)
 
     def _on_answer_sample(self, handle: LookHandle, sample: Any) -> None:
-        r = self._open_msg(
-            str(sample.key_expr), sample.payload.to_bytes(), "answer", GuidanceUpdate | GuidanceDone
-        )
+        r = self._open_msg(str(sample.key_expr), sample.payload.to_bytes(), "answer", GuidanceUpdate | GuidanceDone)
         if r is None:
             return
         msg, (rid, responder) = r
@@ -526,6 +528,7 @@ class Peer:
             self._store_error = f"{type(exc).__name__}: {exc}"
             self._ready.set()
             return
+        self._store = store
         try:
             self._have = set(store.photo_ids())
             self._store_stats = _safe_stats(store)
@@ -551,8 +554,10 @@ class Peer:
                     self._write_status()
         finally:
             self._ready.set()
-            self._store_stats = _safe_stats(store)
-            store.close()
+            with self._store_lock:
+                self._store_stats = _safe_stats(store)
+                self._store = None
+                store.close()
 
     def _ingest_one(self, store: Any, kind: str, key: str, payload: bytes) -> None:
         if kind == "ask_info":
@@ -591,9 +596,7 @@ class Peer:
             return
         msg = r[0]
         if (msg.peer_id, msg.photo_id) != tuple(ids):
-            self._reject(
-                key, ProtocolError(f"{kind} message for {msg.peer_id}.{msg.photo_id} on key of {gid}")
-            )
+            self._reject(key, ProtocolError(f"{kind} message for {msg.peer_id}.{msg.photo_id} on key of {gid}"))
             return
         if kind == "photo":
             assert self.jpeg_dir is not None
@@ -606,7 +609,8 @@ class Peer:
         meta = dict(msg.meta)
         meta.update({"peer": msg.peer_id, "photo": msg.photo_id, "timestamp": msg.timestamp})
         try:
-            store.add_photo(gid, store_features(msg), K=msg.K, meta=meta)
+            with self._store_lock:
+                store.add_photo(gid, store_features(msg), K=msg.K, meta=meta)
         except ValueError as exc:  # same id, other content: keep what we have
             self._reject(key, ProtocolError(f"conflicting content for {gid}: {exc}"))
             return
@@ -831,35 +835,43 @@ class Peer:
         except ImportError as exc:
             self._cannot(req, f"guidance unavailable: {exc}")
             return
-        if self.db == ":memory:":
-            self._cannot(req, "cannot help: an in-memory store cannot be shared with the guidance thread")
+        # Tell the requester at once that this peer is on it (a guidance step takes seconds).
+        self._put(
+            keys.answer(self.session, req.request_id, self.peer_id),
+            GuidanceUpdate(req.request_id, self.peer_id, ACCEPTED, 0, timestamp=_now()),
+        )
+        store = self._store
+        if store is None:
+            self._cannot(req, "cannot help: my store is closed")
             return
-        store = self._open_store()
-        try:
-            K = self.source.K
-            holder: dict[str, _ReportingSession] = {}
+        K = self.source.K
+        holder: dict[str, _ReportingSession] = {}
 
-            def make_session(frame: np.ndarray) -> _ReportingSession:
+        def make_session(frame: np.ndarray) -> _ReportingSession:
+            with self._store_lock:
                 inner = GuidanceSession(store, frame, K, req.photo_id, target=req.target)
-                holder["s"] = _ReportingSession(self, req, inner, frame)
-                return holder["s"]
+            holder["s"] = _ReportingSession(self, req, inner, frame)
+            return holder["s"]
 
-            ended = self.source.guide(make_session, max_steps=self.net.max_guidance_steps)
-            s = holder.get("s")
-            if s is None:
-                self._cannot(req, f"cannot help: {ended}")
-                return
-            outcome = s.outcome if s.done else str(ended)
-            res = s.step_result
-            self._send_done(
-                req,
-                outcome,
-                steps=s.step,
-                centred=s.last_centred,
-                support=tuple(getattr(res, "support", ()) or ()),
-            )
-        finally:
-            store.close()
+        ended = self.source.guide(make_session, max_steps=self.net.max_guidance_steps)
+        s = holder.get("s")
+        if s is None:
+            self._cannot(req, f"cannot help: {ended}")
+            return
+        outcome = s.outcome if s.done else str(ended)
+        res = s.step_result
+        try:
+            detail = json.dumps(self.source.report())
+        except (TypeError, ValueError) as exc:
+            detail = f"report failed: {exc}"
+        self._send_done(
+            req,
+            outcome,
+            steps=s.step,
+            centred=s.last_centred,
+            support=tuple(getattr(res, "support", ()) or ()),
+            detail=detail,
+        )
 
     def _send_update(self, req: LookRequest, res: Any, frame: np.ndarray, step: int, inner: Any) -> bool:
         """Stream one step; returns whether the target is centred in this view."""
@@ -877,9 +889,7 @@ class Peer:
                 None if point is None else np.array(point), w, h
             )
             state = inner.feed(frame)
-            overlay = encode_jpeg(
-                draw_overlay(frame, state), self.net.overlay_quality, self.net.overlay_width
-            )
+            overlay = encode_jpeg(draw_overlay(frame, state), self.net.overlay_quality, self.net.overlay_width)
         except Exception as exc:  # overlay is a nicety; guidance still goes on
             log.debug("overlay not drawn: %s", exc)
         direction = getattr(res, "direction", None)
@@ -914,9 +924,7 @@ class Peer:
 def _safe_stats(store: Any) -> dict[str, Any]:
     try:
         st = store.stats()
-        return {
-            k: (v if isinstance(v, int | float | str | bool) or v is None else str(v)) for k, v in st.items()
-        }
+        return {k: (v if isinstance(v, int | float | str | bool) or v is None else str(v)) for k, v in st.items()}
     except Exception as exc:  # a store without a dictionary yet may not have every figure
         return {"error": str(exc)}
 
@@ -940,9 +948,7 @@ def run_peer(
     """
     source = source_factory() if source_factory is not None else None
     stop = stop or threading.Event()
-    with Peer(
-        session, secret, peer_id, db=db, source=source, zconf=zconf, net=net, status_path=status_path
-    ) as p:
+    with Peer(session, secret, peer_id, db=db, source=source, zconf=zconf, net=net, status_path=status_path) as p:
         p.publish_source_photos()
         end = None if duration_s is None else time.monotonic() + duration_s
         while not stop.wait(0.2):

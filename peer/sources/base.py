@@ -84,6 +84,10 @@ class ImageSource(ABC):
                 return str(session.outcome)
         return "budget"
 
+    def report(self) -> dict[str, Any]:
+        """JSON-ready facts about the current view sent with a final result (simulations: ground truth)."""
+        return {}
+
     def close(self) -> None:
         """Release the camera (default: nothing to release)."""
         return None

@@ -1,0 +1,109 @@
+"""WorldSource: a peer's seat in a synthetic world's crowd (the `havealook.sources` plug-in "world").
+
+Seat s of S shares the crowd photos i with i % S == s (at most photos_per_seat of them); its live
+camera is Bob's rotating camera at bob_cameras(S, seed)[s] (a seat not among the crowd photos);
+guide() runs the simulated user (simulations.user.SimulatedUser) who follows the overlay.
+report() gives the ground truth of the final view so a demo can score success.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from peer.geometry.camera import Camera
+from peer.sources.base import ImageSource, SourcePhoto
+
+
+class _Rotating:
+    """Fallback rotating camera (fixed centre) if simulations.rotating is not there: renders the world."""
+
+    def __init__(self, world: Any, camera: Camera, seed: int = 0) -> None:
+        self.world, self.camera, self._index = world, camera, 10_000 + int(seed)
+
+    def rotate(self, R_delta: np.ndarray) -> None:
+        self.camera = self.camera.rotated(np.asarray(R_delta, float))
+
+    def frame(self) -> np.ndarray:
+        return self.world.render(self.camera, index=self._index).image
+
+    def capture(self) -> np.ndarray:
+        return self.frame()
+
+
+class WorldSource(ImageSource):
+    kind = "world"
+    can_rotate = True
+    live = True
+
+    def __init__(
+        self,
+        scene: str = "urban1",
+        seat: int = 0,
+        seats: int = 5,
+        photos_per_seat: int | None = None,
+        seed: int = 0,
+        user_seed: int | None = None,
+    ) -> None:
+        from simulations.world import SCENES, make_world
+
+        if scene not in SCENES:
+            raise ValueError(f"unknown scene {scene!r} (known: {sorted(SCENES)})")
+        if not 0 <= int(seat) < int(seats):
+            raise ValueError(f"seat {seat} outside 0..{int(seats) - 1}")
+        self.scene, self.seat, self.seats, self.seed = scene, int(seat), int(seats), int(seed)
+        self.world = make_world(scene, seed=self.seed)
+        idx = [i for i in range(self.world.n_photos) if i % self.seats == self.seat]
+        self.indices = idx if photos_per_seat is None else idx[: int(photos_per_seat)]
+        bob = self.world.bob_cameras(self.seats, seed=self.seed)[self.seat]
+        try:
+            from simulations.rotating import RotatingCamera
+
+            self.camera = RotatingCamera(self.world, bob)
+        except (ImportError, TypeError):
+            self.camera = _Rotating(self.world, bob, self.seed)
+        self.user_seed = self.seat if user_seed is None else int(user_seed)
+        self.last_run: Any = None
+
+    def photos(self) -> list[SourcePhoto]:
+        out = []
+        for i in self.indices:
+            img, cam = self.world.photo(i)
+            out.append(SourcePhoto(f"c{i:03d}", img, cam.K, {"scene": self.scene, "crowd_index": i}))
+        return out
+
+    @property
+    def K(self) -> np.ndarray:
+        return self.camera.camera.K
+
+    def frame(self) -> np.ndarray:
+        return self.camera.frame()
+
+    def capture(self) -> np.ndarray:
+        return self.camera.capture()
+
+    def rotate(self, R_delta: np.ndarray) -> None:
+        self.camera.rotate(R_delta)
+
+    def guide(self, make_session, max_steps: int = 8) -> str:
+        from dataclasses import replace
+
+        from simulations.user import SimulatedUser, UserConfig
+
+        user = SimulatedUser(self.camera, replace(UserConfig(), max_captures=max_steps), seed=self.user_seed)
+        self.last_run = user.run(make_session)
+        return str(self.last_run.outcome)
+
+    def report(self) -> dict[str, Any]:
+        """Ground truth of the current (final) view: camera pose and intrinsics."""
+        c = self.camera.camera
+        return {
+            "scene": self.scene,
+            "seat": self.seat,
+            "K": np.asarray(c.K).tolist(),
+            "R": np.asarray(c.R).tolist(),
+            "t": np.asarray(c.t).reshape(3).tolist(),
+            "width": int(c.width),
+            "height": int(c.height),
+        }

@@ -1,0 +1,120 @@
+"""Look requests end to end over real Zenoh on 127.0.0.1: `havealook look` asks, every peer present
+answers (guidance on its own camera, or why it cannot help), the asker prints the answers."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+from _net_util import SECRET, SESSION, lund_photos, write_folder
+
+from peer.commands.peer import SECRET_ENV
+from peer.net.launch import start_mesh, stop_all, wait_until
+
+pytestmark = [pytest.mark.network, pytest.mark.slow, pytest.mark.realdata]
+
+
+@pytest.fixture(scope="module")
+def pair(tmp_path_factory, shared_data):
+    wd = tmp_path_factory.mktemp("look")
+    imgs = lund_photos(shared_data, [0, 1, 2, 3])
+    sources = [
+        ["--photos", str(write_folder(wd / "s0", imgs[:2], "a"))],
+        ["--photos", str(write_folder(wd / "s1", imgs[2:], "b"))],
+    ]
+    procs = start_mesh(SESSION, SECRET, wd / "peers", sources, ids=["amy", "bo"], extra_args=["--no-jpegs"])
+    try:
+        want = {"amy.a0", "amy.a1", "bo.b0", "bo.b1"}
+        assert wait_until(lambda: all(p.photos() == want for p in procs), 120), [p.photos() for p in procs]
+        yield procs
+    finally:
+        stop_all(procs)
+
+
+def _look(seed: str, photo: str, *extra: str, secret: str = SECRET) -> subprocess.CompletedProcess:
+    env = dict(os.environ, **{SECRET_ENV: secret})
+    cmd = [
+        sys.executable,
+        "-m",
+        "peer.cli",
+        "look",
+        "--session",
+        SESSION,
+        "--connect",
+        seed,
+        "--photo",
+        photo,
+        "--wait-peers",
+        "2",
+        "--timeout",
+        "90",
+        *extra,
+    ]
+    return subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=150)
+
+
+def test_every_peer_answers_a_look(pair) -> None:
+    procs = pair
+    r = _look(procs[0].endpoint, "bo.b1", "--json")
+    assert r.returncode == 0, r.stdout + r.stderr
+    summary = json.loads(r.stdout.strip().splitlines()[-1])
+    assert summary["complete"] is True
+    assert set(summary["expected"]) == {"amy", "bo"}
+    assert set(summary["done"]) == {"amy", "bo"}
+    assert set(summary["first_update_s"]) == {"amy", "bo"}  # every responder streamed at least one update
+    for who, d in summary["done"].items():
+        # either guidance ran on the peer's camera, or the peer says clearly why it could not
+        assert d["outcome"], who
+        if d["outcome"].startswith("guidance unavailable"):
+            assert d["steps"] == 0
+
+
+def test_unknown_photo_each_peer_says_why(pair) -> None:
+    procs = pair
+    r = _look(procs[0].endpoint, "nobody.x")
+    assert r.returncode == 0, r.stdout + r.stderr
+    out = r.stdout
+    assert "amy: done cannot help: photo nobody.x is not in my store" in out
+    assert "bo: done cannot help: photo nobody.x is not in my store" in out
+    assert "answers=2/2" in out
+
+
+def test_wrong_secret_gets_no_answer_and_is_logged(pair) -> None:
+    procs = pair
+    r = _look(procs[0].endpoint, "amy.a0", "--timeout", "3", secret="not the secret")
+    assert r.returncode == 1  # nobody answered within the timeout
+    assert "answers=0/2" in r.stdout
+    assert wait_until(lambda: all("rejected message on havealook/itest/look/" in p.log() for p in procs), 10)
+
+
+def test_bad_photo_id_is_a_clear_error(pair) -> None:
+    r = _look(pair[0].endpoint, "no-dot-here")
+    assert r.returncode == 1
+    assert "error" in r.stderr and "<peer>.<photo>" in r.stderr
+
+
+def test_requester_gathers_and_cancels(pair) -> None:
+    """An in-process requester: a second request queued behind a first is cancelled before it starts."""
+    from peer.net.node import ACCEPTED, Peer
+    from peer.net.zenoh_config import make_config
+    from protocol import GuidanceDone
+
+    procs = pair
+    conf = make_config("peer", ["tcp/127.0.0.1:0"], [procs[0].endpoint])
+    with Peer(SESSION, SECRET, "asker", zconf=conf, replica=False) as me:
+        assert wait_until(lambda: me.present() >= {"amy", "bo"}, 20)
+        first = me.look("amy.a0")
+        second = me.look("amy.a1", target=(10.0, 20.0))
+        second.cancel("changed my mind")
+        assert first.wait(120) and second.wait(120), (first.summary(), second.summary())
+        for who in ("amy", "bo"):
+            assert first.updates[who][0].state == ACCEPTED
+            assert isinstance(first.done[who], GuidanceDone) and first.done[who].outcome != "cancelled"
+            assert second.done[who].outcome == "cancelled"
+            assert who not in second.first_step_s  # no guidance ran for the cancelled request
+        assert first.summary()["answered"] == ["amy", "bo"]
+        first.close()
+        second.close()
