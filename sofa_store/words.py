@@ -110,14 +110,17 @@ def pair_inliers(
     Returns (M,) bool inlier mask, or None when no F could be fitted (too few or degenerate)."""
     if len(xa) < 8:
         return None
-    F, mask = cv2.findFundamentalMat(
-        np.ascontiguousarray(xa, np.float64),
-        np.ascontiguousarray(xb, np.float64),
-        cv2.USAC_MAGSAC,
-        threshold,
-        confidence,
-        max_iters,
-    )
+    try:
+        F, mask = cv2.findFundamentalMat(
+            np.ascontiguousarray(xa, np.float64),
+            np.ascontiguousarray(xb, np.float64),
+            cv2.USAC_MAGSAC,
+            threshold,
+            confidence,
+            max_iters,
+        )
+    except cv2.error:  # OpenCV 5 USAC asserts on degenerate samples instead of returning None
+        return None
     if F is None or mask is None or F.shape != (3, 3):
         return None
     return mask.ravel().astype(bool)

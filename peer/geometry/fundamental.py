@@ -78,9 +78,12 @@ def estimate_fundamental(
     if len(pts_a) < max(8, min_inliers):
         return None
     cv2.setRNGSeed(int(seed))
-    F, mask = cv2.findFundamentalMat(
-        pts_a, pts_b, cv2.USAC_MAGSAC, float(threshold_px), float(confidence), int(max_iters)
-    )
+    try:
+        F, mask = cv2.findFundamentalMat(
+            pts_a, pts_b, cv2.USAC_MAGSAC, float(threshold_px), float(confidence), int(max_iters)
+        )
+    except cv2.error:  # OpenCV 5 USAC asserts on degenerate samples instead of returning None
+        return None
     if F is None or F.shape != (3, 3) or mask is None:
         return None
     inl = mask.ravel().astype(bool)

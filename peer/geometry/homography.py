@@ -112,10 +112,13 @@ def find_homography(
         raise ValueError(f"unknown method {method!r}; use one of {sorted(flags)}")
     if len(src) < 4:
         return None
-    H, mask = cv2.findHomography(
-        src, dst, flags[method], ransacReprojThreshold=float(threshold), maxIters=int(max_iters),
-        confidence=float(confidence),
-    )
+    try:
+        H, mask = cv2.findHomography(
+            src, dst, flags[method], ransacReprojThreshold=float(threshold), maxIters=int(max_iters),
+            confidence=float(confidence),
+        )
+    except cv2.error:  # OpenCV 5 USAC asserts on degenerate samples instead of returning None
+        return None
     if H is None or mask is None:
         return None
     try:

@@ -1,0 +1,42 @@
+"""`havealook demo`: the main job — simulated peers on this machine, one look request, closed-loop guidance."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    from simulations.demo import DemoConfig
+
+    d = DemoConfig()
+    p = sub.add_parser(
+        "demo",
+        help="the main job: N simulated peers over loopback Zenoh, Alice asks, the others are guided",
+        description="Start N simulated peers as separate processes on loopback Zenoh in a synthetic world; "
+        "their SOFA stores converge; Alice asks 'have a look at what I see'; every other peer is guided "
+        "there in closed loop by a simulated user. Writes overlays, figure strips, logs and a summary.",
+    )
+    p.add_argument("--peers", type=int, default=d.peers, help=f"peers that answer (default {d.peers})")
+    p.add_argument("--scene", default=d.scene, help=f"world (default {d.scene}; see `havealook world list`)")
+    p.add_argument("--seed", type=int, default=d.seed, help=f"seed (default {d.seed})")
+    p.add_argument("--out", default=d.out, help=f"output folder (default {d.out})")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object on the last line")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from simulations.demo import DemoConfig, run_demo
+
+    if args.peers < 1:
+        raise ValueError("--peers must be at least 1")
+    cfg = DemoConfig(scene=args.scene, peers=args.peers, seed=args.seed, out=args.out)
+    s = run_demo(cfg, say=lambda m: print(m, file=sys.stderr, flush=True))
+    print(
+        f"demo: {s['answers']}/{cfg.peers} answers, {s['successes']} guided to success, "
+        f"{s['total_s']:.0f} s; see {cfg.out}/summary.md"
+    )
+    if args.json:
+        print(json.dumps(s, default=str))
+    return 0 if s["answers"] == cfg.peers else 1

@@ -1,0 +1,236 @@
+"""The main job (`havealook demo`): a crowd of simulated peers on this machine, one look request.
+
+Alice and N other peers sit in the crowd of a synthetic world. Each is a separate process on
+loopback Zenoh (Alice is this process); each shares the photos its seat took, every replica of
+the SOFA store converges, Alice asks "have a look at what I see" about one of her photos, and every
+other peer is guided there in closed loop by a simulated user who follows the overlay. Success is
+judged against the world's ground truth: the true projection of P_T (the 3D point behind the
+centre of Alice's photo) lies in the centre region of the responder's final view.
+
+Writes into OUT: peers/ (each peer's store, status and log), overlays/ (every overlay JPEG a
+responder streamed back), strips/ (I^0, I^0 + interface, I^1 + interface, I^m, I_d per
+responder), summary.json and summary.md.
+"""
+
+from __future__ import annotations
+
+import json
+import secrets
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from peer.geometry.camera import Camera
+from peer.live.overlay import in_centre_region
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    scene: str = "park1"  # built-in default world (paper's smallest scene: 90 photos)
+    peers: int = 5  # peers that answer Alice's request (Alice is one more)
+    seed: int = 0  # world, seats and simulated users
+    out: str = "out/demo"  # output folder
+    converge_timeout_s: float = 600.0  # how long to wait for every replica to hold every photo
+    look_timeout_s: float = 900.0  # how long Alice waits for every final result
+    session: str = "demo"  # Zenoh session name
+
+
+def _decode_jpeg(data: bytes | None) -> np.ndarray | None:
+    if not data:
+        return None
+    return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+
+
+def _tile(images: list[np.ndarray | None], labels: list[str], height: int = 240) -> np.ndarray:
+    tiles = []
+    for img, label in zip(images, labels, strict=True):
+        if img is None:
+            img = np.full((height, int(height * 16 / 9), 3), 40, np.uint8)
+        w = int(round(img.shape[1] * height / img.shape[0]))
+        t = cv2.resize(img, (w, height), interpolation=cv2.INTER_AREA)
+        cv2.rectangle(t, (0, 0), (w, 26), (0, 0, 0), -1)
+        cv2.putText(t, label, (6, 19), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 1, cv2.LINE_AA)
+        tiles.append(t)
+    gap = np.full((height, 6, 3), 255, np.uint8)
+    out = tiles[0]
+    for t in tiles[1:]:
+        out = np.hstack([out, gap, t])
+    return out
+
+
+def _score(world: Any, target_X: np.ndarray, report: dict[str, Any]) -> tuple[bool, float | None]:
+    """Ground truth: is P_T in the centre region of the final view? (and its offset / width)."""
+    if not report or "K" not in report:
+        return False, None
+    cam = Camera.from_json(report)
+    px, z = cam.project(target_X[None])
+    if not np.isfinite(px).all() or z[0] <= 0:
+        return False, None
+    off = float(np.hypot(px[0, 0] - cam.width / 2, px[0, 1] - cam.height / 2) / cam.width)
+    return bool(in_centre_region(px[0], cam.width, cam.height)), off
+
+
+def run_demo(cfg: DemoConfig = DemoConfig(), say: Callable[[str], None] = print) -> dict[str, Any]:
+    """Run the whole demo; returns the summary (also written to OUT/summary.json)."""
+    from peer.net.launch import start_mesh, stop_all, wait_until
+    from peer.net.node import Peer
+    from peer.net.zenoh_config import make_config
+    from simulations.sources import WorldSource
+    from simulations.world import make_world
+
+    t_start = time.monotonic()
+    out = Path(cfg.out)
+    for sub in ("peers", "overlays", "strips"):
+        (out / sub).mkdir(parents=True, exist_ok=True)
+    secret = secrets.token_hex(16)
+    seats = cfg.peers + 1
+    world = make_world(cfg.scene, seed=cfg.seed)
+    n_total = world.n_photos
+    say(f"demo: scene {cfg.scene} ({n_total} crowd photos), Alice + {cfg.peers} peers, output in {out}/")
+
+    sources = [
+        ["--world", cfg.scene, "--seat", str(i), "--seats", str(seats), "--seed", str(cfg.seed)]
+        for i in range(cfg.peers)
+    ]
+    ids = [f"bob{i + 1}" for i in range(cfg.peers)]
+    procs = start_mesh(cfg.session, secret, out / "peers", sources, ids=ids)
+    summary: dict[str, Any] = {"config": asdict(cfg)}
+    try:
+        alice_src = WorldSource(cfg.scene, seat=cfg.peers, seats=seats, seed=cfg.seed)
+        zconf = make_config("peer", ["tcp/127.0.0.1:0"], [procs[0].endpoint])
+        with Peer(
+            cfg.session, secret, "alice", db=str(out / "peers" / "alice.sqlite"), source=alice_src, zconf=zconf
+        ) as alice:
+            say("alice: photographing her seat's share of the scene and publishing it ...")
+            alice.publish_source_photos()
+            t_pub = time.monotonic()
+
+            def counts() -> list[int]:
+                return [len(p.photos()) for p in procs] + [len(alice.photo_ids())]
+
+            last = [-1]
+
+            def converged() -> bool:
+                c = counts()
+                dead = [p.peer_id for p in procs if not p.alive()]
+                if dead:
+                    raise RuntimeError(f"peer(s) {dead} exited early; see their logs in {out / 'peers'}")
+                if sum(c) != last[0]:
+                    last[0] = sum(c)
+                    say(f"  replicas: {' '.join(f'{n}/{n_total}' for n in c)}")
+                return min(c) >= n_total
+
+            if not wait_until(converged, cfg.converge_timeout_s, interval=1.0):
+                raise RuntimeError(f"replicas did not converge within {cfg.converge_timeout_s:.0f} s: {counts()}")
+            t_conv = time.monotonic()
+            say(f"every replica holds all {n_total} photos ({t_conv - t_pub:.1f} s after Alice published)")
+
+            # Alice asks about her first photo; P_T is the 3D point behind its centre.
+            photo_local = f"c{alice_src.indices[0]:03d}"
+            photo_id = f"alice.{photo_local}"
+            img_d, cam_d = world.photo(alice_src.indices[0])
+            target_X = world.point_at(cam_d, np.array([cam_d.width / 2, cam_d.height / 2]))
+            cv2.imwrite(str(out / "destination.jpg"), img_d)
+            say(f"alice: \"have a look at what I see\" ({photo_id})")
+            handle = alice.look(photo_id)
+            seen_steps: dict[str, int] = {}
+
+            def finished() -> bool:
+                while True:
+                    msg = handle.next(timeout=0)
+                    if msg is None:
+                        break
+                    who = msg.responder
+                    if hasattr(msg, "overlay_jpeg"):
+                        k = seen_steps.get(who, -1) + 1
+                        seen_steps[who] = k
+                        if msg.overlay_jpeg:
+                            (out / "overlays" / f"{who}_{k:02d}_step{msg.step}.jpg").write_bytes(msg.overlay_jpeg)
+                        say(f"  {who}: step {msg.step} {msg.state}"
+                            + (" (centred)" if msg.centred else ""))
+                    else:
+                        say(f"  {who}: done - {msg.outcome} after {msg.steps} step(s)")
+                return not handle.pending()
+
+            wait_until(finished, cfg.look_timeout_s, interval=0.2)
+            finished()
+            t_done = time.monotonic()
+            answers = []
+            for who in ids:
+                d = handle.done.get(who)
+                ups = handle.updates.get(who, [])
+                report: dict[str, Any] = {}
+                if d is not None and d.detail:
+                    try:
+                        report = json.loads(d.detail)
+                    except json.JSONDecodeError:
+                        report = {}
+                ok, off = _score(world, target_X, report)
+                answers.append({
+                    "peer": who,
+                    "answered": d is not None or bool(ups),
+                    "outcome": None if d is None else d.outcome,
+                    "steps": None if d is None else d.steps,
+                    "success": ok,
+                    "final_offset_share_of_width": off,
+                    "first_update_s": handle.first_update_s.get(who),
+                })
+                seat = ids.index(who)
+                cam0 = world.bob_cameras(seats, seed=cfg.seed)[seat]
+                I0 = world.render(cam0, index=10_000 + cfg.seed).image
+                Im = world.render(Camera.from_json(report), index=10_000 + cfg.seed).image if report else None
+                ov = [_decode_jpeg(u.overlay_jpeg) for u in ups]
+                strip = _tile(
+                    [I0, ov[0] if ov else None, ov[1] if len(ov) > 1 else None, Im, img_d],
+                    ["I0", "I0 + interface", "I1 + interface", "Im" + (" (success)" if ok else ""), "Id (Alice)"],
+                )
+                cv2.imwrite(str(out / "strips" / f"{who}.png"), strip)
+            handle.close()
+        summary.update({
+            "photos": n_total,
+            "answers": sum(a["answered"] for a in answers),
+            "successes": sum(a["success"] for a in answers),
+            "converge_s": round(t_conv - t_pub, 2),
+            "look_s": round(t_done - t_conv, 2),
+            "total_s": round(time.monotonic() - t_start, 2),
+            "per_peer": answers,
+            "centre_region": "central 20% of width and height (peer.live.overlay.in_centre_region)",
+        })
+    finally:
+        stop_all(procs)
+    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
+    _write_markdown(out, summary)
+    return summary
+
+
+def _write_markdown(out: Path, s: dict[str, Any]) -> None:
+    lines = [
+        "# Have a Look demo",
+        "",
+        f"Scene `{s['config']['scene']}`, {s.get('photos', '?')} crowd photos, Alice + {s['config']['peers']} peers "
+        "as separate processes on loopback Zenoh.",
+        "",
+        f"- answers: {s.get('answers')} / {s['config']['peers']}; guided to success (ground truth): "
+        f"{s.get('successes')}",
+        f"- replicas converged {s.get('converge_s')} s after Alice published; guidance took {s.get('look_s')} s; "
+        f"total {s.get('total_s')} s",
+        f"- success: {s.get('centre_region', '')}",
+        "",
+        "| peer | outcome | steps | success | final offset (share of width) | first update (s) |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for a in s.get("per_peer", []):
+        off = a["final_offset_share_of_width"]
+        fu = a["first_update_s"]
+        lines.append(
+            f"| {a['peer']} | {a['outcome']} | {a['steps']} | {'yes' if a['success'] else 'no'} | "
+            f"{'' if off is None else f'{off:.3f}'} | {'' if fu is None else f'{fu:.2f}'} |"
+        )
+    lines += ["", "Strips (I0, I0 + interface, I1 + interface, Im, Id):", ""]
+    lines += [f"![{a['peer']}](strips/{a['peer']}.png)" for a in s.get("per_peer", [])]
+    (out / "summary.md").write_text("\n".join(lines) + "\n")
