@@ -16,20 +16,25 @@ from peer.geometry.camera import Camera
 from peer.sources.base import ImageSource, SourcePhoto
 
 
-class _Rotating:
-    """Fallback rotating camera (fixed centre) if simulations.rotating is not there: renders the world."""
+class _UserCamera:
+    """What SimulatedUser holds: .camera (current Camera), rotate(R), frame() and capture() -> image."""
 
-    def __init__(self, world: Any, camera: Camera, seed: int = 0) -> None:
-        self.world, self.camera, self._index = world, camera, 10_000 + int(seed)
+    def __init__(self, rotating: Any) -> None:
+        self.rotating = rotating
+
+    @property
+    def camera(self) -> Camera:
+        return self.rotating.camera
 
     def rotate(self, R_delta: np.ndarray) -> None:
-        self.camera = self.camera.rotated(np.asarray(R_delta, float))
+        self.rotating.rotate(np.asarray(R_delta, float))
 
     def frame(self) -> np.ndarray:
-        return self.world.render(self.camera, index=self._index).image
+        return self.rotating.frame()
 
     def capture(self) -> np.ndarray:
-        return self.frame()
+        out = self.rotating.capture()
+        return out[0] if isinstance(out, tuple) else out  # RotatingCamera.capture -> (image, camera)
 
 
 class WorldSource(ImageSource):
@@ -57,12 +62,9 @@ class WorldSource(ImageSource):
         idx = [i for i in range(self.world.n_photos) if i % self.seats == self.seat]
         self.indices = idx if photos_per_seat is None else idx[: int(photos_per_seat)]
         bob = self.world.bob_cameras(self.seats, seed=self.seed)[self.seat]
-        try:
-            from simulations.rotating import RotatingCamera
+        from simulations.rotating import RotatingCamera
 
-            self.camera = RotatingCamera(self.world, bob)
-        except (ImportError, TypeError):
-            self.camera = _Rotating(self.world, bob, self.seed)
+        self.camera = _UserCamera(RotatingCamera(self.world, bob, index=10_000 + self.seat))
         self.user_seed = self.seat if user_seed is None else int(user_seed)
         self.last_run: Any = None
 

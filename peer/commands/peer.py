@@ -55,14 +55,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     src.add_argument("--photos", metavar="DIR", help="a folder of photos (its last photo is the fixed view)")
     src.add_argument("--video", metavar="SRC", help="a video file or a webcam index through OpenCV")
     p.add_argument("--seat", type=int, default=0, help="--world: seat number of this peer")
-    p.add_argument(
-        "--seats", type=int, default=None, help="--world: number of seats sharing the crowd photos"
-    )
+    p.add_argument("--seats", type=int, default=None, help="--world: number of seats sharing the crowd photos")
     p.add_argument("--photos-per-peer", type=int, default=None, help="--world: photos this seat shares")
     p.add_argument("--seed", type=int, default=0, help="--world: world and user seed")
     p.add_argument("--db", default=None, help="SQLite file of this peer's store (default: ./<id>.sqlite)")
     p.add_argument("--status", default=None, help="write a JSON status file here (updated as photos arrive)")
     p.add_argument("--duration", type=float, default=None, help="leave after this many seconds")
+    p.add_argument("--max-features", type=int, default=None, help="SIFT features per own photo (default: config)")
     p.add_argument("--no-jpegs", action="store_true", help="do not keep received JPEGs (features only)")
     p.set_defaults(func=run)
 
@@ -104,8 +103,26 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     source = make_source(args)
+    fconf = None
+    if args.max_features is not None:
+        from peer.config import FeatureConfig
+
+        fconf = replace(FeatureConfig(), max_features=int(args.max_features))
+    fconf = None
+    if args.max_features is not None:
+        from peer.config import FeatureConfig
+
+        fconf = replace(FeatureConfig(), max_features=int(args.max_features))
     with Peer(
-        args.session, secret, peer_id, db=db, source=source, zconf=zconf, net=net, status_path=args.status
+        args.session,
+        secret,
+        peer_id,
+        db=db,
+        source=source,
+        zconf=zconf,
+        net=net,
+        status_path=args.status,
+        feature_config=fconf,
     ) as peer:
         own = peer.publish_source_photos()
         print(f"ready {peer_id} photos={len(own)} zid={peer._z.zid()}", flush=True)

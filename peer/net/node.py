@@ -255,6 +255,7 @@ class Peer:
         store_config: Any = None,
         name: str = "",
         replica: bool = True,
+        feature_config: Any = None,
     ) -> None:
         keys.validate_id(session, "session")
         self.session = session
@@ -266,6 +267,8 @@ class Peer:
         self.name = name or self.peer_id
         self.status_path = Path(status_path) if status_path else None
         self.store_config = store_config
+        self.feature_config = feature_config  # peer.config.FeatureConfig for own photos (None: default)
+        self.published_time: float | None = None  # wall time the source's photos were all published
         self.replica = replica  # False: a bystander (e.g. `havealook look`) that keeps no replica
         if zconf is None:
             from peer.net.zenoh_config import make_config
@@ -648,7 +651,12 @@ class Peer:
 
         keys.validate_id(photo_id, "photo id")
         img = np.asarray(image)
-        feats = features if features is not None else extract_features(img)
+        if features is not None:
+            feats = features
+        elif self.feature_config is not None:
+            feats = extract_features(img, self.feature_config)
+        else:
+            feats = extract_features(img)
         h, w = img.shape[:2]
         fmsg = features_message(self.peer_id, photo_id, feats, K, dict(meta or {}))
         pmsg = PhotoPublished(
@@ -682,6 +690,7 @@ class Peer:
         for p in self.source.photos():
             out.append(self._publish_source_photo(p))
         self._put(keys.info(self.session, self.peer_id), self.info())
+        self.published_time = _now()
         return out
 
     def _publish_source_photo(self, p: SourcePhoto) -> str:
@@ -740,6 +749,9 @@ class Peer:
                 "counters": dict(self.counters),
                 "store": dict(self._store_stats),
                 "time": _now(),
+                "published_time": self.published_time,
+                "last_ingest_time": max(self.ingest_times.values(), default=None),
+                "peak_rss_mb": _peak_rss_mb(),
                 "pid": os.getpid(),
             }
 
@@ -919,6 +931,17 @@ class Peer:
             ),
         )
         return centred
+
+
+def _peak_rss_mb() -> float | None:
+    """Peak resident memory of this process (VmHWM), MiB; None where /proc is absent."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return None
 
 
 def _safe_stats(store: Any) -> dict[str, Any]:
