@@ -134,6 +134,16 @@ def test_real_photo_sequence(shared_data):
     assert np.all(err < 2.0), err
 
 
+def test_exposure_change_between_photo_and_preview(synthetic_view):
+    """The captured photo is brighter than the preview (auto-exposure): still tracked within 2 px."""
+    Rs = _sweep(10, 1.5, -0.3)
+    ref = np.clip(synthetic_view.frame(Rs[0]).astype(float) * 1.6 + 20, 0, 255).astype(np.uint8)
+    tr = FrameTracker(ref)
+    err = _errors(synthetic_view, Rs, tr)
+    assert tr.lost_frames == 0
+    assert np.all(err < 2.0), err
+
+
 def test_lost_on_blank_or_unrelated_frames_and_recovers(synthetic_view):
     Rs = _sweep(8, 0.7)
     tr = FrameTracker(synthetic_view.frame(Rs[0]))

@@ -72,6 +72,7 @@ class FrameTracker:
         self.lost_frames = 0  # frames that gave None
         self.rotation_frames = 0  # frames fitted with the rotation model (K given and consistent)
         self.lost = False  # the last frame was lost
+        self._H_vel = np.eye(3)  # motion of the last frame (previous -> last), work px
         self._start_keyframe(self._prepare(ref), np.eye(3))
         self.H: np.ndarray | None = np.eye(3)  # last H returned (reference -> last frame), full px
 
@@ -93,6 +94,12 @@ class FrameTracker:
             frame, cv2.COLOR_BGRA2GRAY if frame.shape[2] == 4 else cv2.COLOR_BGR2GRAY)
         if (grey.shape[1], grey.shape[0]) != self._work_size:
             grey = cv2.resize(grey, self._work_size, interpolation=cv2.INTER_AREA)
+        if self.config.normalize_exposure:
+            # KLT assumes constant brightness; the photo and the preview (or auto-exposure steps)
+            # may differ by gain and offset: bring every frame to the same mean and contrast.
+            mean, std = cv2.meanStdDev(grey)
+            gain = 48.0 / max(float(std[0, 0]), 1.0)
+            grey = cv2.convertScaleAbs(grey, alpha=gain, beta=128.0 - gain * float(mean[0, 0]))
         return grey
 
     def _detect(self, grey: np.ndarray) -> np.ndarray:
@@ -180,15 +187,21 @@ class FrameTracker:
         self.frames += 1
         c = self.config
         result = None
+        guesses = []
         if len(self._key_pts) >= c.min_inliers:
-            # initial guess: where the last good frame saw them (frame-to-frame motion is small)
-            nxt, ok = self._track(grey, self._cur_pts, self._key_pts)
+            # initial guesses: the last frame's motion repeated (steady pans), then no motion
+            if not np.allclose(self._H_vel, np.eye(3), atol=1e-9):
+                guesses.append(cv2.perspectiveTransform(
+                    self._key_pts[None], self._H_vel @ self._H_key_cur)[0].astype(np.float32))
+            guesses.append(self._cur_pts)
+        for init in guesses:
+            nxt, ok = self._track(grey, init, self._key_pts)
             if ok.sum() >= c.min_inliers:
                 fit = self._fit(self._key_pts[ok], nxt[ok])
                 if fit is not None:
                     H_kc, inl = fit
-                    keep = np.flatnonzero(ok)[inl]
-                    result = (H_kc, keep, nxt)
+                    result = (H_kc, np.flatnonzero(ok)[inl], nxt)
+                    break
         if result is None:  # KLT failed (fast motion, occlusion, or still lost): match ORB
             H_kc = self._orb_recover(grey)
             if H_kc is not None:  # re-seed KLT from the ORB estimate
@@ -202,8 +215,10 @@ class FrameTracker:
             self.lost = True
             self.lost_frames += 1
             self.H = None
+            self._H_vel = np.eye(3)
             return None
         H_kc, keep, nxt = result
+        self._H_vel = normalize_homography(H_kc @ np.linalg.inv(self._H_key_cur))  # last frame -> this
         self.lost = False
         self._key_pts = self._key_pts[keep]
         self._cur_pts = nxt[keep].astype(np.float32)
