@@ -33,27 +33,32 @@ def value_noise(
     """Layered (fractal) value noise, float32 (H, W) in about [-1, 1].
 
     base_cells: number of noise cells across the larger side at the coarsest octave; each octave
-    doubles it and multiplies the amplitude by ``persistence``.
+    doubles it and multiplies the amplitude by ``persistence``. Built coarse to fine (upsample the
+    sum by 2, add the next octave), so the cost is about one full-resolution resize.
     """
     h, w = shape
-    out = np.zeros((h, w), np.float32)
-    amp, total = 1.0, 0.0
-    cells = base_cells
-    for _ in range(octaves):
-        gh = max(2, int(round(cells * h / max(h, w))) + 1)
-        gw = max(2, int(round(cells * w / max(h, w))) + 1)
-        if gh > h or gw > w:
+    gh = max(2, int(round(base_cells * h / max(h, w))) + 1)
+    gw = max(2, int(round(base_cells * w / max(h, w))) + 1)
+    acc = rng.random((gh, gw), dtype=np.float32) * 2 - 1
+    amp, total = 1.0, 1.0
+    for _ in range(octaves - 1):
+        if 2 * acc.shape[0] > h or 2 * acc.shape[1] > w:
             break
-        grid = rng.random((gh, gw), dtype=np.float32) * 2 - 1
-        out += amp * cv2.resize(grid, (w, h), interpolation=cv2.INTER_CUBIC)
-        total += amp
+        acc = cv2.resize(acc, (2 * acc.shape[1], 2 * acc.shape[0]), interpolation=cv2.INTER_CUBIC)
         amp *= persistence
-        cells *= 2
-    return out / max(total, 1e-6)
+        total += amp
+        acc += amp * (rng.random(acc.shape, dtype=np.float32) * 2 - 1)
+    out = cv2.resize(acc, (w, h), interpolation=cv2.INTER_CUBIC)
+    return out / np.float32(max(total, 1e-6))
 
 
 def _colour(rng: np.random.Generator, base: tuple[int, int, int], spread: int) -> tuple[int, int, int]:
     return tuple(int(np.clip(c + rng.integers(-spread, spread + 1), 0, 255)) for c in base)
+
+
+def _u8(img: np.ndarray) -> np.ndarray:
+    """Saturating float -> uint8 (fast)."""
+    return cv2.convertScaleAbs(np.maximum(img, 0, dtype=np.float32))
 
 
 def _rand_text(rng: np.random.Generator, n: int) -> str:
@@ -68,10 +73,12 @@ def _tint(gray: np.ndarray, colour: tuple[int, int, int], contrast: float) -> np
 
 
 def _finish(bgr: np.ndarray, alpha: np.ndarray | None = None) -> np.ndarray:
-    bgr = np.clip(bgr, 0, 255).astype(np.uint8)
+    """BGRA uint8 from a float or uint8 BGR image (saturated) and an optional alpha (default opaque)."""
+    if bgr.dtype != np.uint8:
+        bgr = cv2.convertScaleAbs(np.maximum(bgr, 0, dtype=np.float32))
     if alpha is None:
-        alpha = np.full(bgr.shape[:2], 255, np.uint8)
-    return np.dstack([bgr, alpha])
+        return cv2.cvtColor(bgr, cv2.COLOR_BGR2BGRA)
+    return cv2.merge([*cv2.split(bgr), alpha])
 
 
 def scatter_marks(
@@ -87,54 +94,54 @@ def scatter_marks(
 
     size: (min, max) mark size in texels. These give corners and blobs at many scales. base: a
     material colour; most marks are then darker/lighter shades of it (stains, cracks, tags).
+    All random numbers are drawn up front (vectorised); drawing is OpenCV.
     """
     h, w = img.shape[:2]
-    lo, hi = size
-    for _ in range(n):
-        x, y = int(rng.integers(0, w)), int(rng.integers(0, h))
-        s = int(rng.integers(lo, hi + 1))
-        if palette:
-            col = palette[int(rng.integers(len(palette)))]
-        elif base is not None and rng.random() < 0.8:
-            col = tuple(
-                int(np.clip(c * rng.uniform(0.35, 1.5) + rng.integers(-20, 21), 0, 255)) for c in base
-            )
-        else:
-            col = tuple(int(v) for v in rng.integers(0, 256, 3))
-        kind = int(rng.integers(0, 5 if text else 4))
-        th = int(rng.choice([-1, 1, 2, 3]))
+    if n <= 0 or h == 0 or w == 0:
+        return
+    lo, hi = max(1, int(size[0])), max(1, int(size[1]))
+    xs = rng.integers(0, w, n)
+    ys = rng.integers(0, h, n)
+    ss = rng.integers(lo, hi + 1, n)
+    kinds = rng.integers(0, 5 if text else 4, n)
+    ths = rng.choice(np.array([-1, 1, 2, 3]), n)
+    f1 = rng.uniform(0.3, 1.0, n)
+    f2 = rng.uniform(0.3, 1.5, n)
+    angs = rng.uniform(0, 180, n)
+    if palette:
+        cols = np.array(palette)[rng.integers(0, len(palette), n)]
+    else:
+        cols = rng.integers(0, 256, (n, 3))
+        if base is not None:
+            shade = np.asarray(base, float)[None] * rng.uniform(0.35, 1.5, (n, 1)) + rng.integers(-20, 21, (n, 3))
+            use = rng.random(n) < 0.8
+            cols[use] = np.clip(shade[use], 0, 255).astype(int)
+    offs = rng.integers(-1000, 1001, (n, 7, 2)) / 1000.0
+    nvert = rng.integers(3, 7, n)
+    closed = rng.random(n) < 0.5
+    fonts = rng.integers(0, len(_FONTS), n)
+    letters = string.ascii_uppercase + string.digits
+    chars = rng.integers(0, len(letters), (n, 6))
+    nchar = rng.integers(2, 7, n)
+    for k in range(n):
+        x, y, s = int(xs[k]), int(ys[k]), int(ss[k])
+        col = tuple(int(c) for c in cols[k])
+        kind = kinds[k]
+        th = int(ths[k])
         if kind == 0:
-            cv2.ellipse(
-                img,
-                (x, y),
-                (s, max(1, int(s * rng.uniform(0.3, 1.0)))),
-                float(rng.uniform(0, 180)),
-                0,
-                360,
-                col,
-                th,
-                cv2.LINE_AA,
-            )
+            cv2.ellipse(img, (x, y), (s, max(1, int(s * f1[k]))), float(angs[k]), 0, 360, col, th, cv2.LINE_AA)
         elif kind == 1:
-            cv2.rectangle(img, (x, y), (x + s, y + int(s * rng.uniform(0.3, 1.5))), col, th)
+            cv2.rectangle(img, (x, y), (x + s, y + int(s * f2[k])), col, th)
         elif kind == 2:
-            pts = (np.array([x, y]) + rng.integers(-s, s + 1, (int(rng.integers(3, 6)), 2))).astype(np.int32)
-            cv2.polylines(img, [pts], bool(rng.integers(0, 2)), col, max(1, th), cv2.LINE_AA)
+            pts = (np.array([x, y]) + offs[k, : max(3, nvert[k] - 1)] * s).astype(np.int32)
+            cv2.polylines(img, [pts], bool(closed[k]), col, max(1, th), cv2.LINE_AA)
         elif kind == 3:
-            pts = (np.array([x, y]) + rng.integers(-s, s + 1, (int(rng.integers(3, 7)), 2))).astype(np.int32)
+            pts = (np.array([x, y]) + offs[k, : nvert[k]] * s).astype(np.int32)
             cv2.fillPoly(img, [pts], col, cv2.LINE_AA)
         else:
             scale = s / 22.0
-            cv2.putText(
-                img,
-                _rand_text(rng, int(rng.integers(2, 7))),
-                (x, y),
-                _FONTS[int(rng.integers(len(_FONTS)))],
-                scale,
-                col,
-                max(1, int(scale * 1.5)),
-                cv2.LINE_AA,
-            )
+            txt = "".join(letters[c] for c in chars[k, : nchar[k]])
+            cv2.putText(img, txt, (x, y), _FONTS[fonts[k]], scale, col, max(1, int(scale * 1.5)), cv2.LINE_AA)
 
 
 def plaster(
@@ -156,7 +163,11 @@ def bricks(
     brick: tuple[int, int],
     mortar: tuple[int, int, int] = (170, 175, 180),
 ) -> np.ndarray:
-    """Brick or stone-block wall, float32 (H, W, 3): per-block colour, mortar lines, noise (vectorised)."""
+    """Brick or stone-block wall, float32 (H, W, 3): per-block colour, mortar lines, noise.
+
+    Built from a one-texel-per-block image scaled up (nearest), joints drawn by slicing, every other
+    course shifted by half a block.
+    """
     h, w = shape
     bw, bh = max(2, int(brick[0])), max(2, int(brick[1]))
     rows = h // bh + 1
@@ -164,23 +175,22 @@ def bricks(
     # mostly brightness variation per block, a little hue variation
     lum = rng.integers(-30, 31, (rows, cols, 1))
     hue = rng.integers(-8, 9, (rows, cols, 3))
-    table = np.clip(np.asarray(colour, np.float32) + lum + hue, 0, 255).astype(np.float32)
-    y = np.arange(h)
-    x = np.arange(w)
-    r = y // bh
-    off = (bw // 2) * (r % 2)
-    xx = x[None, :] + off[:, None]  # (h, w)
-    c = xx // bw
-    img = table[r[:, None], c]
-    joint = ((y % bh == 0) | (y % bh == bh - 1))[:, None] | (xx % bw == 0) | (xx % bw == bw - 1)
-    img[joint] = mortar
+    table = np.clip(np.asarray(colour, np.int32) + lum + hue, 0, 255).astype(np.uint8)
+    big = np.repeat(np.repeat(table, bh, axis=0), bw, axis=1)  # (rows*bh, cols*bw, 3)
+    b5 = big.reshape(rows, bh, cols, bw, 3)
+    b5[:, :, :, 0] = mortar
+    b5[:, :, :, bw - 1] = mortar
+    b5[:, 0] = mortar
+    b5[:, bh - 1] = mortar
+    b4 = big.reshape(rows, bh, cols * bw, 3)
+    b4[1::2] = np.roll(b4[1::2], bw // 2, axis=2)
+    img = big[:h, :w].astype(np.float32)
     n = value_noise(shape, rng, octaves=8, base_cells=max(3.0, w / 200.0), persistence=0.6)
-    return img * (1.0 + 0.18 * n[..., None])
+    img *= (1.0 + 0.18 * n)[..., None]
+    return img
 
 
-def facade(
-    size_m: tuple[float, float], texel_m: float, rng: np.random.Generator, style: int = 0
-) -> np.ndarray:
+def facade(size_m: tuple[float, float], texel_m: float, rng: np.random.Generator, style: int = 0) -> np.ndarray:
     """A building facade, BGRA (H, W, 4), covering size_m = (width, height) metres at texel_m.
 
     Repeated windows in floors (with per-window curtains, frames, reflections), ground-floor
@@ -197,7 +207,7 @@ def facade(
         img = bricks((h, w), rng, wall, (int(0.9 * px), int(0.45 * px)), mortar=(120, 125, 130))
     else:
         img = plaster((h, w), rng, wall)
-    img = np.clip(img, 0, 255).astype(np.uint8)
+    img = _u8(img)
     floor_h = rng.uniform(3.0, 3.8)
     n_floors = max(1, int(hm / floor_h))
     bay = rng.uniform(2.6, 3.6)  # window spacing, metres
@@ -252,9 +262,7 @@ def facade(
         # cornice between floors
         yc = int((y_floor + floor_h) * px)
         cv2.rectangle(img, (0, yc - int(0.12 * px)), (w, yc), tuple(int(v * 0.8) for v in wall), -1)
-        cv2.line(
-            img, (0, yc - int(0.12 * px)), (w, yc - int(0.12 * px)), (235, 235, 235), max(1, int(0.03 * px))
-        )
+        cv2.line(img, (0, yc - int(0.12 * px)), (w, yc - int(0.12 * px)), (235, 235, 235), max(1, int(0.03 * px)))
         for b in range(n_bays):
             if rng.random() < 0.06:
                 continue  # a bay without a window breaks the perfect repetition
@@ -281,9 +289,7 @@ def facade(
                 for yy in range(0, int(sub.shape[0] * rng.uniform(0.2, 0.9)), max(2, int(0.06 * px))):
                     cv2.line(sub, (0, yy), (sub.shape[1], yy), (200, 200, 200), 1)
             elif kind < 0.75:  # something on the sill (pots, objects)
-                scatter_marks(
-                    sub[int(sub.shape[0] * 0.6) :], rng, 4, (int(0.05 * px), int(0.2 * px)), text=False
-                )
+                scatter_marks(sub[int(sub.shape[0] * 0.6) :], rng, 4, (int(0.05 * px), int(0.2 * px)), text=False)
             th = max(2, int(0.06 * px))
             cv2.rectangle(img, (x0, y0), (x1, y1), frame, th)
             cv2.line(img, ((x0 + x1) // 2, y0), ((x0 + x1) // 2, y1), frame, max(1, th // 2))
@@ -291,9 +297,7 @@ def facade(
             # sill and lintel
             cv2.rectangle(img, (x0 - th, y1), (x1 + th, y1 + 2 * th), (200, 205, 210), -1)
             if rng.random() < 0.3:  # balcony railing
-                cv2.rectangle(
-                    img, (x0 - 3 * th, y1 - int(0.6 * px)), (x1 + 3 * th, y1 + 2 * th), (40, 40, 40), th
-                )
+                cv2.rectangle(img, (x0 - 3 * th, y1 - int(0.6 * px)), (x1 + 3 * th, y1 + 2 * th), (40, 40, 40), th)
                 for xx in range(x0 - 3 * th, x1 + 3 * th, max(3, int(0.12 * px))):
                     cv2.line(img, (xx, y1 - int(0.6 * px)), (xx, y1 + 2 * th), (40, 40, 40), max(1, th // 2))
     # posters, graffiti, stains: distinctive marks breaking the repetition
@@ -303,16 +307,14 @@ def facade(
     return _finish(img)
 
 
-def ground(
-    size_m: tuple[float, float], texel_m: float, rng: np.random.Generator, kind: str = "paving"
-) -> np.ndarray:
+def ground(size_m: tuple[float, float], texel_m: float, rng: np.random.Generator, kind: str = "paving") -> np.ndarray:
     """Ground, BGRA (H, W, 4) for size_m = (x extent, y extent) metres: paving stones or grass with paths."""
     wm, hm = size_m
     w, h = int(round(wm / texel_m)), int(round(hm / texel_m))
     px = 1.0 / texel_m
     if kind == "paving":
         img = bricks((h, w), rng, (120, 130, 140), (int(0.6 * px), int(0.4 * px)), mortar=(70, 75, 80))
-        img = np.clip(img, 0, 255).astype(np.uint8)
+        img = _u8(img)
         # painted lines, manholes, drain covers
         for _ in range(int(wm * hm / 30)):
             x, y = int(rng.integers(0, w)), int(rng.integers(0, h))
@@ -330,15 +332,13 @@ def ground(
         img[..., 0] = 40 + 25 * n
         img[..., 1] = 120 + 55 * n + 20 * g2
         img[..., 2] = 70 + 35 * g2
-        img = np.clip(img, 0, 255).astype(np.uint8)
+        img = _u8(img)
         # gravel paths
         for _ in range(max(2, int(wm / 15))):
             pts = np.c_[rng.uniform(0, w, 4), rng.uniform(0, h, 4)].astype(np.int32)
             cv2.polylines(img, [pts], False, (150, 175, 190), int(rng.uniform(1.5, 3) * px), cv2.LINE_AA)
         # flowers, leaves, stones
-        scatter_marks(
-            img, rng, int(wm * hm * 1.5), (int(0.03 * px), int(0.25 * px)), text=False, base=(50, 120, 80)
-        )
+        scatter_marks(img, rng, int(wm * hm * 1.5), (int(0.03 * px), int(0.25 * px)), text=False, base=(50, 120, 80))
         img = img.astype(np.float32)
     return _finish(img)
 
@@ -357,18 +357,14 @@ def foliage(
         x, y = int(cx + r * np.cos(a) * cx * 0.95), int(cy + r * np.sin(a) * cy * 0.95)
         s = int(rng.integers(2, max(3, w // 25)))
         col = _colour(rng, colour, 35)
-        cv2.ellipse(
-            img, (x, y), (s, max(1, s // 2)), float(rng.uniform(0, 180)), 0, 360, col, -1, cv2.LINE_AA
-        )
+        cv2.ellipse(img, (x, y), (s, max(1, s // 2)), float(rng.uniform(0, 180)), 0, 360, col, -1, cv2.LINE_AA)
         cv2.ellipse(alpha, (x, y), (s, max(1, s // 2)), float(rng.uniform(0, 180)), 0, 360, 255, -1)
     n = value_noise((h, w), rng, octaves=6, base_cells=6)
     img = img.astype(np.float32) * (1 + 0.4 * n[..., None])
     return _finish(img, alpha)
 
 
-def bark(
-    size_px: tuple[int, int], rng: np.random.Generator, colour: tuple[int, int, int] = (40, 60, 80)
-) -> np.ndarray:
+def bark(size_px: tuple[int, int], rng: np.random.Generator, colour: tuple[int, int, int] = (40, 60, 80)) -> np.ndarray:
     """Tree bark or painted metal (poles), BGRA (H, W, 4): vertical streaks and knots."""
     w, h = size_px
     streak = value_noise((h, max(2, w // 1)), rng, octaves=7, base_cells=8)
@@ -376,7 +372,7 @@ def bark(
         rng.random((max(2, h // 12), w), dtype=np.float32) * 2 - 1, (w, h), interpolation=cv2.INTER_CUBIC
     )
     img = _tint(0.6 * streak + 0.5 * ridge, colour, 0.5)
-    img = np.clip(img, 0, 255).astype(np.uint8)
+    img = _u8(img)
     scatter_marks(img, rng, max(3, w * h // 800), (2, max(3, w // 3)), text=False, base=colour)
     return _finish(img)
 
@@ -416,18 +412,14 @@ def poster_wall(size_m: tuple[float, float], texel_m: float, rng: np.random.Gene
     wm, hm = size_m
     w, h = int(round(wm / texel_m)), int(round(hm / texel_m))
     px = 1.0 / texel_m
-    img = np.clip(plaster((h, w), rng, tuple(int(v) for v in rng.integers(20, 120, 3)), 0.4), 0, 255).astype(
-        np.uint8
-    )
+    img = np.clip(plaster((h, w), rng, tuple(int(v) for v in rng.integers(20, 120, 3)), 0.4), 0, 255).astype(np.uint8)
     palette = [tuple(int(v) for v in rng.integers(0, 256, 3)) for _ in range(10)]
     for _ in range(int(wm * hm / 6)):
         x0, y0 = int(rng.integers(0, w)), int(rng.integers(0, h))
         pw, ph = int(rng.uniform(0.8, 3) * px), int(rng.uniform(0.8, 3) * px)
         col = palette[int(rng.integers(len(palette)))]
         cv2.rectangle(img, (x0, y0), (x0 + pw, y0 + ph), col, -1)
-        scatter_marks(
-            img[y0 : y0 + ph, x0 : x0 + pw], rng, 12, (int(0.05 * px), int(0.4 * px)), palette=palette
-        )
+        scatter_marks(img[y0 : y0 + ph, x0 : x0 + pw], rng, 12, (int(0.05 * px), int(0.4 * px)), palette=palette)
     # a row of lights (repeated structure)
     for x in range(int(0.5 * px), w, int(1.2 * px)):
         cv2.circle(img, (x, int(0.4 * px)), int(0.15 * px), (230, 240, 250), -1, cv2.LINE_AA)

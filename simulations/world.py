@@ -14,9 +14,13 @@ blur, vignetting and its JPEG quality.
 
 from __future__ import annotations
 
+import hashlib
+import os
+import pickle
 import zlib
 from dataclasses import dataclass
 from functools import lru_cache
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -129,7 +133,21 @@ class World:
         self.textures = [tx.mip_pyramid(t) for t in spec.textures]
         self.static: QuadSet = spec.build_quads()
         self._crowd: list[Camera] | None = None
-        self._people_cache: dict[int, QuadSet] = {}
+        self._people_cache: dict[int, tuple[QuadSet, np.ndarray]] = {}
+        self._noise: np.ndarray | None = None
+
+    def __getstate__(self) -> dict:
+        # keep level 0 of each texture only (the pyramids are rebuilt on load) and no caches
+        st = dict(self.__dict__)
+        st["textures"] = [p[0] for p in self.textures]
+        st["_people_cache"] = {}
+        st["_crowd"] = None
+        st["_noise"] = None
+        return st
+
+    def __setstate__(self, st: dict) -> None:
+        st["textures"] = [tx.mip_pyramid(t) for t in st["textures"]]
+        self.__dict__.update(st)
 
     # --- cameras ----------------------------------------------------------------------------------
 
@@ -142,9 +160,7 @@ class World:
         K = model_K(CAMERA_MODELS[model])
         for _ in range(200):
             c = np.array([rng.uniform(x0, x1), rng.uniform(y0, y1), rng.uniform(1.45, 1.85)])
-            if len(self.obstacles) and np.any(
-                np.hypot(*(self.obstacles[:, :2] - c[:2]).T) < self.obstacles[:, 2]
-            ):
+            if len(self.obstacles) and np.any(np.hypot(*(self.obstacles[:, :2] - c[:2]).T) < self.obstacles[:, 2]):
                 continue
             tg = self.targets[int(rng.choice(len(self.targets), p=w))]
             a = rng.uniform(0.1, 0.9)
@@ -209,10 +225,7 @@ class World:
             far = np.hypot(*(pos - np.asarray(exclude_near, float)[:2]).T) > 1.2
             keep = far[q.parent // 2 - 500_000]
             q = QuadSet(
-                *(
-                    getattr(q, f)[keep]
-                    for f in ("origin", "u", "v", "tex", "region", "shade", "two_sided", "parent")
-                )
+                *(getattr(q, f)[keep] for f in ("origin", "u", "v", "tex", "region", "shade", "two_sided", "parent"))
             )
         return q
 
@@ -289,9 +302,7 @@ class World:
         """Static quads plus people at moment index (None: static scene only)."""
         if index is None:
             return self.static
-        return QuadSet.concat(
-            [self.static, self.people_quads(index, None if camera is None else camera.center)]
-        )
+        return QuadSet.concat([self.static, self.people_quads(index, None if camera is None else camera.center)])
 
     def render(
         self,
@@ -317,7 +328,7 @@ class World:
 
     def _noise_bank(self) -> np.ndarray:
         """A fixed field of unit Gaussian noise, cropped at a random offset per photo."""
-        if getattr(self, "_noise", None) is None:
+        if self._noise is None:
             rng = scene_rng(self.name, self.seed, 8)
             self._noise = rng.standard_normal((HEIGHT + 64, WIDTH + 64, 3), dtype=np.float32)
         return self._noise
@@ -369,9 +380,7 @@ class World:
 
     # --- ground truth -----------------------------------------------------------------------------------
 
-    def cast(
-        self, origins: np.ndarray, dirs: np.ndarray, index: int | None = None
-    ) -> tuple[np.ndarray, np.ndarray]:
+    def cast(self, origins: np.ndarray, dirs: np.ndarray, index: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Nearest hits of rays (N, 3) with the scene (index: people at that moment; None = static).
 
         Returns (points (N, 3) NaN where no hit, surface id (N,) or -1)."""
@@ -387,9 +396,7 @@ class World:
         pts, _ = self.cast(camera.center[None], camera.rays(np.atleast_2d(px)), index)
         return pts[0] if single else pts
 
-    def visible(
-        self, camera: Camera, X: np.ndarray, index: int | None = None, tol: float = 0.02
-    ) -> np.ndarray:
+    def visible(self, camera: Camera, X: np.ndarray, index: int | None = None, tol: float = 0.02) -> np.ndarray:
         """Whether world points X (N, 3) are in camera's view and not occluded: (N,) bool.
 
         tol: allowed relative difference of distances (occluder check)."""
@@ -487,9 +494,48 @@ def jpeg_round_trip(img: np.ndarray, quality: int) -> np.ndarray:
     return cv2.imdecode(buf, cv2.IMREAD_COLOR)
 
 
+def _cache_dir() -> Path | None:
+    """Where built worlds are kept between processes: $HAVEALOOK_CACHE (empty or 0: no disk cache),
+    default ~/.cache/havealook/worlds. Worlds are deterministic, so a cached one is the same world."""
+    v = os.environ.get("HAVEALOOK_CACHE")
+    if v is not None and v.strip() in ("", "0"):
+        return None
+    return Path(v) if v else Path.home() / ".cache" / "havealook" / "worlds"
+
+
+def _code_hash() -> str:
+    """Hash of the code that decides what a world is: a change of it invalidates cached worlds."""
+    h = hashlib.sha1()
+    here = Path(__file__).resolve().parent
+    for f in ("world.py", "scenes.py", "textures.py", "render.py"):
+        h.update((here / f).read_bytes())
+    return h.hexdigest()[:16]
+
+
 @lru_cache(maxsize=3)
 def _cached_world(name: str, seed: int) -> World:
-    return World(name, seed)
+    d = _cache_dir()
+    if d is None:
+        return World(name, seed)
+    path = d / f"{name}-{seed}-{_code_hash()}.pkl"
+    if path.is_file():
+        try:
+            with open(path, "rb") as f:
+                w = pickle.load(f)
+            if isinstance(w, World) and w.name == name and w.seed == seed:
+                return w
+        except Exception:  # a truncated or stale file: rebuild it
+            pass
+    w = World(name, seed)
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".tmp{os.getpid()}")
+        with open(tmp, "wb") as f:
+            pickle.dump(w, f, protocol=pickle.HIGHEST_PROTOCOL)
+        os.replace(tmp, path)  # atomic: concurrent processes never read a half-written world
+    except OSError:
+        pass
+    return w
 
 
 def make_world(name: str, seed: int = 0) -> World:
