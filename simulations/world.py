@@ -30,7 +30,7 @@ from simulations import textures as tx
 from simulations.render import QuadSet, Render, ray_cast, render_quads, shade_frame
 from simulations.scenes import SCENES, SceneBuilder, build_scene, scene_rng
 
-__all__ = ["SCENES", "World", "make_world", "Render", "CameraModel", "CAMERA_MODELS", "look_at"]
+__all__ = ["SCENES", "World", "make_world", "Render", "CameraModel", "CAMERA_MODELS", "look_at", "LookCase"]
 
 WIDTH, HEIGHT = 1280, 720
 
@@ -99,6 +99,17 @@ class Person:
     mobile: float  # how far they wander between moments, metres
     body_tex: int
     head_tex: int
+
+
+@dataclass(frozen=True)
+class LookCase:
+    """A ground-truth "have a look" case (see World.look_cases)."""
+
+    alice: Camera  # Alice's camera; her view I_d is world.render(alice, index)
+    bob: Camera  # Bob's initial camera
+    target: np.ndarray  # (3,) P_T, the scene point at the centre of Alice's view
+    angle_deg: float  # rotation Bob needs: angle between his optical axis and the direction to P_T
+    overlap: float  # share of Bob's initial view that Alice also sees (ground left out)
 
 
 class World:
@@ -443,6 +454,38 @@ class World:
             return 0.0
         vis = self.visible(b, X[ok], index)
         return float(vis.sum() / len(X))
+
+    def look_cases(
+        self, n: int, seed: int = 0, min_angle_deg: float = 0.0, max_overlap: float | None = None, index: int = 0
+    ) -> list[LookCase]:
+        """n "have a look" cases with ground truth: Alice's view, Bob's seat and the target point.
+
+        Alice and Bob are extra seats in the crowd (not crowd photos). The target P_T is the scene
+        point behind the centre of Alice's view; Bob could see it unoccluded if he turned towards it.
+        min_angle_deg: least rotation Bob needs; max_overlap: largest allowed overlap of Bob's view
+        with Alice's (e.g. 0.0 for non-overlapping views). Deterministic in (world, seed).
+        """
+        cases: list[LookCase] = []
+        alice = self.bob_cameras(40 * max(n, 1), seed=10_000 + int(seed))
+        bob = self.bob_cameras(40 * max(n, 1), seed=20_000 + int(seed))
+        for a, b in zip(alice, bob, strict=True):
+            if len(cases) >= n:
+                break
+            X = self.point_at(a, a.K[:2, 2])
+            if not np.isfinite(X[0]) or not self.visible(a, X[None], index)[0]:
+                continue
+            d = X - b.center
+            ang = float(np.degrees(np.arccos(np.clip(b.R[2] @ d / np.linalg.norm(d), -1, 1))))
+            if ang < min_angle_deg:
+                continue
+            turned = look_at(b.center, X, b.K)
+            if not self.visible(turned, X[None], index)[0]:
+                continue
+            ov = self.overlap(b, a, grid=(16, 9), index=None)
+            if max_overlap is not None and ov > max_overlap:
+                continue
+            cases.append(LookCase(alice=a, bob=b, target=X, angle_deg=ang, overlap=ov))
+        return cases
 
     def true_order(
         self, X: np.ndarray, reference: Camera | None = None, mode: str = "azimuth"

@@ -29,9 +29,7 @@ def test_crowd_cameras_are_deterministic_and_varied(park):
     cams = park.crowd_cameras()
     assert len(cams) == SCENES["park1"]
     again = park.crowd_cameras(5)
-    assert all(
-        np.array_equal(a.R, b.R) and np.array_equal(a.t, b.t) for a, b in zip(cams, again, strict=False)
-    )
+    assert all(np.array_equal(a.R, b.R) and np.array_equal(a.t, b.t) for a, b in zip(cams, again, strict=False))
     hfov = [np.degrees(2 * np.arctan(c.width / 2 / c.K[0, 0])) for c in cams]
     assert min(hfov) >= 50 and max(hfov) <= 70 and len({round(h) for h in hfov}) == 3
     assert all((c.width, c.height) == (1280, 720) for c in cams)
@@ -93,3 +91,47 @@ def test_cli_render_writes_cameras_json(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "rendered 2/2" in err
     assert main(["world", "render", "--scene", "park1", "--photos", "999", "--out", str(out)]) == 1
+
+
+def test_look_cases_have_ground_truth(park):
+    cases = park.look_cases(3, seed=0, min_angle_deg=40, max_overlap=0.0)
+    assert len(cases) == 3
+    for c in cases:
+        assert c.angle_deg >= 40 and c.overlap == 0.0
+        px, z = c.alice.project(c.target[None])
+        assert z[0] > 0 and np.allclose(px[0], c.alice.K[:2, 2], atol=1e-6)
+        # not in Bob's initial view, or at least far from its centre
+        pb, zb = c.bob.project(c.target[None])
+        assert zb[0] <= 0 or np.linalg.norm(pb[0] - c.bob.K[:2, 2]) > 300
+    again = park.look_cases(3, seed=0, min_angle_deg=40, max_overlap=0.0)
+    assert all(np.allclose(a.target, b.target) for a, b in zip(cases, again, strict=True))
+
+
+@pytest.mark.slow
+def test_sift_matches_between_rendered_photos_agree_with_ground_truth_F():
+    import cv2
+
+    from peer.geometry.camera import fundamental_from_cameras
+    from simulations.match_quality import epipolar_distance, ratio_matches, sift_features
+
+    w = make_world("urban1", 0)
+    cams = w.crowd_cameras(30)
+    # the best-overlapping pair among the first photos
+    best = max(
+        ((i, j) for i in range(30) for j in range(i + 1, 30) if cams[i].R[2] @ cams[j].R[2] > 0.9),
+        key=lambda ij: w.overlap(cams[ij[0]], cams[ij[1]], grid=(16, 9)),
+    )
+    i, j = best
+    (ka, da), (kb, db) = sift_features(w.photo(i)[0]), sift_features(w.photo(j)[0])
+    ia, ib = ratio_matches(da, db)
+    assert len(ia) > 100
+    d = epipolar_distance(fundamental_from_cameras(cams[i], cams[j]), ka[ia], kb[ib])
+    _, mask = cv2.findFundamentalMat(ka[ia], kb[ib], cv2.USAC_MAGSAC, 1.0, 0.999)
+    inl = mask.ravel() == 1
+    assert inl.sum() > 50
+    assert np.median(d[inl]) < 1.0
+    # hard in the ways real crowds are: not every ratio-test match is right
+    assert 0.3 < (d < 2.0).mean() < 0.995
+    # a wrong camera does not fit (the check can fail)
+    d_wrong = epipolar_distance(fundamental_from_cameras(cams[i], cams[(j + 1) % 30]), ka[ia], kb[ib])
+    assert np.median(d_wrong[inl]) > 5.0
