@@ -62,6 +62,7 @@ from protocol import (
 log = logging.getLogger("havealook.peer")
 
 HEARTBEAT_S = 2.0  # PeerInfo re-put interval: anti-entropy for lost puts
+REMOTE = zenoh.Locality.REMOTE
 ACCEPTED = "accepted"  # state of the first update a responder sends: it has started guidance
 REFETCH_AFTER_S = 15.0  # a fetch not answered by then may be asked again
 DEFAULT_NET = NetworkConfig()
@@ -286,6 +287,7 @@ class Peer:
         self._own: dict[str, tuple[bytes, bytes]] = {}  # own photo id -> (sealed features, sealed photo)
         self._have: set[str] = set()  # global ids in the store
         self._have_jpeg: set[str] = set()
+        self._queued: dict[str, int] = {}  # key -> messages for it waiting in the ingest queue
         self._asked: dict[str, float] = {}  # key -> monotonic time a fetch was sent
         self._present: set[str] = set()
         self._infos: dict[str, PeerInfo] = {}
@@ -340,7 +342,10 @@ class Peer:
         # Subscribers before the token: whoever sees us present can already reach us.
         if self.replica:
             self._decls += [
-                z.declare_subscriber(keys.features_all(s), lambda smp: self._on_data(smp, "features")),
+                # REMOTE: own photos reach the own store directly (same bytes), not a second time via Zenoh
+                z.declare_subscriber(
+                    keys.features_all(s), lambda smp: self._on_data(smp, "features"), allowed_origin=REMOTE
+                ),
                 z.declare_subscriber(keys.infos(s), self._on_info_sample),
             ]
         self._decls += [
@@ -351,7 +356,9 @@ class Peer:
             z.declare_queryable(keys.info(s, me), self._serve_info),
         ]
         if self.jpeg_dir is not None:
-            self._decls.append(z.declare_subscriber(keys.photos(s), lambda smp: self._on_data(smp, "photo")))
+            self._decls.append(
+                z.declare_subscriber(keys.photos(s), lambda smp: self._on_data(smp, "photo"), allowed_origin=REMOTE)
+            )
         self._decls.append(z.liveliness().declare_subscriber(keys.peer_tokens(s), self._on_presence, history=True))
         self._token = z.liveliness().declare_token(keys.peer_token(s, me))
         hb = threading.Thread(target=self._heartbeat_loop, name=f"heartbeat-{me}", daemon=True)
@@ -404,7 +411,10 @@ class Peer:
             except ProtocolError as exc:
                 self._reject(key, exc)
                 return
-            self._ingest_q.put((kind, key, ok.payload.to_bytes()))
+            if kind in ("features", "photo"):
+                self._enqueue(kind, key, ok.payload.to_bytes())
+            else:
+                self._ingest_q.put((kind, key, ok.payload.to_bytes()))
 
         self._z.get(
             selector,
@@ -437,7 +447,13 @@ class Peer:
     # --- callbacks (Zenoh threads: keep short) --------------------------------------------------
 
     def _on_data(self, sample: Any, kind: str) -> None:
-        self._ingest_q.put((kind, str(sample.key_expr), sample.payload.to_bytes()))
+        self._enqueue(kind, str(sample.key_expr), sample.payload.to_bytes())
+
+    def _enqueue(self, kind: str, key: str, payload: bytes) -> None:
+        """Queue a photo/features message for the ingest thread; remember its key as in flight."""
+        with self._lock:
+            self._queued[key] = self._queued.get(key, 0) + 1
+        self._ingest_q.put((kind, key, payload))
 
     def _on_info_sample(self, sample: Any) -> None:
         self._ingest_q.put(("info", str(sample.key_expr), sample.payload.to_bytes()))
@@ -553,6 +569,12 @@ class Peer:
                     with self._lock:
                         self.counters["ingest_errors"] += 1
                     log.exception("ingest of %s failed: %s", item[1], exc)
+                finally:
+                    if item[0] in ("features", "photo"):
+                        with self._lock:
+                            n = self._queued.pop(item[1], 1) - 1
+                            if n > 0:
+                                self._queued[item[1]] = n
                 if self._ingest_q.empty():
                     self._write_status()
         finally:
@@ -631,7 +653,7 @@ class Peer:
             if self.jpeg_dir is not None:
                 wanted.append(("photo", keys.photo(self.session, info.peer_id, pid), gid in self._have_jpeg))
             for _, key, have in wanted:
-                if have or now - self._asked.get(key, -1e9) < REFETCH_AFTER_S:
+                if have or key in self._queued or now - self._asked.get(key, -1e9) < REFETCH_AFTER_S:
                     continue
                 self._asked[key] = now
                 self._get(key)
@@ -675,9 +697,9 @@ class Peer:
             keys.features(self.session, self.peer_id, photo_id),
             keys.photo(self.session, self.peer_id, photo_id),
         )
-        self._ingest_q.put(("features", fkey, sf))  # own replica: same bytes as everyone else's
+        self._enqueue("features", fkey, sf)  # own replica: same bytes as everyone else's
         if self.jpeg_dir is not None:
-            self._ingest_q.put(("photo", pkey, sp))
+            self._enqueue("photo", pkey, sp)
         self._put(fkey, None, sf)
         self._put(pkey, None, sp)
         return keys.global_photo_id(self.peer_id, photo_id)
