@@ -147,6 +147,10 @@ class VirtualPhone:
         )
         return m > 0
 
-    def capture(self) -> tuple[np.ndarray, Camera]:
+    def capture(self) -> np.ndarray:
+        """A new photo from the phone (its camera: ``self.camera``), as RotatingCamera.capture."""
+        return self.frame()
+
+    def capture_photo(self) -> tuple[np.ndarray, Camera]:
         """A new photo from the phone: (image, camera)."""
         return self.frame(), self.camera

@@ -2,7 +2,7 @@
 
     bob = RotatingCamera(world, world.bob_cameras(1, seed=0)[0], index=7)
     frames = bob.rotate(yaw_pitch(30, 5), steps=8)   # preview frames on the way, last one at the end
-    img, cam = bob.capture()                          # a new photo (JPEG round trip) and its camera
+    img = bob.capture()                               # a new photo (JPEG round trip); bob.camera is its camera
     bob.point_towards(pixel)                          # turn so that `pixel` comes to the centre
 
 Because the centre does not move, any two frames are related by the homography
@@ -83,10 +83,22 @@ class RotatingCamera:
     each capture advances it so that people move between Bob's photos.
     """
 
-    def __init__(self, world, camera: Camera, index: int = 0, people: bool = True, jpeg_quality: int = 88) -> None:
+    def __init__(
+        self,
+        world,
+        camera: Camera,
+        index: int | None = None,
+        people: bool = True,
+        jpeg_quality: int = 88,
+        seed: int | None = None,
+    ) -> None:
+        # seed (alternative to index): moments 10_000 + seed onwards, apart from the crowd's photos
+        if index is None:
+            index = 0 if seed is None else 10_000 + int(seed)
         self.world = world
         self.camera = camera
         self.index = int(index)
+        self._last: tuple[bytes, int, np.ndarray] | None = None
         self.people = people
         self.jpeg_quality = int(jpeg_quality)
         self.captures = 0
@@ -115,14 +127,25 @@ class RotatingCamera:
         """The live preview now, (H, W, 3) uint8 BGR (no JPEG)."""
         return self._render(self.camera)
 
-    def capture(self) -> tuple[np.ndarray, Camera]:
-        """Take a photo: (image after a JPEG round trip, camera). People move between captures."""
+    def capture(self) -> np.ndarray:
+        """Take a photo: the image after a JPEG round trip (camera: ``self.camera``). People move
+        between captures (the moment index advances)."""
+        return self.capture_photo()[0]
+
+    def capture_photo(self) -> tuple[np.ndarray, Camera]:
+        """Take a photo: (image after a JPEG round trip, its camera)."""
         from simulations.world import jpeg_round_trip
 
         self.captures += 1
-        img = self._render(self.camera)
+        cam = self.camera
+        img = self._render(cam)
         self.index += 1
-        return jpeg_round_trip(img, self.jpeg_quality), self.camera
+        return jpeg_round_trip(img, self.jpeg_quality), cam
 
     def _render(self, cam: Camera) -> np.ndarray:
-        return self.world.render(cam, index=self.index, people=self.people).image
+        key = np.asarray(cam.R, float).tobytes() + np.asarray(cam.t, float).tobytes()
+        if self._last is not None and self._last[0] == key and self._last[1] == self.index:
+            return self._last[2].copy()  # the phone did not move: same preview frame
+        img = self.world.render(cam, index=self.index, people=self.people).image
+        self._last = (key, self.index, img)
+        return img.copy()

@@ -72,7 +72,7 @@ def test_rotated_virtual_phone_matches_ground_truth(shared_data):
     phone = VirtualPhone(ps.image(a), ps.cameras[a], x0=128, y0=152)
     frames = phone.rotate(yaw_pitch(6, 4, 3), steps=2)
     assert len(frames) == 2
-    view, cam = phone.capture()
+    view, cam = phone.capture_photo()
     assert view.shape == (720, 1280, 3) and phone.valid().mean() > 0.8
     ka, da = sift_features(view)
     kb, db = sift_features(ps.image(b))

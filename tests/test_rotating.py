@@ -76,8 +76,10 @@ def test_frames_are_related_by_rotation_homography():
     both = np.isfinite(a[:, 0]) & np.isfinite(b[:, 0])
     rel = np.linalg.norm(a[both] - b[both], axis=1) / np.linalg.norm(b[both] - cam0.center, axis=1)
     assert np.median(rel) < 2e-3
-    img, cam = bob.capture()
+    img, cam = bob.capture_photo()
     assert img.shape == (720, 1280, 3) and np.allclose(cam.R, cam1.R) and bob.index == 3
+    assert bob.capture().shape == (720, 1280, 3) and bob.index == 4
+    assert RotatingCamera(w, cam0, seed=5).index == 10_005
 
 
 def test_point_towards_brings_pixel_to_centre():
