@@ -62,6 +62,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--status", default=None, help="write a JSON status file here (updated as photos arrive)")
     p.add_argument("--duration", type=float, default=None, help="leave after this many seconds")
     p.add_argument("--max-features", type=int, default=None, help="SIFT features per own photo (default: config)")
+    p.add_argument(
+        "--exit-with-parent",
+        action="store_true",
+        help="leave when the process that started this one dies (scripted runs never leak peers)",
+    )
     p.add_argument("--no-jpegs", action="store_true", help="do not keep received JPEGs (features only)")
     p.set_defaults(func=run)
 
@@ -127,8 +132,11 @@ def run(args: argparse.Namespace) -> int:
         own = peer.publish_source_photos()
         print(f"ready {peer_id} photos={len(own)} zid={peer._z.zid()}", flush=True)
         end = None if args.duration is None else time.monotonic() + args.duration
+        parent = os.getppid()
         while not stop.wait(0.2):
             if end is not None and time.monotonic() > end:
+                break
+            if args.exit_with_parent and os.getppid() != parent:
                 break
         st = peer.status()
     print(f"left {peer_id} replica={st['n_photos']} rejected={st['counters']['rejected']}", flush=True)

@@ -107,6 +107,7 @@ def start_peer(
             str(status),
             "--mode",
             mode,
+            "--exit-with-parent",
         ]
     )
     for e in listen or ():
@@ -119,9 +120,7 @@ def start_peer(
     full_env[SECRET_ENV] = secret
     full_env.setdefault("PYTHONUNBUFFERED", "1")
     with open(logp, "ab") as log:
-        proc = subprocess.Popen(
-            cmd, stdout=log, stderr=subprocess.STDOUT, env=full_env, start_new_session=True
-        )
+        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=full_env, start_new_session=True)
     endpoint = listen[0] if listen else None
     return PeerProcess(peer_id, db, status, logp, endpoint, proc)
 
@@ -143,9 +142,7 @@ def start_mesh(
     try:
         for i, (pid, src) in enumerate(zip(ids, sources, strict=True)):
             if i == 0:
-                procs.append(
-                    start_peer(session, secret, pid, workdir, src, listen=[seed], extra_args=extra_args)
-                )
+                procs.append(start_peer(session, secret, pid, workdir, src, listen=[seed], extra_args=extra_args))
             else:
                 procs.append(
                     start_peer(

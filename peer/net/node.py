@@ -737,6 +737,13 @@ class Peer:
                 self._put(keys.info(self.session, self.peer_id), self.info())
             except Exception as exc:  # session closing
                 log.debug("heartbeat: %s", exc)
+            # An own photo whose ingest failed (a store error) is retried like anyone else's.
+            with self._lock:
+                own = list(self._own.items())
+            for pid, (sealed, _) in own:
+                key = keys.features(self.session, self.peer_id, pid)
+                if keys.global_photo_id(self.peer_id, pid) not in self._have and key not in self._queued:
+                    self._enqueue("features", key, sealed)
 
     # --- queries of the local state ---------------------------------------------------------------
 

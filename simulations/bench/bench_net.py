@@ -125,6 +125,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--baseline-peers", type=int, default=2)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
+    import signal
+
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # run the finally blocks: stop the peers
     with tempfile.TemporaryDirectory(prefix="bench_net_") as tmp:
         base = run_crowd(args.baseline_peers, args.photos_per_peer, 1, args.max_features, Path(tmp) / "base")
         crowd = run_crowd(args.peers, args.photos_per_peer, args.looks, args.max_features, Path(tmp) / "crowd")
