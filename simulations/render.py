@@ -238,9 +238,7 @@ def _major_scale(H: np.ndarray, p: np.ndarray) -> np.ndarray:
     return np.sqrt(np.maximum((S + np.sqrt(np.maximum(S * S - 4 * det * det, 0))) / 2, 0))
 
 
-def render_quads(
-    camera: Camera, quads: QuadSet, textures: list[list[np.ndarray]], mip_bias: float = 0.0
-) -> Frame:
+def render_quads(camera: Camera, quads: QuadSet, textures: list[list[np.ndarray]], mip_bias: float = 0.0) -> Frame:
     """Draw quads seen by camera. textures: per texture id its mip pyramid (list of BGRA levels).
 
     Returns a Frame: unshaded texture colour (uint8), inverse depth, quad index per pixel (-1: sky).
@@ -346,9 +344,7 @@ def render_quads(
             borderValue=0,
         )
         g = G[k]
-        invz = cv2.addWeighted(
-            xgrid[y0:y1, x0:x1], float(g[0]), ygrid[y0:y1, x0:x1], float(g[1]), float(g[2])
-        )
+        invz = cv2.addWeighted(xgrid[y0:y1, x0:x1], float(g[0]), ygrid[y0:y1, x0:x1], float(g[1]), float(g[2]))
         ib = ibuf[y0:y1, x0:x1]
         # masks as 0/255 uint8 with OpenCV (numpy masked copies are ~50x slower here)
         mask = cv2.compare(cv2.extractChannel(warped, 3), 127, cv2.CMP_GT)
@@ -363,9 +359,7 @@ def render_quads(
         ssrc = sconst[: y1 - y0, : x1 - x0]
         ssrc.fill(shade_u8[q])
         cv2.copyTo(ssrc, mask, sbuf[y0:y1, x0:x1])
-    return Frame(
-        camera=camera, colour=cv2.cvtColor(colour, cv2.COLOR_BGRA2BGR), inv_depth=ibuf, quad=qbuf, shade=sbuf
-    )
+    return Frame(camera=camera, colour=cv2.cvtColor(colour, cv2.COLOR_BGRA2BGR), inv_depth=ibuf, quad=qbuf, shade=sbuf)
 
 
 def sky_image(camera: Camera, step: int = 8) -> np.ndarray:
@@ -397,18 +391,22 @@ def shade_frame(
         m = shade.astype(np.float32) * np.float32(float(gain) / 255.0)
     else:
         m = cv2.multiply(shade, np.asarray(gain, np.float32), scale=1.0 / 255.0, dtype=cv2.CV_32F)
-    chans = [
-        cv2.multiply(c, m, scale=float(w), dtype=cv2.CV_8U) for c, w in zip(cv2.split(col), wb, strict=True)
-    ]
+    chans = [cv2.multiply(c, m, scale=float(w), dtype=cv2.CV_8U) for c, w in zip(cv2.split(col), wb, strict=True)]
     return cv2.merge(chans)
 
 
 def ray_cast(
-    origins: np.ndarray, dirs: np.ndarray, quads: QuadSet, textures: list[list[np.ndarray]], chunk: int = 4096
+    origins: np.ndarray,
+    dirs: np.ndarray,
+    quads: QuadSet,
+    textures: list[list[np.ndarray]],
+    chunk: int = 2048,
+    alpha_textures: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Nearest hit of rays with the quads (analytic, alpha tested at level 0).
 
-    origins, dirs: (N, 3) world (dirs need not be unit). Returns (points (N, 3) with NaN for no hit,
+    origins, dirs: (N, 3) world (dirs need not be unit). alpha_textures: (T,) bool, which textures
+    have transparent texels (computed when not given). Returns (points (N, 3) with NaN for no hit,
     ray parameter s (N,) with X = o + s d (inf for no hit), quad index (N,) or -1).
     """
     origins = np.atleast_2d(np.asarray(origins, float))
@@ -420,25 +418,29 @@ def ray_cast(
     best_q = np.full(N, -1, int)
     if len(quads) == 0 or N == 0:
         return np.full((N, 3), np.nan), best_s, best_q
+    if alpha_textures is None:
+        alpha_textures = texture_has_alpha(textures)
     n = np.cross(quads.u, quads.v)  # (Q, 3)
     uu = np.einsum("ij,ij->i", quads.u, quads.u)
     vv = np.einsum("ij,ij->i", quads.v, quads.v)
+    n_o = np.einsum("qj,qj->q", n, quads.origin)
+    u_o = np.einsum("qj,qj->q", quads.u, quads.origin)
+    v_o = np.einsum("qj,qj->q", quads.v, quads.origin)
+    q_alpha = alpha_textures[quads.tex]
     for s0 in range(0, N, chunk):
         o = origins[s0 : s0 + chunk]
         d = dirs[s0 : s0 + chunk]
-        nd = d @ n.T  # (n, Q)
-        num = np.einsum("qj,qj->q", n, quads.origin)[None, :] - o @ n.T
+        nd = _dot3(d, n)  # (n, Q)
         with np.errstate(divide="ignore", invalid="ignore"):
-            s = num / nd
-        # one-sided quads are hit only from the front (ray direction along u x v)
-        ok = (s > 1e-9) & np.isfinite(s) & ((nd > 0) | quads.two_sided[None, :])
-        X = o[:, None, :] + s[..., None] * d[:, None, :]
-        rel = X - quads.origin[None]
-        a = np.einsum("nqj,qj->nq", rel, quads.u) / uu
-        b = np.einsum("nqj,qj->nq", rel, quads.v) / vv
+            s = (n_o[None, :] - _dot3(o, n)) / nd
+            # one-sided quads are hit only from the front (ray direction along u x v)
+            ok = (s > 1e-9) & np.isfinite(s) & ((nd > 0) | quads.two_sided[None, :])
+            # texture coordinates of the hit, from dot products only (no (n, Q, 3) arrays)
+            a = (_dot3(o, quads.u) - u_o[None, :] + s * _dot3(d, quads.u)) / uu
+            b = (_dot3(o, quads.v) - v_o[None, :] + s * _dot3(d, quads.v)) / vv
         ok &= (a >= 0) & (a <= 1) & (b >= 0) & (b <= 1)
-        # alpha test for textures with holes
-        ii, qq = np.nonzero(ok)
+        # alpha test, only for quads whose texture has holes
+        ii, qq = np.nonzero(ok & q_alpha[None, :])
         if len(ii):
             rx0, ry0, rx1, ry1 = (quads.region[qq, k] for k in range(4))
             tx = rx0 + a[ii, qq] * (rx1 - rx0) - 0.5
@@ -457,3 +459,45 @@ def ray_cast(
         best_q[s0 : s0 + chunk] = np.where(np.isfinite(sj), j, -1)
     pts = origins + np.where(np.isfinite(best_s), best_s, np.nan)[:, None] * dirs
     return pts, best_s, best_q
+
+
+def _dot3(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """A (n, 3) . B (Q, 3) -> (n, Q) without BLAS (K = 3 gains nothing from it; threads only contend)."""
+    return A[:, 0:1] * B[None, :, 0] + A[:, 1:2] * B[None, :, 1] + A[:, 2:3] * B[None, :, 2]
+
+
+def visible_quads(camera: Camera, quads: QuadSet) -> np.ndarray:
+    """Indices of quads that can appear in camera's image (facing it, in front, inside the frustum)."""
+    if not len(quads):
+        return np.zeros(0, int)
+    K, R, t = np.asarray(camera.K, float), np.asarray(camera.R, float), np.asarray(camera.t, float).reshape(3)
+    o_c = quads.origin @ R.T + t
+    u_c = quads.u @ R.T
+    v_c = quads.v @ R.T
+    dq = np.einsum("ij,ij->i", o_c, np.cross(u_c, v_c))
+    corners = np.stack([o_c, o_c + u_c, o_c + u_c + v_c, o_c + v_c], 1)
+    z = corners[..., 2]
+    keep = ((dq > 0) | quads.two_sided) & (z.max(1) > NEAR)
+    front = z.min(1) >= NEAR
+    with np.errstate(divide="ignore", invalid="ignore"):
+        pc = corners @ K.T
+        pp = pc[..., :2] / pc[..., 2:3]
+    off = front & (
+        (pp[..., 0].max(1) < -1)
+        | (pp[..., 0].min(1) > camera.width)
+        | (pp[..., 1].max(1) < -1)
+        | (pp[..., 1].min(1) > camera.height)
+    )
+    return np.flatnonzero(keep & ~off)
+
+
+def subset(quads: QuadSet, idx: np.ndarray) -> QuadSet:
+    """The quads at indices idx (keeps their parent surface ids)."""
+    return QuadSet(
+        *(getattr(quads, f)[idx] for f in ("origin", "u", "v", "tex", "region", "shade", "two_sided", "parent"))
+    )
+
+
+def texture_has_alpha(textures: list[list[np.ndarray]]) -> np.ndarray:
+    """(T,) bool: which textures have transparent texels (alpha <= 127) at level 0."""
+    return np.array([bool((p[0][..., 3] <= 127).any()) for p in textures], bool)

@@ -27,7 +27,16 @@ import numpy as np
 
 from peer.geometry.camera import Camera
 from simulations import textures as tx
-from simulations.render import QuadSet, Render, ray_cast, render_quads, shade_frame
+from simulations.render import (
+    QuadSet,
+    Render,
+    ray_cast,
+    render_quads,
+    shade_frame,
+    subset,
+    texture_has_alpha,
+    visible_quads,
+)
 from simulations.scenes import SCENES, SceneBuilder, build_scene, scene_rng
 
 __all__ = ["SCENES", "World", "make_world", "Render", "CameraModel", "CAMERA_MODELS", "look_at", "LookCase"]
@@ -391,12 +400,21 @@ class World:
 
     # --- ground truth -----------------------------------------------------------------------------------
 
-    def cast(self, origins: np.ndarray, dirs: np.ndarray, index: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def cast(
+        self, origins: np.ndarray, dirs: np.ndarray, index: int | None = None, camera: Camera | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Nearest hits of rays (N, 3) with the scene (index: people at that moment; None = static).
 
-        Returns (points (N, 3) NaN where no hit, surface id (N,) or -1)."""
-        quads = self.quads(index)
-        pts, _, q = ray_cast(origins, dirs, quads, self.textures)
+        camera: when all rays start at this camera's centre inside its view, only the quads it can
+        see are tested (faster, same result). Returns (points (N, 3) NaN where no hit, surface id (N,)
+        or -1)."""
+        # people right at the camera are left out, as in render()
+        quads = self.quads(index, camera)
+        if camera is not None:
+            quads = subset(quads, visible_quads(camera, quads))
+        if getattr(self, "_alpha_tex", None) is None or len(self._alpha_tex) != len(self.textures):
+            self._alpha_tex = texture_has_alpha(self.textures)
+        pts, _, q = ray_cast(origins, dirs, quads, self.textures, alpha_textures=self._alpha_tex)
         sid = np.where(q >= 0, quads.parent[np.maximum(q, 0)], -1)
         return pts, sid
 
@@ -404,7 +422,18 @@ class World:
         """The 3D point(s) behind pixel(s) (2,) or (N, 2) of camera; NaN: sky; index None: static."""
         px = np.asarray(pixel, float)
         single = px.ndim == 1
-        pts, _ = self.cast(camera.center[None], camera.rays(np.atleast_2d(px)), index)
+        px2 = np.atleast_2d(px)
+        inside = (
+            (px2[:, 0] >= -0.5)
+            & (px2[:, 0] <= camera.width - 0.5)
+            & (px2[:, 1] >= -0.5)
+            & (px2[:, 1] <= camera.height - 0.5)
+        )
+        pts = np.full((len(px2), 3), np.nan)
+        if inside.any():
+            pts[inside] = self.cast(camera.center[None], camera.rays(px2[inside]), index, camera)[0]
+        if (~inside).any():  # pixels outside the image: test every quad
+            pts[~inside] = self.cast(camera.center[None], camera.rays(px2[~inside]), index)[0]
         return pts[0] if single else pts
 
     def visible(self, camera: Camera, X: np.ndarray, index: int | None = None, tol: float = 0.02) -> np.ndarray:
@@ -424,7 +453,7 @@ class World:
         if inside.any():
             c = camera.center
             d = X[inside] - c
-            hit, _ = self.cast(c[None], d, index)
+            hit, _ = self.cast(c[None], d, index, camera)
             dist_hit = np.linalg.norm(hit - c, axis=1)
             dist = np.linalg.norm(d, axis=1)
             out[inside] = np.isfinite(dist_hit) & (dist_hit >= dist * (1 - tol))
@@ -446,7 +475,7 @@ class World:
         xs = (np.arange(gx) + 0.5) * a.width / gx
         ys = (np.arange(gy) + 0.5) * a.height / gy
         px = np.stack(np.meshgrid(xs, ys), -1).reshape(-1, 2)
-        X, sid = self.cast(a.center[None], a.rays(px), index)
+        X, sid = self.cast(a.center[None], a.rays(px), index, a)
         ok = np.isfinite(X[:, 0])
         if not ground:
             ok &= ~np.isin(sid, self.ground_ids)
