@@ -575,11 +575,16 @@ def _cache_dir() -> Path | None:
     return Path(v) if v else Path.home() / ".cache" / "havealook" / "worlds"
 
 
+# Bump when World.__init__, Person, QuadSet or QuadBuilder change what a built world holds: cached
+# worlds are keyed by this and by the code of scenes.py and textures.py (geometry and textures).
+WORLD_DATA_VERSION = 1
+
+
 def _code_hash() -> str:
-    """Hash of the code that decides what a world is: a change of it invalidates cached worlds."""
-    h = hashlib.sha1()
+    """Hash of what decides a world's data: a change of it invalidates cached worlds."""
+    h = hashlib.sha1(str(WORLD_DATA_VERSION).encode())
     here = Path(__file__).resolve().parent
-    for f in ("world.py", "scenes.py", "textures.py", "render.py"):
+    for f in ("scenes.py", "textures.py"):
         h.update((here / f).read_bytes())
     return h.hexdigest()[:16]
 
