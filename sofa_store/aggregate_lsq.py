@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.linalg import lsqr
+from scipy.sparse.linalg import spsolve
 
 _MAD = 1.4826
 
@@ -73,16 +73,41 @@ def _fit_photos(word, photo, u, r, w, n_photos, s_old, b_old) -> tuple[np.ndarra
     return s_new, b_new
 
 
+def _fit_words(word, photo, u, s, b, w, n_words, r_old) -> np.ndarray:
+    """Closed-form weighted least squares of each word's coordinate with the photos fixed."""
+    sp_ = s[photo]
+    num = np.bincount(word, w * sp_ * (u - b[photo]), n_words)
+    den = np.bincount(word, w * sp_ * sp_, n_words)
+    return np.where(den > 0, num / np.maximum(den, 1e-300), r_old)
+
+
 def _solve_rb(word, photo, u, s, w, n_words, n_photos, x0, iter_lim) -> tuple[np.ndarray, np.ndarray]:
-    """Weighted sparse least squares for (r, b) with the scales fixed."""
-    M = len(u)
-    sq = np.sqrt(w)
-    rows = np.concatenate([np.arange(M), np.arange(M)])
-    cols = np.concatenate([word, n_words + photo])
-    vals = np.concatenate([sq * s[photo], sq])
-    A = sp.csr_matrix((vals, (rows, cols)), shape=(M, n_words + n_photos))
-    sol = lsqr(A, sq * u, damp=1e-4, atol=1e-8, btol=1e-8, iter_lim=iter_lim, x0=x0)[0]
-    return sol[:n_words], sol[n_words:]
+    """Weighted least squares for (r, b) with the scales fixed, solved exactly.
+
+    The words are eliminated in closed form (each r_w is a weighted mean given the offsets),
+    leaving the (P, P) normal equations of the photo offsets (the Schur complement, sparse:
+    photo pairs sharing words), solved directly by SuperLU. A tiny ridge fixes the gauge of
+    each connected component. Iterative lsqr converged far too slowly on long chains of photos
+    (a panorama of 1000 photos), a direct solve does not care. x0 and iter_lim are unused
+    (kept for the warm-start signature)."""
+    del x0, iter_lim
+    sp_ = s[photo]
+    a_w = np.bincount(word, w * sp_ * sp_, n_words)  # diagonal of the word block
+    inv_a = np.where(a_w > 0, 1.0 / np.maximum(a_w, 1e-300), 0.0)
+    # normal equations of  sqrt(w) (s r_w + b_p - u) = 0
+    #   word block  A = diag(a_w), cross block B[w, p] = sum w s, photo block D = diag(sum w)
+    B = sp.csr_matrix((w * sp_, (word, photo)), shape=(n_words, n_photos))
+    d_p = np.bincount(photo, w, n_photos)
+    g_w = np.bincount(word, w * sp_ * u, n_words)
+    g_p = np.bincount(photo, w * u, n_photos)
+    S = sp.diags(d_p) - B.T @ sp.diags(inv_a) @ B
+    rhs = g_p - B.T @ (inv_a * g_w)
+    ridge = 1e-8 * max(1.0, float(d_p.max()) if len(d_p) else 1.0)
+    S = (S + sp.identity(n_photos) * ridge).tocsc()
+    b = spsolve(S, rhs)
+    b = np.atleast_1d(np.asarray(b, np.float64))
+    r = inv_a * (g_w - B @ b)
+    return r, b
 
 
 def _gauge(r, s, b) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -105,9 +130,12 @@ def solve(
     huber: float = 1.5,
     iter_lim: int = 300,
     init: LsqSolution | None = None,
+    polish_every: int = 2,
 ) -> LsqSolution:
     """Aggregate one axis. word, photo: (M,) int64 compact indices; u: (M,) positions in [0, 1].
 
+    Rounds alternate closed-form photo fits and word fits (cheap, O(M)); every
+    ``polish_every``-th round the words and offsets are solved jointly by lsqr instead.
     Returns the solution; ``np.argsort(sol.r)`` is the global order (leftmost first)."""
     word = np.asarray(word, np.int64)
     photo = np.asarray(photo, np.int64)
@@ -120,10 +148,14 @@ def solve(
         s = np.ones(n_photos)
         r, b = _solve_rb(word, photo, u, s, w, n_words, n_photos, None, iter_lim)
     sigma = 1.0
-    for _ in range(rounds):
+    for k in range(rounds):
         s, b = _fit_photos(word, photo, u, r, w, n_photos, s, b)
         r, s, b = _gauge(r, s, b)
-        r, b = _solve_rb(word, photo, u, s, w, n_words, n_photos, np.concatenate([r, b]), iter_lim)
+        if polish_every and (k + 1) % polish_every == 0:
+            # global coupling (offsets along chains of photos) needs the joint solve
+            r, b = _solve_rb(word, photo, u, s, w, n_words, n_photos, np.concatenate([r, b]), iter_lim)
+        else:
+            r = _fit_words(word, photo, u, s, b, w, n_words, r)
         r, s, b = _gauge(r, s, b)
         e = u - (s[photo] * r[word] + b[photo])
         sigma = _robust_sigma(e)
@@ -165,9 +197,7 @@ def add_photo(
                 e0 = u[known] - (s[new_photo] * r[word[known]] + b[new_photo])
             w = np.ones(int(known.sum())) if e0 is None else _huber(e0, sig, huber)
             pk = np.zeros(int(known.sum()), np.int64)
-            s0 = np.array(
-                [np.nan_to_num(s[new_photo], nan=float(np.nanmedian(sol.s)) if len(sol.s) else 1.0)]
-            )
+            s0 = np.array([np.nan_to_num(s[new_photo], nan=float(np.nanmedian(sol.s)) if len(sol.s) else 1.0)])
             b0 = np.array([np.nan_to_num(b[new_photo], nan=0.0)])
             sn, bn = _fit_photos(np.arange(int(known.sum())), pk, u[known], r[word[known]], w, 1, s0, b0)
             # a line fit with very few points is unreliable: pull the scale to the typical one

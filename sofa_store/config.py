@@ -44,5 +44,7 @@ class StoreConfig:
     markov_time_limit_s: float = 60.0  # the reference chain stops here; the rest is ordered by the last y
     markov_power_iters: int = 100  # power iterations per removed state (stops earlier at steady state)
     markov_tol: float = 1e-9  # L1 change of the distribution that counts as steady state
+    sofa_persist_every: int = 10  # write the SOFA state every this many ingests (and on close); photos
+    #                               and words are written at every ingest, ranks replayed on reopen
     # --- intervals (paper §3.3.3) ---
     interval_decile: float = 0.1  # interval = [median of first decile, median of last decile]

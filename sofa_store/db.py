@@ -63,13 +63,9 @@ class StoreDB:
             self.db.execute("CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT)")
             row = self.db.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
             if row is None:
-                self.db.execute(
-                    "INSERT INTO meta (key, value) VALUES ('schema_version', ?)", [str(SCHEMA_VERSION)]
-                )
+                self.db.execute("INSERT INTO meta (key, value) VALUES ('schema_version', ?)", [str(SCHEMA_VERSION)])
             elif int(row[0]) != SCHEMA_VERSION:
-                raise ValueError(
-                    f"store schema version {row[0]} is not supported (this code: {SCHEMA_VERSION})"
-                )
+                raise ValueError(f"store schema version {row[0]} is not supported (this code: {SCHEMA_VERSION})")
             self.db.execute(
                 """CREATE TABLE IF NOT EXISTS photos (
                     id TEXT PRIMARY KEY, seq INTEGER NOT NULL, n INTEGER NOT NULL,

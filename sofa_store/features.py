@@ -28,9 +28,7 @@ class Features:
         if self.descriptors.dtype != np.uint8:
             raise ValueError(f"descriptors must be uint8, got {self.descriptors.dtype}")
         if self.scales.shape != (n,) or self.angles.shape != (n,):
-            raise ValueError(
-                f"scales and angles must be ({n},), got {self.scales.shape}, {self.angles.shape}"
-            )
+            raise ValueError(f"scales and angles must be ({n},), got {self.scales.shape}, {self.angles.shape}")
         if self.width <= 0 or self.height <= 0:
             raise ValueError(f"photo size must be positive, got {self.width}x{self.height}")
 

@@ -25,9 +25,7 @@ def discordant_share(a: np.ndarray, b: np.ndarray) -> float:
     return float((1.0 - tau) / 2.0)
 
 
-def mean_photo_distance(
-    photo: np.ndarray, position: np.ndarray, global_score: np.ndarray, min_words: int = 2
-) -> float:
+def mean_photo_distance(photo: np.ndarray, position: np.ndarray, global_score: np.ndarray, min_words: int = 2) -> float:
     """Average over photos of the Kendall distance between the photo's own order of its words
     (position (M,): pixel x or y of each observation) and the global order (global_score (M,):
     the global rank of each observation's word). photo: (M,) photo index of each observation."""

@@ -136,6 +136,7 @@ class Store:
         self._recent_fit: list[float] = []
         self._version = 0
         self._cache: dict[str, object] = {}
+        self._unsaved = 0  # incremental ingests since the SOFA state was last written
         self.markov_finished = True
 
     def _load(self) -> None:
@@ -178,15 +179,19 @@ class Store:
         self._wids = z["wids"].astype(np.int64)
         self._widx = {int(w): i for i, w in enumerate(self._wids)}
         self._sol = [
-            lsq.LsqSolution(z[f"r{a}"], z[f"s{a}"], z[f"b{a}"], np.ones(0), float(z[f"sig{a}"]))
-            for a in (0, 1)
+            lsq.LsqSolution(z[f"r{a}"], z[f"s{a}"], z[f"b{a}"], np.ones(0), float(z[f"sig{a}"])) for a in (0, 1)
         ]
         # photos stored after the last SOFA state (a crash between ingest and rebuild): carry on
-        for pid in sorted(set(self._features) - set(ids), key=lambda p: self._seq_hint(p)):
-            self._ingest_derived(pid, persist=True)
-
-    def _seq_hint(self, pid: str) -> str:
-        return pid
+        # photos ingested after the last saved SOFA state (it is saved every
+        # config.sofa_persist_every ingests and on close): replay them in ingest order
+        known = set(ids)
+        for pid in [p for p in self._features if p not in known]:
+            row = words.get(pid)
+            if row is not None and row[0] == self.generation:
+                self._apply(pid, row[1], row[2], row[3])
+                self._unsaved += 1
+            else:
+                self._ingest_derived(pid, persist=True)
 
     def _install_table(self, ids: list[str]) -> None:
         """(Re)build the in-memory observation table from per-photo word rows in ``ids`` order."""
@@ -198,9 +203,7 @@ class Store:
         for i, pid in enumerate(self._ids):
             f = self._features[pid]
             sel = np.flatnonzero((self._leaf[pid] >= 0) & self._ok[pid])
-            parts.append(
-                (i, sel, self._leaf[pid][sel], f.keypoints[sel].astype(np.float64), (f.width, f.height))
-            )
+            parts.append((i, sel, self._leaf[pid][sel], f.keypoints[sel].astype(np.float64), (f.width, f.height)))
             self._rows[pid] = (start, start + len(sel))
             start += len(sel)
         if parts:
@@ -208,9 +211,7 @@ class Store:
             self._o_feat = np.concatenate([p[1] for p in parts]).astype(np.int64)
             self._o_word = np.concatenate([p[2] for p in parts]).astype(np.int64)
             self._o_xy = np.concatenate([p[3] for p in parts]).reshape(-1, 2)
-            self._o_size = np.concatenate(
-                [np.tile(np.array(p[4], np.float64), (len(p[1]), 1)) for p in parts]
-            )
+            self._o_size = np.concatenate([np.tile(np.array(p[4], np.float64), (len(p[1]), 1)) for p in parts])
         self._o_mv = multi_view_mask(
             self._o_photo, self._o_word, np.ones(len(self._o_word), bool), self.config.min_photos_per_word
         )
@@ -368,22 +369,30 @@ class Store:
             mine = slice(len(other), None)
             bad = outl[mine] > inl[mine]
             ok[sel[seen][bad]] = False
-        keep = ok[sel]
-        sel, w_new = sel[keep], w_new[keep]
-        self._leaf[pid], self._dist[pid], self._ok[pid] = rep, dist.astype(np.float32), ok
-        self._append_rows(pid, sel, w_new, f)
-        # ranks: warm start from the previous solution
-        self._update_ranks_incremental(pid)
-        s0, s1 = self._rows[pid]
-        n_feat = max(1, len(f))
-        self._recent_fit.append(float(self._o_mv[s0:s1].sum()) / n_feat)
-        self._recent_fit = self._recent_fit[-max(1, c.rebuild_fit_window) :]
-        self._touch()
-        words_row = {pid: (self.generation, rep, self._dist[pid], ok)}
-        state = {"sofa": self._sofa_bytes()}
+        words_row = {pid: (self.generation, rep, dist.astype(np.float32), ok)}
+        self._apply(pid, rep, dist.astype(np.float32), ok)
+        self._unsaved += 1
+        state: dict[str, bytes | None] = {}
+        if self._unsaved >= max(1, c.sofa_persist_every):
+            state["sofa"] = self._sofa_bytes()
         if persist:
             self.db.update(words_row, state)
+        if "sofa" in state:
+            self._unsaved = 0
         return words_row, state
+
+    def _apply(self, pid: str, rep: np.ndarray, dist: np.ndarray, ok: np.ndarray) -> None:
+        """Append a photo's word observations and update the ranks incrementally (warm start)."""
+        c = self.config
+        f = self._features[pid]
+        sel = np.flatnonzero((rep >= 0) & ok)
+        self._leaf[pid], self._dist[pid], self._ok[pid] = rep, dist, ok
+        self._append_rows(pid, sel, rep[sel], f)
+        self._update_ranks_incremental(pid)
+        s0, s1 = self._rows[pid]
+        self._recent_fit.append(float(self._o_mv[s0:s1].sum()) / max(1, len(f)))
+        self._recent_fit = self._recent_fit[-max(1, c.rebuild_fit_window) :]
+        self._touch()
 
     def _append_rows(self, pid: str, sel: np.ndarray, w_new: np.ndarray, f: Features) -> None:
         p = len(self._ids)
@@ -395,9 +404,7 @@ class Store:
         self._o_feat = np.concatenate([self._o_feat, sel.astype(np.int64)])
         self._o_word = np.concatenate([self._o_word, w_new.astype(np.int64)])
         self._o_xy = np.concatenate([self._o_xy, f.keypoints[sel].astype(np.float64)])
-        self._o_size = np.concatenate(
-            [self._o_size, np.tile([float(f.width), float(f.height)], (len(sel), 1))]
-        )
+        self._o_size = np.concatenate([self._o_size, np.tile([float(f.width), float(f.height)], (len(sel), 1))])
         new_rows = np.arange(start, start + len(sel))
         pos = np.searchsorted(self._sw_words, w_new, "right")
         self._sw_words = np.insert(self._sw_words, pos, w_new)
@@ -430,10 +437,10 @@ class Store:
                     )
             return
         words = self._o_word[mine]
-        for w in words:
-            if int(w) not in self._widx:
-                self._widx[int(w)] = len(self._wids)
-                self._wids = np.append(self._wids, w)
+        fresh = [int(w) for w in words if int(w) not in self._widx]
+        if fresh:
+            self._widx.update({w: len(self._wids) + i for i, w in enumerate(fresh)})
+            self._wids = np.concatenate([self._wids, np.array(fresh, np.int64)])
         lo = np.searchsorted(self._sw_words, words, "left")
         hi = np.searchsorted(self._sw_words, words, "right")
         rows = np.concatenate([self._sw_rows[a:b] for a, b in zip(lo, hi, strict=True)])
@@ -625,8 +632,7 @@ class Store:
         self._full_ranks()
         self._built_photos = len(ids)
         fits = [
-            float(self._o_mv[self._rows[p][0] : self._rows[p][1]].sum()) / max(1, len(self._features[p]))
-            for p in ids
+            float(self._o_mv[self._rows[p][0] : self._rows[p][1]].sum()) / max(1, len(self._features[p])) for p in ids
         ]
         self._built_fit = float(np.mean(fits))
         self._recent_fit = []
@@ -796,9 +802,7 @@ class Store:
     def correspondences(self, photo_a: str, photo_b: str) -> tuple[np.ndarray, np.ndarray]:
         """Feature indices (M,), (M,) of photos a and b that share a multi-view word (sorted by word)."""
         ra, rb = self._mv_rows_of(photo_a), self._mv_rows_of(photo_b)
-        _, ia, ib = np.intersect1d(
-            self._o_word[ra], self._o_word[rb], assume_unique=True, return_indices=True
-        )
+        _, ia, ib = np.intersect1d(self._o_word[ra], self._o_word[rb], assume_unique=True, return_indices=True)
         return self._o_feat[ra[ia]].copy(), self._o_feat[rb[ib]].copy()
 
     def observations(self) -> tuple[list[str], np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -851,8 +855,18 @@ class Store:
     def integrity_check(self) -> str:
         return self.db.integrity_check()
 
+    def flush(self) -> None:
+        """Write the SOFA state now (it is otherwise written every config.sofa_persist_every
+        ingests; the photos and their words are always written at once)."""
+        if self._unsaved and self.tree is not None:
+            self.db.update({}, {"sofa": self._sofa_bytes()})
+            self._unsaved = 0
+
     def close(self) -> None:
-        self.db.close()
+        try:
+            self.flush()
+        finally:
+            self.db.close()
 
     def __enter__(self) -> Store:
         return self

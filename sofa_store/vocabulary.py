@@ -43,40 +43,57 @@ class VocabTree:
     def n_leaves(self) -> int:
         return int(self.valid[-1].sum())
 
-    def quantize(self, desc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _norms(self, lev: int) -> np.ndarray:
+        """Squared norms of the level's centroids (inf for absent nodes), cached."""
+        cache = self.__dict__.setdefault("_norm_cache", {})
+        if lev not in cache:
+            C = self.centroids[lev].astype(np.float32)
+            nn = np.einsum("nd,nd->n", C, C)
+            nn[~self.valid[lev]] = np.inf
+            cache[lev] = nn
+        return cache[lev]
+
+    def quantize(self, desc: np.ndarray, chunk: int = 256) -> tuple[np.ndarray, np.ndarray]:
         """Descend the tree. desc: (N, 128) uint8. Returns (leaf ids (N,) int64, squared distance
         to the leaf centroid (N,) float32)."""
         X = np.asarray(desc, np.float32)
-        n = len(X)
+        n, D = X.shape
         node = np.zeros(n, np.int64)
-        dist = np.zeros(n, np.float32)
         if n == 0:
-            return node, dist
+            return node, np.zeros(0, np.float32)
+        xx = np.einsum("nd,nd->n", X, X)
+        best_d = np.zeros(n, np.float32)
         for lev in range(self.depth):
-            C = self.centroids[lev]
-            V = self.valid[lev]
+            nn = self._norms(lev)
             if lev == 0:
-                d = _sqdist(X, C.astype(np.float32))
-                d[:, ~V] = np.inf
-                best = np.argmin(d, axis=1)
-                node = best.astype(np.int64)
-                dist = d[np.arange(n), best]
-                continue
-            base = node * self.K
-            child = np.empty(n, np.int64)
-            step = max(1, _CHUNK_ELEMS // (self.K * X.shape[1]))
-            offs = np.arange(self.K)
-            for s in range(0, n, step):
-                idx = base[s : s + step, None] + offs[None, :]  # (b, K)
-                Cg = C[idx].astype(np.float32)  # (b, K, D)
-                xs = X[s : s + step]
-                d = (Cg * Cg).sum(-1) - 2.0 * np.einsum("bkd,bd->bk", Cg, xs) + (xs * xs).sum(-1)[:, None]
-                d[~V[idx]] = np.inf
+                d = nn[None, :] - 2.0 * (X @ self.centroids[0].astype(np.float32).T)
                 b = np.argmin(d, axis=1)
-                child[s : s + step] = b
-                dist[s : s + step] = d[np.arange(len(b)), b]
-            node = base + child
-        return node, np.maximum(dist, 0.0)
+                node = b.astype(np.int64)
+                best_d = d[np.arange(n), b]
+                continue
+            C3 = self.centroids[lev].reshape(-1, self.K, D)  # children blocks of each parent
+            N3 = nn.reshape(-1, self.K)
+            child = np.empty(n, np.int64)
+            uniq = np.unique(node)
+            if len(uniq) * 8 <= n:
+                # few parents (upper levels): one small GEMM per parent, no gathering
+                for par in uniq.tolist():
+                    idx = np.flatnonzero(node == par)
+                    d = N3[par][None, :] - 2.0 * (X[idx] @ C3[par].astype(np.float32).T)
+                    b = np.argmin(d, axis=1)
+                    child[idx] = b
+                    best_d[idx] = d[np.arange(len(b)), b]
+                node = node * self.K + child
+                continue
+            for s in range(0, n, chunk):
+                par = node[s : s + chunk]
+                Cg = C3[par].astype(np.float32, copy=False)  # (b, K, D)
+                d = N3[par] - 2.0 * np.matmul(Cg, X[s : s + chunk, :, None])[:, :, 0]
+                b = np.argmin(d, axis=1)
+                child[s : s + chunk] = b
+                best_d[s : s + chunk] = d[np.arange(len(b)), b]
+            node = node * self.K + child
+        return node, np.maximum(best_d + xx, 0.0).astype(np.float32)
 
     def to_bytes(self) -> bytes:
         buf = io.BytesIO()
@@ -258,9 +275,7 @@ def _kmeans_batch(X, member_lists, gids, P, K, iters, rng, C, V, child, dist) ->
         lab = np.argmin(d, axis=2)  # (B, P)
         flat = (np.arange(B)[:, None] * kk + lab)[mask]
         cnt = np.bincount(flat, minlength=B * kk).astype(np.float32)
-        A = sp.csr_matrix(
-            (np.ones(len(flat), np.float32), (flat, np.arange(len(flat)))), shape=(B * kk, len(flat))
-        )
+        A = sp.csr_matrix((np.ones(len(flat), np.float32), (flat, np.arange(len(flat)))), shape=(B * kk, len(flat)))
         S = (A @ Xp[mask]).reshape(B, kk, D)
         cnt = cnt.reshape(B, kk)
         upd = (cnt > 0) & need_iter[:, None]

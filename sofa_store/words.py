@@ -54,14 +54,10 @@ class Observations:
         return len(self.photo)
 
     def subset(self, mask: np.ndarray) -> Observations:
-        return Observations(
-            self.photo[mask], self.feature[mask], self.word[mask], self.xy[mask], self.size[mask]
-        )
+        return Observations(self.photo[mask], self.feature[mask], self.word[mask], self.xy[mask], self.size[mask])
 
 
-def multi_view_mask(
-    obs_photo: np.ndarray, obs_word: np.ndarray, ok: np.ndarray, min_photos: int = 2
-) -> np.ndarray:
+def multi_view_mask(obs_photo: np.ndarray, obs_word: np.ndarray, ok: np.ndarray, min_photos: int = 2) -> np.ndarray:
     """(M,) bool: observation is ok and its word has >= min_photos ok observations (one per photo)."""
     m = np.zeros(len(obs_word), bool)
     if not ok.any():

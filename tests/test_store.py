@@ -7,8 +7,8 @@ import dataclasses
 
 import numpy as np
 import pytest
-from _store_synth import make_scene
 
+from simulations.store_synth import make_scene
 from sofa_store import Features, Store, StoreConfig
 from sofa_store.kendall import discordant_share
 

@@ -49,48 +49,55 @@ def make_scene(
     desc_noise: float = 0.06,
     px_noise: float = 0.5,
     max_features: int | None = None,
+    facade: float = 40.0,
     seed: int = 0,
 ) -> SynthScene:
-    """A facade 40 wide x 12 high (z in [-1, 1] relief) at z ~ 20, seen from a crowd on the line
-    z = 0, x in [-15, 15], each camera turned towards a random part of the facade.
+    """A facade ``facade`` wide x 12 high (z in [-1, 1] relief) at z ~ 20, seen from a crowd on
+    the line z = 0 (5 from the facade's ends), each camera turned by up to ~20 degrees sideways.
 
     desc_noise: per-observation descriptor noise relative to the unit descriptor (0.06 gives
     same-point distances ~0.1-0.3). distractors: extra random features as a share of visible ones.
     """
     rng = np.random.default_rng(seed)
+    strength = rng.uniform(0, 1, n_points)
     pts = np.c_[
-        rng.uniform(-20, 20, n_points), rng.uniform(-6, 6, n_points), 20 + rng.uniform(-1, 1, n_points)
+        rng.uniform(-facade / 2, facade / 2, n_points), rng.uniform(-6, 6, n_points), 20 + rng.uniform(-1, 1, n_points)
     ]
     # descriptors: sparse-ish positive vectors, like RootSIFT (a few strong bins)
-    base = rng.gamma(0.6, 1.0, (n_points, 128))
+    base = rng.standard_normal((n_points, 128)) ** 2
     base /= np.linalg.norm(base, axis=1, keepdims=True)
     f = 0.9 * width
     K = np.array([[f, 0, width / 2], [0, f, height / 2], [0, 0, 1.0]])
     cams, feats, pof, ids = [], [], [], []
     for i in range(n_photos):
-        c = np.array([rng.uniform(-15, 15), rng.uniform(-0.5, 0.5), rng.uniform(-1, 1)])
-        tgt = np.array([rng.uniform(-14, 14), rng.uniform(-2, 2), 20.0])
+        c = np.array([rng.uniform(-facade / 2 + 5, facade / 2 - 5), rng.uniform(-0.5, 0.5), rng.uniform(-1, 1)])
+        tgt = c * [1, 0, 0] + np.array([rng.uniform(-8, 8), rng.uniform(-2, 2), 20.0])
         R = _look_at(c, tgt)
         cam = Camera(K, R, -R @ c, width, height)
         px, depth = cam.project(pts)
         vis = (depth > 0) & (px[:, 0] >= 0) & (px[:, 0] < width) & (px[:, 1] >= 0) & (px[:, 1] < height)
         idx = np.flatnonzero(vis)
+        nd = int(distractors * len(idx))
+        # like SIFT responses: each point has a strength (jittered per photo); a photo keeps its
+        # strongest max_features, so overlapping photos keep mostly the same points
+        score = np.r_[strength[idx] + rng.normal(0, 0.1, len(idx)), rng.uniform(0, 1, nd)]
+        keep = np.argsort(-score, kind="stable")
+        if max_features is not None:
+            keep = keep[:max_features]
+        real = np.sort(keep[keep < len(idx)])
+        n_fake = int((keep >= len(idx)).sum())
+        idx = idx[real]
         kp = px[idx] + rng.normal(0, px_noise, (len(idx), 2))
         d = base[idx] + rng.normal(0, desc_noise / np.sqrt(128) * 3, (len(idx), 128))
-        nd = int(distractors * len(idx))
-        kp_d = np.c_[rng.uniform(0, width, nd), rng.uniform(0, height, nd)]
-        d_d = rng.gamma(0.6, 1.0, (nd, 128))
+        kp_d = np.c_[rng.uniform(0, width, n_fake), rng.uniform(0, height, n_fake)]
+        d_d = rng.standard_normal((n_fake, 128)) ** 2  # sparse positive, like the points' own
         kp = np.clip(np.r_[kp, kp_d], 0, [width - 1, height - 1]).astype(np.float32)
         desc = _unit_uint8(np.r_[d, d_d])
-        point = np.r_[idx, np.full(nd, -1)].astype(np.int64)
+        point = np.r_[idx, np.full(n_fake, -1)].astype(np.int64)
         order = rng.permutation(len(kp))
-        if max_features is not None:
-            order = order[:max_features]
         n = len(order)
         feats.append(
-            Features(
-                kp[order], desc[order], np.full(n, 4.0, np.float32), np.zeros(n, np.float32), width, height
-            )
+            Features(kp[order], desc[order], np.full(n, 4.0, np.float32), np.zeros(n, np.float32), width, height)
         )
         pof.append(point[order])
         cams.append(cam)
