@@ -8,6 +8,7 @@ report() gives the ground truth of the final view so a demo can score success.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -68,12 +69,11 @@ class WorldSource(ImageSource):
         self.user_seed = self.seat if user_seed is None else int(user_seed)
         self.last_run: Any = None
 
-    def photos(self) -> list[SourcePhoto]:
-        out = []
+    def photos(self) -> Iterator[SourcePhoto]:
+        """Rendered one at a time, so the first is published while the others are still rendering."""
         for i in self.indices:
             img, cam = self.world.photo(i)
-            out.append(SourcePhoto(f"c{i:03d}", img, cam.K, {"scene": self.scene, "crowd_index": i}))
-        return out
+            yield SourcePhoto(f"c{i:03d}", img, cam.K, {"scene": self.scene, "crowd_index": i})
 
     @property
     def K(self) -> np.ndarray:

@@ -129,7 +129,7 @@ def run(args: argparse.Namespace) -> int:
         status_path=args.status,
         feature_config=fconf,
     ) as peer:
-        own = peer.publish_source_photos()
+        own = peer.publish_source_photos(should_stop=stop.is_set)
         print(f"ready {peer_id} photos={len(own)} zid={peer._z.zid()}", flush=True)
         end = None if args.duration is None else time.monotonic() + args.duration
         parent = os.getppid()

@@ -704,12 +704,14 @@ class Peer:
         self._put(pkey, None, sp)
         return keys.global_photo_id(self.peer_id, photo_id)
 
-    def publish_source_photos(self) -> list[str]:
-        """Publish every photo of the image source; then announce the new catalogue."""
+    def publish_source_photos(self, should_stop: Callable[[], bool] | None = None) -> list[str]:
+        """Publish every photo of the image source (until should_stop()); then announce the catalogue."""
         if self.source is None:
             return []
         out = []
         for p in self.source.photos():
+            if self._closing.is_set() or (should_stop is not None and should_stop()):
+                break
             out.append(self._publish_source_photo(p))
         self._put(keys.info(self.session, self.peer_id), self.info())
         self.published_time = _now()

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
 from typing import Any, ClassVar
@@ -43,8 +43,8 @@ class ImageSource(ABC):
     dwell_s: float = 1.5  # default guide loop: seconds of preview between two captures
 
     @abstractmethod
-    def photos(self) -> list[SourcePhoto]:
-        """The photos this peer shares (deterministic order and ids)."""
+    def photos(self) -> Iterable[SourcePhoto]:
+        """The photos this peer shares (deterministic order and ids); may be produced lazily."""
 
     @property
     def K(self) -> np.ndarray | None:

@@ -41,6 +41,7 @@ class FolderSource(ImageSource):
         self._K = None if K is None else np.asarray(K, float).reshape(3, 3)
 
     def photos(self) -> list[SourcePhoto]:
+        """Read when asked: a corrupt file raises ValueError naming it (peer.features.read_image)."""
         pairs = zip(self._ids, self.paths, strict=True)
         return [SourcePhoto(i, read_image(p), self._K, {"file": p.name}) for i, p in pairs]
 
