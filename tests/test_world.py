@@ -56,6 +56,14 @@ def test_render_is_deterministic_and_people_move(park):
     assert (a.surface >= 1_000_000).any()  # people in view
     moved = (a.surface >= 1_000_000) != (c.surface >= 1_000_000)
     assert moved.mean() > 1e-4
+    # photometric variation between moments: exposure, white balance, noise (same geometry)
+    s0 = park.render(cam, index=3, people=False)
+    s1 = park.render(cam, index=5, people=False)
+    assert np.array_equal(s0.depth, s1.depth)
+    m0, m1 = s0.image.reshape(-1, 3).mean(0), s1.image.reshape(-1, 3).mean(0)
+    assert np.abs(m0 - m1).max() > 1.0
+    clean = park.render(cam, index=3, people=False, photometric=False).image.astype(float)
+    assert np.abs(clean - park.render(cam, index=9, people=False, photometric=False).image).max() == 0
     img1, cam1 = park.photo(1)
     img1b, _ = park.photo(1)
     assert img1.tobytes() == img1b.tobytes()
