@@ -7,7 +7,8 @@ This is the figure ../shared/tools/check_world.py prints for a real set. Pairs: 
 optical axes are within ``max_angle_deg`` (so most could overlap), a deterministic sample of at
 most ``max_pairs``; matches are pooled over the pairs.
 
-    python -m simulations.match_quality            # urban1, park1 and herz-jesus-p25
+    python -m simulations.match_quality                  # urban1, park1 and herz-jesus-p25
+    python -m simulations.match_quality --mode=nearest   # each photo with its nearest-axis neighbour
 """
 
 from __future__ import annotations
@@ -67,12 +68,23 @@ def epipolar_distance(F: np.ndarray, pa: np.ndarray, pb: np.ndarray) -> np.ndarr
 
 
 def candidate_pairs(
-    cameras: Sequence[Camera], max_angle_deg: float = 30.0, max_pairs: int = 40, seed: int = 0
+    cameras: Sequence[Camera], max_angle_deg: float = 30.0, max_pairs: int = 40, seed: int = 0, mode: str = "within"
 ) -> list[tuple[int, int]]:
-    """Pairs (i < j) whose optical axes are within max_angle_deg; a deterministic sample of max_pairs."""
+    """Pairs (i < j) to evaluate, a deterministic sample of at most max_pairs.
+
+    mode "within": every pair whose optical axes are within max_angle_deg (many overlap, some not);
+    "nearest": each photo with the photo whose optical axis is closest to its own (mostly overlapping,
+    like consecutive photos of a sequence).
+    """
     axes = np.array([c.R[2] for c in cameras])
     ang = np.degrees(np.arccos(np.clip(axes @ axes.T, -1, 1)))
-    pairs = [(i, j) for i in range(len(cameras)) for j in range(i + 1, len(cameras)) if ang[i, j] < max_angle_deg]
+    if mode == "within":
+        pairs = [(i, j) for i in range(len(cameras)) for j in range(i + 1, len(cameras)) if ang[i, j] < max_angle_deg]
+    elif mode == "nearest":
+        np.fill_diagonal(ang, np.inf)
+        pairs = sorted({(min(i, int(j)), max(i, int(j))) for i, j in enumerate(np.argmin(ang, 1))})
+    else:
+        raise ValueError(f"mode must be 'within' or 'nearest', got {mode!r}")
     if len(pairs) > max_pairs:
         pick = np.random.default_rng(seed).choice(len(pairs), max_pairs, replace=False)
         pairs = [pairs[k] for k in sorted(pick)]
@@ -118,23 +130,26 @@ def match_quality(
     return MatchQuality(total, good, list(pairs), per_pair, med)
 
 
-def world_quality(name: str, seed: int = 0, n_photos: int = 40, max_pairs: int = 40) -> MatchQuality:
+def world_quality(
+    name: str, seed: int = 0, n_photos: int = 40, max_pairs: int = 40, mode: str = "within"
+) -> MatchQuality:
     """match_quality on the first n_photos crowd photos of a synthetic world (JPEG as shared)."""
     from simulations.world import make_world
 
     w = make_world(name, seed)
     cams = w.crowd_cameras(n_photos)
-    pairs = candidate_pairs(cams, max_pairs=max_pairs, seed=seed)
-    return match_quality(lambda i: w.photo(i)[0], cams, pairs)
+    pairs = candidate_pairs(cams, max_pairs=max_pairs, seed=seed, mode=mode)
+    cache: dict[int, np.ndarray] = {}
+    return match_quality(lambda i: cache.setdefault(i, w.photo(i)[0]), cams, pairs)
 
 
-def real_quality(set_name: str = "herz-jesus-p25", max_pairs: int = 40) -> MatchQuality:
+def real_quality(set_name: str = "herz-jesus-p25", max_pairs: int = 40, mode: str = "within") -> MatchQuality:
     """match_quality on a real photo set from ../shared/data."""
     from simulations.real_photos import load_photo_set
 
     ps = load_photo_set(set_name)
     cams = [ps.cameras[n] for n in ps.names]
-    pairs = candidate_pairs(cams, max_pairs=max_pairs)
+    pairs = candidate_pairs(cams, max_pairs=max_pairs, mode=mode)
     return match_quality(lambda i: ps.image(ps.names[i]), cams, pairs)
 
 
