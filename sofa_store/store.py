@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import hashlib
 import io
+import json
 import logging
 import os
 import time
@@ -236,8 +237,13 @@ class Store:
             if self._digests[photo_id] == dg:
                 return False
             raise ValueError(f"photo {photo_id!r} is already stored with different content")
-        if meta is not None and not isinstance(meta, dict):
-            raise ValueError(f"meta must be a dict, got {type(meta).__name__}")
+        if meta is not None:
+            if not isinstance(meta, dict):
+                raise ValueError(f"meta must be a dict, got {type(meta).__name__}")
+            try:
+                json.dumps(meta)
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"photo {photo_id!r}: meta must be JSON-serialisable: {exc}") from exc
         row = {
             "id": photo_id,
             "seq": self.db.next_seq(),
@@ -406,9 +412,12 @@ class Store:
         self._o_xy = np.concatenate([self._o_xy, f.keypoints[sel].astype(np.float64)])
         self._o_size = np.concatenate([self._o_size, np.tile([float(f.width), float(f.height)], (len(sel), 1))])
         new_rows = np.arange(start, start + len(sel))
-        pos = np.searchsorted(self._sw_words, w_new, "right")
-        self._sw_words = np.insert(self._sw_words, pos, w_new)
-        self._sw_rows = np.insert(self._sw_rows, pos, new_rows)
+        # np.insert keeps the given order for equal positions: insert in word order, or two new
+        # words falling into one gap would leave the index unsorted (wrong rows, KeyError later)
+        by_word = np.argsort(w_new, kind="stable")
+        pos = np.searchsorted(self._sw_words, w_new[by_word], "right")
+        self._sw_words = np.insert(self._sw_words, pos, w_new[by_word])
+        self._sw_rows = np.insert(self._sw_rows, pos, new_rows[by_word])
         # multi-view status of the new rows and of the rows they join
         lo = np.searchsorted(self._sw_words, w_new, "left")
         hi = np.searchsorted(self._sw_words, w_new, "right")
