@@ -1,0 +1,117 @@
+"""Peers joining late, dying and coming back, over real Zenoh sessions on 127.0.0.1 (separate processes).
+
+- a late joiner catches up with every photo published before it joined;
+- a peer killed with SIGKILL mid-session does not stop the others, and its photos they already
+  received are kept (in the running replicas and in their SQLite files);
+- a peer that comes back with its old store file catches up with what it missed.
+"""
+
+from __future__ import annotations
+
+import pytest
+from _net_util import SECRET, SESSION, lund_photos, write_folder
+
+from peer.net.launch import start_mesh, start_peer, stop_all, wait_until
+
+pytestmark = [pytest.mark.network, pytest.mark.slow, pytest.mark.realdata]
+
+TIMEOUT = 120.0
+
+
+def test_late_joiner_sigkill_and_comeback(tmp_path, shared_data) -> None:
+    imgs = lund_photos(shared_data, list(range(7)))
+    src = {
+        "amy": write_folder(tmp_path / "amy", imgs[0:2], "a"),
+        "bo": write_folder(tmp_path / "bo", imgs[2:4], "b"),
+        "cy": write_folder(tmp_path / "cy", imgs[4:6], "c"),
+        "di": write_folder(tmp_path / "di", imgs[6:7], "d"),
+    }
+    wd = tmp_path / "peers"
+    procs = start_mesh(
+        SESSION,
+        SECRET,
+        wd,
+        [["--photos", str(src["amy"])], ["--photos", str(src["bo"])]],
+        ids=["amy", "bo"],
+        extra_args=["--no-jpegs"],
+    )
+    seed = procs[0].endpoint
+    try:
+        first = {"amy.a0", "amy.a1", "bo.b0", "bo.b1"}
+        assert wait_until(lambda: all(p.photos() == first for p in procs), TIMEOUT), [
+            p.photos() for p in procs
+        ]
+
+        # A late joiner: everything published before it joined reaches it (catch-up), and its photos reach us.
+        cy = start_peer(
+            SESSION,
+            SECRET,
+            "cy",
+            wd,
+            ["--photos", str(src["cy"])],
+            listen=["tcp/127.0.0.1:0"],
+            connect=[seed],
+            extra_args=["--no-jpegs"],
+        )
+        procs.append(cy)
+        second = first | {"cy.c0", "cy.c1"}
+        assert wait_until(lambda: all(p.photos() == second for p in procs), TIMEOUT), [
+            p.photos() for p in procs
+        ]
+        assert cy.status()["counters"]["rejected"] == 0
+
+        # SIGKILL bo: the others go on; they keep bo's photos and see it leave.
+        bo = procs[1]
+        bo.kill()
+        assert bo.proc.returncode == -9
+        amy = procs[0]
+        assert wait_until(
+            lambda: "bo" not in amy.status()["present"] and "bo" not in cy.status()["present"], 20
+        )
+        di = start_peer(
+            SESSION,
+            SECRET,
+            "di",
+            wd,
+            ["--photos", str(src["di"])],
+            listen=["tcp/127.0.0.1:0"],
+            connect=[seed],
+            extra_args=["--no-jpegs"],
+        )
+        procs.append(di)
+        third = second | {"di.d0"}
+        assert wait_until(lambda: amy.photos() == third and cy.photos() == third, TIMEOUT), [
+            amy.photos(),
+            cy.photos(),
+        ]
+        # di joined after bo died: it gets the live peers' photos (bo served only its own).
+        assert wait_until(lambda: di.photos() >= {"amy.a0", "amy.a1", "cy.c0", "cy.c1", "di.d0"}, TIMEOUT)
+        assert amy.alive() and cy.alive() and di.alive()
+
+        # bo comes back with its old store: it catches up with cy's and di's photos.
+        bo2 = start_peer(
+            SESSION,
+            SECRET,
+            "bo",
+            wd,
+            ["--photos", str(src["bo"])],
+            listen=["tcp/127.0.0.1:0"],
+            connect=[seed],
+            extra_args=["--no-jpegs"],
+        )
+        procs[1] = bo2
+        assert wait_until(lambda: bo2.photos() == third, TIMEOUT), bo2.photos()
+        assert wait_until(lambda: di.photos() == third, TIMEOUT), di.photos()  # and di now gets bo's
+    finally:
+        stop_all(procs)
+    for p in procs:
+        assert p.proc.returncode == 0, p.log()[-3000:]
+
+    from sofa_store import Store
+
+    s = Store(str(wd / "amy.sqlite"))
+    try:
+        assert {"bo.b0", "bo.b1"} <= set(s.photo_ids())  # kept on disk after bo was killed
+        assert set(s.photo_ids()) == third
+    finally:
+        s.close()
