@@ -218,3 +218,36 @@ def test_incremental_add_is_close_to_rebuild(scene):
     for ax in (0, 1):
         assert discordant_share(a[:, ax], b[:, ax]) < 0.05
         assert np.median(np.abs(a[:, ax] - b[:, ax])) < 0.08
+
+
+@pytest.mark.slow
+def test_order_independence():
+    """The same 50 photos in three orders: identical words and ranks after rebuild(); the
+    incremental state (auto-built and auto-rebuilt while ingesting) within tolerance of it."""
+    sc = make_scene(n_photos=50, n_points=2500, facade=80.0, max_features=300, seed=11)
+    orders = [np.arange(50), np.arange(50)[::-1], np.random.default_rng(0).permutation(50)]
+    stores = []
+    for order in orders:
+        s = Store(":memory:")
+        for i in order:
+            s.add_photo(sc.ids[i], sc.features[i])
+        stores.append((s, _feature_ranks(s, sc.ids)))
+    full = []
+    for s, _ in stores:
+        s.rebuild()
+        full.append(({p: s.words_of(p) for p in sc.ids}, s.ranks()))
+    for words, ranks in full[1:]:
+        for p in sc.ids:
+            np.testing.assert_array_equal(words[p], full[0][0][p])
+        for a, b in zip(ranks, full[0][1], strict=True):
+            np.testing.assert_array_equal(a, b)
+    ref = _feature_ranks(stores[0][0], sc.ids)
+    for _, inc in stores:
+        common = sorted(set(inc) & set(ref))
+        # photos after the last automatic rebuild word fewer features (their tree is older)
+        assert len(common) > 0.3 * len(ref)
+        a = np.array([inc[k] for k in common])
+        b = np.array([ref[k] for k in common])
+        for ax in (0, 1):
+            assert discordant_share(a[:, ax], b[:, ax]) < 0.05
+            assert np.median(np.abs(a[:, ax] - b[:, ax])) < 0.08
