@@ -17,13 +17,24 @@ import numpy as np
 TARGET_S = 0.2
 
 
-def _median_time(fn, n: int) -> float:
+def _median_time(fn, n: int, cpu: bool = False) -> float:
+    """Median wall time (or CPU time of this process, which a loaded machine inflates less)."""
+    clock = time.process_time if cpu else time.perf_counter
     ts = []
     for _ in range(n):
-        t = time.perf_counter()
+        t = clock()
         fn()
-        ts.append(time.perf_counter() - t)
+        ts.append(clock() - t)
     return statistics.median(ts)
+
+
+def _load() -> str:
+    try:
+        import os
+
+        return " ".join(f"{v:.1f}" for v in os.getloadavg())
+    except OSError:
+        return "n/a"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -45,26 +56,37 @@ def main(argv: list[str] | None = None) -> int:
     w.render(cams[0], index=0)  # warm-up
     k = iter(range(10**6))
     one = _median_time(lambda: w.render(cams[next(k) % 20], index=0), 20)
+    one_cpu = _median_time(lambda: w.render(cams[next(k) % 20], index=0), 20, cpu=True)
+    base_cpu = _median_time(lambda: cv2.remap(src, mx, my, cv2.INTER_LINEAR), 20, cpu=True)
     clean = _median_time(lambda: w.render(cams[3], index=0, people=False, photometric=False), 10)
     print(
         f"render 1280x720 ({scene}, one core): median over 20 photos {one * 1000:.0f} ms "
         f"(target {TARGET_S * 1000:.0f} ms: {'met' if one < TARGET_S else 'NOT met'}); "
         f"without people/photometric {clean * 1000:.0f} ms; world build {build:.1f} s"
     )
-    print(f"  baseline full-frame cv2.remap {base * 1000:.1f} ms; render/baseline ratio {one / base:.1f}")
+    print(
+        f"  CPU time of this process: median {one_cpu * 1000:.0f} ms per photo "
+        f"({'met' if one_cpu < TARGET_S else 'NOT met'}); load average now {_load()}"
+    )
+    print(
+        f"  baseline full-frame cv2.remap {base * 1000:.1f} ms wall, {base_cpu * 1000:.1f} ms CPU; "
+        f"render/baseline ratio {one / base:.1f} (wall), {one_cpu / max(base_cpu, 1e-9):.1f} (CPU)"
+    )
 
     t = time.perf_counter()
     w2 = make_world(whole, 0)
     build2 = time.perf_counter() - t
     t = time.perf_counter()
+    c = time.process_time()
     n = w2.n_photos
     for i in range(n):
         w2.photo(i)
     dt = time.perf_counter() - t
+    dc = time.process_time() - c
     print(
         f"whole scene {whole}: {n} photos (render + JPEG) in {dt:.1f} s = {n / dt:.1f} photos/s "
         f"({dt / n * 1000:.0f} ms each) after a {build2:.1f} s world build; "
-        f"ratio per photo / baseline {dt / n / base:.1f}"
+        f"ratio per photo / baseline {dt / n / base:.1f}; CPU time {dc:.1f} s = {n / dc:.1f} photos per CPU-second"
     )
     return 0
 
