@@ -156,14 +156,19 @@ def real_quality(set_name: str = "herz-jesus-p25", max_pairs: int = 40, mode: st
 def main(argv: Sequence[str] | None = None) -> int:
     cv2.setNumThreads(1)
     argv = list(sys.argv[1:] if argv is None else argv)
+    mode = "within"
+    if argv and argv[0].startswith("--mode="):
+        mode = argv.pop(0).split("=", 1)[1]
     sets = argv or ["urban1", "park1", "herz-jesus-p25"]
+    which = "optical axes within 30 deg" if mode == "within" else "each photo with its nearest optical axis"
     print(
         f"share of SIFT ratio-test matches within {THRESHOLD_PX} px of the GT epipolar line "
-        f"(SIFT {N_FEATURES}, ratio {RATIO}, pairs with optical axes within 30 deg, <= 40 pairs)"
+        f"(SIFT {N_FEATURES}, ratio {RATIO}, pairs: {which}, <= 40 pairs, pooled)"
     )
     for s in sets:
         t = time.perf_counter()
-        q = world_quality(s) if not s.startswith(("herz", "lund", "sacre")) and "/" not in s else real_quality(s)
+        real = s.startswith(("herz", "lund", "sacre")) or "/" in s
+        q = real_quality(s, mode=mode) if real else world_quality(s, mode=mode)
         print(
             f"  {s:16s} share {100 * q.share:5.1f}%  ({q.correct}/{q.matches} matches, {len(q.pairs)} pairs, "
             f"MAGSAC-inlier median GT epipolar distance {q.inlier_median_px:.2f} px, "
