@@ -610,6 +610,9 @@ def _cached_world(name: str, seed: int) -> World:
         with open(tmp, "wb") as f:
             pickle.dump(w, f, protocol=pickle.HIGHEST_PROTOCOL)
         os.replace(tmp, path)  # atomic: concurrent processes never read a half-written world
+        for old in d.glob(f"{name}-{seed}-*.pkl"):  # worlds of older code are never read again
+            if old != path:
+                old.unlink(missing_ok=True)
     except OSError:
         pass
     return w
