@@ -28,6 +28,7 @@ class StoreConfig:
     geo_check: bool = True  # reject word observations that contradict a per-pair fundamental matrix
     geo_min_shared: int = 20  # check a photo pair only when it shares at least this many words
     geo_max_partners: int = 8  # per photo, check at most this many partners (those sharing most words)
+    geo_incr_partners: int = 4  # partners checked for one incremental photo (keeps an ingest fast)
     geo_threshold_px: float = 3.0  # MAGSAC threshold on the epipolar (Sampson) error, pixels
     geo_max_iters: int = 2000  # MAGSAC iterations per pair
     geo_confidence: float = 0.999  # MAGSAC confidence

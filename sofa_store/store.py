@@ -365,7 +365,7 @@ class Store:
                 g_xy,
                 p + 1,
                 min_shared=c.geo_min_shared,
-                max_partners=c.geo_max_partners,
+                max_partners=c.geo_incr_partners,
                 threshold=c.geo_threshold_px,
                 max_iters=c.geo_max_iters,
                 confidence=c.geo_confidence,
@@ -454,7 +454,7 @@ class Store:
         hi = np.searchsorted(self._sw_words, words, "right")
         rows = np.concatenate([self._sw_rows[a:b] for a, b in zip(lo, hi, strict=True)])
         rows = rows[self._o_mv[rows]]
-        cidx = np.fromiter((self._widx[int(w)] for w in self._o_word[rows]), np.int64, len(rows))
+        cidx = self._compact(self._o_word[rows])
         for a in (0, 1):
             sol = self._sol[a]
             if sol is None:
@@ -477,6 +477,16 @@ class Store:
                 rounds=c.incr_rounds,
                 huber=c.lsq_huber,
             )
+
+    def _compact(self, words: np.ndarray) -> np.ndarray:
+        """Compact solution index of each (ranked) word id, vectorised through a sorted copy."""
+        t = self._cache.get("compact")
+        if t is None or len(t[0]) != len(self._wids):
+            order = np.argsort(self._wids, kind="stable")
+            t = (self._wids[order], order)
+            self._cache["compact"] = t
+        i = np.searchsorted(t[0], words)
+        return t[1][i]
 
     def _full_ranks(self) -> None:
         """Aggregate the ranks of all multi-view words from scratch (with rank cleaning)."""

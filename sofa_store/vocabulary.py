@@ -53,6 +53,15 @@ class VocabTree:
             cache[lev] = nn
         return cache[lev]
 
+    def _float_centroids(self, lev: int) -> np.ndarray:
+        """float32 copy of a level's centroids, cached (the leaves are stored as uint8; converting
+        the gathered blocks on every query cost more than the distances themselves)."""
+        cache = self.__dict__.setdefault("_float_cache", {})
+        if lev not in cache:
+            c = self.centroids[lev]
+            cache[lev] = c if c.dtype == np.float32 else c.astype(np.float32)
+        return cache[lev]
+
     def quantize(self, desc: np.ndarray, chunk: int = 256) -> tuple[np.ndarray, np.ndarray]:
         """Descend the tree. desc: (N, 128) uint8. Returns (leaf ids (N,) int64, squared distance
         to the leaf centroid (N,) float32)."""
@@ -71,7 +80,7 @@ class VocabTree:
                 node = b.astype(np.int64)
                 best_d = d[np.arange(n), b]
                 continue
-            C3 = self.centroids[lev].reshape(-1, self.K, D)  # children blocks of each parent
+            C3 = self._float_centroids(lev).reshape(-1, self.K, D)  # children blocks of each parent
             N3 = nn.reshape(-1, self.K)
             child = np.empty(n, np.int64)
             uniq = np.unique(node)
@@ -87,7 +96,7 @@ class VocabTree:
                 continue
             for s in range(0, n, chunk):
                 par = node[s : s + chunk]
-                Cg = C3[par].astype(np.float32, copy=False)  # (b, K, D)
+                Cg = C3[par]  # (b, K, D)
                 d = N3[par] - 2.0 * np.matmul(Cg, X[s : s + chunk, :, None])[:, :, 0]
                 b = np.argmin(d, axis=1)
                 child[s : s + chunk] = b
