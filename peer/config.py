@@ -69,7 +69,7 @@ class TrackerConfig:
     min_inlier_ratio: float = 0.4  # lower share of inliers among tracked points: lost
     redetect_below: int = 330  # fewer live points: new keyframe (early, so H is not extrapolated far)
     redetect_coverage: float = 0.35  # or when live points' bounding box covers less of the frame than this
-    normalize_exposure: bool = True  # scale each work frame to one grey mean/contrast (exposure changes)
+    compensate_exposure: bool = True  # match the keyframe's grey gain/offset to each frame (photo vs preview)
     rotation_slack: float = 0.05  # K given: rotation model while its rms residual <= (1 + this) x the H's
 
 

@@ -94,13 +94,33 @@ class FrameTracker:
             frame, cv2.COLOR_BGRA2GRAY if frame.shape[2] == 4 else cv2.COLOR_BGR2GRAY)
         if (grey.shape[1], grey.shape[0]) != self._work_size:
             grey = cv2.resize(grey, self._work_size, interpolation=cv2.INTER_AREA)
-        if self.config.normalize_exposure:
-            # KLT assumes constant brightness; the photo and the preview (or auto-exposure steps)
-            # may differ by gain and offset: bring every frame to the same mean and contrast.
-            mean, std = cv2.meanStdDev(grey)
-            gain = 48.0 / max(float(std[0, 0]), 1.0)
-            grey = cv2.convertScaleAbs(grey, alpha=gain, beta=128.0 - gain * float(mean[0, 0]))
         return grey
+
+    def _key_for(self, grey: np.ndarray, init: np.ndarray) -> np.ndarray:
+        """The keyframe with its grey gain and offset matched to this frame over their common content.
+
+        KLT assumes constant brightness, but the captured photo and the preview (or auto-exposure
+        steps) may differ a lot. The tracked corners' bounding boxes in the keyframe and at their
+        guessed positions in this frame hold the same scene, so their mean and contrast give the
+        gain and offset. Whole-frame statistics would not do: they change with the content as
+        the view pans.
+        """
+        if not self.config.compensate_exposure or len(self._key_pts) < 8:
+            return self._key_grey
+        w, h = self._work_size
+
+        def box(img: np.ndarray, pts: np.ndarray) -> tuple[float, float]:
+            x0, y0 = np.clip(np.floor(pts.min(0)).astype(int), 0, [w - 1, h - 1])
+            x1, y1 = np.clip(np.ceil(pts.max(0)).astype(int) + 1, 1, [w, h])
+            m, sd = cv2.meanStdDev(img[y0:y1, x0:x1])
+            return float(m[0, 0]), float(sd[0, 0])
+
+        mk, sk = box(self._key_grey, self._key_pts)
+        mc, sc = box(grey, init)
+        gain = sc / max(sk, 1.0)
+        if abs(gain - 1.0) < 0.04 and abs(mc - mk) < 4.0:
+            return self._key_grey  # same exposure: keep the keyframe untouched
+        return cv2.convertScaleAbs(self._key_grey, alpha=gain, beta=mc - gain * mk)
 
     def _detect(self, grey: np.ndarray) -> np.ndarray:
         c = self.config
@@ -144,12 +164,13 @@ class FrameTracker:
     def _track(self, grey: np.ndarray, init: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """KLT of keyframe points pts into the frame grey from init; (positions, ok mask)."""
         c = self.config
+        key = self._key_for(grey, init)
         nxt, st, _ = cv2.calcOpticalFlowPyrLK(
-            self._key_grey, grey, pts, init.copy(), winSize=self._win, maxLevel=c.lk_levels,
+            key, grey, pts, init.copy(), winSize=self._win, maxLevel=c.lk_levels,
             criteria=self._criteria, flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
         ok = st.ravel() == 1
         back, st2, _ = cv2.calcOpticalFlowPyrLK(
-            grey, self._key_grey, nxt, pts.copy(), winSize=self._win, maxLevel=c.lk_levels,
+            grey, key, nxt, pts.copy(), winSize=self._win, maxLevel=c.lk_levels,
             criteria=self._criteria, flags=cv2.OPTFLOW_USE_INITIAL_FLOW)
         ok &= st2.ravel() == 1
         ok &= np.linalg.norm(back - pts, axis=1) <= c.fb_max_error

@@ -10,13 +10,15 @@ Figures printed:
 - fps of FrameTracker.update on 1280x720 frames with cv2.setNumThreads(1) and the process pinned
   to one CPU, against two baselines run in the same process: the same KLT tracker at full
   resolution (work_width=1280) and ORB + RANSAC frame to frame at full resolution (1000 features).
-- drift over a 60-degree pan (with small human-like tilt/roll wobble) at 1 and 0.5 degrees per
-  frame: the pixel error of tracked points against their true positions, at the end and the
+- drift over a 60-degree pan (with small human-like tilt/roll wobble) at 1, 0.5 and 4 degrees per
+  frame in the panorama, and at 2 degrees per frame in the synthetic world urban1 (Bob's
+  RotatingCamera; the reference is a capture with another exposure than the preview): the pixel
+  error of tracked points against their true positions, at the end and the
   maximum over the sweep, for (a) the target point that starts 60 degrees to the side (outside the
   reference view) and ends at the centre, (b) the reference centre, (c) the mean over a grid of the
   current frame; for the free homography and the rotation-only model (K known).
 
-Run: .venv/bin/python -m simulations.bench bench_tracker   (about a minute)
+Run: .venv/bin/python -m simulations.bench bench_tracker   (about two minutes)
 """
 
 from __future__ import annotations
@@ -114,15 +116,17 @@ def sweep_rotations(total_deg: float, step_deg: float, seed: int = 0, wobble_deg
     return out
 
 
-def true_h(R_from: np.ndarray, R_to: np.ndarray) -> np.ndarray:
-    return normalize_homography(K @ R_to @ R_from.T @ np.linalg.inv(K))
+def true_h(R_from: np.ndarray, R_to: np.ndarray, K_true: np.ndarray = K) -> np.ndarray:
+    return normalize_homography(K_true @ R_to @ R_from.T @ np.linalg.inv(K_true))
 
 
-def drift(frames: list, Rs: list, tracker_K: np.ndarray | None, config: TrackerConfig) -> dict:
-    """Errors (px) of tracked points against ground truth over a sweep (frames[0] = reference)."""
+def drift(frames: list, Rs: list, tracker_K: np.ndarray | None, config: TrackerConfig,
+          K_true: np.ndarray = K) -> dict:
+    """Errors (px) of tracked points against ground truth over a sweep (frames[0] = reference,
+    Rs: the world-to-camera rotations of the frames, K_true: their intrinsics)."""
     tr = FrameTracker(frames[0], config, K=tracker_K)
     # the target: straight ahead of the last view, 60 degrees to the right of the reference
-    target = transform_points(true_h(Rs[-1], Rs[0]), np.array([[K[0, 2], K[1, 2]]]))
+    target = transform_points(true_h(Rs[-1], Rs[0], K_true), np.array([[W / 2, H / 2]]))
     grid = np.stack(np.meshgrid(np.linspace(100, W - 100, 5), np.linspace(80, H - 80, 4)), -1).reshape(-1, 2)
     e_target, e_centre, e_grid, lost = [], [], [], 0
     for f, R in zip(frames[1:], Rs[1:], strict=True):
@@ -130,9 +134,9 @@ def drift(frames: list, Rs: list, tracker_K: np.ndarray | None, config: TrackerC
         if Hk is None:
             lost += 1
             continue
-        Ht = true_h(Rs[0], R)
+        Ht = true_h(Rs[0], R, K_true)
         e_target.append(np.linalg.norm(transform_points(Hk, target) - transform_points(Ht, target)))
-        c = K[:2, 2][None]
+        c = np.array([[W / 2, H / 2]])
         e_centre.append(np.linalg.norm(transform_points(Hk, c) - transform_points(Ht, c)))
         # grid of the CURRENT frame taken back to the reference by the truth, then tracked forward
         g_ref = transform_points(np.linalg.inv(Ht), grid)
@@ -188,6 +192,31 @@ def fps(make, frames: list, repeat: int = 2) -> tuple[float, float]:
     return best_cpu, best_wall
 
 
+def world_sweep(seed: int = 0, scene: str = "urban1", step_deg: float = 2.0):
+    """A 60-degree pan of Bob's RotatingCamera in a synthetic world (simulations.world), or None
+    when the world is not available. The reference is a CAPTURE (JPEG, the next moment's exposure
+    and people), the rest are preview frames, as in a guidance session."""
+    try:
+        from simulations.rotating import RotatingCamera, yaw_pitch
+        from simulations.world import make_world
+    except ImportError:
+        return None
+    rng = np.random.default_rng(seed)
+    world = make_world(scene, seed=seed)
+    bob = RotatingCamera(world, world.bob_cameras(1, seed=seed)[0], index=3)
+    bob.rotate(yaw_pitch(-30.0, 0.0))
+    cam0 = bob.camera
+    ref = bob.capture()  # JPEG round trip; the moment index (exposure, people) then advances
+    frames, Rs = [ref], [cam0.R]
+    for _ in range(int(round(60 / step_deg))):
+        bob.rotate(yaw_pitch(step_deg, rng.normal(0, 0.15), rng.normal(0, 0.15)))
+        frames.append(bob.frame())
+        Rs.append(bob.camera.R)
+    if (cam0.width, cam0.height) != (W, H):
+        return None
+    return (f"world {scene}", f"{step_deg:g} deg/frame", frames, Rs, cam0.K)
+
+
 def main(seed: int = 0) -> dict:
     cv2.setNumThreads(1)
     pinned = False
@@ -219,13 +248,20 @@ def main(seed: int = 0) -> dict:
         out = {"fps": {name: c for name, (c, _) in res.items()}}
         Rs05 = sweep_rotations(60.0, 0.5, seed + 1)
         frames05 = [pano.render(R, rng) for R in Rs05]
-        for name, frames, Rs in (("1 deg/frame", frames1, Rs1), ("0.5 deg/frame", frames05, Rs05)):
-            for model, k in (("homography", None), ("rotation (K)", K)):
-                d = drift(frames, Rs, k, cfg)
-                out[f"drift {name} {model}"] = d
-                print(f"drift 60 deg pan, {name}, {model}: target (starts 60 deg off-view, ends at centre) "
-                      f"end {d['target_end']:.1f} px, max {d['target_max']:.1f} px; reference centre max "
-                      f"{d['centre_max']:.1f} px; frame grid mean end {d['grid_end']:.2f} px, max "
+        Rs4 = sweep_rotations(60.0, 4.0, seed + 2)
+        frames4 = [pano.render(R, rng) for R in Rs4]
+        sweeps = [("panorama", "1 deg/frame", frames1, Rs1, K), ("panorama", "0.5 deg/frame", frames05, Rs05, K),
+                  ("panorama", "4 deg/frame", frames4, Rs4, K)]
+        world = world_sweep(seed)
+        if world is not None:
+            sweeps.append(world)
+        for where, name, frames, Rs, K_true in sweeps:
+            for model, k in (("homography", None), ("rotation (K)", K_true)):
+                d = drift(frames, Rs, k, cfg, K_true)
+                out[f"drift {where} {name} {model}"] = d
+                print(f"drift 60 deg pan, {where}, {name}, {model}: target (starts 60 deg off-view, ends at "
+                      f"centre) end {d['target_end']:.1f} px, max {d['target_max']:.1f} px; reference centre "
+                      f"max {d['centre_max']:.1f} px; frame grid mean end {d['grid_end']:.2f} px, max "
                       f"{d['grid_max']:.2f} px; keyframes {d['keyframes']}, lost {d['lost']}/{d['frames']}")
         return out
     finally:
