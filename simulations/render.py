@@ -238,7 +238,10 @@ def _major_scale(H: np.ndarray, p: np.ndarray) -> np.ndarray:
     return np.sqrt(np.maximum((S + np.sqrt(np.maximum(S * S - 4 * det * det, 0))) / 2, 0))
 
 
-def render_quads(camera: Camera, quads: QuadSet, textures: list[list[np.ndarray]], mip_bias: float = 0.0) -> Frame:
+MIP_BIAS = 0.4  # log2 units added to the footprint before rounding to a mip level: no texture moire
+
+
+def render_quads(camera: Camera, quads: QuadSet, textures: list[list[np.ndarray]], mip_bias: float = MIP_BIAS) -> Frame:
     """Draw quads seen by camera. textures: per texture id its mip pyramid (list of BGRA levels).
 
     Returns a Frame: unshaded texture colour (uint8), inverse depth, quad index per pixel (-1: sky).
