@@ -287,6 +287,8 @@ class Peer:
         self._own: dict[str, tuple[bytes, bytes]] = {}  # own photo id -> (sealed features, sealed photo)
         self._have: set[str] = set()  # global ids in the store
         self._have_jpeg: set[str] = set()
+        self._seen_keys: set[str] = set()  # distinct features keys received (before verification)
+        self.last_receive_time: float | None = None  # wall time a new features key last arrived
         self._queued: dict[str, int] = {}  # key -> messages for it waiting in the ingest queue
         self._asked: dict[str, float] = {}  # key -> monotonic time a fetch was sent
         self._present: set[str] = set()
@@ -453,6 +455,9 @@ class Peer:
         """Queue a photo/features message for the ingest thread; remember its key as in flight."""
         with self._lock:
             self._queued[key] = self._queued.get(key, 0) + 1
+            if kind == "features" and key not in self._seen_keys:
+                self._seen_keys.add(key)  # transport figure: distinct feature sets that reached us
+                self.last_receive_time = _now()
         self._ingest_q.put((kind, key, payload))
 
     def _on_info_sample(self, sample: Any) -> None:
@@ -782,6 +787,8 @@ class Peer:
                 "time": _now(),
                 "published_time": self.published_time,
                 "last_ingest_time": max(self.ingest_times.values(), default=None),
+                "received_keys": len(self._seen_keys),
+                "last_receive_time": self.last_receive_time,
                 "peak_rss_mb": _peak_rss_mb(),
                 "pid": os.getpid(),
             }

@@ -77,9 +77,14 @@ def run_crowd(n_peers: int, per_peer: int, looks: int, max_features: int, wd: Pa
         last_ing = [s.get("last_ingest_time") for s in sts]
         result["complete"] = ok
         result["replica_sizes"] = sorted({s.get("n_photos", 0) for s in sts})
+        last_rcv = [s.get("last_receive_time") for s in sts]
         if ok and all(pub) and all(last_ing):
             t_last_photo = max(pub)
             result["startup_to_last_photo_s"] = t_last_photo - t_start
+            # transport: every replica has received every feature set (own ones count as received)
+            if all(last_rcv):
+                result["last_photo_to_all_received_s"] = max(0.0, max(last_rcv) - t_last_photo)
+            # store: every replica has ingested every photo (bound by the store's ingest cost on 2 cores)
             result["last_photo_to_all_replicas_s"] = max(last_ing) - t_last_photo
         result["ingest_errors"] = sum(s.get("counters", {}).get("ingest_errors", 0) for s in sts)
         # Look requests from a bystander (no replica), one at a time.
@@ -116,6 +121,31 @@ def run_crowd(n_peers: int, per_peer: int, looks: int, max_features: int, wd: Pa
     return result
 
 
+def store_ingest_baseline(n: int, max_features: int, wd: Path) -> dict:
+    """One Store in this process ingesting the same n photos (wire form) one by one: the floor for a replica."""
+    from dataclasses import replace
+
+    from peer.config import FeatureConfig
+    from peer.features import extract_features
+    from peer.net.node import features_message, store_features
+    from sofa_store import Store
+
+    fc = replace(FeatureConfig(), max_features=max_features)
+    feats = [
+        store_features(features_message("p", f"x{i}", extract_features(img, fc), None, {}))
+        for i, img in enumerate(crowd_photos(n))
+    ]
+    store = Store(str(wd / "baseline.sqlite"))
+    try:
+        t0 = time.perf_counter()
+        for i, f in enumerate(feats):
+            store.add_photo(f"p.x{i}", f)
+        total = time.perf_counter() - t0
+    finally:
+        store.close()
+    return {"photos": n, "ingest_total_s": total, "ingest_per_photo_s": total / n}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--peers", type=int, default=20)
@@ -123,6 +153,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--looks", type=int, default=2)
     ap.add_argument("--max-features", type=int, default=800)
     ap.add_argument("--baseline-peers", type=int, default=2)
+    ap.add_argument(
+        "--store-baseline",
+        action="store_true",
+        help="also time one in-process Store ingesting all N*M photos (the floor for a replica)",
+    )
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     import signal
@@ -131,15 +166,28 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="bench_net_") as tmp:
         base = run_crowd(args.baseline_peers, args.photos_per_peer, 1, args.max_features, Path(tmp) / "base")
         crowd = run_crowd(args.peers, args.photos_per_peer, args.looks, args.max_features, Path(tmp) / "crowd")
+        store = (
+            store_ingest_baseline(args.peers * args.photos_per_peer, args.max_features, Path(tmp))
+            if args.store_baseline
+            else None
+        )
     ratios = {}
-    for k in ("last_photo_to_all_replicas_s", "first_update_median_s", "first_step_median_s", "peak_rss_mb_max"):
+    if store and "last_photo_to_all_replicas_s" in crowd:
+        ratios["all_replicas_vs_one_store_ingest"] = crowd["last_photo_to_all_replicas_s"] / store["ingest_total_s"]
+    for k in (
+        "last_photo_to_all_received_s",
+        "last_photo_to_all_replicas_s",
+        "first_update_median_s",
+        "first_step_median_s",
+        "peak_rss_mb_max",
+    ):
         if k in base and k in crowd and base[k]:
             ratios[k] = crowd[k] / base[k]
-    out = {"baseline": base, "crowd": crowd, "ratio_crowd_vs_baseline": ratios}
+    out = {"baseline": base, "crowd": crowd, "store_baseline": store, "ratio_crowd_vs_baseline": ratios}
     if args.json:
         print(json.dumps(out))
     else:
-        for name, r in (("baseline", base), ("crowd", crowd)):
+        for name, r in (("baseline", base), ("crowd", crowd), ("one store in-process", store or {})):
             print(f"{name}: " + ", ".join(f"{k}={v:.3f}" if isinstance(v, float) else f"{k}={v}" for k, v in r.items()))
         print("ratios crowd/baseline: " + ", ".join(f"{k}={v:.2f}" for k, v in ratios.items()))
     return 0
