@@ -177,10 +177,14 @@ class StepPlanner:
         direct = self._direct(view)
         if direct is not None:
             extra["direct"] = True
+        weak: SupportedPoint | None = None
         if sp.point is not None and len(sp.support) >= cfg.min_support:
             if direct is not None and np.linalg.norm(direct - sp.point) < 0.1 * size[0]:
                 sp = _replace_point(sp, direct)
-            return _result(sp, size, K, final=True, word=None, config=cfg, extra=extra)
+                return _result(sp, size, K, final=True, word=None, config=cfg, extra=extra)
+            if len(sp.support) >= cfg.min_final_support or sp.transfer.conditioning >= cfg.min_final_conditioning:
+                return _result(sp, size, K, final=True, word=None, config=cfg, extra=extra)
+            weak = sp  # two nearly parallel lines: a well-supported intermediate point is safer
         if direct is not None:  # the target is seen in the view: no lines needed
             z = np.zeros((0, 3))
             from peer.geometry.ept import Transfer
@@ -197,6 +201,8 @@ class StepPlanner:
         inter = self._intermediate(view, vw, links, size, K, extra)
         if inter is not None:
             return inter
+        if weak is not None:  # nothing better: the weak transfer of the target itself
+            return _result(weak, size, K, final=True, word=None, config=cfg, extra=dict(extra, weak=True))
         return failure(NO_SUPPORT, extra)
 
     def _direct(self, view: Features) -> np.ndarray | None:
@@ -257,8 +263,8 @@ class StepPlanner:
             sp = transfer_supported(links, {p: (xy, 1.0) for p, xy in o.items()}, size, cfg)
             if sp.point is None or len(sp.support) < cfg.min_support:
                 continue
-            if sp.transfer.sigma_px > cfg.max_sigma_rel * w * 4:
-                continue
+            if len(sp.support) < cfg.min_final_support and sp.transfer.conditioning < cfg.min_final_conditioning:
+                continue  # two nearly parallel lines: not a point to lead Bob to
             p = sp.point
             # progress: the point must lead away from the centre (else Bob would not move)
             if abs(p[0] - w / 2) < 0.1 * w and abs(p[1] - h / 2) < 0.1 * h:

@@ -32,10 +32,15 @@ def _features(image: np.ndarray) -> Features:
     return extract_features(image)
 
 
-def _centred(point: np.ndarray | None, w: int, h: int, frac: float = 0.2) -> bool:
-    if point is None:
-        return False
-    return bool(abs(point[0] - w / 2) <= frac / 2 * w and abs(point[1] - h / 2) <= frac / 2 * h)
+def _centred(point: np.ndarray | None, w: int, h: int) -> bool:
+    """The project's one centre region (peer.live.overlay; central 20% when that is absent)."""
+    try:
+        from peer.live.overlay import in_centre_region
+    except ImportError:
+        if point is None:
+            return False
+        return bool(abs(point[0] - w / 2) <= 0.1 * w and abs(point[1] - h / 2) <= 0.1 * h)
+    return in_centre_region(point, w, h)
 
 
 _DEFAULT = GuidanceConfig()
@@ -78,7 +83,17 @@ class GuidanceSession:
         if dest_id is not None:
             ids.insert(0, dest_id)
         photos = {p: planner.features(p) for p in ids}
-        planner.target_points = locate_targets(dest, tgt, photos, ids, dest_photo_id=dest_id, config=config)
+        words = {p: np.unique(planner.words_of(p)[planner.words_of(p) >= 0]) for p in ids}
+        shared: dict[tuple[str, str], float] = {}
+
+        def affinity(a: str, b: str) -> float:  # photos sharing more SOFA words see more alike
+            key = (a, b) if a < b else (b, a)
+            if key not in shared:
+                shared[key] = float(len(np.intersect1d(words[a], words[b], assume_unique=True)))
+            return shared[key]
+
+        planner.target_points = locate_targets(dest, tgt, photos, ids, dest_photo_id=dest_id, config=config,
+                                               affinity=affinity, word_pairs=self._word_pairs(dest, dw, tgt))
         planner.target_ranks = self._target_ranks(dest, dw, tgt, dest_id)
         self.planner = planner
         self.setup_s = time.perf_counter() - t0
@@ -95,6 +110,26 @@ class GuidanceSession:
     @property
     def done(self) -> bool:
         return self.outcome is not None
+
+    def _word_pairs(self, dest: Features, dw: np.ndarray, t: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """Photo id -> (pixels in I_d, pixels in the photo) of the words seen near the target."""
+        ok = np.flatnonzero(dw >= 0)
+        if not len(ok):
+            return {}
+        radius = self.config.target_radius * float(np.hypot(dest.width, dest.height))
+        d = np.linalg.norm(dest.keypoints[ok] - t, axis=1)
+        near = ok[d <= radius]
+        pairs: dict[str, tuple[list, list]] = {}
+        for i in near:
+            try:
+                obs = self.store.photos_with_word(int(dw[i]))
+            except Exception:
+                return {}
+            for pid, _f, xy in obs:
+                a, b = pairs.setdefault(pid, ([], []))
+                a.append(dest.keypoints[i])
+                b.append(xy)
+        return {p: (np.asarray(a, float), np.asarray(b, float)) for p, (a, b) in pairs.items()}
 
     def _target_ranks(self, dest: Features, dw: np.ndarray, t: np.ndarray,
                       dest_id: str | None) -> tuple[float, float] | None:

@@ -18,7 +18,7 @@ import numpy as np
 
 from peer.config import GuidanceConfig
 from peer.geometry.ept import Transfer, transfer_point, weighted_intersection
-from peer.geometry.fundamental import TwoView, epipolar_lines, two_view
+from peer.geometry.fundamental import TwoView, epipolar_lines, estimate_fundamental, two_view
 from sofa_store.features import Features
 
 _DEFAULT = GuidanceConfig()
@@ -60,15 +60,34 @@ def link_view(
             tv = cache[pid]
         else:
             f = photos[pid]
-            tv = two_view(f.keypoints, f.descriptors_float(), view.keypoints, dv,
-                          seed_pairs=None if word_pairs is None else word_pairs.get(pid),
-                          ratio=config.ratio, threshold_px=config.f_threshold_px,
-                          min_inliers=config.min_f_inliers, seed=config.seed)
+            seeds = None if word_pairs is None else word_pairs.get(pid)
+            tv = None
+            if config.words_first and seeds is not None and len(seeds[0]) >= config.min_f_inliers:
+                # shared words alone (no descriptor matching): fast; kept only when clearly reliable
+                tv = _from_pairs(f.keypoints, view.keypoints, seeds, config)
+            if tv is None:
+                tv = two_view(f.keypoints, f.descriptors_float(), view.keypoints, dv, seed_pairs=seeds,
+                              ratio=config.ratio, threshold_px=config.f_threshold_px,
+                              min_inliers=config.min_f_inliers, seed=config.seed)
             if cache is not None:
                 cache[pid] = tv
         if tv is not None and tv.n_inliers >= config.min_f_inliers:
             out[pid] = tv
     return out
+
+
+def _from_pairs(kp_a: np.ndarray, kp_b: np.ndarray, pairs: tuple[np.ndarray, np.ndarray],
+                config: GuidanceConfig) -> TwoView | None:
+    """F from given correspondences only; None unless it keeps ``words_first_inliers`` inliers."""
+    ia, ib = (np.asarray(x, np.int64) for x in pairs)
+    pa = np.asarray(kp_a, np.float64)[ia]
+    pb = np.asarray(kp_b, np.float64)[ib]
+    est = estimate_fundamental(pa, pb, threshold_px=config.f_threshold_px,
+                               min_inliers=config.words_first_inliers, seed=config.seed)
+    if est is None:
+        return None
+    F, inl = est
+    return TwoView(F=F, idx_a=ia[inl], idx_b=ib[inl], pts_a=pa[inl], pts_b=pb[inl], n_putative=int(len(ia)))
 
 
 def choose_diverse(lines: np.ndarray, weights: np.ndarray, k: int) -> np.ndarray:

@@ -9,6 +9,7 @@ target in j (the affine map is approximate, the epipolar constraint is exact). P
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -140,48 +141,89 @@ def locate_local(
                    residual_px=float(np.median(res)), snapped_px=0.0)
 
 
+def locate_from_pairs(
+    target: np.ndarray,
+    src: np.ndarray,
+    dst: np.ndarray,
+    *,
+    k_near: int = 16,
+    min_local: int = 6,
+    affine_px: float = 6.0,
+    seed: int = 0,
+) -> Located | None:
+    """Map ``target`` (2,) by a RANSAC affine fitted to correspondences src (M, 2) -> dst (M, 2).
+
+    Used with the observations of the visual words near the target (the paper's B_T, made local):
+    every photo holding those words gets the target without a chain of photo-to-photo hops.
+    """
+    t = np.asarray(target, np.float64).reshape(2)
+    src = np.asarray(src, np.float64).reshape(-1, 2)
+    dst = np.asarray(dst, np.float64).reshape(-1, 2)
+    if len(src) < min_local:
+        return None
+    d = np.linalg.norm(src - t, axis=1)
+    order = np.argsort(d)[: 3 * k_near]
+    src, dst, d = src[order], dst[order], d[order]
+    cv2.setRNGSeed(int(seed))
+    A, mask = cv2.estimateAffine2D(src.astype(np.float32), dst.astype(np.float32), method=cv2.RANSAC,
+                                   ransacReprojThreshold=affine_px, maxIters=2000, confidence=0.999)
+    if A is None or mask is None or int(mask.sum()) < min_local:
+        return None
+    idx = np.flatnonzero(mask.ravel().astype(bool))[:k_near]
+    A = _weighted_affine(src[idx], dst[idx], d[idx])
+    res = np.linalg.norm(src[idx] @ A[:, :2].T + A[:, 2] - dst[idx], axis=1)
+    return Located(point=A[:, :2] @ t + A[:, 2], n_local=int(len(idx)), radius_px=float(d[idx].max()),
+                   residual_px=float(np.median(res)), snapped_px=0.0)
+
+
 def propagate(
     located: dict[str, Located],
     features: dict[str, tuple[np.ndarray, np.ndarray]],
     *,
-    rounds: int = 3,
-    sources_per_photo: int = 3,
+    affinity: Callable[[str, str], float] | None = None,
     min_local: int = 10,
     radius_px: float = 250.0,
+    max_hops: int = 3,
+    max_attempts: int | None = None,
     seed: int = 0,
 ) -> dict[str, tuple[Located, int]]:
-    """Carry the target from the photos where it was found to the other photos, hop by hop.
+    """Carry the target from the photos where it was found to the other photos, edge by edge.
 
     ``located``: photo id -> the target found directly from I_d (hop 0). ``features``: photo id ->
-    (keypoints (N, 2), descriptors (N, D) float32) of every candidate photo. Each round tries, for
-    every photo still without the target, the ``sources_per_photo`` best located photos (most
-    local agreements, fewest hops). Returns photo id -> (Located, hops). Like a visual word tracked
-    across the store, this reaches photos that share no view with I_d.
+    (keypoints (N, 2), descriptors (N, D) float32) of every candidate photo. ``affinity(a, b)``:
+    how alike two photos are (e.g. shared SOFA words); the target always moves along the most alike
+    pair (located, not located) first, like a maximum spanning tree grown from the seeds, so that
+    it crosses a wide baseline in several short steps: a single long jump lands on the wrong arch
+    of a repeated facade. Without ``affinity`` the local match count decides. Returns photo id ->
+    (Located, hops). Like a visual word tracked across the store, this reaches photos that share
+    no view with I_d.
     """
     out: dict[str, tuple[Located, int]] = {k: (v, 0) for k, v in located.items()}
-    for hop in range(1, rounds + 1):
-        sources = sorted(out.items(), key=lambda kv: (kv[1][1], -kv[1][0].n_local))
-        new: dict[str, tuple[Located, int]] = {}
-        for pid in sorted(features):
-            if pid in out:
-                continue
-            best: Located | None = None
-            for sid, (loc, _h) in sources[:sources_per_photo * 3]:
-                if sid not in features:
+    todo = [p for p in sorted(features) if p not in out]
+    budget = 3 * len(todo) if max_attempts is None else max_attempts
+    tried: set[tuple[str, str]] = set()
+    aff = affinity or (lambda a, b: 0.0)
+    while todo and budget > 0:
+        best = None
+        for k in todo:
+            for j, (_loc, hop) in out.items():
+                if hop >= max_hops or (k, j) in tried or j not in features:
                     continue
-                ka, da = features[sid]
-                kb, db = features[pid]
-                got = locate_local(loc.point, ka, da, kb, db, radius_px=radius_px, min_local=min_local,
-                                   seed=seed)
-                if got is not None and (best is None or got.n_local > best.n_local):
-                    best = got
-                    if got.n_local >= 3 * min_local:
-                        break
-            if best is not None:
-                new[pid] = (best, hop)
-        if not new:
+                key = (aff(k, j), -hop, j, k)
+                if best is None or key > best[0]:
+                    best = (key, k, j)
+        if best is None:
             break
-        out.update(new)
+        _, k, j = best
+        tried.add((k, j))
+        budget -= 1
+        src, hop = out[j]
+        ka, da = features[j]
+        kb, db = features[k]
+        got = locate_local(src.point, ka, da, kb, db, radius_px=radius_px, min_local=min_local, seed=seed)
+        if got is not None:
+            out[k] = (got, hop + 1)
+            todo.remove(k)
     return out
 
 
@@ -193,6 +235,8 @@ def locate_targets(
     *,
     dest_photo_id: str | None = None,
     config: GuidanceConfig | None = None,
+    affinity: Callable[[str, str], float] | None = None,
+    word_pairs: dict[str, tuple[np.ndarray, np.ndarray]] | None = None,
 ) -> dict[str, tuple[np.ndarray, float]]:
     """Where the target lies in each store photo: photo id -> (pixel (2,), weight in (0, 1]).
 
@@ -226,11 +270,18 @@ def locate_targets(
                               max_radius_px=cfg.target_radius * diag, seed=cfg.seed)
         if loc is not None:
             direct[pid] = loc
+    # Photos holding the words seen near the target in I_d: the target from those words (hop 0)
+    for pid, (src, dst) in sorted((word_pairs or {}).items()):
+        if pid in direct or pid not in photos:
+            continue
+        loc = locate_from_pairs(t, src, dst, min_local=cfg.target_min_local, seed=cfg.seed)
+        if loc is not None:
+            direct[pid] = loc
     feats = {pid: (photos[pid].keypoints.astype(np.float64), photos[pid].descriptors_float()) for pid in ids}
     diags = [np.hypot(photos[p].width, photos[p].height) for p in ids]
     radius = cfg.target_radius * float(np.median(diags)) if ids else 250.0
-    allloc = propagate(direct, feats, rounds=cfg.propagate_rounds, min_local=max(cfg.target_min_local, 10),
-                       radius_px=radius, seed=cfg.seed)
+    allloc = propagate(direct, feats, affinity=affinity, min_local=max(cfg.target_min_local, 10),
+                       radius_px=radius, max_hops=cfg.propagate_rounds, seed=cfg.seed)
     out: dict[str, tuple[np.ndarray, float]] = {}
     for pid, (loc, hop) in allloc.items():
         agree = min(1.0, loc.n_local / 16.0)

@@ -1,0 +1,133 @@
+"""One guidance step and the planner on real photos (herz-jesus guide case 00) against ground truth.
+
+The store holds six photos (not Bob's photo 0011); Bob's view is the right part of 0011, Alice's
+the left part of 0012, so the target is about 730 px left of Bob's view: outside it (not visible).
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from peer.config import GuidanceConfig
+from peer.features import extract_features, read_image
+from peer.geometry.camera import Camera
+from peer.guidance.planner import NO_OVERLAP, StepPlanner
+from peer.guidance.target import locate_targets
+
+pytestmark = pytest.mark.realdata
+STORE_PHOTOS = ("0008.jpg", "0009.jpg", "0010.jpg", "0012.jpg", "0013.jpg", "0024.jpg")
+DEST_OFFSET = np.array([0.0, 432.0])  # destination.jpg is 0012.jpg[432:840, 0:614]
+
+
+@pytest.fixture(scope="module")
+def world(shared_data):
+    from sofa_store import Store, StoreConfig
+
+    hj = shared_data / "herz-jesus-p25"
+    case_dir = hj / "guide-cases" / "case_00"
+    case = json.loads((case_dir / "case.json").read_text())
+    store = Store(":memory:", StoreConfig(min_photos_to_build=len(STORE_PHOTOS)))
+    for name in STORE_PHOTOS:
+        store.add_photo(name, extract_features(read_image(hj / "images" / name)))
+    cams = {k: Camera.from_json(v) for k, v in json.loads((hj / "cameras.json").read_text())["cameras"].items()}
+    yield {
+        "store": store,
+        "case": case,
+        "view": read_image(case_dir / "initial.jpg"),
+        "dest": read_image(case_dir / "destination.jpg"),
+        "cams": cams,
+        "hj": hj,
+    }
+    store.close()
+
+
+def _targets(w):
+    if "targets" not in w:
+        w["targets"] = _locate(w)
+    return w["targets"]
+
+
+def _locate(w, config: GuidanceConfig | None = None):
+    store = w["store"]
+    dest = extract_features(w["dest"])
+    ids = store.photo_ids()
+    photos = {p: store.features(p) for p in ids}
+    return dest, locate_targets(dest, np.array(w["case"]["target"]), photos, ids, config=config or GuidanceConfig())
+
+
+def _truth_point(w) -> np.ndarray:
+    """P_T triangulated from its true pixel in 0011 (the case truth) and the target in 0012."""
+    case, cams = w["case"], w["cams"]
+    a = cams["0011.jpg"].cropped(922, 308, 614, 408)
+    b = cams["0012.jpg"]
+    pa, pb = np.array(case["truth"]), np.array(case["target"]) + DEST_OFFSET
+    A = [pa[0] * a.P[2] - a.P[0], pa[1] * a.P[2] - a.P[1], pb[0] * b.P[2] - b.P[0], pb[1] * b.P[2] - b.P[1]]
+    X = np.linalg.svd(np.array(A))[2][-1]
+    return X[:3] / X[3]
+
+
+def test_target_located_in_store_photos(world):
+    _, pts = _targets(world)
+    X = _truth_point(world)
+    assert "0012.jpg" in pts and "0013.jpg" in pts
+    assert np.linalg.norm(pts["0012.jpg"][0] - (np.array(world["case"]["target"]) + DEST_OFFSET)) < 2.0
+    errs = []
+    for pid, (p, wgt) in pts.items():
+        q, z = world["cams"][pid].project(X[None])
+        errs.append(np.linalg.norm(p - q[0]))
+        assert 0 < wgt <= 1
+    assert np.median(errs) < 6.0
+
+
+def test_single_step_transfers_the_target_outside_the_view(world):
+    dest, pts = _targets(world)
+    planner = StepPlanner(world["store"], pts, None, GuidanceConfig())
+    view = extract_features(world["view"])
+    r = planner.step(view)
+    truth = np.array(world["case"]["truth"])
+    assert r.status == "ok" and r.final and not r.in_view
+    assert 2 <= len(r.support) <= 4 and len(r.inlier_lines) == len(r.support)
+    assert np.linalg.norm(r.point - truth) < 0.05 * 614
+    assert r.direction[0] < -0.9  # turn left
+    assert r.rotation_deg is None  # no K given
+
+
+def test_rotation_when_K_is_known(world):
+    _, pts = _targets(world)
+    planner = StepPlanner(world["store"], pts, None)
+    K = np.array(world["case"]["initial_K"])
+    r = planner.step(extract_features(world["view"]), K)
+    # the true rotation to centre the truth pixel
+    from peer.geometry.rotation import axis_angle_to_center
+
+    true_deg = axis_angle_to_center(K, np.array(world["case"]["truth"]), center=np.array([307.0, 204.0]))[1]
+    assert abs(r.rotation_deg - true_deg) < 3.0 or r.rotation_deg > 20
+
+
+def test_intermediate_point_when_the_target_has_no_support(world):
+    """Without any photo holding P_T the planner picks a word between B_c and B_T (paper 3.3.3)."""
+    store = world["store"]
+    dest = extract_features(world["dest"])
+    dw = store.quantize(dest)
+    ok = np.flatnonzero(dw >= 0)
+    near = ok[np.argsort(np.linalg.norm(dest.keypoints[ok] - np.array(world["case"]["target"]), axis=1))[:10]]
+    rx, ry = store.rank_of(dw[near])
+    ranks = (float(np.nanmedian(rx)), float(np.nanmedian(ry)))
+    planner = StepPlanner(store, {}, ranks)
+    r = planner.step(extract_features(world["view"]))
+    assert r.status == "intermediate" and not r.final and r.word is not None
+    truth = np.array(world["case"]["truth"])
+    c = np.array([307.0, 204.0])
+    assert np.dot(r.point - c, truth - c) > 0  # towards the target
+    assert np.linalg.norm(r.point - c) > 0.1 * 614  # and far enough to make Bob move
+
+
+def test_no_overlapping_photo_is_reported(world, shared_data):
+    other = read_image(sorted((shared_data / "sacre-coeur").rglob("*.jpg"))[0])
+    _, pts = _targets(world)
+    planner = StepPlanner(world["store"], pts, (0.5, 0.5))
+    r = planner.step(extract_features(other))
+    assert r.status == NO_OVERLAP and r.point is None and not r.final
