@@ -35,20 +35,21 @@ class GuidanceConfig:
     min_f_inliers: int = 25  # F inliers for a photo to overlap the view "enough for a reliable F"
     max_f_candidates: int = 10  # photos we estimate F against per step (best SOFA/word overlap first)
     max_support: int = 4  # photos in a supporting set (paper: < 5); chosen for crossing angles
+    words_first: bool = False  # F from shared words alone when they suffice (fast); else descriptor matching
+    words_first_inliers: int = 60  # inliers F from words alone must keep to be trusted
     min_support: int = 2  # lines needed to transfer a point
+    min_final_support: int = 3  # lines for a final answer, unless the lines cross well (next field)
+    min_final_conditioning: float = 0.2  # ... a 2-line transfer is final when its conditioning reaches this
     target_min_f_inliers: int = 20  # I_d <-> photo F inliers to look for the target in that photo
     target_min_local: int = 8  # local correspondences agreeing on the target's affine map
     target_radius: float = 0.18  # neighbourhood of the target used to map it, share of the photo diagonal
-    target_max_photos: int = 24  # photos matched directly against I_d (best overlap first)
-    propagate_rounds: int = 3  # hops the target is carried photo-to-photo beyond those matched to I_d
+    target_max_photos: int = 12  # photos matched directly against I_d (most shared words first)
+    propagate_rounds: int = 4  # hops the target is carried photo-to-photo beyond those matched to I_d
     line_inlier_px: float = 6.0  # EPT inlier band near the view, pixels
     line_inlier_rel: float = 0.02  # ... widened by this share of the point's distance from the view centre
-    max_sigma_rel: float = 0.08  # a transfer whose worst-axis sigma exceeds this share of the view width
-    #                              is "poorly conditioned": the planner prefers an intermediate point
     max_candidates: int = 60  # intermediate words tried per step (sorted by d(B)) before giving up
     max_steps: int = 8  # captured views in one session before it stops ("too many steps")
     seed: int = 0  # RANSAC / MAGSAC seed
-
 
 # --- live tracker and overlay ---------------------------------------------------------------
 
