@@ -38,6 +38,8 @@ class DemoConfig:
     converge_timeout_s: float = 600.0  # how long to wait for every replica to hold every photo
     look_timeout_s: float = 900.0  # how long Alice waits for every final result
     session: str = "demo"  # Zenoh session name
+    photos_per_peer: int | None = None  # crowd photos each seat shares (None: all of its share of the world)
+    max_features: int | None = None  # SIFT features per shared photo (None: peer.config.FeatureConfig default)
 
 
 def _decode_jpeg(data: bytes | None) -> np.ndarray | None:
@@ -90,21 +92,45 @@ def run_demo(cfg: DemoConfig = DemoConfig(), say: Callable[[str], None] = print)
     secret = secrets.token_hex(16)
     seats = cfg.peers + 1
     world = make_world(cfg.scene, seed=cfg.seed)
-    n_total = world.n_photos
+    # seat s shares crowd photos i with i % seats == s (WorldSource), at most photos_per_peer of them
+    per_seat = [len([i for i in range(world.n_photos) if i % seats == s]) for s in range(seats)]
+    if cfg.photos_per_peer is not None:
+        per_seat = [min(n, int(cfg.photos_per_peer)) for n in per_seat]
+    n_total = sum(per_seat)
     say(f"demo: scene {cfg.scene} ({n_total} crowd photos), Alice + {cfg.peers} peers, output in {out}/")
 
+    extra = []
+    if cfg.photos_per_peer is not None:
+        extra += ["--photos-per-peer", str(cfg.photos_per_peer)]
+    if cfg.max_features is not None:
+        extra += ["--max-features", str(cfg.max_features)]
     sources = [
-        ["--world", cfg.scene, "--seat", str(i), "--seats", str(seats), "--seed", str(cfg.seed)]
+        ["--world", cfg.scene, "--seat", str(i), "--seats", str(seats), "--seed", str(cfg.seed)] + extra
         for i in range(cfg.peers)
     ]
     ids = [f"bob{i + 1}" for i in range(cfg.peers)]
     procs = start_mesh(cfg.session, secret, out / "peers", sources, ids=ids)
     summary: dict[str, Any] = {"config": asdict(cfg)}
     try:
-        alice_src = WorldSource(cfg.scene, seat=cfg.peers, seats=seats, seed=cfg.seed)
+        alice_src = WorldSource(
+            cfg.scene, seat=cfg.peers, seats=seats, seed=cfg.seed, photos_per_seat=cfg.photos_per_peer
+        )
         zconf = make_config("peer", ["tcp/127.0.0.1:0"], [procs[0].endpoint])
+        fconf = None
+        if cfg.max_features is not None:
+            from dataclasses import replace
+
+            from peer.config import FeatureConfig
+
+            fconf = replace(FeatureConfig(), max_features=int(cfg.max_features))
         with Peer(
-            cfg.session, secret, "alice", db=str(out / "peers" / "alice.sqlite"), source=alice_src, zconf=zconf
+            cfg.session,
+            secret,
+            "alice",
+            db=str(out / "peers" / "alice.sqlite"),
+            source=alice_src,
+            zconf=zconf,
+            feature_config=fconf,
         ) as alice:
             say("alice: photographing her seat's share of the scene and publishing it ...")
             alice.publish_source_photos()
@@ -131,10 +157,13 @@ def run_demo(cfg: DemoConfig = DemoConfig(), say: Callable[[str], None] = print)
             say(f"every replica holds all {n_total} photos ({t_conv - t_pub:.1f} s after Alice published)")
 
             # Alice asks about her first photo; P_T is the 3D point behind its centre.
-            photo_local = f"c{alice_src.indices[0]:03d}"
-            photo_id = f"alice.{photo_local}"
-            img_d, cam_d = world.photo(alice_src.indices[0])
-            target_X = world.point_at(cam_d, np.array([cam_d.width / 2, cam_d.height / 2]))
+            # (her first photo whose centre sees the scene, not the sky: P_T must exist)
+            for i_d in alice_src.indices:
+                img_d, cam_d = world.photo(i_d)
+                target_X = world.point_at(cam_d, np.array([cam_d.width / 2, cam_d.height / 2]))
+                if np.all(np.isfinite(target_X)):
+                    break
+            photo_id = f"alice.c{i_d:03d}"
             cv2.imwrite(str(out / "destination.jpg"), img_d)
             say(f"alice: \"have a look at what I see\" ({photo_id})")
             handle = alice.look(photo_id)
@@ -179,11 +208,13 @@ def run_demo(cfg: DemoConfig = DemoConfig(), say: Callable[[str], None] = print)
                     "success": ok,
                     "final_offset_share_of_width": off,
                     "first_update_s": handle.first_update_s.get(who),
+                    "final_camera": {k: report[k] for k in ("K", "R", "t", "width", "height") if k in report},
                 })
                 seat = ids.index(who)
                 cam0 = world.bob_cameras(seats, seed=cfg.seed)[seat]
-                I0 = world.render(cam0, index=10_000 + cfg.seed).image
-                Im = world.render(Camera.from_json(report), index=10_000 + cfg.seed).image if report else None
+                # same people / photometric index as the peer's own live camera (WorldSource)
+                I0 = world.render(cam0, index=10_000 + seat).image
+                Im = world.render(Camera.from_json(report), index=10_000 + seat).image if report else None
                 ov = [_decode_jpeg(u.overlay_jpeg) for u in ups]
                 strip = _tile(
                     [I0, ov[0] if ov else None, ov[1] if len(ov) > 1 else None, Im, img_d],
@@ -193,6 +224,8 @@ def run_demo(cfg: DemoConfig = DemoConfig(), say: Callable[[str], None] = print)
             handle.close()
         summary.update({
             "photos": n_total,
+            "destination": photo_id,
+            "target_X": [float(v) for v in target_X],
             "answers": sum(a["answered"] for a in answers),
             "successes": sum(a["success"] for a in answers),
             "converge_s": round(t_conv - t_pub, 2),
