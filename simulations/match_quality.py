@@ -9,6 +9,7 @@ most ``max_pairs``; matches are pooled over the pairs.
 
     python -m simulations.match_quality                  # urban1, park1 and herz-jesus-p25
     python -m simulations.match_quality --mode=nearest   # each photo with its nearest-axis neighbour
+    python -m simulations.match_quality --min-overlap=0.3 urban1 park1   # worlds: pairs overlapping >= 30%
 """
 
 from __future__ import annotations
@@ -131,14 +132,21 @@ def match_quality(
 
 
 def world_quality(
-    name: str, seed: int = 0, n_photos: int = 40, max_pairs: int = 40, mode: str = "within"
+    name: str, seed: int = 0, n_photos: int = 40, max_pairs: int = 40, mode: str = "within", min_overlap: float = 0.0
 ) -> MatchQuality:
     """match_quality on the first n_photos crowd photos of a synthetic world (JPEG as shared)."""
     from simulations.world import make_world
 
     w = make_world(name, seed)
     cams = w.crowd_cameras(n_photos)
-    pairs = candidate_pairs(cams, max_pairs=max_pairs, seed=seed, mode=mode)
+    if min_overlap > 0:  # ground truth only a world has: keep pairs that see the same part of the scene
+        pairs = candidate_pairs(cams, max_pairs=10**9, seed=seed, mode=mode)
+        pairs = [(i, j) for i, j in pairs if w.overlap(cams[i], cams[j], grid=(16, 9)) >= min_overlap]
+        if len(pairs) > max_pairs:
+            pick = np.random.default_rng(seed).choice(len(pairs), max_pairs, replace=False)
+            pairs = [pairs[k] for k in sorted(pick)]
+    else:
+        pairs = candidate_pairs(cams, max_pairs=max_pairs, seed=seed, mode=mode)
     cache: dict[int, np.ndarray] = {}
     return match_quality(lambda i: cache.setdefault(i, w.photo(i)[0]), cams, pairs)
 
@@ -157,8 +165,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     cv2.setNumThreads(1)
     argv = list(sys.argv[1:] if argv is None else argv)
     mode = "within"
-    if argv and argv[0].startswith("--mode="):
-        mode = argv.pop(0).split("=", 1)[1]
+    min_overlap = 0.0
+    while argv and argv[0].startswith("--"):
+        key, _, val = argv.pop(0).partition("=")
+        if key == "--mode":
+            mode = val
+        elif key == "--min-overlap":
+            min_overlap = float(val)
+        else:
+            raise ValueError(f"unknown option {key}")
     sets = argv or ["urban1", "park1", "herz-jesus-p25"]
     which = "optical axes within 30 deg" if mode == "within" else "each photo with its nearest optical axis"
     print(
@@ -168,7 +183,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     for s in sets:
         t = time.perf_counter()
         real = s.startswith(("herz", "lund", "sacre")) or "/" in s
-        q = real_quality(s, mode=mode) if real else world_quality(s, mode=mode)
+        q = real_quality(s, mode=mode) if real else world_quality(s, mode=mode, min_overlap=min_overlap)
         print(
             f"  {s:16s} share {100 * q.share:5.1f}%  ({q.correct}/{q.matches} matches, {len(q.pairs)} pairs, "
             f"MAGSAC-inlier median GT epipolar distance {q.inlier_median_px:.2f} px, "
