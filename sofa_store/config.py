@@ -10,8 +10,10 @@ class StoreConfig:
     # --- visual dictionary (vocabulary tree, paper §4) ---
     t_k: float = 0.9  # k = t_k * w leaves for w features of all photos; high = precision over recall
     depth: int = 3  # levels of the hierarchical k-means; branching K = ceil(k ** (1 / depth))
-    kmeans_iters: int = 6  # Lloyd iterations per node (few: the tree only has to be a consistent partition)
+    kmeans_iters: int = 4  # Lloyd iterations per node (few: the tree only has to be a consistent partition)
     kmeans_train_max: int = 60_000  # training subsample per node (first level is the only big one)
+    kmeans_leaf_iters: int = 1  # Lloyd iterations at the last level (its groups hold ~K points)
+    kmeans_train_per_center: int = 8  # deeper nodes train on at most this many points per centre
     seed: int = 0  # all randomness of the dictionary (subsampling, k-means++ seeds)
     min_photos_to_build: int = 2  # the dictionary is built automatically once this many photos are in
     # --- rebuild policy (when the tree no longer fits, see Store.add_photo) ---

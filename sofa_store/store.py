@@ -617,7 +617,14 @@ class Store:
             return
         desc = np.concatenate([self._features[p].descriptors for p in ids])
         tree, leaf, dist = build_tree(
-            desc, t_k=c.t_k, depth=c.depth, iters=c.kmeans_iters, train_max=c.kmeans_train_max, seed=c.seed
+            desc,
+            t_k=c.t_k,
+            depth=c.depth,
+            iters=c.kmeans_iters,
+            train_max=c.kmeans_train_max,
+            seed=c.seed,
+            leaf_iters=c.kmeans_leaf_iters,
+            train_per_center=c.kmeans_train_per_center,
         )
         self.tree = tree
         start = 0

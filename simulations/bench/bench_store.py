@@ -210,6 +210,59 @@ def herz_precision(store: Store, cams: dict) -> tuple[float, int]:
     return good / max(tot, 1), tot
 
 
+def herz_true_kendall(store: Store, cams: dict, reference: str = "0012.jpg") -> tuple[float, float, int, float, float]:
+    """Kendall distance of the global ranks vs the true order: each word triangulated (linear,
+    all its observations) with the ground-truth cameras, projected into a reference photo's
+    camera; words whose triangulation has a reprojection error > 2 px are left out."""
+    from peer.geometry.camera import Camera
+
+    C = {
+        k: Camera(np.array(v["K"]), np.array(v["R"]), np.array(v["t"]), v["width"], v["height"])
+        for k, v in cams.items()
+    }
+    words, rx, ry = store.ranks()
+    obs: dict[int, list[tuple[np.ndarray, np.ndarray]]] = {}
+    for pid in store.photo_ids():
+        w = store.words_of(pid)
+        j = np.flatnonzero(w >= 0)
+        P = C[pid + ".jpg"].P
+        kp = store.features(pid).keypoints
+        for jj, ww in zip(j, w[j], strict=True):
+            obs.setdefault(int(ww), []).append((P, kp[jj].astype(np.float64)))
+    ref = C[reference]
+    tx = np.full(len(words), np.nan)
+    ty = np.full(len(words), np.nan)
+    for i, w in enumerate(words):
+        rows = []
+        for P, (x, y) in obs.get(int(w), []):
+            rows += [x * P[2] - P[0], y * P[2] - P[1]]
+        if len(rows) < 4:
+            continue
+        X = np.linalg.svd(np.array(rows))[2][-1]
+        if abs(X[3]) < 1e-12:
+            continue
+        X = X[:3] / X[3]
+        err = max(np.linalg.norm(P @ np.r_[X, 1] / (P @ np.r_[X, 1])[2] - np.r_[xy, 1]) for P, xy in obs[int(w)])
+        if err > 2.0:
+            continue
+        px, z = ref.project(X[None])
+        if z[0] > 0:
+            tx[i], ty[i] = px[0]
+    ok = np.isfinite(tx)
+    # the floor: how far each photo's own order is from the reference camera's (perspective, depth)
+    floor = []
+    for pid in store.photo_ids():
+        w = store.words_of(pid)
+        j = np.flatnonzero(w >= 0)
+        k = np.searchsorted(words, w[j])
+        good = ok[k]
+        if good.sum() >= 10:
+            kp = store.features(pid).keypoints[j[good]]
+            floor.append((discordant_share(kp[:, 0], tx[k[good]]), discordant_share(kp[:, 1], ty[k[good]])))
+    fl = np.mean(floor, axis=0) if floor else (np.nan, np.nan)
+    return discordant_share(rx[ok], tx[ok]), discordant_share(ry[ok], ty[ok]), int(ok.sum()), float(fl[0]), float(fl[1])
+
+
 def bench_herz() -> dict:
     if not (HERZ / "cameras.json").is_file():
         return {"skipped": f"{HERZ} not found"}
