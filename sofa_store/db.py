@@ -46,7 +46,8 @@ class StoreDB:
             if not os.path.isdir(d):
                 raise FileNotFoundError(f"directory of the store does not exist: {d}")
         try:
-            conn = sqlite3.connect(self.path, timeout=30.0)
+            # the store guards its connection with a lock (sofa_store.store), so threads may share it
+            conn = sqlite3.connect(self.path, timeout=30.0, check_same_thread=False)
             self.db = sqlite_utils.Database(memory=True) if memory else sqlite_utils.Database(conn)
             if memory:
                 conn.close()

@@ -24,8 +24,11 @@ import io
 import json
 import logging
 import os
+import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from functools import wraps
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -89,6 +92,20 @@ def _validate(photo_id: str, features: Features, K: np.ndarray | None) -> tuple[
     return f, K
 
 
+_F = TypeVar("_F", bound=Callable[..., Any])
+
+
+def _locked(fn: _F) -> _F:
+    """Serialise a public method: a peer calls the store from network callback threads."""
+
+    @wraps(fn)
+    def wrapper(self, *args, **kwargs):
+        with self._lock:
+            return fn(self, *args, **kwargs)
+
+    return wrapper  # type: ignore[return-value]
+
+
 def _npz(**arrays) -> bytes:
     buf = io.BytesIO()
     np.savez(buf, **arrays)
@@ -100,6 +117,7 @@ class Store:
 
     def __init__(self, path: str | os.PathLike = ":memory:", config: StoreConfig | None = None) -> None:
         config = config or StoreConfig()
+        self._lock = threading.RLock()
         if config.aggregator not in ("lsq", "markov"):
             raise ValueError(f"unknown aggregator {config.aggregator!r} (lsq or markov)")
         self.config = config
@@ -225,6 +243,7 @@ class Store:
         self._cache = {}
 
     # ------------------------------------------------------------------------ ingest -------
+    @_locked
     def add_photo(
         self, photo_id: str, features: Features, *, K: np.ndarray | None = None, meta: dict | None = None
     ) -> bool:
@@ -600,6 +619,7 @@ class Store:
         return _npz(**arrays)
 
     # ----------------------------------------------------------------------- rebuild -------
+    @_locked
     def rebuild(self) -> None:
         """Rebuild dictionary, words and the full rank aggregation from scratch. Deterministic:
         photos are taken in sorted id order, all seeds come from the config."""
@@ -668,6 +688,7 @@ class Store:
         self.last_build_s = time.perf_counter() - t0
 
     # ----------------------------------------------------------------------- queries -------
+    @_locked
     def photo_ids(self) -> list[str]:
         return sorted(self._features)
 
@@ -681,14 +702,17 @@ class Store:
         if photo_id not in self._features:
             raise KeyError(f"no photo {photo_id!r} in the store")
 
+    @_locked
     def features(self, photo_id: str) -> Features:
         self._need(photo_id)
         return self._features[photo_id]
 
+    @_locked
     def photo_K(self, photo_id: str) -> np.ndarray | None:
         self._need(photo_id)
         return self._K[photo_id]
 
+    @_locked
     def photo_meta(self, photo_id: str) -> dict | None:
         self._need(photo_id)
         return self._meta[photo_id]
@@ -700,6 +724,7 @@ class Store:
         s0, s1 = self._rows[photo_id]
         return np.arange(s0, s1)[self._o_mv[s0:s1]]
 
+    @_locked
     def words_of(self, photo_id: str) -> np.ndarray:
         """(N,) int64 word id of each feature of the photo, -1 = none / single-view / rejected."""
         self._need(photo_id)
@@ -708,6 +733,7 @@ class Store:
         out[self._o_feat[rows]] = self._o_word[rows]
         return out
 
+    @_locked
     def quantize(self, features: Features, *, min_photos: int | None = None) -> np.ndarray:
         """(N,) int64 word ids of a NEW view (not stored): the word of each feature when the
         feature is the view's nearest to that word and the word is seen in at least
@@ -748,12 +774,14 @@ class Store:
             self._cache["ranks"] = t
         return t  # type: ignore[return-value]
 
+    @_locked
     def ranks(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(word_ids (W,) int64 sorted, rank_x (W,), rank_y (W,)) in [0, 1], 0 = leftmost / topmost;
         only multi-view words."""
         w, x, y = self._rank_table()
         return w.copy(), x.copy(), y.copy()
 
+    @_locked
     def rank_of(self, word_ids: np.ndarray | Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
         """Normalised ranks (rx, ry) of the given words, NaN for unranked ones (and -1)."""
         q = np.asarray(word_ids, np.int64).ravel()
@@ -767,6 +795,7 @@ class Store:
         rx[hit], ry[hit] = x[i[hit]], y[i[hit]]
         return rx, ry
 
+    @_locked
     def interval_of_words(self, word_ids: np.ndarray | Sequence[int]) -> Interval:
         """SOFA interval (x0, x1, y0, y1) of a set of words (e.g. a new view's), NaN if none ranked."""
         rx, ry = self.rank_of(word_ids)
@@ -787,12 +816,14 @@ class Store:
             self._cache["intervals"] = t
         return t  # type: ignore[return-value]
 
+    @_locked
     def interval(self, photo_id: str) -> Interval:
         """SOFA interval of a stored photo (NaN when it has no ranked word)."""
         self._need(photo_id)
         nan = float("nan")
         return self._intervals().get(photo_id, (nan, nan, nan, nan))
 
+    @_locked
     def overlapping(self, interval: Interval, min_overlap: float = 0.0) -> list[tuple[str, float]]:
         """Stored photos whose interval overlaps ``interval``: (photo id, share of ``interval``'s
         area it covers), best first (ties by id); only shares > min_overlap (and > 0)."""
@@ -804,6 +835,7 @@ class Store:
         out.sort(key=lambda t: (-t[1], t[0]))
         return out
 
+    @_locked
     def photos_with_word(self, word_id: int) -> list[tuple[str, int, np.ndarray]]:
         """(photo id, feature index, xy (2,) pixels) of every stored observation of a multi-view
         word, sorted by photo id."""
@@ -816,6 +848,7 @@ class Store:
         out.sort(key=lambda t: t[0])
         return out
 
+    @_locked
     def words_near(self, photo_id: str, xy: np.ndarray | Sequence[float], k: int = 10) -> np.ndarray:
         """Word ids of the k worded (multi-view) features of the photo nearest pixel xy, nearest first."""
         rows = self._mv_rows_of(photo_id)
@@ -825,12 +858,14 @@ class Store:
         order = np.lexsort((self._o_word[rows], d))[: max(0, int(k))]
         return self._o_word[rows[order]].copy()
 
+    @_locked
     def correspondences(self, photo_a: str, photo_b: str) -> tuple[np.ndarray, np.ndarray]:
         """Feature indices (M,), (M,) of photos a and b that share a multi-view word (sorted by word)."""
         ra, rb = self._mv_rows_of(photo_a), self._mv_rows_of(photo_b)
         _, ia, ib = np.intersect1d(self._o_word[ra], self._o_word[rb], assume_unique=True, return_indices=True)
         return self._o_feat[ra[ia]].copy(), self._o_feat[rb[ib]].copy()
 
+    @_locked
     def observations(self) -> tuple[list[str], np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Every multi-view observation: (photo ids by index, photo index (M,), feature (M,),
         word (M,), xy (M, 2))."""
@@ -843,6 +878,7 @@ class Store:
             self._o_xy[rows].copy(),
         )
 
+    @_locked
     def kendall(self) -> tuple[float, float]:
         """Mean Kendall distance between each photo's own x (y) order of its words and the global order."""
         t = self._cache.get("kendall")
@@ -857,6 +893,7 @@ class Store:
             self._cache["kendall"] = t
         return t  # type: ignore[return-value]
 
+    @_locked
     def stats(self) -> dict:
         rows = np.flatnonzero(self._o_mv)
         kx, ky = self.kendall()
@@ -878,9 +915,11 @@ class Store:
             "last_build_s": self.last_build_s,
         }
 
+    @_locked
     def integrity_check(self) -> str:
         return self.db.integrity_check()
 
+    @_locked
     def flush(self) -> None:
         """Write the SOFA state now (it is otherwise written every config.sofa_persist_every
         ingests; the photos and their words are always written at once)."""
@@ -888,6 +927,7 @@ class Store:
             self.db.update({}, {"sofa": self._sofa_bytes()})
             self._unsaved = 0
 
+    @_locked
     def close(self) -> None:
         try:
             self.flush()

@@ -251,3 +251,27 @@ def test_order_independence():
         for ax in (0, 1):
             assert discordant_share(a[:, ax], b[:, ax]) < 0.05
             assert np.median(np.abs(a[:, ax] - b[:, ax])) < 0.08
+
+
+def test_threads_share_a_file_store(scene, tmp_path):
+    """Network callbacks ingest from other threads: the store serialises them."""
+    import threading
+
+    s = Store(tmp_path / "t.db", StoreConfig(min_photos_to_build=4))
+    errors: list[BaseException] = []
+
+    def ingest(i: int) -> None:
+        try:
+            s.add_photo(scene.ids[i], scene.features[i])
+        except BaseException as exc:  # pragma: no cover - reported below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=ingest, args=(i,)) for i in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors
+    assert s.photo_ids() == sorted(scene.ids[:8])
+    assert s.stats()["multi_view_words"] > 100
+    s.close()
