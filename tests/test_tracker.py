@@ -178,3 +178,23 @@ def test_bad_frames_raise_value_error(synthetic_view):
         FrameTracker(np.zeros((5, 5), np.uint8))
     with pytest.raises(ValueError, match="K must be"):
         FrameTracker(synthetic_view.frame(np.eye(3)), K=np.zeros((3, 3)))
+
+
+def test_overlay_point_outside_the_view_is_led_to_the_centre(synthetic_view):
+    """A target 26 deg to the right (outside the 49-deg view) followed through the tracker: its
+    overlay point stays within 2 px of the truth and reads 'centred' when Bob faces it."""
+    from peer.live.overlay import CENTRED_TEXT, OverlayState, state_in_frame, with_frame_status
+
+    v = synthetic_view
+    R_end = pan_tilt_rotation(26.0, 2.0)
+    target = transform_points(v.H(R_end, np.eye(3)), np.array([[v.w / 2, v.h / 2]]))[0]
+    s0 = with_frame_status(OverlayState(point=target, final=True), v.w, v.h)
+    assert "right" in s0.status and not s0.centred
+    tr = FrameTracker(v.frame(np.eye(3)))
+    Rs = [pan_tilt_rotation(26.0 * k / 20, 2.0 * k / 20) for k in range(21)]
+    for R in Rs[1:]:
+        st = state_in_frame(s0, tr.update(v.frame(R)), (v.w, v.h))
+        truth = transform_points(v.H(np.eye(3), R), target)
+        assert st.tracking and np.linalg.norm(st.point - truth) < 2.0
+    assert st.centred and st.status == CENTRED_TEXT
+    assert np.linalg.norm(st.point - [v.w / 2, v.h / 2]) < 2.0
