@@ -11,10 +11,12 @@ itself ended with success. Writes a Markdown report with a Table 1 and Figure-1 
 
 from __future__ import annotations
 
+import hashlib
 import json
 import shutil
 import sys
 import time
+import zlib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -85,6 +87,7 @@ class PairResult:
     feed_seconds: float  # tracker + overlay transfer time over all preview frames
     final_offset: float  # |p_T - centre| / width in the final view (ground truth)
     statuses: list[str]  # StepResult.status of each view, I^0 first
+    final_camera: dict = field(default_factory=dict)  # ground-truth camera of the final view (Camera.to_json)
 
 
 @dataclass
@@ -161,11 +164,24 @@ def _features_from_npz(path: Path):
         return Features(z["keypoints"], z["descriptors"], z["scales"], z["angles"], w, h)
 
 
+def world_code_tag() -> str:
+    """Short hash of the world code (world, scenes, textures, renderer) for cache keys."""
+    h = hashlib.sha1()
+    here = Path(__file__).resolve().parent
+    for f in ("world.py", "scenes.py", "textures.py", "render.py"):
+        p = here / f
+        if p.is_file():
+            h.update(p.read_bytes())
+    return h.hexdigest()[:10]
+
+
 class PhotoCache:
     """Crowd photos (JPEG as the world writes them) and their features, on disk per scene/seed."""
 
     def __init__(self, root: Path, world, scene: str, seed: int) -> None:
-        self.dir = Path(root) / f"{scene}-s{seed}"
+        # Keyed by the code that decides the photos (scene, textures, renderer, cameras): a change
+        # of the world never reuses photos of an older one.
+        self.dir = Path(root) / f"{scene}-s{seed}-{world_code_tag()}"
         self.dir.mkdir(parents=True, exist_ok=True)
         self.world = world
         self.render_seconds = 0.0
@@ -185,14 +201,18 @@ class PhotoCache:
         return img, cam
 
     def features(self, i: int):
-        p = self.dir / f"{i:04d}.features.npz"
-        if p.is_file():
-            return _features_from_npz(p)
+        from peer.config import FeatureConfig
         from peer.features import extract_features
 
+        # The file name carries the feature settings: a change of FeatureConfig never reuses old files.
+        cfg = FeatureConfig()
+        tag = zlib.crc32(repr(cfg).encode()) & 0xFFFF
+        p = self.dir / f"{i:04d}.features-{tag:04x}.npz"
+        if p.is_file():
+            return _features_from_npz(p)
         img, _ = self.image(i)
         t0 = time.perf_counter()
-        f = extract_features(img)
+        f = extract_features(img, cfg)
         self.feature_seconds += time.perf_counter() - t0
         _features_to_npz(p, f)
         return f
@@ -210,7 +230,13 @@ def build_store(cache: PhotoCache, scene: str, n: int, db_path: Path, progress=N
         Ks.append(cache.image(i)[1].K)
         if progress and (i + 1) % 20 == 0:
             progress(f"{scene}: features {i + 1}/{n}")
-    store = Store(str(db_path))
+    from dataclasses import replace
+
+    from sofa_store import StoreConfig
+
+    # Bulk build (the paper's offline dictionary): add every photo, then one rebuild; no
+    # incremental dictionary/rank updates on the way.
+    store = Store(str(db_path), config=replace(StoreConfig(), min_photos_to_build=n + 1))
     t0 = time.perf_counter()
     for i in range(n):
         store.add_photo(photo_id(scene, i), feats[i], K=Ks[i])
@@ -221,14 +247,37 @@ def build_store(cache: PhotoCache, scene: str, n: int, db_path: Path, progress=N
 # --- one pair in closed loop -------------------------------------------------------------------
 
 
+class _RenderedBob:
+    """Bob's phone when simulations.rotating is absent: fixed centre, turns, renders each frame."""
+
+    def __init__(self, world, camera: Camera, seed: int = 0) -> None:
+        self.world, self.camera, self.index = world, camera, 10_000 + int(seed)
+
+    def rotate(self, R_delta: np.ndarray) -> None:
+        self.camera = self.camera.rotated(np.asarray(R_delta, float))
+
+    def frame(self) -> np.ndarray:
+        return self.world.render(self.camera, index=self.index).image
+
+    def capture(self) -> np.ndarray:
+        return self.frame()
+
+
+def _bob_camera(world, camera: Camera, seed: int):
+    try:
+        from simulations.rotating import RotatingCamera
+    except ImportError:
+        return _RenderedBob(world, camera, seed)
+    return RotatingCamera(world, camera, seed=seed)
+
+
 def run_pair(world, store, pair: Pair, dest_image: np.ndarray, config: EvalConfig,
              guidance_config=None) -> tuple[PairResult, UserRun]:
     """Pair in closed loop with the simulated user; the result is judged on ground truth."""
     from peer.guidance import GuidanceConfig, GuidanceSession
-    from simulations.rotating import RotatingCamera
 
     gcfg = guidance_config if guidance_config is not None else GuidanceConfig()
-    bob = RotatingCamera(world, pair.initial, seed=config.seed * 1000 + pair.index)
+    bob = _bob_camera(world, pair.initial, seed=config.seed * 1000 + pair.index)
     dest = dest_image if config.destination_as_image else photo_id(pair.scene, pair.destination)
 
     def make_session(frame):
@@ -260,6 +309,7 @@ def run_pair(world, store, pair: Pair, dest_image: np.ndarray, config: EvalConfi
         feed_seconds=run.feed_seconds,
         final_offset=target_offset(final, X),
         statuses=[s.status for s in run.steps],
+        final_camera=final.to_json(),
     )
     return res, run
 

@@ -30,8 +30,10 @@ class PairConfig:
     min_rotation_deg: float = 30.0  # smallest rotation from I^0 to face P_T (smaller pairs would overlap)
     max_rotation_deg: float = 150.0  # largest rotation (Bob stays facing the scene's side)
     occlusion_tol: float = 0.02  # relative depth difference beyond which P_T counts as hidden
-    n_seats: int = 24  # Bob seats drawn from the world (World.bob_cameras)
-    heading_tries: int = 12  # random initial headings tried per (seat, destination)
+    n_seats: int = 48  # Bob seats drawn from the world (World.bob_cameras), each with its own aim
+    heading_tries: int = 12  # seats tried per destination
+    min_cover: int = 3  # store photos that must cover I^0 (else the pair tests the world, not guidance)
+    cover_share: float = 0.3  # share of I^0's scene points a photo must frame to count as covering it
     min_centre_height: float = 0.5  # Bob's centre ray must hit the scene this high (m): not sky or floor
     overlap_grid: tuple[int, int] = (16, 9)  # pixel grid of the overlap test (World.overlap)
 
@@ -254,6 +256,37 @@ def choose_pairs(world, scene: str, seed: int = 0, config: PairConfig = PairConf
     if not crowd or not seats:
         raise ValueError(f"{scene}: the world has no crowd photos or no Bob seats")
 
+    # Bob's seats look where crowds look (World.bob_cameras aims them at photographed surfaces),
+    # so the store covers I^0 as it would at a real event. Keep seats the store really covers:
+    # at least min_cover photos see >= cover_share of I^0's scene points (projection test).
+    def coverage(cam: Camera) -> int:
+        gx, gy = config.overlap_grid
+        xs = (np.arange(gx) + 0.5) * cam.width / gx
+        ys = (np.arange(gy) + 0.5) * cam.height / gy
+        pts = world.point_at(cam, np.stack(np.meshgrid(xs, ys), -1).reshape(-1, 2), None)
+        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        if len(pts) < 0.3 * gx * gy:
+            return 0
+        # Projection (cheap) first, then the occlusion-aware World.overlap on the candidates.
+        cands = [c for c in crowd if np.mean(in_frame(c, pts)) >= config.cover_share]
+        n = 0
+        for c in cands:
+            n += world.overlap(cam, c, grid=config.overlap_grid, index=None) >= config.cover_share
+            if n >= config.min_cover:
+                break
+        return int(n)
+
+    seat_ok = []
+    for si in rng.permutation(len(seats)):
+        cam = seats[int(si)]
+        Xc = world.point_at(cam, np.array([cam.width / 2.0, cam.height / 2.0]), None)
+        if not np.all(np.isfinite(Xc)) or Xc[2] < config.min_centre_height:
+            continue
+        if coverage(cam) >= config.min_cover:
+            seat_ok.append(int(si))
+    if not seat_ok:
+        raise ValueError(f"{scene}: no Bob seat is covered by the store's photos")
+
     pool: list[_Candidate] = []
     order_d = rng.permutation(len(crowd))
     target_pool = 5 * config.n_pairs
@@ -261,32 +294,20 @@ def choose_pairs(world, scene: str, seed: int = 0, config: PairConfig = PairConf
         if len(pool) >= target_pool:
             break
         di = int(order_d[k % len(order_d)])
-        si = int(rng.integers(len(seats)))
         X, px_d = target_of(world, crowd[di])
         if not np.all(np.isfinite(X)):
             continue  # I_d's centre sees the sky: no target
-        seat = seats[si]
-        facing = face_point(seat, X)
-        for _ in range(config.heading_tries):
-            # Bob's initial heading: turned away from P_T by a rotation drawn evenly over the
-            # configured range (left or right), a little pitch; he must still see the scene.
-            want = float(rng.uniform(config.min_rotation_deg, config.max_rotation_deg))
-            yaw = want if rng.random() < 0.5 else -want
-            cam = heading_camera(facing, yaw, float(rng.uniform(-6.0, 6.0)))
+        for si in rng.permutation(seat_ok)[: config.heading_tries]:
+            cam = seats[int(si)]
             rot = rotation_to_face(cam, X)
             if not (config.min_rotation_deg <= rot <= config.max_rotation_deg):
-                continue
-            # Bob must see a scene object (not sky, not the floor) at his centre, else no store
-            # photo could overlap I^0 and the pair would test nothing.
-            Xc = world.point_at(cam, np.array([cam.width / 2.0, cam.height / 2.0]), None)
-            if not np.all(np.isfinite(Xc)) or Xc[2] < config.min_centre_height:
                 continue
             if overlap_share(cam, X[None]) > 0:
                 continue  # P_T itself inside I^0: not the hard case
             ov = views_overlap(world, cam, crowd[di], config.overlap_grid)
             if ov > config.max_overlap:
                 continue
-            pool.append(_Candidate(si, cam, di, X, px_d, rot, ov))
+            pool.append(_Candidate(int(si), cam, di, X, px_d, rot, ov))
             break
 
     if len(pool) < config.n_pairs:

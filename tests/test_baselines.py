@@ -44,3 +44,80 @@ def test_ray_of_homogeneous_keeps_points_behind():
     assert d @ (X / np.linalg.norm(X)) == pytest.approx(1.0, abs=1e-9)
     ok, err = judge_transfer(cam, p_h, X)
     assert ok and err < 1e-4
+
+
+def _features_of(cam: Camera, X: np.ndarray, desc: np.ndarray, rng: np.random.Generator):
+    """Synthetic Features: the scene points X (N, 3) that cam sees, with their descriptors (+ noise)."""
+    from sofa_store import Features
+
+    px, z = cam.project(X)
+    ok = (z > 0) & (px[:, 0] >= 0) & (px[:, 0] < cam.width) & (px[:, 1] >= 0) & (px[:, 1] < cam.height)
+    kp = (px[ok] + rng.normal(0, 0.3, (ok.sum(), 2))).astype(np.float32)
+    d = np.clip(desc[ok].astype(int) + rng.integers(-1, 2, (ok.sum(), 128)), 0, 255).astype(np.uint8)
+    n = int(ok.sum())
+    return Features(kp, d, np.full(n, 3.0, np.float32), np.zeros(n, np.float32), cam.width, cam.height), ok
+
+
+def _row_of_cameras(n: int, step: float) -> list[Camera]:
+    return [_cam(yaw_deg=0.0, centre=(k * step, 0.0, 0.0)) for k in range(n)]
+
+
+def _scene(planar: bool, rng: np.random.Generator) -> np.ndarray:
+    n = 3000
+    x = rng.uniform(-8, 40, n)
+    y = rng.uniform(-4, 4, n)
+    z = np.full(n, 15.0) if planar else rng.uniform(6.0, 40.0, n)
+    return np.c_[x, y, z]
+
+
+def _transfer_error(planar: bool) -> tuple[float, int]:
+    from simulations.baselines import HomographyTransfer
+    from sofa_store import Store, StoreConfig
+
+    rng = np.random.default_rng(5)
+    X = _scene(planar, rng)
+    # Distinct descriptors per scene point: RootSIFT-like non-negative vectors.
+    desc = rng.integers(0, 60, (len(X), 128)).astype(np.uint8)
+    cams = _row_of_cameras(7, 5.0)  # 5 m apart, 7 views; I^0 (0) and I_d (6) do not overlap
+    store = Store(":memory:", config=StoreConfig(geo_check=False))
+    try:
+        for k in range(1, 7):
+            f, _ = _features_of(cams[k], X, desc, rng)
+            store.add_photo(f"p{k}", f, K=cams[k].K)
+        store.rebuild()
+        f0, _ = _features_of(cams[0], X, desc, rng)
+        w0 = np.asarray(store.quantize(f0), np.int64)
+        ht = HomographyTransfer(store)
+        target = np.array([cams[6].width / 2, cams[6].height / 2])
+        Xt = cams[6].center + cams[6].rays(target[None])[0] * (15.0 / cams[6].rays(target[None])[0][2])
+        truth = cams[0].project(Xt[None])[0][0]
+        p, hops, note = ht.transfer(np.asarray(f0.keypoints, float), w0, "p6", target)
+        if p is None:
+            return float("inf"), hops
+        return float(np.linalg.norm(p[:2] / p[2] - truth)), hops
+    finally:
+        store.close()
+
+
+@pytest.mark.slow
+def test_homography_chain_is_exact_on_a_plane_and_wrong_in_3d():
+    err_plane, hops = _transfer_error(planar=True)
+    assert hops >= 2  # chained through store photos: I^0 and I_d share nothing
+    # The target lies ~1000 px outside I^0 and the chain is fitted on narrow overlaps: a few percent
+    # of that distance is the extrapolation of pixel noise (measured: 21 px, 2.4 degrees at f = 500).
+    assert err_plane < 40.0
+    err_3d, _ = _transfer_error(planar=False)
+    assert err_3d > 10 * err_plane  # measured: 580 px; no homography relates 3D views with translation
+
+
+def test_sfm_baseline_skips_cleanly_without_pycolmap(tmp_path, monkeypatch):
+    import sys
+
+    from simulations.baselines import have_pycolmap, sfm_baseline
+    from simulations.evaluate import EvalConfig
+
+    monkeypatch.setitem(sys.modules, "pycolmap", None)  # `import pycolmap` now raises ImportError
+    assert not have_pycolmap()
+    rows = sfm_baseline("park1", tmp_path, EvalConfig(), [20])
+    assert rows == [{"skipped": "pycolmap not installed"}]
+    assert not (tmp_path / "sfm").exists()  # nothing was started

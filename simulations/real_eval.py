@@ -1,0 +1,260 @@
+"""Guidance on real photos (herz-jesus-p25): single-step transfer error against ground truth.
+
+Virtual phones cut out of the calibrated photos (a crop keeps K but shifts the principal point, so
+ground truth stays exact). For each case: Alice's destination view I_d is a crop of photo B around a
+target pixel; P_T is triangulated from B and at least one other photo with the ground-truth cameras
+(SIFT matches that pass the ground-truth epipolar test, reprojection under a pixel); Bob's initial
+view I^0 is a crop of photo A placed so that P_T's true projection lies at least one view width (or
+height) from its centre, so I^0 and I_d do not overlap. The store holds every photo but A. One
+guidance step from I^0; figures: the share of answers that are P_T itself, the transfer error in
+pixels (and share of the view width) of those, and the share with the right rotation direction
+(same rule as ../shared/tools/guide_cases.py: (p - c) . (truth - c) > 0 and the same x side).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from peer.geometry.camera import Camera, fundamental_from_cameras
+
+
+@dataclass(frozen=True)
+class RealConfig:
+    crop: tuple[int, int] = (640, 360)  # virtual phone view (width, height), pixels of the photo
+    initial_photos: tuple[str, ...] = ("0003.jpg", "0012.jpg", "0021.jpg")  # Bob's photos (one store each)
+    cases_per_initial: int = 4  # cases per initial photo
+    epipolar_px: float = 1.0  # ground-truth epipolar distance for a match to count
+    reproj_px: float = 1.0  # reprojection error for a triangulated target to count
+    seed: int = 0  # target and crop choice
+
+
+@dataclass
+class RealCase:
+    initial_photo: str
+    destination_photo: str
+    target: tuple[float, float]  # target pixel in I_d (crop pixels)
+    truth: tuple[float, float]  # P_T's true projection in I^0 (crop pixels; usually outside it)
+    initial_offset: tuple[int, int]  # crop offset of I^0 in photo A
+    destination_offset: tuple[int, int]  # crop offset of I_d in photo B
+    observations: int  # photos P_T was triangulated from
+
+
+@dataclass
+class RealResult:
+    case: int
+    status: str
+    final: bool
+    point: tuple[float, float] | None
+    truth: tuple[float, float]
+    error_px: float  # |point - truth| when final (inf otherwise)
+    error_share: float  # error_px / view width
+    right_direction: bool
+    seconds: float
+
+
+def load_cameras(folder: Path) -> tuple[dict[str, Camera], Path]:
+    """cameras.json of a photo set -> (name -> Camera, image folder)."""
+    folder = Path(folder)
+    p = folder / "cameras.json"
+    if not p.is_file():
+        raise ValueError(f"{p} not found")
+    d = json.loads(p.read_text())
+    cams = {name: Camera.from_json(c) for name, c in d["cameras"].items()}
+    return cams, folder / d.get("image_dir", "images")
+
+
+def epipolar_distance(F: np.ndarray, pa: np.ndarray, pb: np.ndarray) -> np.ndarray:
+    """Symmetric-free distance (N,) of pb to the epipolar lines F pa (x_b^T F x_a = 0), pixels."""
+    ha = np.c_[pa, np.ones(len(pa))]
+    hb = np.c_[pb, np.ones(len(pb))]
+    lines = ha @ F.T
+    return np.abs(np.sum(lines * hb, axis=1)) / np.maximum(np.hypot(lines[:, 0], lines[:, 1]), 1e-12)
+
+
+def triangulate(cams: list[Camera], pts: list[np.ndarray]) -> np.ndarray:
+    """DLT triangulation of one point from >= 2 views: cams, pixels (2,) each -> X (3,)."""
+    A = []
+    for c, p in zip(cams, pts, strict=True):
+        P = c.P
+        A.append(p[0] * P[2] - P[0])
+        A.append(p[1] * P[2] - P[1])
+    _, _, Vt = np.linalg.svd(np.asarray(A))
+    X = Vt[-1]
+    return X[:3] / X[3]
+
+
+def _match(fa, fb, ratio: float = 0.8) -> tuple[np.ndarray, np.ndarray]:
+    m = cv2.BFMatcher(cv2.NORM_L2).knnMatch(fa.descriptors_float(), fb.descriptors_float(), k=2)
+    good = [a for a, b in (x for x in m if len(x) == 2) if a.distance < ratio * b.distance]
+    ia = np.array([g.queryIdx for g in good], int)
+    ib = np.array([g.trainIdx for g in good], int)
+    return ia, ib
+
+
+def make_cases(folder: Path, features: dict, config: RealConfig = RealConfig()) -> list[RealCase]:
+    """Non-overlapping virtual-phone cases with triangulated ground truth (deterministic by seed)."""
+    cams, _ = load_cameras(folder)
+    names = sorted(cams)
+    rng = np.random.default_rng(config.seed)
+    w, h = config.crop
+    cases: list[RealCase] = []
+    for a in config.initial_photos:
+        if a not in cams:
+            raise ValueError(f"initial photo {a} not in {folder}")
+        ca = cams[a]
+        others = [n for n in names if n != a]
+        made, tries = 0, 0
+        while made < config.cases_per_initial and tries < 60:
+            tries += 1
+            b = others[int(rng.integers(len(others)))]
+            cb = cams[b]
+            # Triangulate candidate targets from B and its best partner C (never A).
+            partners = [n for n in others if n != b]
+            cand = None
+            for c in sorted(partners, key=lambda n: np.linalg.norm(cams[n].center - cb.center))[:3]:
+                ib, ic = _match(features[b], features[c])
+                if len(ib) < 20:
+                    continue
+                pb = features[b].keypoints[ib].astype(float)
+                pc = features[c].keypoints[ic].astype(float)
+                ok = epipolar_distance(fundamental_from_cameras(cb, cams[c]), pb, pc) < config.epipolar_px
+                if ok.sum() < 10:
+                    continue
+                # Alice centres her view on the target: keep keypoints her crop can be centred on.
+                centred = ((pb[:, 0] >= w / 2) & (pb[:, 0] <= cb.width - w / 2)
+                           & (pb[:, 1] >= h / 2) & (pb[:, 1] <= cb.height - h / 2))
+                order = rng.permutation(np.flatnonzero(ok & centred))
+                for k in order[:50]:
+                    X = triangulate([cb, cams[c]], [pb[k], pc[k]])
+                    errs = [np.linalg.norm(cam.project(X[None])[0][0] - p)
+                            for cam, p in ((cb, pb[k]), (cams[c], pc[k]))]
+                    if max(errs) > config.reproj_px or cb.project(X[None])[1][0] <= 0:
+                        continue
+                    pa, za = ca.project(X[None])
+                    if za[0] <= 0:
+                        continue
+                    # B's crop around the target, inside B.
+                    x0b = int(np.clip(round(pb[k][0] - w / 2), 0, cb.width - w))
+                    y0b = int(np.clip(round(pb[k][1] - h / 2), 0, cb.height - h))
+                    # A's crop: P_T at least one view width/height from its centre (no overlap).
+                    placed = None
+                    for _ in range(30):
+                        x0a = int(rng.integers(0, ca.width - w + 1))
+                        y0a = int(rng.integers(0, ca.height - h + 1))
+                        dx = pa[0, 0] - (x0a + w / 2)
+                        dy = pa[0, 1] - (y0a + h / 2)
+                        if abs(dx) >= w or abs(dy) >= h:
+                            placed = (x0a, y0a)
+                            break
+                    if placed is None:
+                        continue
+                    cand = RealCase(a, b, (float(pb[k][0] - x0b), float(pb[k][1] - y0b)),
+                                    (float(pa[0, 0] - placed[0]), float(pa[0, 1] - placed[1])),
+                                    placed, (x0b, y0b), 2)
+                    break
+                if cand is not None:
+                    break
+            if cand is not None:
+                cases.append(cand)
+                made += 1
+    return cases
+
+
+def right_direction(p: np.ndarray | None, truth: np.ndarray, w: int, h: int) -> bool:
+    if p is None:
+        return False
+    c = np.array([w / 2.0, h / 2.0])
+    d_gt, d_p = np.asarray(truth) - c, np.asarray(p) - c
+    return bool(np.dot(d_gt, d_p) > 0 and np.sign(d_gt[0]) == np.sign(d_p[0]))
+
+
+def evaluate_real(folder: Path | None = None, out: Path | None = None, config: RealConfig = RealConfig(),
+                  progress=None, guidance_config=None) -> dict:
+    """Run the cases; returns the figures (and writes real.json in out)."""
+    from peer.features import extract_features, read_image
+    from peer.guidance import GuidanceConfig, GuidanceSession
+    from sofa_store import Store
+
+    say = progress or (lambda m: None)
+    default = Path(__file__).resolve().parents[2] / "shared" / "data" / "herz-jesus-p25"
+    folder = Path(folder) if folder else default
+    out = Path(out) if out else Path("out/real")
+    out.mkdir(parents=True, exist_ok=True)
+    cams, img_dir = load_cameras(folder)
+    images = {n: read_image(img_dir / n) for n in sorted(cams)}
+    feats = {}
+    for n, img in images.items():
+        cache = out / f"{Path(n).stem}.features.npz"
+        if cache.is_file():
+            from simulations.evaluate import _features_from_npz
+
+            feats[n] = _features_from_npz(cache)
+        else:
+            from simulations.evaluate import _features_to_npz
+
+            feats[n] = extract_features(img)
+            _features_to_npz(cache, feats[n])
+    cases = make_cases(folder, feats, config)
+    say(f"real: {len(cases)} cases on {folder.name}")
+    gcfg = guidance_config if guidance_config is not None else GuidanceConfig()
+    w, h = config.crop
+    results: list[RealResult] = []
+    for a in sorted({c.initial_photo for c in cases}):
+        db = out / f"store-without-{Path(a).stem}.sqlite"
+        for suffix in ("", "-wal", "-shm"):
+            Path(str(db) + suffix).unlink(missing_ok=True)
+        store = Store(str(db))
+        try:
+            for n in sorted(cams):
+                if n != a:
+                    store.add_photo(Path(n).stem, feats[n], K=cams[n].K)
+            store.rebuild()
+            for i, case in enumerate(cases):
+                if case.initial_photo != a:
+                    continue
+                x0, y0 = case.initial_offset
+                I0 = np.ascontiguousarray(images[a][y0 : y0 + h, x0 : x0 + w])
+                xb, yb = case.destination_offset
+                Id = np.ascontiguousarray(images[case.destination_photo][yb : yb + h, xb : xb + w])
+                K0 = cams[a].cropped(x0, y0, w, h).K
+                t0 = time.perf_counter()
+                try:
+                    s = GuidanceSession(store, I0, K0, Id, target=case.target, config=gcfg)
+                    r = s.step_result
+                    status, final = str(r.status), bool(getattr(r, "final", False))
+                    p = None if r.point is None else np.asarray(r.point, float).reshape(2)
+                except Exception as exc:  # a crash is a failed case with its reason
+                    status, final, p = f"error:{type(exc).__name__}: {exc}", False, None
+                dt = time.perf_counter() - t0
+                truth = np.asarray(case.truth)
+                err = float(np.linalg.norm(p - truth)) if (p is not None and final) else float("inf")
+                res = RealResult(i, status, final, None if p is None else (float(p[0]), float(p[1])),
+                                 case.truth, err, err / w, right_direction(p, truth, w, h), dt)
+                results.append(res)
+                say(f"real case {i} ({a} -> {case.destination_photo}): {status} final={final} "
+                    f"error {err:.0f} px, direction {'right' if res.right_direction else 'wrong'}, "
+                    f"{dt:.2f} s")
+        finally:
+            store.close()
+    finals = [r.error_px for r in results if r.final and np.isfinite(r.error_px)]
+    summary = {
+        "set": folder.name,
+        "cases": len(results),
+        "view": f"{w}x{h}",
+        "answered_target": int(sum(r.final for r in results)),
+        "median_error_px": float(np.median(finals)) if finals else float("nan"),
+        "median_error_share_of_width": float(np.median(finals) / w) if finals else float("nan"),
+        "within_10pct_width": int(sum(e <= 0.1 * w for e in finals)),
+        "right_direction": int(sum(r.right_direction for r in results)),
+        "median_step_seconds": float(np.median([r.seconds for r in results])) if results else float("nan"),
+        "statuses": {s: sum(r.status == s for r in results) for s in sorted({r.status for r in results})},
+    }
+    doc = {"summary": summary, "cases": [asdict(c) for c in cases], "results": [asdict(r) for r in results]}
+    (out / "real.json").write_text(json.dumps(doc, indent=1, default=float))
+    return summary
