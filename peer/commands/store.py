@@ -40,18 +40,12 @@ from sofa_store import Store, StoreConfig  # noqa: E402
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("store", help="build or describe a SOFA store (visual words + global x/y orders)")
     ssub = p.add_subparsers(dest="store_command", metavar="ACTION")
-    b = ssub.add_parser(
-        "build", help="extract features of a photo folder, ingest, build dictionary and ranks"
-    )
+    b = ssub.add_parser("build", help="extract features of a photo folder, ingest, build dictionary and ranks")
     b.add_argument("photos_dir", metavar="PHOTOS_DIR", help="folder of images (jpg, png, ...)")
     b.add_argument("--db", required=True, help="SQLite store file (created if missing, else extended)")
     b.add_argument("--json", action="store_true", help="last stdout line: one JSON object of figures")
-    b.add_argument(
-        "--max-features", type=int, default=FeatureConfig().max_features, help="SIFT features per photo"
-    )
-    b.add_argument(
-        "--t-k", type=float, default=StoreConfig().t_k, help="dictionary size factor t_k (k = t_k * w)"
-    )
+    b.add_argument("--max-features", type=int, default=FeatureConfig().max_features, help="SIFT features per photo")
+    b.add_argument("--t-k", type=float, default=StoreConfig().t_k, help="dictionary size factor t_k (k = t_k * w)")
     b.add_argument("--aggregator", choices=("lsq", "markov"), default=StoreConfig().aggregator)
     b.add_argument("--cameras", default=None, help="cameras.json with K per file name (default: auto-detect)")
     b.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
@@ -120,18 +114,21 @@ def cmd_build(args: argparse.Namespace) -> int:
     fcfg = dataclasses.replace(FeatureConfig(), max_features=args.max_features)
     show = not args.no_progress
     t0 = time.perf_counter()
+    c0 = time.process_time()
     feats = []
     for n, f in enumerate(files):
         _progress(n, len(files), t0, "features", show)
         feats.append(extract_features(read_image(f), fcfg))
     _progress(len(files), len(files), t0, "features", show)
     extract_s = time.perf_counter() - t0
+    extract_cpu_s = time.process_time() - c0
     empty = [f.name for f, ft in zip(files, feats, strict=True) if len(ft) == 0]
     if empty:
         raise ValueError(f"no features found in: {', '.join(empty)}")
     # ingest everything first, then one rebuild (a build-as-you-go would rebuild repeatedly)
     cfg = StoreConfig(t_k=args.t_k, aggregator=args.aggregator)
     t1 = time.perf_counter()
+    c1 = time.process_time()
     store = Store(args.db, dataclasses.replace(cfg, min_photos_to_build=10**9, auto_rebuild=False))
     try:
         added = 0
@@ -141,11 +138,20 @@ def cmd_build(args: argparse.Namespace) -> int:
         if added or store.tree is None:
             store.rebuild()
         build_s = time.perf_counter() - t1
+        build_cpu_s = time.process_time() - c1
         fig = _figures(store)
     finally:
         store.close()
+    # wall times depend on the machine's load; CPU times of this process less so
     fig.update(
-        {"added": added, "build_s": round(build_s, 3), "extract_s": round(extract_s, 3), "db": str(args.db)}
+        {
+            "added": added,
+            "build_s": round(build_s, 3),
+            "extract_s": round(extract_s, 3),
+            "build_cpu_s": round(build_cpu_s, 3),
+            "extract_cpu_s": round(extract_cpu_s, 3),
+            "db": str(args.db),
+        }
     )
     print(
         f"store {args.db}: {fig['photos']} photos, {fig['features']} features, "

@@ -128,7 +128,9 @@ def bench_synthetic(n_photos: int = 200, extra: int = 10, seed: int = 1) -> dict
     out: dict = {"photos": n_photos, "features": int(sum(len(f) for f in feats.values())), "generate_s": gen_s}
     cfg = StoreConfig()
     tracemalloc.start()
+    c0 = time.process_time()
     store, ingest_s, rebuild_s = _build(feats, cfg)
+    out["build_cpu_s"] = time.process_time() - c0  # wall time depends on the machine's load
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
     out.update(ingest_s=ingest_s, rebuild_s=rebuild_s, build_s=ingest_s + rebuild_s, peak_mb=peak / 2**20)
@@ -141,12 +143,15 @@ def bench_synthetic(n_photos: int = 200, extra: int = 10, seed: int = 1) -> dict
     out["kendall_true_x"], out["kendall_true_y"] = true_kendall(store, ids, truth[:n_photos])
     out["precision"], out["recall"], out["correspondences"] = precision_recall_ids(store, ids, sc.point_of[:n_photos])
     # incremental
-    ts = []
+    ts, cs = [], []
     for pid, f in zip(sc.ids[n_photos:], sc.features[n_photos:], strict=True):
         t1 = time.perf_counter()
+        c1 = time.process_time()
         store.add_photo(pid, f)
         ts.append(time.perf_counter() - t1)
+        cs.append(time.process_time() - c1)
     out["incremental_median_s"] = float(np.median(ts))
+    out["incremental_median_cpu_s"] = float(np.median(cs))
     out["incremental_max_s"] = float(np.max(ts))
     # the other dictionary setting, quality only
     s5, _, rb5 = _build(feats, dataclasses.replace(cfg, t_k=0.5))
@@ -303,11 +308,21 @@ def bench_world(scene: str = "urban1", n: int = 60, radius: float = 0.05) -> dic
     w = make_world(scene, seed=0)
     t0 = time.perf_counter()
     feats, pts3 = {}, []
+    cache = Path(os.environ.get("HAVEALOOK_CACHE", "/tmp")) / f"havealook-bench-world-{scene}"
+    cache.mkdir(parents=True, exist_ok=True)
     for i in range(n):
-        img, cam = w.photo(i)
-        f = extract_features(img)
+        c = cache / f"{i:03d}.npz"
+        if c.is_file():
+            z = np.load(c)
+            f = Features(z["k"], z["d"], z["s"], z["a"], int(z["wh"][0]), int(z["wh"][1]))
+            X = z["X"]
+        else:
+            img, cam = w.photo(i)
+            f = extract_features(img)
+            X = w.point_at(cam, f.keypoints.astype(np.float64), index=i)
+            np.savez(c, k=f.keypoints, d=f.descriptors, s=f.scales, a=f.angles, wh=[f.width, f.height], X=X)
         feats[f"{scene}_{i:03d}"] = f
-        pts3.append(w.point_at(cam, f.keypoints.astype(np.float64), index=i))
+        pts3.append(X)
     render_extract_s = time.perf_counter() - t0
     ids = list(feats)
     # ground-truth point id: features of different photos whose 3D points are within radius
@@ -335,6 +350,24 @@ def bench_world(scene: str = "urban1", n: int = 60, radius: float = 0.05) -> dic
             tx, ty = w.true_order(pts3[i])
             rx_true.append(np.c_[tx, ty])
         kx, ky = true_kendall(s, ids, rx_true)
+        # floor: each photo's own order vs the true order of its words
+        fl = []
+        for i, pid in enumerate(ids):
+            wds = s.words_of(pid)
+            j = np.flatnonzero(wds >= 0)
+            t = rx_true[i][j]
+            ok = np.isfinite(t).all(axis=1)
+            if ok.sum() >= 10:
+                kp = s.features(pid).keypoints[j[ok]]
+                fl.append((discordant_share(kp[:, 0], t[ok, 0]), discordant_share(kp[:, 1], t[ok, 1])))
+        # connected components of the photo graph (photos sharing >= 10 words)
+        from scipy.sparse.csgraph import connected_components
+
+        from sofa_store.words import shared_counts
+
+        _, ph, _, wd, _ = s.observations()
+        S = shared_counts(ph, wd, len(ids))
+        n_comp, _ = connected_components(S.multiply(S >= 10), directed=False)
         st = s.stats()
         out[f"tk{t_k}"] = {
             "build_s": ingest_s + rebuild_s,
@@ -346,6 +379,9 @@ def bench_world(scene: str = "urban1", n: int = 60, radius: float = 0.05) -> dic
             "kendall_true_y": ky,
             "kendall_photo_x": st["kendall_x"],
             "kendall_photo_y": st["kendall_y"],
+            "photo_own_vs_true_x": float(np.mean([f[0] for f in fl])) if fl else float("nan"),
+            "photo_own_vs_true_y": float(np.mean([f[1] for f in fl])) if fl else float("nan"),
+            "photo_graph_components": int(n_comp),
         }
     return out
 
@@ -363,6 +399,10 @@ def main(argv: list[str] | None = None) -> int:
             f"synthetic 200 photos x 2000 features: full build {r['build_s']:.2f} s (ingest {r['ingest_s']:.2f}, "
             f"dictionary+cleaning+ranks {r['rebuild_s']:.2f}), incremental median {r['incremental_median_s']:.3f} s "
             f"(max {r['incremental_max_s']:.3f}), peak memory {r['peak_mb']:.0f} MB"
+        )
+        print(
+            f"  CPU time of this process: build {r['build_cpu_s']:.2f} s, incremental median "
+            f"{r['incremental_median_cpu_s']:.3f} s (wall times depend on the machine's load)"
         )
         print(
             f"  vs pairwise matching baseline: build {r['baseline_pairwise_build_s']:.1f} s -> "
