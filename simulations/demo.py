@@ -215,9 +215,13 @@ def run_demo(cfg: DemoConfig = DemoConfig(), say: Callable[[str], None] = print)
                 # same people / photometric index as the peer's own live camera (WorldSource)
                 I0 = world.render(cam0, index=10_000 + seat).image
                 Im = world.render(Camera.from_json(report), index=10_000 + seat).image if report else None
-                ov = [_decode_jpeg(u.overlay_jpeg) for u in ups]
+                # the overlay streamed from each captured view I^k (the "accepted" update has none)
+                ov: dict[int, np.ndarray | None] = {}
+                for u in ups:
+                    if u.overlay_jpeg and u.step not in ov:
+                        ov[u.step] = _decode_jpeg(u.overlay_jpeg)
                 strip = _tile(
-                    [I0, ov[0] if ov else None, ov[1] if len(ov) > 1 else None, Im, img_d],
+                    [I0, ov.get(0), ov.get(1), Im, img_d],
                     ["I0", "I0 + interface", "I1 + interface", "Im" + (" (success)" if ok else ""), "Id (Alice)"],
                 )
                 cv2.imwrite(str(out / "strips" / f"{who}.png"), strip)
