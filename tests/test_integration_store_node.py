@@ -74,3 +74,25 @@ def test_failed_ingest_leaves_store_usable(scene, tmp_path):
         assert store.add_photo(scene.ids[i], scene.features[i])
     _check_word_index(store)
     store.close()
+
+
+def test_reopen_after_crash_replays_unsaved_ingests(scene, tmp_path):
+    """A peer killed between SOFA state writes (every config.sofa_persist_every ingests) reopens
+    its store file with every photo and the same words (the unsaved ingests are replayed)."""
+    cfg = StoreConfig(auto_rebuild=False, min_photos_to_build=2, geo_check=False, word_radius=0.5,
+                      sofa_persist_every=4)
+    path = tmp_path / "s.sqlite"
+    store = Store(path, config=cfg)
+    for i in range(7):  # built at 2, state written at 2 + 4 = 6, one ingest unsaved
+        store.add_photo(scene.ids[i], scene.features[i])
+    words = {p: store.words_of(p) for p in store.photo_ids()}
+    store.db.close()  # like SIGKILL: no flush of the SOFA state
+    again = Store(path, config=cfg)
+    assert again.photo_ids() == sorted(scene.ids[:7])
+    for p, w in words.items():
+        assert np.array_equal(again.words_of(p), w), p
+    _check_word_index(again)
+    for i in range(7, 10):  # and it carries on
+        assert again.add_photo(scene.ids[i], scene.features[i])
+    _check_word_index(again)
+    again.close()
