@@ -580,8 +580,9 @@ class Peer:
                             n = self._queued.pop(item[1], 1) - 1
                             if n > 0:
                                 self._queued[item[1]] = n
-                if self._ingest_q.empty():
-                    self._write_status()
+                # rate-limited (status_interval_s); also while a backlog is ingested, or the
+                # status file (what launchers watch for convergence) lags by the whole backlog
+                self._write_status()
         finally:
             self._ready.set()
             with self._store_lock:
