@@ -35,9 +35,7 @@ SUN = SUN / np.linalg.norm(SUN)
 
 def scene_rng(name: str, seed: int, *stream: int) -> np.random.Generator:
     """Deterministic generator for (scene name, seed, stream ids)."""
-    return np.random.default_rng(
-        [int(seed) & 0xFFFFFFFF, zlib.crc32(name.encode()), *[int(s) for s in stream]]
-    )
+    return np.random.default_rng([int(seed) & 0xFFFFFFFF, zlib.crc32(name.encode()), *[int(s) for s in stream]])
 
 
 @dataclass
@@ -63,9 +61,7 @@ class SceneBuilder:
     crowd_area: tuple[float, float, float, float] = (-20, 20, -12, 4)  # x0, x1, y0, y1 where the crowd stands
     people_area: tuple[float, float, float, float] = (-25, 25, -12, 20)  # where people walk
     n_people: int = 40
-    obstacles: list[tuple[float, float, float]] = field(
-        default_factory=list
-    )  # (x, y, radius): keep cameras out
+    obstacles: list[tuple[float, float, float]] = field(default_factory=list)  # (x, y, radius): keep cameras out
     ground_ids: list[int] = field(default_factory=list)  # surface ids of the ground
 
     def texture(self, img: np.ndarray) -> int:
@@ -175,28 +171,50 @@ class SceneBuilder:
         y: float,
         height: float,
         crown: float,
-        bark_tex: int,
-        leaf_texs: list[int],
+        bark_tex: int | None = None,
+        leaf_texs: list[int] | None = None,
     ) -> None:
-        """Trunk prism and a canopy of three crossed two-sided alpha-tested quads."""
+        """Trunk prism and a canopy of three crossed two-sided alpha-tested quads.
+
+        Without bark_tex/leaf_texs every tree gets its own bark and leaves (real trees differ: shared
+        textures would make features repeat exactly in other places and mislead matching)."""
+        if bark_tex is None:
+            bark_tex = self.texture(tx.bark((96, 256), rng, tx._colour(rng, (40, 60, 85), 15)))
         self.prism(x, y, 0.12 + 0.03 * height, 0, height * 0.65, bark_tex, sides=7, phase=rng.uniform(0, 1))
         zc0, zc1 = height * 0.35, height
         a0 = rng.uniform(0, np.pi)
         for k in range(3):
             a = a0 + k * np.pi / 3
             d = np.array([np.cos(a), np.sin(a)]) * crown / 2
-            self.wall(
-                (x, y) - d, (x, y) + d, zc0, zc1, leaf_texs[int(rng.integers(len(leaf_texs)))], two_sided=True
-            )
+            if leaf_texs is None:
+                leaf = self.texture(tx.foliage((192, 192), rng, tx._colour(rng, (40, 115, 70), 20)))
+            else:
+                leaf = leaf_texs[int(rng.integers(len(leaf_texs)))]
+            self.wall((x, y) - d, (x, y) + d, zc0, zc1, leaf, two_sided=True)
         self.obstacles.append((x, y, 0.8))
 
-    def lamp(self, x: float, y: float, pole_tex: int, head_tex: int, height: float = 5.0) -> None:
+    def lamp(
+        self,
+        x: float,
+        y: float,
+        pole_tex: int | None,
+        head_tex: int,
+        height: float = 5.0,
+        rng: np.random.Generator | None = None,
+    ) -> None:
+        """A lamp post (own scratched paint when rng is given) with a lamp box on top."""
+        if rng is not None:
+            pole_tex = self.texture(tx.bark((40, 256), rng, tx._colour(rng, (60, 60, 60), 20)))
         self.prism(x, y, 0.07, 0, height, pole_tex, sides=5)
         self.box(x - 0.25, x + 0.25, y - 0.25, y + 0.25, height, height + 0.5, [head_tex], top=head_tex)
         self.obstacles.append((x, y, 0.5))
 
-    def sign(self, rng: np.random.Generator, x: float, y: float, pole_tex: int, texel: float = 0.01) -> None:
+    def sign(
+        self, rng: np.random.Generator, x: float, y: float, pole_tex: int | None = None, texel: float = 0.01
+    ) -> None:
         """A post with a two-sided panel of text and symbols."""
+        if pole_tex is None:
+            pole_tex = self.texture(tx.bark((24, 128), rng, tx._colour(rng, (70, 70, 70), 20)))
         self.prism(x, y, 0.04, 0, 2.6, pole_tex, sides=4)
         img = tx.poster_wall((0.8, 0.6), texel, rng)
         t = self.texture(img)
@@ -210,13 +228,10 @@ class SceneBuilder:
 
 
 def _common_small(b: SceneBuilder, rng: np.random.Generator):
+    """Textures shared by small objects: the poles of the stage truss and lamp heads."""
     pole = b.texture(tx.bark((64, 256), rng, (60, 60, 60)))
     head = b.texture(tx.bark((32, 32), rng, (200, 210, 220)))
-    bark = b.texture(tx.bark((128, 256), rng, (40, 60, 85)))
-    leaves = [
-        b.texture(tx.foliage((256, 256), rng, c)) for c in ((40, 120, 60), (30, 100, 70), (50, 130, 90))
-    ]
-    return pole, head, bark, leaves
+    return pole, head
 
 
 def _skyline(b: SceneBuilder, rng: np.random.Generator, x0: float, x1: float, y: float) -> None:
@@ -235,7 +250,7 @@ def _urban(b: SceneBuilder, width: float, depth: float, style0: int, n_people: i
     rng = scene_rng(b.name, b.seed, 1)
     texel = 0.02
     W2 = width / 2
-    pole, head, bark, leaves = _common_small(b, rng)
+    pole, head = _common_small(b, rng)
     # ground
     gx0, gx1, gy0, gy1 = -W2 - 12, W2 + 12, -25, depth + 12
     g = b.texture(tx.ground((gx1 - gx0, gy1 - gy0), 0.025, rng, "paving"))
@@ -258,8 +273,9 @@ def _urban(b: SceneBuilder, width: float, depth: float, style0: int, n_people: i
             ft = b.texture(tx.facade((bw, h), texel, rng, style=style + k))
             side_t = b.texture(tx.facade((bd, h), texel, rng, style=style + k + 1))
             b.wall(front0, front1, 0, h, ft, target=True)
+            side_t2 = b.texture(tx.facade((bd, h), texel, rng, style=style + k + 2))
             b.wall(front1, back1, 0, h, side_t, target=False)
-            b.wall(back0, front0, 0, h, side_t, target=False)
+            b.wall(back0, front0, 0, h, side_t2, target=False)
             s += bw + (rng.uniform(3, 6) if rng.random() < 0.25 else 0.0)  # sometimes a side street
             k += 1
 
@@ -269,9 +285,9 @@ def _urban(b: SceneBuilder, width: float, depth: float, style0: int, n_people: i
     _skyline(b, rng, -W2 - 40, W2 + 40, depth + 70)
     # street furniture in the square: lamps, signs, trees, kiosks (different depths, thin occluders)
     for _ in range(int(width / 8)):
-        b.lamp(rng.uniform(-W2 + 4, W2 - 4), rng.uniform(6, depth - 5), pole, head)
+        b.lamp(rng.uniform(-W2 + 4, W2 - 4), rng.uniform(6, depth - 5), None, head, rng=rng)
     for _ in range(int(width / 14)):
-        b.sign(rng, rng.uniform(-W2 + 4, W2 - 4), rng.uniform(5, depth - 6), pole)
+        b.sign(rng, rng.uniform(-W2 + 4, W2 - 4), rng.uniform(5, depth - 6))
     for _ in range(int(width / 20)):
         b.tree(
             rng,
@@ -279,12 +295,10 @@ def _urban(b: SceneBuilder, width: float, depth: float, style0: int, n_people: i
             rng.uniform(8, depth - 8),
             rng.uniform(6, 9),
             rng.uniform(3, 5),
-            bark,
-            leaves,
         )
     for _ in range(2):
         x, y = rng.uniform(-W2 + 10, W2 - 10), rng.uniform(12, depth - 10)
-        kt = [b.texture(tx.poster_wall((3, 2.6), texel, rng)) for _ in range(2)]
+        kt = [b.texture(tx.poster_wall((3, 2.6), texel, rng)) for _ in range(4)]
         b.box(
             x - 1.5,
             x + 1.5,
@@ -307,7 +321,7 @@ def _park(b: SceneBuilder, width: float, depth: float, stage_w: float, n_trees: 
     rng = scene_rng(b.name, b.seed, 1)
     texel = 0.02
     W2 = width / 2
-    pole, head, bark, leaves = _common_small(b, rng)
+    pole, head = _common_small(b, rng)
     gx0, gx1, gy0, gy1 = -W2 - 15, W2 + 15, -25, depth + 25
     g = b.texture(tx.ground((gx1 - gx0, gy1 - gy0), 0.03, rng, "grass"))
     b.ground_ids.append(b.horizontal(gx0, gx1, gy0, gy1, 0.0, g))
@@ -323,14 +337,19 @@ def _park(b: SceneBuilder, width: float, depth: float, stage_w: float, n_trees: 
         depth,
         0,
         1.2,
-        [front_t, side_t, front_t, side_t],
+        [
+            front_t,
+            side_t,
+            b.texture(tx.poster_wall((stage_w, 1.2), texel, rng)),
+            b.texture(tx.poster_wall((8, 1.2), texel, rng)),
+        ],
         top=floor_t,
         target_sides=(True, False, False, False),
     )
     back_t = b.texture(tx.poster_wall((stage_w, 9), texel, rng))
     b.wall((-s2, depth), (s2, depth), 1.2, 10.2, back_t, target=True)
     for sx in (-s2 - 2.2, s2 + 0.6):
-        sp = [b.texture(tx.poster_wall((1.6, 6), texel, rng)) for _ in range(2)]
+        sp = [b.texture(tx.poster_wall((1.6, 6), texel, rng)) for _ in range(4)]
         b.box(
             sx,
             sx + 1.6,
@@ -365,7 +384,12 @@ def _park(b: SceneBuilder, width: float, depth: float, stage_w: float, n_trees: 
             t_front = b.texture(tx.poster_wall((kw, kh), texel, rng))
             t_side = b.texture(tx.poster_wall((3, kh), texel, rng))
             x0, x1 = (xk, xk + 3) if side > 0 else (xk - 3, xk)
-            faces = [t_side, t_front, t_side, t_front]
+            faces = [
+                t_side,
+                t_front,
+                b.texture(tx.poster_wall((3, kh), texel, rng)),
+                b.texture(tx.poster_wall((kw, kh), texel, rng)),
+            ]
             tsides = (True, side < 0, False, side > 0)
             b.box(x0, x1, y, y + kw, 0, kh, faces, top=t_side, target_sides=tsides)
             b.obstacles.append(((x0 + x1) / 2, y + kw / 2, kw))
@@ -385,8 +409,6 @@ def _park(b: SceneBuilder, width: float, depth: float, stage_w: float, n_trees: 
             rng.uniform(-5, depth + 10),
             rng.uniform(7, 12),
             rng.uniform(4, 7),
-            bark,
-            leaves,
         )
     for _ in range(max(3, n_trees // 3)):
         b.tree(
@@ -395,13 +417,11 @@ def _park(b: SceneBuilder, width: float, depth: float, stage_w: float, n_trees: 
             rng.uniform(depth + 3, depth + 15),
             rng.uniform(8, 13),
             rng.uniform(5, 7),
-            bark,
-            leaves,
         )
     for _ in range(int(width / 8)):
-        b.lamp(rng.uniform(-W2 + 3, W2 - 3), rng.uniform(4, depth - 10), pole, head, height=4.0)
+        b.lamp(rng.uniform(-W2 + 3, W2 - 3), rng.uniform(4, depth - 10), None, head, height=4.0, rng=rng)
     for _ in range(int(width / 18)):
-        b.sign(rng, rng.uniform(-W2 + 3, W2 - 3), rng.uniform(4, depth - 10), pole)
+        b.sign(rng, rng.uniform(-W2 + 3, W2 - 3), rng.uniform(4, depth - 10))
     b.crowd_area = (-0.35 * width, 0.35 * width, -12.0, 4.0)
     b.people_area = (-W2 + 5, W2 - 5, -12.0, depth - 9)
     b.n_people = n_people

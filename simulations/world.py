@@ -138,8 +138,8 @@ class World:
         self.people: list[Person] = []
         for _ in range(spec.n_people):
             x0, x1, y0, y1 = spec.people_area
-            body = spec.texture(tx.clothing((48, 128), rng))
-            headt = spec.texture(tx.face((16, 16), rng))
+            body = spec.texture(tx.clothing((4 * 48, 128), rng))  # a quarter per side: front, back, ...
+            headt = spec.texture(tx.face((4 * 16, 16), rng))
             self.people.append(
                 Person(
                     np.array([rng.uniform(x0, x1), rng.uniform(y0, y1)]),
@@ -286,7 +286,8 @@ class World:
                         np.c_[p1 - p0, np.zeros(P)],
                         np.c_[np.zeros((P, 2)), -(z1 - z0)],
                         tex,
-                        np.c_[np.zeros((P, 2)), sizes],
+                        # each side shows its own quarter of the texture (no repeated patch)
+                        np.c_[sizes[:, 0] * k / 4, np.zeros(P), sizes[:, 0] * (k + 1) / 4, sizes[:, 1]],
                         np.full(P, 0.85),
                         sid,
                     )
@@ -577,7 +578,7 @@ def _cache_dir() -> Path | None:
 
 # Bump when World.__init__, Person, QuadSet or QuadBuilder change what a built world holds: cached
 # worlds are keyed by this and by the code of scenes.py and textures.py (geometry and textures).
-WORLD_DATA_VERSION = 1
+WORLD_DATA_VERSION = 2
 
 
 def _code_hash() -> str:

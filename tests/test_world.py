@@ -124,11 +124,14 @@ def test_sift_matches_between_rendered_photos_agree_with_ground_truth_F():
 
     w = make_world("urban1", 0)
     cams = w.crowd_cameras(30)
-    # the best-overlapping pair among the first photos
-    best = max(
-        ((i, j) for i in range(30) for j in range(i + 1, 30) if cams[i].R[2] @ cams[j].R[2] > 0.9),
-        key=lambda ij: w.overlap(cams[ij[0]], cams[ij[1]], grid=(16, 9)),
-    )
+    # the best-overlapping pair among the first photos taken near each other (similar scale)
+    near = [
+        (i, j)
+        for i in range(30)
+        for j in range(i + 1, 30)
+        if cams[i].R[2] @ cams[j].R[2] > 0.9 and np.linalg.norm(cams[i].center - cams[j].center) < 12
+    ]
+    best = max(near, key=lambda ij: w.overlap(cams[ij[0]], cams[ij[1]], grid=(16, 9)))
     i, j = best
     (ka, da), (kb, db) = sift_features(w.photo(i)[0]), sift_features(w.photo(j)[0])
     ia, ib = ratio_matches(da, db)
