@@ -328,12 +328,12 @@ def bench_world(scene: str = "urban1", n: int = 60, radius: float = 0.05) -> dic
     # ground-truth point id: features of different photos whose 3D points are within radius
     allp = np.concatenate(pts3)
     owner = np.concatenate([np.full(len(p), i) for i, p in enumerate(pts3)])
-    ok = np.isfinite(allp).all(axis=1)
+    valid3 = np.isfinite(allp).all(axis=1)
     out: dict = {"scene": scene, "photos": n, "render_extract_s": render_extract_s}
-    tree = cKDTree(np.where(ok[:, None], allp, 1e9))
+    tree = cKDTree(np.where(valid3[:, None], allp, 1e9))
     n_true = 0
     for i in range(n):
-        sel = np.flatnonzero((owner == i) & ok)
+        sel = np.flatnonzero((owner == i) & valid3)
         nb = tree.query_ball_point(allp[sel], r=radius)
         # one true correspondence per feature and later photo that sees the same point
         n_true += sum(len({int(owner[q]) for q in lst if owner[q] > i}) for lst in nb)
@@ -345,10 +345,10 @@ def bench_world(scene: str = "urban1", n: int = 60, radius: float = 0.05) -> dic
             d = np.linalg.norm(pts3[i][ia] - pts3[j][ib], axis=1)
             good += int((d < radius).sum())
             tot += len(ia)
-        rx_true = []
-        for i in range(n):
-            tx, ty = w.true_order(pts3[i])
-            rx_true.append(np.c_[tx, ty])
+        # true order of all features' 3D points at once (ranks are relative to the set given)
+        tx, ty = w.true_order(np.where(np.isfinite(allp), allp, 0.0))
+        txy = np.where(valid3[:, None], np.c_[tx, ty], np.nan)
+        rx_true = [txy[owner == i] for i in range(n)]
         kx, ky = true_kendall(s, ids, rx_true)
         # floor: each photo's own order vs the true order of its words
         fl = []
