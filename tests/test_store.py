@@ -275,3 +275,20 @@ def test_threads_share_a_file_store(scene, tmp_path):
     assert s.photo_ids() == sorted(scene.ids[:8])
     assert s.stats()["multi_view_words"] > 100
     s.close()
+
+
+def test_markov_aggregator_in_the_store():
+    """The paper's chain as the store's aggregator on a small scene: same kind of answer."""
+    sc = make_scene(n_photos=6, n_points=600, facade=30.0, max_features=150, seed=4)
+    s = Store(":memory:", StoreConfig(aggregator="markov", markov_time_limit_s=30.0, min_photos_to_build=10**6))
+    for pid, f in zip(sc.ids, sc.features, strict=True):
+        s.add_photo(pid, f)
+    s.rebuild()
+    words, rx, ry = s.ranks()
+    assert len(words) > 20
+    np.testing.assert_allclose(np.sort(rx), np.linspace(0, 1, len(words)))
+    if s.markov_finished:
+        kx, ky = s.kendall()
+        assert kx < 0.15 and ky < 0.15
+    with pytest.raises(ValueError, match="aggregator"):
+        Store(":memory:", StoreConfig(aggregator="nope"))
