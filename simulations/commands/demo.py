@@ -22,6 +22,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scene", default=d.scene, help=f"world (default {d.scene}; see `havealook world list`)")
     p.add_argument("--seed", type=int, default=d.seed, help=f"seed (default {d.seed})")
     p.add_argument("--out", default=d.out, help=f"output folder (default {d.out})")
+    p.add_argument(
+        "--photos-per-peer", type=int, default=d.photos_per_peer, help="crowd photos each seat shares (default: all)"
+    )
+    p.add_argument(
+        "--max-features", type=int, default=d.max_features, help="SIFT features per shared photo (default: config)"
+    )
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object on the last line")
     p.set_defaults(func=run)
 
@@ -31,7 +37,14 @@ def run(args: argparse.Namespace) -> int:
 
     if args.peers < 1:
         raise ValueError("--peers must be at least 1")
-    cfg = DemoConfig(scene=args.scene, peers=args.peers, seed=args.seed, out=args.out)
+    cfg = DemoConfig(
+        scene=args.scene,
+        peers=args.peers,
+        seed=args.seed,
+        out=args.out,
+        photos_per_peer=args.photos_per_peer,
+        max_features=args.max_features,
+    )
     s = run_demo(cfg, say=lambda m: print(m, file=sys.stderr, flush=True))
     print(
         f"demo: {s['answers']}/{cfg.peers} answers, {s['successes']} guided to success, "
