@@ -14,13 +14,13 @@ SECRET = "correct horse battery staple"
 SCALE = 0.4  # lund-door photos are 1296x1936; 0.4 keeps SIFT and the store quick on 2 cores
 
 
-def lund_photos(shared_data: Path, indices: list[int]) -> list[np.ndarray]:
+def lund_photos(shared_data: Path, indices: list[int], scale: float = SCALE) -> list[np.ndarray]:
     """Downscaled lund-door photos (every view overlaps, so the store has multi-view words)."""
     paths = sorted((shared_data / "lund-door" / "images").glob("*.JPG"))
     out = []
     for i in indices:
         img = cv2.imread(str(paths[i]))
-        out.append(cv2.resize(img, None, fx=SCALE, fy=SCALE, interpolation=cv2.INTER_AREA))
+        out.append(cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA))
     return out
 
 

@@ -20,7 +20,7 @@ pytestmark = [pytest.mark.network, pytest.mark.slow, pytest.mark.realdata]
 @pytest.fixture(scope="module")
 def pair(tmp_path_factory, shared_data):
     wd = tmp_path_factory.mktemp("look")
-    imgs = lund_photos(shared_data, [0, 1, 2, 3])
+    imgs = lund_photos(shared_data, [0, 1, 2, 3], scale=0.25)  # small: guidance steps stay quick
     sources = [
         ["--photos", str(write_folder(wd / "s0", imgs[:2], "a"))],
         ["--photos", str(write_folder(wd / "s1", imgs[2:], "b"))],

@@ -90,9 +90,12 @@ def run(args: argparse.Namespace) -> int:
                 flush=True,
             )
         deadline = time.monotonic() + args.timeout
-        while handle.pending() and time.monotonic() < deadline:
-            msg = handle.next(timeout=0.2)
+        while time.monotonic() < deadline:
+            # pending() turns empty as soon as the last result arrives; print what is still queued first
+            msg = handle.next(timeout=0.2 if handle.pending() else 0.0)
             if msg is None:
+                if not handle.pending():
+                    break
                 continue
             if not args.json:
                 print(describe(msg, time.monotonic() - handle.t0), flush=True)

@@ -32,6 +32,7 @@ class PeerProcess:
     log_path: Path  # stdout + stderr
     endpoint: str | None  # where it listens when it is a seed, else None
     proc: subprocess.Popen = field(repr=False)
+    _terminated: bool = field(default=False, repr=False)
 
     def status(self) -> dict[str, Any] | None:
         """Its last status (None before the first write)."""
@@ -59,10 +60,16 @@ class PeerProcess:
             self.proc.send_signal(signal.SIGKILL)
             self.proc.wait(timeout=10)
 
+    def terminate(self) -> None:
+        """Send SIGTERM once (a second one could hit the interpreter while it exits)."""
+        if self.alive() and not self._terminated:
+            self._terminated = True
+            self.proc.send_signal(signal.SIGTERM)
+
     def stop(self, grace_s: float = 15.0) -> int | None:
         """SIGTERM, wait up to grace_s, then SIGKILL; returns the exit code."""
         if self.alive():
-            self.proc.send_signal(signal.SIGTERM)
+            self.terminate()
             try:
                 self.proc.wait(timeout=grace_s)
             except subprocess.TimeoutExpired:
@@ -165,8 +172,7 @@ def start_mesh(
 def stop_all(procs: Sequence[PeerProcess], grace_s: float = 15.0) -> None:
     """SIGTERM every process at once, then wait for each (SIGKILL after the grace)."""
     for p in procs:
-        if p.alive():
-            p.proc.send_signal(signal.SIGTERM)
+        p.terminate()
     for p in procs:
         p.stop(grace_s)
 

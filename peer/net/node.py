@@ -144,7 +144,10 @@ class LookHandle:
             if msg.state != ACCEPTED:
                 self.first_step_s.setdefault(msg.responder, t - self.t0)
         else:
+            # queue first: whoever sees pending() empty finds the final message already queued
+            self.inbox.put((t, msg))
             self.done[msg.responder] = msg
+            return
         self.inbox.put((t, msg))
 
     def next(self, timeout: float | None = None) -> GuidanceUpdate | GuidanceDone | None:
