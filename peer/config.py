@@ -72,6 +72,8 @@ class TrackerConfig:
     redetect_coverage: float = 0.35  # or when live points' bounding box covers less of the frame than this
     compensate_exposure: bool = True  # match the keyframe's grey gain/offset to each frame (photo vs preview)
     rotation_slack: float = 0.05  # K given: rotation model while its rms residual <= (1 + this) x the H's
+    self_calibrate: bool = True  # without K: estimate f at keyframe switches, then use the rotation model
+    calibrate_min_deg: float = 6.0  # smallest turn since the keyframe that gives a focal estimate, degrees
 
 
 @dataclass(frozen=True)

@@ -111,6 +111,18 @@ def test_wrong_K_falls_back_to_the_homography(synthetic_view):
     assert np.all(err < 1.5), err
 
 
+def test_focal_length_self_calibrated_without_K(synthetic_view):
+    Rs = _sweep(36, -1.0, 0.2, pan0=17)
+    tr = FrameTracker(synthetic_view.frame(Rs[0]))
+    err = _errors(synthetic_view, Rs, tr, reduce=np.mean)
+    assert tr.focal_estimate is not None
+    assert abs(tr.focal_estimate / synthetic_view.K[0, 0] - 1) < 0.005
+    assert tr.rotation_frames > 0 and np.all(err < 1.5), err
+    tr = FrameTracker(synthetic_view.frame(Rs[0]), TrackerConfig(self_calibrate=False))
+    _errors(synthetic_view, Rs[:12], tr)
+    assert tr.focal_estimate is None and tr.rotation_frames == 0
+
+
 def test_downscaled_1280x720_sequence():
     photo = _texture(2600, 1700, seed=3)
     Kp = np.array([[1000.0, 0, 1300], [0, 1000.0, 850], [0, 0, 1]])

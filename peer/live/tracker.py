@@ -11,7 +11,9 @@ corners survive or they cover too little of the frame, the current frame becomes
 
 With K known the motion model is a rotation (3 degrees of freedom, H = K R K^-1 fitted to the
 inliers' rays), which drifts less than a free homography over long sweeps; a frame whose rotation
-fit is clearly worse than the homography (K wrong) keeps the homography.
+fit is clearly worse than the homography (K wrong) keeps the homography. Without K the focal
+length is self-calibrated at keyframe switches (square pixels, principal point at the centre),
+under the same check.
 
 A frame that cannot be registered (blank, covered, unrelated, too fast) gives None; later frames
 are tried against the last keyframe (KLT from the last good position, then ORB matching), so the
@@ -64,6 +66,9 @@ class FrameTracker:
             self._Kw_inv = np.linalg.inv(self._Kw)
         else:
             self._Kw = self._Kw_inv = None
+        self._calibrate = K is None and config.self_calibrate
+        self._focals: list[float] = []  # self-calibrated focal lengths, work px
+        self._last_rms = 0.0  # rms residual of the last homography fit, work px
         self._win = (config.lk_window, config.lk_window)
         self._criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03)
         self._orb = None
@@ -138,6 +143,64 @@ class FrameTracker:
         self._H_key_cur = np.eye(3)
         self._key_orb = None
 
+    def _rotation_fit(self, Kw: np.ndarray, src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, float]:
+        """(H = Kw R Kw^-1 with R fitted to the rays of src -> dst (N, 2) work px, its rms residual px)."""
+        Kw_inv = np.linalg.inv(Kw)
+        a = np.c_[src, np.ones(len(src))] @ Kw_inv.T
+        b = np.c_[dst, np.ones(len(dst))] @ Kw_inv.T
+        a /= np.linalg.norm(a, axis=1, keepdims=True)
+        b /= np.linalg.norm(b, axis=1, keepdims=True)
+        H = normalize_homography(Kw @ _kabsch(a, b) @ Kw_inv)
+        return H, float(np.sqrt(np.mean(reprojection_errors(H, src, dst) ** 2)))
+
+    def _self_calibrate(self, src: np.ndarray, dst: np.ndarray, r_h: float) -> None:
+        """Estimate the focal length from inlier matches src -> dst (work px) of a large enough turn.
+
+        Assumes square pixels and the principal point at the image centre. The focal length
+        minimising the rotation model's residuals is kept when that model fits about as well as
+        the free homography; the median of the estimates so far becomes K (checked per frame).
+        """
+        c = self.config
+        w, h = self._work_size
+        cx, cy = (w - 1) / 2, (h - 1) / 2
+
+        def cost(logf: float) -> float:
+            f = np.exp(logf)
+            return self._rotation_fit(np.array([[f, 0, cx], [0, f, cy], [0, 0, 1.0]]), src, dst)[1]
+
+        grid = np.linspace(np.log(0.3 * w), np.log(5.0 * w), 30)
+        costs = [cost(g) for g in grid]
+        i = int(np.argmin(costs))
+        lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
+        g = (np.sqrt(5) - 1) / 2
+        x1, x2 = hi - g * (hi - lo), lo + g * (hi - lo)
+        f1, f2 = cost(x1), cost(x2)
+        for _ in range(30):  # golden section: |log f| to ~1e-7
+            if f1 < f2:
+                hi, x2, f2 = x2, x1, f1
+                x1 = hi - g * (hi - lo)
+                f1 = cost(x1)
+            else:
+                lo, x1, f1 = x1, x2, f2
+                x2 = lo + g * (hi - lo)
+                f2 = cost(x2)
+        f = float(np.exp((lo + hi) / 2))
+        Kw = np.array([[f, 0, cx], [0, f, cy], [0, 0, 1.0]])
+        H_rot, r_rot = self._rotation_fit(Kw, src, dst)
+        R = np.linalg.inv(Kw) @ H_rot @ Kw
+        angle = np.degrees(np.arccos(np.clip((np.trace(R / np.cbrt(np.linalg.det(R))) - 1) / 2, -1, 1)))
+        if angle < c.calibrate_min_deg or r_rot > r_h * (1.0 + c.rotation_slack):
+            return
+        self._focals.append(f)
+        f = float(np.median(self._focals))
+        self._Kw = np.array([[f, 0, cx], [0, f, cy], [0, 0, 1.0]])
+        self._Kw_inv = np.linalg.inv(self._Kw)
+
+    @property
+    def focal_estimate(self) -> float | None:
+        """Self-calibrated focal length in full-frame px (median of the estimates), None if none yet."""
+        return float(np.median(self._focals)) / self._S[0, 0] if self._focals else None
+
     def _fit(self, src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         c = self.config
         fit = find_homography(src, dst, threshold=c.ransac_threshold)
@@ -146,17 +209,12 @@ class FrameTracker:
         H, inl = fit
         if inl.sum() < c.min_inliers or inl.mean() < c.min_inlier_ratio:
             return None
+        self._last_rms = float(np.sqrt(np.mean(reprojection_errors(H, src[inl], dst[inl]) ** 2)))
         if self._Kw is not None:  # rotation-only model on the inliers' rays
-            a = np.c_[src[inl], np.ones(inl.sum())] @ self._Kw_inv.T
-            b = np.c_[dst[inl], np.ones(inl.sum())] @ self._Kw_inv.T
-            a /= np.linalg.norm(a, axis=1, keepdims=True)
-            b /= np.linalg.norm(b, axis=1, keepdims=True)
-            H_rot = normalize_homography(self._Kw @ _kabsch(a, b) @ self._Kw_inv)
+            H_rot, r_rot = self._rotation_fit(self._Kw, src[inl], dst[inl])
             # A wrong K (1% in f already drifts ~7 px over 60 deg) shows as residuals the free
             # homography does not have (exact K: rms ratio ~1.006; 1% off: ~1.19): keep the homography.
-            r_rot = np.sqrt(np.mean(reprojection_errors(H_rot, src[inl], dst[inl]) ** 2))
-            r_h = np.sqrt(np.mean(reprojection_errors(H, src[inl], dst[inl]) ** 2))
-            if r_rot <= r_h * (1.0 + c.rotation_slack):
+            if r_rot <= self._last_rms * (1.0 + c.rotation_slack):
                 H = H_rot
                 self.rotation_frames += 1
         return H, inl
@@ -250,6 +308,8 @@ class FrameTracker:
         span = self._cur_pts.max(0) - self._cur_pts.min(0) if len(self._cur_pts) else np.zeros(2)
         coverage = float(span[0] * span[1]) / (w * h)
         if len(self._cur_pts) < c.redetect_below or coverage < c.redetect_coverage:
+            if self._calibrate:  # the turn since the keyframe is now at its largest
+                self._self_calibrate(self._key_pts, self._cur_pts, self._last_rms)
             self._start_keyframe(grey, H_ref_cur)
             self.keyframes += 1
         self.H = self._full(H_ref_cur)
