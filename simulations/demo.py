@@ -202,7 +202,9 @@ def run_demo(cfg: DemoConfig = DemoConfig(), say: Callable[[str], None] = print)
                 ok, off = _score(world, target_X, report)
                 answers.append({
                     "peer": who,
-                    "answered": d is not None or bool(ups),
+                    # an answer is a final result; updates alone (then silence) are a timeout
+                    "answered": d is not None,
+                    "updates": len(ups),
                     "outcome": None if d is None else d.outcome,
                     "steps": None if d is None else d.steps,
                     "success": ok,
