@@ -415,17 +415,25 @@ def poster_wall(size_m: tuple[float, float], texel_m: float, rng: np.random.Gene
     img = np.clip(plaster((h, w), rng, tuple(int(v) for v in rng.integers(20, 120, 3)), 0.4), 0, 255).astype(np.uint8)
     palette = [tuple(int(v) for v in rng.integers(0, 256, 3)) for _ in range(10)]
     for _ in range(int(wm * hm / 6)):
+        # a poster: its own colour gradient and noise ("a picture"), marks and text in shades of it
         x0, y0 = int(rng.integers(0, w)), int(rng.integers(0, h))
         pw, ph = int(rng.uniform(0.8, 3) * px), int(rng.uniform(0.8, 3) * px)
-        col = palette[int(rng.integers(len(palette)))]
-        cv2.rectangle(img, (x0, y0), (x0 + pw, y0 + ph), col, -1)
-        scatter_marks(img[y0 : y0 + ph, x0 : x0 + pw], rng, 12, (int(0.05 * px), int(0.4 * px)), palette=palette)
+        sub = img[y0 : y0 + ph, x0 : x0 + pw]
+        if sub.shape[0] < 4 or sub.shape[1] < 4:
+            continue
+        c0 = np.array(palette[int(rng.integers(len(palette)))], np.float32)
+        c1 = rng.integers(0, 256, 3).astype(np.float32)
+        g = np.linspace(0, 1, sub.shape[1], dtype=np.float32)[None, :, None]
+        pic = c0 * (1 - g) + c1 * g
+        pic = pic * (1 + 0.35 * value_noise(sub.shape[:2], rng, octaves=6, base_cells=4)[..., None])
+        sub[:] = _u8(pic)
+        scatter_marks(sub, rng, 14, (int(0.05 * px), int(0.4 * px)), base=tuple(int(v) for v in c0))
     # a row of lights (repeated structure)
     for x in range(int(0.5 * px), w, int(1.2 * px)):
         cv2.circle(img, (x, int(0.4 * px)), int(0.15 * px), (230, 240, 250), -1, cv2.LINE_AA)
         cv2.circle(img, (x, int(0.4 * px)), int(0.2 * px), (20, 20, 20), max(1, int(0.03 * px)), cv2.LINE_AA)
-    scatter_marks(img, rng, int(wm * hm * 0.5), (int(0.05 * px), int(0.5 * px)), palette=palette)
-    return _finish(img.astype(np.float32))
+    scatter_marks(img, rng, int(wm * hm * 0.5), (int(0.05 * px), int(0.5 * px)))
+    return _finish(img)
 
 
 def hedge(size_m: tuple[float, float], texel_m: float, rng: np.random.Generator) -> np.ndarray:
