@@ -39,7 +39,11 @@ class DemoConfig:
     look_timeout_s: float = 900.0  # how long Alice waits for every final result
     session: str = "demo"  # Zenoh session name
     photos_per_peer: int | None = None  # crowd photos each seat shares (None: all of its share of the world)
-    max_features: int | None = None  # SIFT features per shared photo (None: peer.config.FeatureConfig default)
+    # SIFT features per shared crowd photo (None: peer.config.FeatureConfig default, 4000). 2000 halves
+    # the stores' dictionary builds and quarters the descriptor matching of the guidance sessions
+    # (seed 0, 5 peers, load ~20: 155 s instead of 326 s, same 5/5 successes and final offsets);
+    # the responders' own live views keep the default
+    max_features: int | None = 2000
 
 
 def _decode_jpeg(data: bytes | None) -> np.ndarray | None:

@@ -26,7 +26,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--photos-per-peer", type=int, default=d.photos_per_peer, help="crowd photos each seat shares (default: all)"
     )
     p.add_argument(
-        "--max-features", type=int, default=d.max_features, help="SIFT features per shared photo (default: config)"
+        "--max-features",
+        type=int,
+        default=d.max_features,
+        help=f"SIFT features per shared photo (default {d.max_features}; 4000 is the peers' own default)",
     )
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object on the last line")
     p.set_defaults(func=run)
