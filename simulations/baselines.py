@@ -311,7 +311,7 @@ def sfm_baseline(scene: str, out: Path, config: EvalConfig, sizes: list[int], pr
     pairs_p = out / scene / "pairs.json"
     pairs = ([Pair.from_json(d) for d in json.loads(pairs_p.read_text())] if pairs_p.is_file()
              else choose_pairs(world, scene, config.seed, PairConfig(n_pairs=config.n_pairs), n_photos=n))
-    cache = PhotoCache(out / "cache", world, scene, config.seed)
+    cache = PhotoCache(Path(config.cache_dir) if config.cache_dir else out / "cache", world, scene, config.seed)
     rng = np.random.default_rng(config.seed + 17)
     rows = []
     for size in sizes:

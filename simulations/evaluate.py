@@ -40,6 +40,7 @@ class EvalConfig:
     pairs: PairConfig = field(default_factory=PairConfig)  # pair selection
     destination_as_image: bool = False  # pass I_d as an image (Alice's photo) instead of its store id
     strips: int = 3  # Figure-1 strips written per scene
+    cache_dir: str | None = None  # rendered photos + features cache (None: OUT/cache); shareable between runs
 
 
 # --- the success criterion (pure geometry) ---------------------------------------------------
@@ -164,6 +165,11 @@ def _features_from_npz(path: Path):
         return Features(z["keypoints"], z["descriptors"], z["scales"], z["angles"], w, h)
 
 
+def feature_tag(cfg) -> str:
+    """Short hash of the feature settings: a change of FeatureConfig never reuses cached features."""
+    return f"{zlib.crc32(repr(cfg).encode()) & 0xFFFF:04x}"
+
+
 def world_code_tag() -> str:
     """Short hash of the world code (world, scenes, textures, renderer) for cache keys."""
     h = hashlib.sha1()
@@ -204,10 +210,8 @@ class PhotoCache:
         from peer.config import FeatureConfig
         from peer.features import extract_features
 
-        # The file name carries the feature settings: a change of FeatureConfig never reuses old files.
         cfg = FeatureConfig()
-        tag = zlib.crc32(repr(cfg).encode()) & 0xFFFF
-        p = self.dir / f"{i:04d}.features-{tag:04x}.npz"
+        p = self.dir / f"{i:04d}.features-{feature_tag(cfg)}.npz"
         if p.is_file():
             return _features_from_npz(p)
         img, _ = self.image(i)
@@ -370,7 +374,7 @@ def evaluate_scene(scene: str, out: Path, config: EvalConfig = EvalConfig(), pro
     world = make_world(scene, seed=config.seed)
     n_all = len(world.crowd_cameras())
     n = min(config.photos, n_all) if config.photos else n_all
-    cache = PhotoCache(out / "cache", world, scene, config.seed)
+    cache = PhotoCache(Path(config.cache_dir) if config.cache_dir else out / "cache", world, scene, config.seed)
     say(f"{scene}: {n} photos (render + features, cached)")
     scene_dir = out / scene
     scene_dir.mkdir(parents=True, exist_ok=True)

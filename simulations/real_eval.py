@@ -188,9 +188,12 @@ def evaluate_real(folder: Path | None = None, out: Path | None = None, config: R
     out.mkdir(parents=True, exist_ok=True)
     cams, img_dir = load_cameras(folder)
     images = {n: read_image(img_dir / n) for n in sorted(cams)}
+    from peer.config import FeatureConfig
+    from simulations.evaluate import feature_tag
+
     feats = {}
     for n, img in images.items():
-        cache = out / f"{Path(n).stem}.features.npz"
+        cache = out / f"{Path(n).stem}.features-{feature_tag(FeatureConfig())}.npz"
         if cache.is_file():
             from simulations.evaluate import _features_from_npz
 

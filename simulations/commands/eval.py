@@ -45,9 +45,10 @@ def run(args) -> int:
     out = Path(args.out)
     cfg = EvalConfig(n_pairs=args.pairs, seed=args.seed, photos=args.photos,
                      user=UserConfig(max_captures=args.max_captures),
-                     destination_as_image=args.destination_image)
-    results = evaluate(scenes, out, cfg, progress=stderr_progress)
-    summary = {"scenes": [r.summary() for r in results], "report": str(out / "report.md")}
+                     destination_as_image=args.destination_image, cache_dir=args.cache)
+    results = [] if args.skip_table else evaluate(scenes, out, cfg, progress=stderr_progress)
+    report = out / ("extra.md" if args.skip_table else "report.md")
+    summary = {"scenes": [r.summary() for r in results], "report": str(report)}
     baselines = [b for b in (args.baselines or "").split(",") if b]
     if baselines:
         from simulations.baselines import run_baselines
@@ -58,18 +59,33 @@ def run(args) -> int:
         from simulations.real_eval import evaluate_real
 
         summary["real"] = evaluate_real(out=out / "real", progress=stderr_progress)
-    write_report(results, out, cfg)
+    if args.skip_table:
+        out.mkdir(parents=True, exist_ok=True)
+        report.write_text("# Baselines and real photos\n")
+    else:
+        write_report(results, out, cfg)
     if baselines or args.real:
         from simulations.baselines import append_report
 
-        append_report(out / "report.md", summary.get("baselines"), summary.get("real"))
+        append_report(report, summary.get("baselines"), summary.get("real"))
     for s in summary["scenes"]:
         print(
             f"{s['scene']}: photos {s['photos']}, success {s['successes']}/{s['pairs']} "
             f"({s['success_rate']:.0%}), mean intermediate views {s['mean_intermediate_views']:.2f}, "
             f"guidance {s['guidance_seconds_mean']:.2f} s/run, dictionary {s['dictionary_seconds']:.1f} s"
         )
-    print(f"report: {out / 'report.md'}")
+    for name, rows in (summary.get("baselines") or {}).items():
+        if name == "homography":
+            ok = sum(r["success"] for r in rows)
+            print(f"homography baseline: success {ok}/{len(rows)}")
+        elif name == "sfm":
+            for r in rows:
+                if "size" in r:
+                    print(f"sfm {r['size']} photos: {r['seconds']:.0f} s, registered {r['registered']}/"
+                          f"{r['images']}, success {r['success']}")
+    if "real" in summary:
+        print("real photos: " + ", ".join(f"{k} {v}" for k, v in summary["real"].items()))
+    print(f"report: {report}")
     if args.json:
         print(json.dumps(_clean(summary), default=float))
     return 0
@@ -86,7 +102,10 @@ def register(sub) -> None:
                    help="pass I_d as an image (Alice's photo) rather than its store id")
     p.add_argument("--baselines", default="", help="also run baselines: homography,sfm (sfm needs pycolmap)")
     p.add_argument("--sfm-sizes", default="20,40,60,80,100,120", help="SfM subset sizes")
+    p.add_argument("--skip-table", action="store_true",
+                   help="skip Experiment 1 (baselines then use the store and pairs of an earlier run in OUT)")
     p.add_argument("--real", action="store_true", help="also the real-photo transfer error (herz-jesus-p25)")
     p.add_argument("--out", required=True, help="output folder (report.md, results.json, strips, cache)")
+    p.add_argument("--cache", default=None, help="photo/feature cache folder (default OUT/cache)")
     p.add_argument("--json", action="store_true", help="last stdout line: one JSON object with the figures")
     p.set_defaults(func=run)
