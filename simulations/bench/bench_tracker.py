@@ -16,7 +16,8 @@ Figures printed:
   error of tracked points against their true positions, at the end and the
   maximum over the sweep, for (a) the target point that starts 60 degrees to the side (outside the
   reference view) and ends at the centre, (b) the reference centre, (c) the mean over a grid of the
-  current frame; for the free homography and the rotation-only model (K known).
+  current frame; without K (free homography, then the rotation model once the focal length is
+  self-calibrated and consistent) and with the true K (rotation model).
 
 Run: .venv/bin/python -m simulations.bench bench_tracker   (about two minutes)
 """
@@ -142,7 +143,8 @@ def drift(frames: list, Rs: list, tracker_K: np.ndarray | None, config: TrackerC
         g_ref = transform_points(np.linalg.inv(Ht), grid)
         e_grid.append(np.linalg.norm(transform_points(Hk, g_ref) - grid, axis=1).mean())
     return {
-        "frames": len(frames) - 1, "lost": lost, "keyframes": tr.keyframes,
+        "frames": len(frames) - 1, "lost": lost, "keyframes": tr.keyframes, "focal": tr.focal_estimate,
+        "rotation_frames": tr.rotation_frames,
         "target_end": float(e_target[-1]) if e_target else float("nan"),
         "target_max": float(np.max(e_target)) if e_target else float("nan"),
         "centre_max": float(np.max(e_centre)) if e_centre else float("nan"),
@@ -234,7 +236,7 @@ def main(seed: int = 0) -> dict:
         cfg = TrackerConfig()
         runs = {
             f"KLT at {cfg.work_width} px (ours)": lambda r: FrameTracker(r, cfg),
-            "ours with K (rotation model)": lambda r: FrameTracker(r, cfg, K=K),
+            "ours given K (rotation model)": lambda r: FrameTracker(r, cfg, K=K),
             "baseline KLT at full res": lambda r: FrameTracker(r, replace(cfg, work_width=W)),
             "baseline ORB+RANSAC full res": lambda r: OrbBaseline(r),
         }
@@ -256,13 +258,15 @@ def main(seed: int = 0) -> dict:
         if world is not None:
             sweeps.append(world)
         for where, name, frames, Rs, K_true in sweeps:
-            for model, k in (("homography", None), ("rotation (K)", K_true)):
+            for model, k in (("no K", None), ("K given", K_true)):
                 d = drift(frames, Rs, k, cfg, K_true)
                 out[f"drift {where} {name} {model}"] = d
                 print(f"drift 60 deg pan, {where}, {name}, {model}: target (starts 60 deg off-view, ends at "
                       f"centre) end {d['target_end']:.1f} px, max {d['target_max']:.1f} px; reference centre "
                       f"max {d['centre_max']:.1f} px; frame grid mean end {d['grid_end']:.2f} px, max "
-                      f"{d['grid_max']:.2f} px; keyframes {d['keyframes']}, lost {d['lost']}/{d['frames']}")
+                      f"{d['grid_max']:.2f} px; keyframes {d['keyframes']}, lost {d['lost']}/{d['frames']}, "
+                      f"rotation model in {d['rotation_frames']} frames"
+                      + (f", self-calibrated f {d['focal']:.1f} (true {K_true[0, 0]:.1f})" if d["focal"] else ""))
         return out
     finally:
         if pinned:
