@@ -86,6 +86,8 @@ def run_crowd(n_peers: int, per_peer: int, looks: int, max_features: int, wd: Pa
                 result["last_photo_to_all_received_s"] = max(0.0, max(last_rcv) - t_last_photo)
             # store: every replica has ingested every photo (bound by the store's ingest cost on 2 cores)
             result["last_photo_to_all_replicas_s"] = max(last_ing) - t_last_photo
+        rss0 = [s.get("peak_rss_mb") or 0.0 for s in sts]
+        result["peak_rss_mb_before_looks_median"] = statistics.median(rss0)
         result["ingest_errors"] = sum(s.get("counters", {}).get("ingest_errors", 0) for s in sts)
         # Look requests from a bystander (no replica), one at a time.
         acc, step, answers, successes, expected = [], [], 0, 0, 0
