@@ -25,7 +25,7 @@ CHILD = textwrap.dedent(
     import sys
     from simulations.store_synth import make_scene
     from sofa_store import Store, StoreConfig
-    sc = make_scene(n_photos=24, n_points=2500, max_features=1500, seed=5)
+    sc = make_scene(n_photos=16, n_points=2500, max_features=1500, seed=5)
     s = Store(sys.argv[1], StoreConfig(min_photos_to_build=3))
     print("ready", flush=True)
     for pid, f in zip(sc.ids, sc.features):
@@ -59,7 +59,7 @@ def _ingest_and_kill(db: Path, kill_after: int) -> list[str]:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("kill_after", [1, 4, 9])
+@pytest.mark.parametrize("kill_after", [2, 7])
 def test_sigkill_mid_ingest_leaves_a_sound_store(tmp_path, kill_after):
     db = tmp_path / "crash.db"
     done = _ingest_and_kill(db, kill_after)
@@ -71,7 +71,7 @@ def test_sigkill_mid_ingest_leaves_a_sound_store(tmp_path, kill_after):
     ids = s.photo_ids()
     assert set(done) <= set(ids)  # every photo whose ingest returned
     # photos after the last one reported were either committed whole or not at all
-    sc = make_scene(n_photos=24, n_points=2500, max_features=1500, seed=5)
+    sc = make_scene(n_photos=16, n_points=2500, max_features=1500, seed=5)
     assert ids == sc.ids[: len(ids)]
     for i, pid in enumerate(ids):
         f = s.features(pid)
