@@ -137,7 +137,7 @@ class SceneBuilder:
         z1: float,
         texs: list[int],
         top: int | None = None,
-        target_sides: tuple[bool, bool, bool, bool] = (False,) * 4,
+        target_sides: tuple[bool | float, ...] = (False,) * 4,
     ) -> None:
         """Axis-aligned box; texs: textures of the south, east, north, west faces (outward visible)."""
         c = [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]
@@ -376,7 +376,7 @@ def _park(b: SceneBuilder, width: float, depth: float, stage_w: float, n_trees: 
         x += w + rng.uniform(0, 4)
     # sides: kiosks and tents with posters (targets), hedges, trees
     for side in (-1, 1):
-        y = 0.0
+        y = -14.0  # from beside the crowd: people turn far to photograph them (> 100 degree turns)
         while y < depth - 6:
             kw = rng.uniform(3, 6)
             kh = rng.uniform(2.5, 4)
@@ -390,7 +390,7 @@ def _park(b: SceneBuilder, width: float, depth: float, stage_w: float, n_trees: 
                 b.texture(tx.poster_wall((3, kh), texel, rng)),
                 b.texture(tx.poster_wall((kw, kh), texel, rng)),
             ]
-            tsides = (True, side < 0, False, side > 0)
+            tsides = (1.0, 2.0 * (side < 0), 0.0, 2.0 * (side > 0))  # inward faces weigh double
             b.box(x0, x1, y, y + kw, 0, kh, faces, top=t_side, target_sides=tsides)
             b.obstacles.append(((x0 + x1) / 2, y + kw / 2, kw))
             y += kw + rng.uniform(3, 8)
