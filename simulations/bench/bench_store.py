@@ -286,7 +286,13 @@ def bench_herz() -> dict:
             st = s.stats()
             prec, n = herz_precision(s, cams)
             key = f"{tag}_{'clean' if clean else 'raw'}"
+            ktx, kty, n_tri, flx, fly = herz_true_kendall(s, cams)
             out[key] = {
+                "kendall_true_x": ktx,
+                "kendall_true_y": kty,
+                "triangulated_words": n_tri,
+                "photo_own_vs_true_x": flx,
+                "photo_own_vs_true_y": fly,
                 "build_s": ingest_s + rebuild_s,
                 "multi_view_words": st["multi_view_words"],
                 "correspondences": n,
