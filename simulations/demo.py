@@ -69,6 +69,23 @@ def _tile(images: list[np.ndarray | None], labels: list[str], height: int = 240)
     return out
 
 
+def _static_centre(
+    world: Any, cam: Camera, people_index: int, share: float = 0.05, depth_jump: float = 0.15
+) -> bool:
+    """Whether the photo's centre and a 5 x 5 grid within +-share of its size around it see one
+    static surface: no sky, no person of that photo's moment in front, and no depth edge (every
+    grid point within depth_jump of the centre's distance). On a depth edge (a pole's side, a
+    skyline) P_T is ill-defined: a pixel of error moves it metres, and the ground truth with it."""
+    g = np.linspace(-share, share, 5)
+    px = np.array([(cam.width * (0.5 + u), cam.height * (0.5 + v)) for u in g for v in g])
+    static = world.point_at(cam, px)
+    moment = world.point_at(cam, px, index=people_index)
+    if not (np.all(np.isfinite(static)) and np.allclose(static, moment, atol=1e-6)):
+        return False
+    dist = np.linalg.norm(static - cam.center, axis=1)
+    return bool(np.all(np.abs(dist - dist[len(dist) // 2]) <= depth_jump * dist[len(dist) // 2]))
+
+
 def _score(world: Any, target_X: np.ndarray, report: dict[str, Any]) -> tuple[bool, float | None]:
     """Ground truth: is P_T in the centre region of the final view? (and its offset / width)."""
     if not report or "K" not in report:
@@ -161,12 +178,16 @@ def run_demo(cfg: DemoConfig = DemoConfig(), say: Callable[[str], None] = print)
             say(f"every replica holds all {n_total} photos ({t_conv - t_pub:.1f} s after Alice published)")
 
             # Alice asks about her first photo; P_T is the 3D point behind its centre.
-            # (her first photo whose centre sees the scene, not the sky: P_T must exist)
+            # (her first photo whose centre sees one static surface: not the sky, no passer-by in
+            # front of it, no depth edge; P_T and its neighbourhood must be there for the others too)
             for i_d in alice_src.indices:
-                img_d, cam_d = world.photo(i_d)
-                target_X = world.point_at(cam_d, np.array([cam_d.width / 2, cam_d.height / 2]))
-                if np.all(np.isfinite(target_X)):
+                cam_d = world.crowd_cameras()[i_d]
+                if _static_centre(world, cam_d, i_d):
                     break
+            else:
+                i_d = alice_src.indices[0]
+            img_d, cam_d = world.photo(i_d)
+            target_X = world.point_at(cam_d, np.array([cam_d.width / 2, cam_d.height / 2]))
             photo_id = f"alice.c{i_d:03d}"
             cv2.imwrite(str(out / "destination.jpg"), img_d)
             say(f"alice: \"have a look at what I see\" ({photo_id})")
