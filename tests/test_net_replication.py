@@ -33,7 +33,7 @@ def _put(z, key: str, data: bytes) -> None:
 @pytest.fixture(scope="module")
 def mesh(tmp_path_factory, shared_data):
     wd = tmp_path_factory.mktemp("replication")
-    imgs = lund_photos(shared_data, list(range(3 * N_PER_PEER + 2)))
+    imgs = lund_photos(shared_data, list(range(3 * N_PER_PEER + 2)), scale=0.3)
     sources = [
         ["--photos", str(write_folder(wd / f"src{i}", imgs[i * N_PER_PEER : (i + 1) * N_PER_PEER], "img"))]
         for i in range(3)
