@@ -1,0 +1,157 @@
+"""The event scenario at scale (`havealook crowd`): N peer processes x M photos on loopback Zenoh.
+
+Figures: time from the last photo published to every replica holding all N*M photos (received,
+and ingested into its store); latency from a look request to each responder's first update
+("accepted", sent before any compute) and to its first guidance step, median and worst; answers
+and successes; peak memory per peer. Used by `havealook crowd` and simulations/bench/bench_net.py.
+"""
+
+from __future__ import annotations
+
+import statistics
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import cv2
+
+SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
+SESSION = "crowd"
+SECRET = "crowd-secret"
+
+
+def crowd_photos(n: int, size: tuple[int, int] = (480, 360)) -> list:
+    """n overlapping crops (W x H) of the real photo sets at half size, deterministic."""
+    paths = sorted((SHARED / "lund-door" / "images").glob("*.JPG")) + sorted(
+        (SHARED / "herz-jesus-p25" / "images").glob("*")
+    )
+    if not paths:
+        raise ValueError(f"the real-photo crowd needs the photo sets in {SHARED}")
+    imgs = [cv2.resize(cv2.imread(str(p)), None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA) for p in paths]
+    w, h = size
+    out = []
+    k = 0
+    while len(out) < n:
+        img = imgs[k % len(imgs)]
+        j = k // len(imgs)  # which crop of this photo
+        H, W = img.shape[:2]
+        fx, fy = [0.0, 1.0, 0.5, 0.0, 1.0, 0.5, 0.25, 0.75][j % 8], [0.0, 1.0, 0.5, 1.0, 0.0, 0.0, 0.5, 0.5][j % 8]
+        x0, y0 = int(fx * max(W - w, 0)), int(fy * max(H - h, 0))
+        out.append(img[y0 : y0 + h, x0 : x0 + w].copy())
+        k += 1
+    return out
+
+
+def crowd_sources(
+    n_peers: int, per_peer: int, wd: Path, scene: str | None, seed: int = 0
+) -> tuple[list[list[str]], list[list[str]]]:
+    """`havealook peer` source arguments for each peer, and the ids of the photos each will share."""
+    if scene is not None:
+        from simulations.world import make_world
+
+        n_world = make_world(scene, seed=seed).n_photos
+        srcs, ids = [], []
+        for i in range(n_peers):
+            idx = [j for j in range(n_world) if j % n_peers == i][:per_peer]
+            if not idx:
+                raise ValueError(f"scene {scene} has {n_world} photos: too few for {n_peers} peers")
+            srcs.append(["--world", scene, "--seat", str(i), "--seats", str(n_peers),
+                         "--photos-per-peer", str(per_peer), "--seed", str(seed)])
+            ids.append([f"c{j:03d}" for j in idx])
+        return srcs, ids
+    photos = crowd_photos(n_peers * per_peer)
+    srcs, ids = [], []
+    for i in range(n_peers):
+        d = wd / f"src{i:02d}"
+        d.mkdir(parents=True, exist_ok=True)
+        for j in range(per_peer):
+            cv2.imwrite(str(d / f"ph{j:02d}.jpg"), photos[i * per_peer + j], [cv2.IMWRITE_JPEG_QUALITY, 90])
+        srcs.append(["--photos", str(d)])
+        ids.append([f"ph{j:02d}" for j in range(per_peer)])
+    return srcs, ids
+
+
+def run_crowd(
+    n_peers: int,
+    per_peer: int,
+    looks: int,
+    max_features: int,
+    wd: Path,
+    timeout: float = 900.0,
+    scene: str | None = None,
+    seed: int = 0,
+    say: Callable[[str], None] | None = None,
+) -> dict:
+    """Start the crowd, wait for every replica, ask `looks` look requests, return the figures.
+
+    scene None: folder peers with crops of the real photo sets (fixed views, one guidance step);
+    scene given: world seats of that synthetic scene (simulated users turn their cameras).
+    """
+    from peer.net.launch import start_mesh, stop_all, wait_until
+    from peer.net.node import Peer
+    from peer.net.zenoh_config import make_config
+
+    say = say or (lambda _m: None)
+    sources, photo_ids = crowd_sources(n_peers, per_peer, wd, scene, seed)
+    ids = [f"peer{i:02d}" for i in range(n_peers)]
+    total = n_peers * per_peer
+    t_start = time.time()
+    procs = start_mesh(
+        SESSION, SECRET, wd / "peers", sources, ids=ids, extra_args=["--no-jpegs", "--max-features", str(max_features)]
+    )
+    result: dict = {"peers": n_peers, "photos_per_peer": per_peer, "max_features": max_features}
+    try:
+        say(f"{n_peers} peers started; waiting for every replica to hold all {total} photos ...")
+        ok = wait_until(lambda: all(p.status() and p.status()["n_photos"] == total for p in procs), timeout, 0.5)
+        say("replicas complete" if ok else "replicas NOT complete within the timeout")
+        sts = [p.status() or {} for p in procs]
+        pub = [s.get("published_time") for s in sts]
+        last_ing = [s.get("last_ingest_time") for s in sts]
+        result["complete"] = ok
+        result["replica_sizes"] = sorted({s.get("n_photos", 0) for s in sts})
+        last_rcv = [s.get("last_receive_time") for s in sts]
+        if ok and all(pub) and all(last_ing):
+            t_last_photo = max(pub)
+            result["startup_to_last_photo_s"] = t_last_photo - t_start
+            # transport: every replica has received every feature set (own ones count as received)
+            if all(last_rcv):
+                result["last_photo_to_all_received_s"] = max(0.0, max(last_rcv) - t_last_photo)
+            # store: every replica has ingested every photo (bound by the store's ingest cost on 2 cores)
+            result["last_photo_to_all_replicas_s"] = max(last_ing) - t_last_photo
+        rss0 = [s.get("peak_rss_mb") or 0.0 for s in sts]
+        result["peak_rss_mb_before_looks_median"] = statistics.median(rss0)
+        result["ingest_errors"] = sum(s.get("counters", {}).get("ingest_errors", 0) for s in sts)
+        # Look requests from a bystander (no replica), one at a time.
+        acc, step, answers, successes, expected = [], [], 0, 0, 0
+        conf = make_config("peer", ["tcp/127.0.0.1:0"], [procs[0].endpoint])
+        with Peer(SESSION, SECRET, "asker", zconf=conf, replica=False) as me:
+            wait_until(lambda: len(me.present()) >= n_peers, 30)
+            for k in range(looks):
+                i = (k * 7) % n_peers
+                target = f"{ids[i]}.{photo_ids[i][(k * 3) % len(photo_ids[i])]}"
+                say(f"look {k + 1}/{looks}: {target}")
+                h = me.look(target)
+                h.wait(timeout=max(120.0, 20.0 * n_peers))
+                if h.pending():
+                    h.cancel("bench timeout")
+                expected += len(h.expected)
+                acc += list(h.first_update_s.values())
+                step += list(h.first_step_s.values())
+                answers += len(h.done)
+                successes += sum(d.success for d in h.done.values())
+                h.close()
+        result["looks"] = looks
+        result["answers"] = f"{answers}/{expected}"
+        result["successes"] = successes
+        for name, v in (("first_update", acc), ("first_step", step)):
+            if v:
+                result[f"{name}_median_s"] = statistics.median(v)
+                result[f"{name}_worst_s"] = max(v)
+        time.sleep(1.0)  # one more status write with the peak memory after the looks
+        rss = [(p.status() or {}).get("peak_rss_mb") or 0.0 for p in procs]
+        result["peak_rss_mb_median"] = statistics.median(rss)
+        result["peak_rss_mb_max"] = max(rss)
+    finally:
+        stop_all(procs)
+    result["exit_codes"] = sorted({p.proc.returncode for p in procs})
+    return result
