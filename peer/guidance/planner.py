@@ -266,8 +266,11 @@ class StepPlanner:
             if len(sp.support) < cfg.min_final_support and sp.transfer.conditioning < cfg.min_final_conditioning:
                 continue  # two nearly parallel lines: not a point to lead Bob to
             p = sp.point
-            # progress: the point must lead away from the centre (else Bob would not move)
-            if abs(p[0] - w / 2) < 0.1 * w and abs(p[1] - h / 2) < 0.1 * h:
+            # progress: the point must lead Bob away from where he looks (a fifth of the view at least)
+            # and, when the x ranks of B_c and B_T clearly differ, to the same side as B_T
+            if np.hypot(p[0] - w / 2, p[1] - h / 2) < 0.2 * w:
+                continue
+            if abs(gamma - alpha) > 0.05 and np.sign(p[0] - w / 2) != np.sign(gamma - alpha):
                 continue
             extra = dict(extra, candidates_tried=tried)
             return _result(sp, size, K, final=False, word=int(b), config=cfg, extra=extra)

@@ -77,7 +77,8 @@ class GuidanceSession:
         planner = StepPlanner(store, {}, None, config, dest=None if dest_id else (dest, tgt))
         dw = planner._quantize(dest)
         order = planner.overlap_order(dw)
-        ids = [p for p, s in order if s > 0] or [p for p, _ in order]
+        # every photo may hold the target (those sharing no word with I_d get it carried photo to photo)
+        ids = [p for p, _ in order][: config.target_propagate_photos]
         if dest_id is not None and dest_id in ids:
             ids.remove(dest_id)
         if dest_id is not None:

@@ -224,6 +224,21 @@ def propagate(
         if got is not None:
             out[k] = (got, hop + 1)
             todo.remove(k)
+    # What the short steps did not reach: one direct jump from the best-found photos (fewest hops,
+    # most local agreement), for photos seen from far off the chain.
+    sources = sorted(out.items(), key=lambda kv: (kv[1][1], -kv[1][0].n_local))[:3]
+    for k in list(todo):
+        best_loc: tuple[Located, int] | None = None
+        for j, (src, hop) in sources:
+            if (k, j) in tried or j not in features:
+                continue
+            got = locate_local(src.point, *features[j], *features[k], radius_px=radius_px,
+                               min_local=min_local, seed=seed)
+            if got is not None and (best_loc is None or got.n_local > best_loc[0].n_local):
+                best_loc = (got, hop + 1)
+        if best_loc is not None:
+            out[k] = best_loc
+            todo.remove(k)
     return out
 
 
@@ -285,5 +300,5 @@ def locate_targets(
     out: dict[str, tuple[np.ndarray, float]] = {}
     for pid, (loc, hop) in allloc.items():
         agree = min(1.0, loc.n_local / 16.0)
-        out[pid] = (loc.point, agree / (1.0 + hop))
+        out[pid] = (loc.point, agree / (1.0 + 0.5 * hop))
     return out
