@@ -44,7 +44,8 @@ class GuidanceConfig:
     target_min_local: int = 8  # local correspondences agreeing on the target's affine map
     target_radius: float = 0.18  # neighbourhood of the target used to map it, share of the photo diagonal
     target_max_photos: int = 12  # photos matched directly against I_d (most shared words first)
-    propagate_rounds: int = 4  # hops the target is carried photo-to-photo beyond those matched to I_d
+    propagate_rounds: int = 8  # hops the target is carried photo-to-photo beyond those matched to I_d
+    target_propagate_photos: int = 48  # photos that may receive the target (most words shared with I_d first)
     line_inlier_px: float = 6.0  # EPT inlier band near the view, pixels
     line_inlier_rel: float = 0.02  # ... widened by this share of the point's distance from the view centre
     max_candidates: int = 60  # intermediate words tried per step (sorted by d(B)) before giving up
