@@ -87,6 +87,7 @@ def run(n_words: int, time_limit_s: float) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
+    args = [a for a in args if not a.startswith("bench_")]  # `python -m simulations.bench bench_aggregate`
     limit = float(args[0]) if args else 60.0
     print(f"rank aggregation, Markov reference (time limit {limit:.0f} s) vs robust sparse LSQ (default)")
     print(

@@ -398,6 +398,7 @@ def _fmt(d: dict) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
+    args = [a for a in args if not a.startswith("bench_")]  # `python -m simulations.bench bench_store`
     todo = args or ["synthetic", "herz"]
     if "synthetic" in todo:
         r = bench_synthetic()
