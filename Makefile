@@ -3,6 +3,7 @@ PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV   ?= .venv
 PY      = $(VENV)/bin/python
 STAMP   = $(VENV)/.installed-stamp
+export OPENBLAS_NUM_THREADS ?= 1
 
 .PHONY: demo test bench lint clean
 
