@@ -123,14 +123,37 @@ class HomographyTransfer:
             return None
         return _unit_det(H), n
 
-    def transfer(self, kp0: np.ndarray, words0: np.ndarray, dest_id: str,
-                 target_d: np.ndarray) -> tuple[np.ndarray | None, int, str]:
-        """p_T^0 (3,) homogeneous in I^0 from the target pixel of store photo dest_id; (p, hops, note)."""
+    def _fit_matches(self, f_a, f_b) -> tuple[np.ndarray, int] | None:
+        """H (3, 3) a -> b from ratio-test descriptor matches (FLANN kd-trees) and its inliers."""
         cfg = self.config
-        # Edges into I^0: store photos sharing enough words with it (computed once per query).
+        if len(f_a) < 4 or len(f_b) < 4:
+            return None
+        flann = cv2.FlannBasedMatcher({"algorithm": 1, "trees": 4}, {"checks": 32})
+        m = flann.knnMatch(f_a.descriptors_float(), f_b.descriptors_float(), k=2)
+        good = [x[0] for x in m if len(x) == 2 and x[0].distance < 0.8 * x[1].distance]
+        if len(good) < cfg.min_inliers:
+            return None
+        pa = np.float32([f_a.keypoints[g.queryIdx] for g in good])
+        pb = np.float32([f_b.keypoints[g.trainIdx] for g in good])
+        H, mask = cv2.findHomography(pa, pb, cv2.RANSAC, cfg.ransac_px, maxIters=2000, confidence=0.995)
+        if H is None or mask is None or int(mask.sum()) < cfg.min_inliers:
+            return None
+        return _unit_det(H), int(mask.sum())
+
+    def transfer(self, kp0: np.ndarray, words0: np.ndarray, dest_id: str,
+                 target_d: np.ndarray, features0=None) -> tuple[np.ndarray | None, int, str]:
+        """p_T^0 (3,) homogeneous in I^0 from the target pixel of store photo dest_id; (p, hops, note).
+
+        Edges between store photos come from their shared words; edges into I^0 from its shared words
+        or, when its Features are given, from descriptor matches (a new view finds few exact words).
+        """
+        cfg = self.config
         to0 = {}
         for pid in self.ids:
-            e = self._fit(self.kp[pid], self.words[pid], kp0, words0)
+            if features0 is not None:
+                e = self._fit_matches(self.store.features(pid), features0)
+            else:
+                e = self._fit(self.kp[pid], self.words[pid], kp0, words0)
             if e is not None:
                 to0[pid] = e
         if not to0:
@@ -281,7 +304,8 @@ def homography_baseline(scene: str, out: Path, config: EvalConfig, progress=None
             f0 = extract_features(img0)
             w0 = np.asarray(store.quantize(f0), np.int64)
             p, hops, note = ht.transfer(np.asarray(f0.keypoints, float), w0,
-                                        photo_id(scene, pair.destination), np.asarray(pair.target_pixel_d))
+                                        photo_id(scene, pair.destination), np.asarray(pair.target_pixel_d),
+                                        features0=f0)
             dt = time.perf_counter() - t0
             ok, err = judge_transfer(pair.initial, p, pair.target_array)
             results.append(
