@@ -275,6 +275,16 @@ def sfm_transfer(images: dict[str, np.ndarray], initial_name: str, dest_name: st
 # --- running them on the evaluation's pairs --------------------------------------------------------
 
 
+def check_world_tag(scene_dir: Path) -> None:
+    """Refuse to reuse a store/pairs made with other world code (the photos would not match)."""
+    from simulations.evaluate import world_code_tag
+
+    p = Path(scene_dir) / "world_tag.txt"
+    if p.is_file() and p.read_text().strip() != world_code_tag():
+        raise ValueError(f"{scene_dir} was made with world code {p.read_text().strip()}, now "
+                         f"{world_code_tag()}: rerun the evaluation of this scene first")
+
+
 def homography_baseline(scene: str, out: Path, config: EvalConfig, progress=None) -> list[BaselineResult]:
     """The homography transfer on the scene's pairs (same store and pairs as Experiment 1)."""
     from peer.features import extract_features
@@ -289,6 +299,7 @@ def homography_baseline(scene: str, out: Path, config: EvalConfig, progress=None
     db = out / scene / "store.sqlite"
     if not db.is_file():
         raise ValueError(f"{db} not found: run the evaluation of {scene} first")
+    check_world_tag(out / scene)
     pairs_p = out / scene / "pairs.json"
     pairs = ([Pair.from_json(d) for d in json.loads(pairs_p.read_text())] if pairs_p.is_file()
              else choose_pairs(world, scene, config.seed, PairConfig(n_pairs=config.n_pairs), n_photos=n))
@@ -333,6 +344,7 @@ def sfm_baseline(scene: str, out: Path, config: EvalConfig, sizes: list[int], pr
     n_all = len(world.crowd_cameras())
     n = min(config.photos, n_all) if config.photos else n_all
     pairs_p = out / scene / "pairs.json"
+    check_world_tag(out / scene)
     pairs = ([Pair.from_json(d) for d in json.loads(pairs_p.read_text())] if pairs_p.is_file()
              else choose_pairs(world, scene, config.seed, PairConfig(n_pairs=config.n_pairs), n_photos=n))
     cache = PhotoCache(Path(config.cache_dir) if config.cache_dir else out / "cache", world, scene, config.seed)

@@ -383,6 +383,8 @@ def evaluate_scene(scene: str, out: Path, config: EvalConfig = EvalConfig(), pro
     pcfg = _with(config.pairs, n_pairs=config.n_pairs)
     pairs = choose_pairs(world, scene, seed=config.seed, config=pcfg, n_photos=n)
     (scene_dir / "pairs.json").write_text(json.dumps([p.to_json() for p in pairs], indent=1))
+    # The world code these pairs and this store belong to: later runs (baselines) must match it.
+    (scene_dir / "world_tag.txt").write_text(world_code_tag() + "\n")
     results = []
     try:
         for pair in pairs:
