@@ -249,6 +249,7 @@ class SimulatedUser:
                        _pt(first), t_step, 0)
         )
         run.guidance_seconds += t_step
+        run.first_overlay = (frame0, _captured_state(session))  # the interface on I^0 itself
         if session.done:
             run.outcome = str(session.outcome)
             run.images["Im"] = frame0
@@ -268,10 +269,8 @@ class SimulatedUser:
             run.feed_seconds += time.perf_counter() - t0
             run.frames += 1
             step_frames += 1
-            if run.first_overlay is None:
+            if run.first_overlay[1] is None:
                 run.first_overlay = (frame, state)
-            elif captures == 1 and run.second_overlay is None:
-                run.second_overlay = (frame, state)
             centred_run = centred_run + 1 if overlay_centred(state) else 0
             should_capture = centred_run >= cfg.settle_frames
             if not should_capture:
@@ -293,6 +292,7 @@ class SimulatedUser:
             )
             if captures == 1:
                 run.images["I1"] = img
+                run.second_overlay = (img, _captured_state(session))  # the interface on I^1
             run.images["Im"] = img
             centred_run = lost_run = step_frames = 0
             if session.done:
@@ -302,6 +302,15 @@ class SimulatedUser:
                 run.outcome = "budget"
                 break
         return run
+
+
+def _captured_state(session):
+    """The overlay state of the session's last captured view, when the session offers one."""
+    f = getattr(session, "overlay_state", None)
+    try:
+        return f() if callable(f) else None
+    except Exception:  # the figure must not break the run
+        return None
 
 
 def _pt(res) -> tuple[float, float] | None:
