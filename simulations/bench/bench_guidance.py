@@ -59,11 +59,26 @@ def main(repeats: int = 5) -> None:
         links = link_view(vf2, {p: store.features(p) for p in STORE}, list(STORE), cfg)
         transfer_supported(links, s.planner.target_points, (W, H), cfg)
         naive.append(time.perf_counter() - t3)
-    store.close()
     mo, mn = statistics.median(ours), statistics.median(naive)
     print(f"guidance step at {W}x{H}: median {mo:.3f} s (features {statistics.median(feat_t):.3f} s), "
           f"{finals}/{len(views)} final; session setup {setup:.2f} s; goal < 0.5 s")
     print(f"baseline (F against all {len(STORE)} photos): median {mn:.3f} s; ratio baseline/ours {mn / mo:.2f}")
+    # Faster settings (not the default until the guide cases confirm their accuracy): F from shared
+    # words alone when they suffice, and fewer photos linked per step.
+    import dataclasses
+
+    fast = dataclasses.replace(cfg, words_first=True, max_f_candidates=6)
+    s.planner.config = fast
+    t_fast, f_fast = [], 0
+    for v in views:
+        t0 = time.perf_counter()
+        r = s.planner.step(extract_features(v))
+        t_fast.append(time.perf_counter() - t0)
+        f_fast += int(r.final)
+    mf = statistics.median(t_fast)
+    print(f"fast settings (words_first, max_f_candidates=6): median {mf:.3f} s, {f_fast}/{len(views)} final; "
+          f"ratio baseline/fast {mn / mf:.2f}")
+    store.close()
 
 
 if __name__ == "__main__":
