@@ -90,7 +90,7 @@ def test_replicas_converge_and_bad_messages_are_dropped(mesh) -> None:
         assert "rejected message on havealook/itest/features/mal/u: a PeerInfo on a features key" in log
         assert not any(g.startswith("mal.") for g in p.photos())
     stop_all(procs)
-    assert all(p.proc.returncode == 0 for p in procs), [p.log()[-2000:] for p in procs]
+    assert all(p.proc.returncode == 0 for p in procs), [(p.proc.returncode, p.log()[-2000:]) for p in procs]
 
     prints = [store_fingerprint(p.db) for p in procs]
     assert prints[0]["photos"] == sorted(want)

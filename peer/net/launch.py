@@ -66,7 +66,7 @@ class PeerProcess:
             self._terminated = True
             self.proc.send_signal(signal.SIGTERM)
 
-    def stop(self, grace_s: float = 15.0) -> int | None:
+    def stop(self, grace_s: float = 60.0) -> int | None:
         """SIGTERM, wait up to grace_s, then SIGKILL; returns the exit code."""
         if self.alive():
             self.terminate()
@@ -169,7 +169,7 @@ def start_mesh(
     return procs
 
 
-def stop_all(procs: Sequence[PeerProcess], grace_s: float = 15.0) -> None:
+def stop_all(procs: Sequence[PeerProcess], grace_s: float = 60.0) -> None:
     """SIGTERM every process at once, then wait for each (SIGKILL after the grace)."""
     for p in procs:
         p.terminate()

@@ -569,7 +569,9 @@ class Peer:
                 except queue.Empty:
                     self._write_status()
                     continue
-                if item is None:
+                if item is None or self._closing.is_set():
+                    # Closing: leave the backlog (nothing of it is stored yet; catch-up fetches it
+                    # next time) rather than outlive the caller's grace period.
                     break
                 try:
                     self._ingest_one(store, *item)
