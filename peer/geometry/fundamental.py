@@ -42,21 +42,49 @@ def match_descriptors(
     desc_b = np.ascontiguousarray(desc_b, np.float32)
     if len(desc_a) < 2 or len(desc_b) < 2:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    bf = cv2.BFMatcher(cv2.NORM_L2)
-    knn = bf.knnMatch(desc_a, desc_b, k=2)
-    ia, ib = [], []
-    for m in knn:
-        if len(m) == 2 and m[0].distance < ratio * m[1].distance:
-            ia.append(m[0].queryIdx)
-            ib.append(m[0].trainIdx)
-    ia_arr = np.asarray(ia, np.int64)
-    ib_arr = np.asarray(ib, np.int64)
+    # Exact brute force by one BLAS product per block of rows: |a - b|^2 = |a|^2 + |b|^2 - 2 a.b, so
+    # the nearest b of a row maximises a.b - |b|^2 / 2 (|a|^2 is added back to the two best only).
+    # The same nearest neighbours as cv2.BFMatcher(NORM_L2), several times faster.
+    na = np.einsum("ij,ij->i", desc_a, desc_a)
+    half_nb = 0.5 * np.einsum("ij,ij->i", desc_b, desc_b)
+    best = np.empty(len(desc_a), np.int64)
+    s1 = np.empty(len(desc_a), np.float32)
+    s2 = np.empty(len(desc_a), np.float32)
+    for s in range(0, len(desc_a), _BLOCK):
+        e = min(s + _BLOCK, len(desc_a))
+        D = desc_a[s:e] @ desc_b.T
+        D -= half_nb[None, :]
+        r = np.arange(e - s)
+        i1 = D.argmax(axis=1)
+        best[s:e] = i1
+        s1[s:e] = D[r, i1]
+        D[r, i1] = -np.inf
+        s2[s:e] = D.max(axis=1)
+    d1 = np.maximum(na - 2.0 * s1, 0.0)
+    d2 = np.maximum(na - 2.0 * s2, 0.0)
+    # ratio test on distances, squared: d1 < ratio d2  <=>  d1^2 < ratio^2 d2^2
+    keep = d1 < (ratio * ratio) * d2
+    ia_arr = np.flatnonzero(keep).astype(np.int64)
+    ib_arr = best[keep]
     if mutual and len(ia_arr):
-        back = bf.match(desc_b[ib_arr], desc_a)
-        back_idx = np.array([m.trainIdx for m in back], np.int64)
+        back_idx = _nearest(desc_b[ib_arr], desc_a, 0.5 * na)
         keep = back_idx == ia_arr
         ia_arr, ib_arr = ia_arr[keep], ib_arr[keep]
     return ia_arr, ib_arr
+
+
+_BLOCK = 1024  # query rows per distance block (1024 x 4000 float32 = 16 MB)
+
+
+def _nearest(q: np.ndarray, train: np.ndarray, half_nt: np.ndarray) -> np.ndarray:
+    """Index (K,) of the nearest row of train (N, D) to each row of q (K, D); half_nt (N,) = |train|^2 / 2."""
+    out = np.empty(len(q), np.int64)
+    for s in range(0, len(q), _BLOCK):
+        e = min(s + _BLOCK, len(q))
+        D = q[s:e] @ train.T
+        D -= half_nt[None, :]
+        out[s:e] = D.argmax(axis=1)  # |q|^2 is constant per row: not needed for the nearest
+    return out
 
 
 def estimate_fundamental(
