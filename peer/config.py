@@ -35,7 +35,7 @@ class GuidanceConfig:
     min_f_inliers: int = 25  # F inliers for a photo to overlap the view "enough for a reliable F"
     max_f_candidates: int = 10  # photos we estimate F against per step (best SOFA/word overlap first)
     max_support: int = 4  # photos in a supporting set (paper: < 5); chosen for crossing angles
-    words_first: bool = False  # F from shared words alone when they suffice (fast); else descriptor matching
+    words_first: bool = True  # F from shared words alone when they suffice (fast); else descriptor matching
     words_first_inliers: int = 60  # inliers F from words alone must keep to be trusted
     min_support: int = 2  # lines needed to transfer a point
     min_final_support: int = 3  # lines for a final answer, unless the lines cross well (next field)
