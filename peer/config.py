@@ -33,7 +33,7 @@ class GuidanceConfig:
     ratio: float = 0.8  # Lowe ratio of descriptor matches (view <-> photo, I_d <-> photo)
     f_threshold_px: float = 1.5  # MAGSAC++ threshold of F, pixels
     min_f_inliers: int = 25  # F inliers for a photo to overlap the view "enough for a reliable F"
-    max_f_candidates: int = 10  # photos we estimate F against per step (best SOFA/word overlap first)
+    max_f_candidates: int = 6  # photos we estimate F against per step (best SOFA/word overlap first)
     max_support: int = 4  # photos in a supporting set (paper: < 5); chosen for crossing angles
     words_first: bool = True  # F from shared words alone when they suffice (fast); else descriptor matching
     words_first_inliers: int = 60  # inliers F from words alone must keep to be trusted
