@@ -3,7 +3,8 @@
 Real photos (herz-jesus-p25): a store of 11 photos (not Bob's 0011), Bob's views are 1280x720
 crops of 0011, Alice's view a crop of 0012. The session's one-off setup (finding the target in the
 store photos) is timed apart. Baseline in the same process: the naive pairwise step (descriptor
-matching and F against every store photo, then the same transfer). Prints medians and the ratio.
+matching and F against every store photo, then the same transfer), and the step with the settings
+before the speed-up (descriptor matching for every F, 10 photos linked). Prints medians and ratios.
 """
 
 from __future__ import annotations
@@ -42,6 +43,9 @@ def main(repeats: int = 5) -> None:
     s = GuidanceSession(store, views[0], None, dest, None)
     setup = time.perf_counter() - t0
     cfg = GuidanceConfig()
+    import dataclasses
+
+    naive_cfg = dataclasses.replace(cfg, words_first=False)  # descriptor matching against every photo
     ours, feat_t, naive = [], [], []
     finals = 0
     for v in views:
@@ -56,28 +60,25 @@ def main(repeats: int = 5) -> None:
         # baseline: F against every store photo, same transfer
         t3 = time.perf_counter()
         vf2 = extract_features(v)
-        links = link_view(vf2, {p: store.features(p) for p in STORE}, list(STORE), cfg)
+        links = link_view(vf2, {p: store.features(p) for p in STORE}, list(STORE), naive_cfg)
         transfer_supported(links, s.planner.target_points, (W, H), cfg)
         naive.append(time.perf_counter() - t3)
     mo, mn = statistics.median(ours), statistics.median(naive)
     print(f"guidance step at {W}x{H}: median {mo:.3f} s (features {statistics.median(feat_t):.3f} s), "
           f"{finals}/{len(views)} final; session setup {setup:.2f} s; goal < 0.5 s")
     print(f"baseline (F against all {len(STORE)} photos): median {mn:.3f} s; ratio baseline/ours {mn / mo:.2f}")
-    # Faster settings (not the default until the guide cases confirm their accuracy): F from shared
-    # words alone when they suffice, and fewer photos linked per step.
-    import dataclasses
-
-    fast = dataclasses.replace(cfg, words_first=True, max_f_candidates=6)
-    s.planner.config = fast
-    t_fast, f_fast = [], 0
+    # The settings before the speed-up (descriptor matching for every F, 10 photos linked per step).
+    prev = dataclasses.replace(cfg, words_first=False, max_f_candidates=10)
+    s.planner.config = prev
+    t_prev, f_prev = [], 0
     for v in views:
         t0 = time.perf_counter()
         r = s.planner.step(extract_features(v))
-        t_fast.append(time.perf_counter() - t0)
-        f_fast += int(r.final)
-    mf = statistics.median(t_fast)
-    print(f"fast settings (words_first, max_f_candidates=6): median {mf:.3f} s, {f_fast}/{len(views)} final; "
-          f"ratio baseline/fast {mn / mf:.2f}")
+        t_prev.append(time.perf_counter() - t0)
+        f_prev += int(r.final)
+    mp = statistics.median(t_prev)
+    print(f"previous settings (words_first off, max_f_candidates=10): median {mp:.3f} s, {f_prev}/{len(views)} "
+          f"final; ratio previous/ours {mp / mo:.2f}")
     store.close()
 
 
