@@ -22,7 +22,6 @@ class FeatureConfig:
     descriptor_scale: float = 510.0  # RootSIFT component v in [0, 0.5] -> uint8 round(v * 510) (255 ~ 0.5)
 
 
-
 # --- guidance -------------------------------------------------------------------------------
 
 
