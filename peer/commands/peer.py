@@ -113,11 +113,6 @@ def run(args: argparse.Namespace) -> int:
         from peer.config import FeatureConfig
 
         fconf = replace(FeatureConfig(), max_features=int(args.max_features))
-    fconf = None
-    if args.max_features is not None:
-        from peer.config import FeatureConfig
-
-        fconf = replace(FeatureConfig(), max_features=int(args.max_features))
     with Peer(
         args.session,
         secret,
