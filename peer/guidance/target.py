@@ -124,6 +124,20 @@ def locate_local(
     src = np.asarray(kp_a, np.float64)[ia[order]]
     dst = np.asarray(kp_b, np.float64)[ib[order]]
     dd = d[ia[order]]
+    fit = _fit_local_affine(src, dst, dd, k_near=k_near, min_local=min_local, affine_px=affine_px, seed=seed)
+    if fit is None:
+        return None
+    A, idx, n_inliers, res = fit
+    return Located(point=A[:, :2] @ p + A[:, 2], n_local=n_inliers, radius_px=float(dd[idx].max()),
+                   residual_px=float(np.median(res)), snapped_px=0.0)
+
+
+def _fit_local_affine(
+    src: np.ndarray, dst: np.ndarray, dist: np.ndarray, *, k_near: int, min_local: int, affine_px: float, seed: int
+) -> tuple[np.ndarray, np.ndarray, int, np.ndarray] | None:
+    """RANSAC affine src (M, 2) -> dst (M, 2) px, sorted nearest-first (dist (M,) px to the target),
+    refined on the k_near nearest inliers. Returns (A (2, 3), those rows, inlier count, their
+    residuals px) or None when fewer than min_local agree."""
     cv2.setRNGSeed(int(seed))
     A, mask = cv2.estimateAffine2D(src.astype(np.float32), dst.astype(np.float32), method=cv2.RANSAC,
                                    ransacReprojThreshold=affine_px, maxIters=2000, confidence=0.999)
@@ -134,11 +148,9 @@ def locate_local(
         return None
     # Keep the k_near nearest agreeing matches: locality matters more than count.
     idx = np.flatnonzero(m)[:k_near]
-    A = _weighted_affine(src[idx], dst[idx], dd[idx])
+    A = _weighted_affine(src[idx], dst[idx], dist[idx])
     res = np.linalg.norm(src[idx] @ A[:, :2].T + A[:, 2] - dst[idx], axis=1)
-    q = A[:, :2] @ p + A[:, 2]
-    return Located(point=q, n_local=int(m.sum()), radius_px=float(dd[idx].max()),
-                   residual_px=float(np.median(res)), snapped_px=0.0)
+    return A, idx, int(m.sum()), res
 
 
 def locate_from_pairs(
@@ -164,14 +176,10 @@ def locate_from_pairs(
     d = np.linalg.norm(src - t, axis=1)
     order = np.argsort(d)[: 3 * k_near]
     src, dst, d = src[order], dst[order], d[order]
-    cv2.setRNGSeed(int(seed))
-    A, mask = cv2.estimateAffine2D(src.astype(np.float32), dst.astype(np.float32), method=cv2.RANSAC,
-                                   ransacReprojThreshold=affine_px, maxIters=2000, confidence=0.999)
-    if A is None or mask is None or int(mask.sum()) < min_local:
+    fit = _fit_local_affine(src, dst, d, k_near=k_near, min_local=min_local, affine_px=affine_px, seed=seed)
+    if fit is None:
         return None
-    idx = np.flatnonzero(mask.ravel().astype(bool))[:k_near]
-    A = _weighted_affine(src[idx], dst[idx], d[idx])
-    res = np.linalg.norm(src[idx] @ A[:, :2].T + A[:, 2] - dst[idx], axis=1)
+    A, idx, _, res = fit
     return Located(point=A[:, :2] @ t + A[:, 2], n_local=int(len(idx)), radius_px=float(d[idx].max()),
                    residual_px=float(np.median(res)), snapped_px=0.0)
 
