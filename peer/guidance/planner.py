@@ -18,7 +18,8 @@ import numpy as np
 
 from peer.config import GuidanceConfig
 from peer.geometry.fundamental import TwoView, two_view
-from peer.guidance.support import SupportedPoint, link_view, transfer_supported
+from peer.guidance.link import link_view
+from peer.guidance.support import SupportedPoint, transfer_supported
 from peer.guidance.target import locate_in_photo
 from sofa_store.features import Features
 

@@ -26,7 +26,8 @@ def main(repeats: int = 5) -> None:
     from peer.config import GuidanceConfig
     from peer.features import extract_features, read_image
     from peer.guidance import GuidanceSession
-    from peer.guidance.support import link_view, transfer_supported
+    from peer.guidance.link import link_view
+    from peer.guidance.support import transfer_supported
     from sofa_store import Store, StoreConfig
 
     if not HJ.is_dir():
