@@ -5,8 +5,10 @@
    chained through store photos: the chain with the fewest hops (ties: the most inliers) in the
    graph whose edges are RANSAC homographies on word correspondences (the store's dictionary).
 2. Guidance through SfM with pycolmap (optional `sfm` extra, imported lazily, skipped when absent):
-   reconstruct a subset of 20-120 store photos together with I^0, find P_T as the sparse point seen
-   nearest I_d's centre, project it into I^0 with the recovered cameras (paper Table 2).
+   reconstruct a subset of 20-120 store photos together with I^0 (known intrinsics, one thread), put
+   P_T on I_d's centre ray at the median depth of the sparse points seen near it, and turn Bob's
+   camera by the rotation that centres P_T in the recovered I^0 camera (paper Table 2; the full
+   table with our time beside it: simulations/sfm_table.py).
 
 Both give one transferred point in I^0; a perfect user then centres it, and the run succeeds when
 P_T's true projection lies in the centre region of that view (the same test as ours). Their time is
@@ -213,63 +215,53 @@ def have_pycolmap() -> bool:
 
 
 def sfm_transfer(images: dict[str, np.ndarray], initial_name: str, dest_name: str, workdir: Path,
-                 target_d: np.ndarray) -> tuple[np.ndarray | None, dict]:
+                 target_d: np.ndarray, intrinsics: dict[str, np.ndarray] | None = None
+                 ) -> tuple[np.ndarray | None, dict]:
     """Reconstruct `images` with pycolmap and transfer I_d's target pixel into I^0.
 
-    images: name -> BGR image (I^0 and I_d among them). Returns (p_T^0 homogeneous (3,) or None,
-    info with 'seconds', 'registered', 'images'). P_T is the sparse 3D point observed in I_d
-    nearest to target_d; its projection with the recovered I^0 camera is the transfer.
+    images: name -> BGR image (I^0 and I_d among them); intrinsics: name -> K (3, 3) given to COLMAP
+    as fixed cameras (None: COLMAP estimates them). P_T is put on I_d's ray through target_d at the
+    median depth of the sparse points I_d observes near it (simulations.sfm_table.target_from_model);
+    the result is its direction from the recovered I^0 camera, as a homogeneous pixel of I^0 with
+    I^0's known K (or the recovered K when intrinsics are not given): turning Bob's camera to centre
+    that pixel is the rotation SfM asks for. Returns (p_T^0 (3,) or None, info with 'seconds',
+    'registered', 'images', 'note'). One thread (simulations.sfm_table.SfmTableConfig.threads).
     """
-    import pycolmap
+    from simulations.sfm_table import (
+        SfmTableConfig,
+        best_model_for,
+        direction_in_initial,
+        model_K,
+        reconstruct,
+        target_from_model,
+    )
 
+    cfg = SfmTableConfig()
     workdir = Path(workdir)
     shutil.rmtree(workdir, ignore_errors=True)
-    img_dir = workdir / "images"
-    img_dir.mkdir(parents=True)
+    src = workdir / "src"
+    src.mkdir(parents=True)
+    paths = {}
     for name, img in images.items():
-        cv2.imwrite(str(img_dir / name), img)
-    db = workdir / "database.db"
+        cv2.imwrite(str(src / name), img)
+        paths[name] = str(src / name)
     t0 = time.perf_counter()
-    opts = pycolmap.FeatureExtractionOptions()
-    opts.num_threads = 2
-    pycolmap.extract_features(db, img_dir, camera_mode=pycolmap.CameraMode.SINGLE,
-                              extraction_options=opts, device=pycolmap.Device.cpu)
-    pycolmap.match_exhaustive(db, device=pycolmap.Device.cpu)
-    mopts = pycolmap.IncrementalPipelineOptions()
-    mopts.num_threads = 2
-    mopts.random_seed = 0
-    (workdir / "sparse").mkdir()
-    maps = pycolmap.incremental_mapping(db, img_dir, workdir / "sparse", options=mopts)
+    models, times = reconstruct(workdir / "colmap", paths, intrinsics, cfg)
     seconds = time.perf_counter() - t0
-    info = {"seconds": seconds, "images": len(images), "registered": 0}
-    if not maps:
+    info = {"seconds": seconds, "images": len(images),
+            "registered": int(models[0].num_reg_images()) if models else 0, **times}
+    rec = best_model_for(models, (initial_name, dest_name))
+    if rec is None:
+        info["note"] = "I^0 and I_d not registered in one model"
         return None, info
-    rec = max(maps.values(), key=lambda r: r.num_reg_images())
-    info["registered"] = int(rec.num_reg_images())
-    by_name = {im.name: im for im in rec.images.values()}
-    if initial_name not in by_name or dest_name not in by_name:
-        info["note"] = "I^0 or I_d not registered"
+    P, tinfo = target_from_model(rec, dest_name, target_d, cfg)
+    info.update(tinfo)
+    if P is None:
         return None, info
-    im_d, im_0 = by_name[dest_name], by_name[initial_name]
-    best, best_d = None, np.inf
-    for p2d in im_d.points2D:
-        if not p2d.has_point3D():
-            continue
-        dd = np.linalg.norm(np.asarray(p2d.xy) - np.asarray(target_d, float))
-        if dd < best_d:
-            best, best_d = p2d.point3D_id, dd
-    if best is None:
-        info["note"] = "I_d has no 3D points"
-        return None, info
-    X = np.asarray(rec.points3D[best].xyz, float)
-    cam0 = rec.cameras[im_0.camera_id]
-    pose = im_0.cam_from_world() if callable(im_0.cam_from_world) else im_0.cam_from_world
-    M = np.asarray(pose.matrix(), float)  # (3, 4) world -> camera
-    Xc = M[:, :3] @ X + M[:, 3]
-    K = np.asarray(cam0.calibration_matrix())
-    p = K @ Xc
-    info["target_pixel_offset"] = float(best_d)
-    return p, info
+    d = direction_in_initial(rec, initial_name, P)
+    K0 = (np.asarray(intrinsics[initial_name], float) if intrinsics
+          else model_K(rec, rec.find_image_with_name(initial_name)))
+    return K0 @ d, info
 
 
 # --- running them on the evaluation's pairs --------------------------------------------------------
@@ -333,6 +325,7 @@ def homography_baseline(scene: str, out: Path, config: EvalConfig, progress=None
 def sfm_baseline(scene: str, out: Path, config: EvalConfig, sizes: list[int], progress=None,
                  pairs_per_size: int = 1) -> list[dict]:
     """Paper Table 2: SfM (pycolmap) on random subsets of the crowd photos plus I^0; time and success."""
+    from simulations.sfm_table import initial_image
     from simulations.world import make_world
 
     say = progress or (lambda m: None)
@@ -357,9 +350,12 @@ def sfm_baseline(scene: str, out: Path, config: EvalConfig, sizes: list[int], pr
             others = [i for i in range(n) if i != pair.destination]
             pick = sorted(rng.choice(others, size=size - 1, replace=False).tolist()) + [pair.destination]
             images = {f"{i:04d}.png": cache.image(i)[0] for i in pick}
-            images["initial.png"] = world.render(pair.initial, index=10_000 + pair.index).image
+            Ks = {f"{i:04d}.png": cache.image(i)[1].K for i in pick}
+            images["initial.png"] = initial_image(world, pair, config.seed)  # Bob's I^0 as ours sees it
+            Ks["initial.png"] = pair.initial.K
             p, info = sfm_transfer(images, "initial.png", f"{pair.destination:04d}.png",
-                                   out / "sfm" / f"{scene}-{size}-{k}", np.asarray(pair.target_pixel_d))
+                                   out / "sfm" / f"{scene}-{size}-{k}", np.asarray(pair.target_pixel_d),
+                                   intrinsics=Ks)
             ok, err = judge_transfer(pair.initial, p, pair.target_array)
             row = {"scene": scene, "size": size, "pair": pair.index, "success": ok, "angle_error_deg": err,
                    **info}

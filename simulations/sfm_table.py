@@ -144,7 +144,8 @@ def _pose(image) -> tuple[np.ndarray, np.ndarray]:
     return M[:, :3], M[:, 3]
 
 
-def _K(rec, image) -> np.ndarray:
+def model_K(rec, image) -> np.ndarray:
+    """K (3, 3) of a pycolmap image's camera in the reconstruction."""
     return np.asarray(rec.cameras[image.camera_id].calibration_matrix(), float)
 
 
@@ -177,7 +178,7 @@ def target_from_model(rec, dest_name: str, target_px, config: SfmTableConfig = S
         return None, {"note": f"fewer than {config.min_near_points} 3D points within {config.far_px:.0f} px "
                               f"of the target", "near_points": int(near.sum())}
     z = float(np.median(depth[near]))
-    ray_cam = np.linalg.solve(_K(rec, im), np.array([target_px[0], target_px[1], 1.0]))
+    ray_cam = np.linalg.solve(model_K(rec, im), np.array([target_px[0], target_px[1], 1.0]))
     X_cam = ray_cam * (z / ray_cam[2])
     P = R.T @ (X_cam - t)
     return P, {"near_points": int(near.sum()), "median_depth": z, "note": ""}
@@ -323,7 +324,7 @@ def _world_and_pairs(config: SfmTableConfig, out: Path):
     return world, pairs, n_all
 
 
-def _initial_image(world, pair, seed: int) -> np.ndarray:
+def initial_image(world, pair, seed: int) -> np.ndarray:
     """Bob's I^0 exactly as our closed loop captures it (RotatingCamera, same moment, JPEG)."""
     from simulations.rotating import RotatingCamera
 
@@ -350,7 +351,7 @@ def sfm_worker(config: SfmTableConfig, out: Path, size: int) -> dict:
     for p in pairs:
         f = bob_dir / f"initial{p.index:02d}.png"
         if not f.is_file():
-            cv2.imwrite(str(f), _initial_image(world, p, config.seed))
+            cv2.imwrite(str(f), initial_image(world, p, config.seed))
         images[f.name] = str(f)
         Ks[f.name] = p.initial.K
     models, times = reconstruct(out / "sfm" / "work", images, Ks if config.known_intrinsics else None, config)

@@ -121,3 +121,36 @@ def test_sfm_baseline_skips_cleanly_without_pycolmap(tmp_path, monkeypatch):
     rows = sfm_baseline("park1", tmp_path, EvalConfig(), [20])
     assert rows == [{"skipped": "pycolmap not installed"}]
     assert not (tmp_path / "sfm").exists()  # nothing was started
+
+
+@pytest.mark.slow
+def test_sfm_transfer_points_bob_at_the_true_target(tmp_path):
+    """SfM guidance end to end on four half-size photos of a synthetic world with known cameras."""
+    pytest.importorskip("pycolmap", reason="pycolmap (the optional `sfm` extra) is not installed")
+    import cv2
+
+    from simulations.baselines import sfm_transfer
+    from simulations.world import make_world
+
+    world = make_world("urban1", seed=0)
+    cams = world.crowd_cameras(40)
+    share = np.array([world.overlap(cams[0], c, grid=(16, 9)) for c in cams])
+    share[0] = np.inf
+    pick = [int(j) for j in np.argsort(-share)[:4]]
+    S = np.array([[0.5, 0, -0.25], [0, 0.5, -0.25], [0, 0, 1.0]])  # half size: x' = x / 2 - 1/4
+    images, Ks = {}, {}
+    for j in pick:
+        img, cam = world.photo(j)
+        name = "initial.png" if j == pick[0] else f"{j:04d}.png"
+        images[name] = cv2.resize(img, (640, 360), interpolation=cv2.INTER_AREA)
+        Ks[name] = S @ cam.K
+    dest = pick[1]
+    X = world.point_at(cams[dest], (640, 360))  # P_T behind I_d's centre (full-size pixel)
+    target_half = (np.array([640.0, 360.0]) - 0.5) / 2
+    p, info = sfm_transfer(images, "initial.png", f"{dest:04d}.png", tmp_path, target_half, intrinsics=Ks)
+    assert p is not None, info
+    c0 = cams[pick[0]]
+    bob = Camera(S @ c0.K, c0.R, c0.t, 640, 360)
+    ok, err = judge_transfer(bob, p, X)
+    assert ok and err < 1.5, (err, info)
+    assert info["registered"] == 4
