@@ -358,6 +358,8 @@ def sfm_worker(config: SfmTableConfig, out: Path, size: int) -> dict:
     crowd_names = [f"{j:04d}.png" for j in order[:size]]
     reg_crowd = max((sum(1 for n in crowd_names if (im := r.find_image_with_name(n)) is not None and im.has_pose)
                      for r in models), default=0)
+    reg_bob = sum(1 for p in pairs if any((im := r.find_image_with_name(f"initial{p.index:02d}.png")) is not None
+                                          and im.has_pose for r in models))
     rows = []
     for p in pairs:
         n0, nd = f"initial{p.index:02d}.png", f"{p.destination:04d}.png"
@@ -373,7 +375,7 @@ def sfm_worker(config: SfmTableConfig, out: Path, size: int) -> dict:
         ok, err = judge_direction(p.initial, d, p.target_array)
         rows.append({"pair": p.index, "success": bool(ok), "angle_error_deg": err, **info})
     res = {"size": size, "images": len(images), "bob_views": len(pairs), "models": len(models),
-           "registered_crowd": int(reg_crowd),
+           "registered_crowd": int(reg_crowd), "registered_bob": int(reg_bob),
            "registered_largest": int(models[0].num_reg_images()) if models else 0,
            "times": times, "pairs": rows}
     return res
@@ -535,7 +537,9 @@ def summarize(sfm_rows: list[dict], ours_rows: list[dict], n_pairs: int) -> list
             row["sfm"] = "time limit" if s.get("timeout") else s["error"]
         else:
             row.update(images=s["images"], registered_crowd=s["registered_crowd"],
-                       registered_bob=None, sfm_wall_s=s["sfm_wall_s"], sfm_cpu_s=s["sfm_cpu_s"],
+                       registered_bob=s.get("registered_bob", sum(
+                           "I^0" not in p.get("note", "") for p in s["pairs"])),
+                       sfm_wall_s=s["sfm_wall_s"], sfm_cpu_s=s["sfm_cpu_s"],
                        map_s=s["times"]["map_s"],
                        sfm_success=sum(p["success"] for p in s["pairs"]),
                        sfm_errors=[p["angle_error_deg"] for p in s["pairs"]],
@@ -563,14 +567,15 @@ def _f(v, nd=0):
 
 
 def table_lines(table: list[dict], n_pairs: int) -> list[str]:
-    lines = ["| crowd photos | registered | SfM time wall / CPU (s) | SfM success | ours time wall / CPU (s) "
-             "| ours success | speed ratio SfM / ours (wall, CPU) |",
+    lines = ["| crowd photos | registered (crowd, Bob's I^0) | SfM time wall / CPU (s) | SfM success "
+             "| ours time wall / CPU (s) | ours success | speed ratio SfM / ours (wall, CPU) |",
              "| --- | --- | --- | --- | --- | --- | --- |"]
     for r in table:
         if "sfm" in r:
             sfm = f"| {r['size']} | - | {r['sfm']} | - "
         else:
-            sfm = (f"| {r['size']} | {r['registered_crowd']}/{r['size']} | {_f(r['sfm_wall_s'])} / "
+            sfm = (f"| {r['size']} | {r['registered_crowd']}/{r['size']}, {r['registered_bob']}/{n_pairs} "
+                   f"| {_f(r['sfm_wall_s'])} / "
                    f"{_f(r['sfm_cpu_s'])} | {r['sfm_success']}/{n_pairs} ")
         if "ours_wall_s" in r:
             ours = (f"| {_f(r['ours_wall_s'])} / {_f(r['ours_cpu_s'])} | {r['ours_success']}/{n_pairs} "
