@@ -530,9 +530,11 @@ def _cumulative_sfm(rows: list[dict]) -> list[dict]:
 def summarize(sfm_rows: list[dict], ours_rows: list[dict], n_pairs: int) -> list[dict]:
     table = []
     ours_by = {r["size"]: r for r in ours_rows}
-    for s in _cumulative_sfm(sfm_rows):
-        o = ours_by.get(s["size"], {})
-        row = {"size": s["size"]}
+    sfm_by = {r["size"]: r for r in _cumulative_sfm(sfm_rows)}
+    for size in sorted(set(ours_by) | set(sfm_by)):
+        s = sfm_by.get(size, {"size": size, "error": "not run"})
+        o = ours_by.get(size, {})
+        row = {"size": size}
         if s.get("timeout") or s.get("error"):
             row["sfm"] = "time limit" if s.get("timeout") else s["error"]
         else:
@@ -608,7 +610,24 @@ def write_report(out: Path, config: SfmTableConfig, order: list[int], sfm_rows: 
              "simulated user (guidance step time only, no rendering/turning/tracker); success as Experiment 1.",
              "- Ratio: SfM time / our time for all pairs on the same photos.",
              f"- Time limit per worker: {config.time_limit_s:.0f} s wall.", "",
-             "## Per size", ""]
+             "## Per pair", "",
+             "SfM: angle between the direction SfM gives and the true ray to P_T from Bob's seat (deg), or why "
+             "it gave none. Ours: the session's outcome and whether P_T's true projection is centred.", "",
+             "| photos | " + " | ".join(f"pair {p.index} SfM / ours" for p in pairs) + " |",
+             "| --- |" + " --- |" * len(pairs)]
+    sfm_by = {r["size"]: r for r in sfm_rows}
+    ours_by = {r["size"]: r for r in ours_rows}
+    for size in sorted(set(sfm_by) | set(ours_by)):
+        cells = []
+        for p in pairs:
+            a = next((x for x in sfm_by.get(size, {}).get("pairs", []) if x["pair"] == p.index), None)
+            b = next((x for x in ours_by.get(size, {}).get("pairs", []) if x["pair"] == p.index), None)
+            ta = "-" if a is None else (f"{a['angle_error_deg']:.1f} deg {'ok' if a['success'] else 'no'}"
+                                        if np.isfinite(a["angle_error_deg"]) else a.get("note") or "none")
+            tb = "-" if b is None else f"{b['outcome']}{', centred' if b['centred'] else ', not centred'}"
+            cells.append(f"{ta} / {tb}")
+        lines.append(f"| {size} | " + " | ".join(cells) + " |")
+    lines += ["", "## Per size (all figures)", ""]
     for r in table:
         lines.append(f"- {r['size']} photos: " + json.dumps({k: v for k, v in r.items() if k != "size"},
                                                             default=_json_default))
