@@ -37,19 +37,24 @@ class GuidanceConfig:
     words_first: bool = True  # F from shared words alone when they suffice (fast); else descriptor matching
     words_first_inliers: int = 60  # inliers F from words alone must keep to be trusted
     min_support: int = 2  # lines needed to transfer a point
-    min_final_support: int = 3  # lines for a final answer, unless the lines cross well (next field)
-    min_final_conditioning: float = 0.2  # ... a 2-line transfer is final when its conditioning reaches this
+    min_final_support: int = 3  # lines an intermediate point needs, unless they cross well (next field)
+    min_final_conditioning: float = 0.2  # ... a 2-line intermediate point is taken when its conditioning reaches this
+    max_final_sigma: float = 0.03  # a final answer's std along its weakest direction, share of the view width ...
+    max_final_sigma_rel: float = 0.15  # ... or share of its distance from the view centre (far outside the view)
     target_min_f_inliers: int = 20  # I_d <-> photo F inliers to look for the target in that photo
     target_min_local: int = 8  # local correspondences agreeing on the target's affine map
     target_radius: float = 0.18  # neighbourhood of the target used to map it, share of the photo diagonal
     target_max_photos: int = 12  # photos matched directly against I_d (most shared words first)
     propagate_rounds: int = 8  # hops the target is carried photo-to-photo beyond those matched to I_d
     target_propagate_photos: int = 48  # photos that may receive the target (most words shared with I_d first)
+    target_check_px: float = 8.0  # a target carried photo to photo must lie this near its epipolar line (0: no check)
     line_inlier_px: float = 6.0  # EPT inlier band near the view, pixels
     line_inlier_rel: float = 0.02  # ... widened by this share of the point's distance from the view centre
     max_candidates: int = 60  # intermediate words tried per step (sorted by d(B)) before giving up
     max_steps: int = 8  # captured views in one session before it stops ("too many steps")
     seed: int = 0  # RANSAC / MAGSAC seed
+    coarse_match: bool = True  # view<->photo matching only within shared top vocabulary-tree nodes (~10x faster)
+    coarse_view_nodes: int = 3  # nearest top nodes each view feature is searched in (more: closer to exact)
 
 # --- live tracker and overlay ---------------------------------------------------------------
 
@@ -107,6 +112,8 @@ class NetworkConfig:
     connect: tuple[str, ...] = ()  # endpoints of seeds/routers to connect to
     multicast: bool = False  # multicast scouting; off: these machines have no multicast (DESIGN.md)
     gossip: bool = True  # gossip scouting: peers that share only a seed find each other through it
+    shared_memory: bool = False  # Zenoh shared-memory transport; off: in a 20-peer loopback mesh it took
+    #                              each process to ~376 MB peak RSS (pools of every peer mapped) vs ~33 MB
     catchup_timeout_s: float = 10.0  # how long a catch-up query waits for the replies of one peer
     look_timeout_s: float = 120.0  # how long the requester of a look waits for final results
     max_guidance_steps: int = 8  # captured views a responder uses at most before it gives up
@@ -115,3 +122,14 @@ class NetworkConfig:
     photo_jpeg_quality: int = 90  # JPEG quality of published photos
     keep_jpegs: bool = True  # write received JPEGs next to the store (<db>.photos/); off for crowds
     status_interval_s: float = 0.5  # at most one status-file write per this interval
+    ingest_batch_max: int = 256  # messages the ingest thread takes from its queue at once; the photos
+    #                              among them go into the store in ONE transaction (Store.add_photos)
+    background_rebuild: bool = True  # dictionary rebuilds in a background thread after a burst (the
+    #                                  store answers from the current dictionary meanwhile); False:
+    #                                  inside add_photos as the store's policy says
+    rebuild_debounce_s: float = 1.0  # a due rebuild starts once no photo has arrived for this long
+    settle_rebuild: bool = True  # also rebuild photos added since the last rebuild once quiet, so that
+    #                              replicas with the same photos end with the same words and ranks
+    settle_gap_factor: float = 2.0  # ... but at most one settle rebuild per this many x its duration
+    serve_copies: bool = True  # serve every photo this replica holds on copy/<me>/... and list them
+    #                            in PeerInfo.held: late joiners get the photos of peers that have left

@@ -6,6 +6,8 @@ Layout (every chunk after the session is an id in [A-Za-z0-9_-]):
     havealook/<session>/info/<peer>                  PeerInfo (put on join)
     havealook/<session>/photo/<peer>/<photo>         PhotoPublished (JPEG + metadata)
     havealook/<session>/features/<peer>/<photo>      PhotoFeatures (what replicas ingest)
+    havealook/<session>/copy/<relay>/<peer>/<photo>  the same PhotoFeatures served by a replica that
+                                                     holds it (catch-up when <peer> has left)
     havealook/<session>/look/<requester>/<request>   LookRequest
     havealook/<session>/answer/<request>/<responder> GuidanceUpdate / GuidanceDone
     havealook/<session>/cancel/<request>             Cancelled
@@ -80,6 +82,16 @@ def features_all(session: str, peer: str | None = None) -> str:
     return _key(session, "features", (peer, "peer id")) + "/*"
 
 
+def copy(session: str, relay: str, peer: str, photo_id: str) -> str:
+    """Key of ``peer``'s photo as served by the replica ``relay`` (queried, never put)."""
+    return _key(session, "copy", (relay, "peer id"), (peer, "peer id"), (photo_id, "photo id"))
+
+
+def copies(session: str, relay: str) -> str:
+    """Everything the replica ``relay`` serves (its queryable)."""
+    return _key(session, "copy", (relay, "peer id")) + "/*/*"
+
+
 def look(session: str, requester: str, request_id: str) -> str:
     return _key(session, "look", (requester, "peer id"), (request_id, "request id"))
 
@@ -110,7 +122,7 @@ def parse(key: str, session: str) -> tuple[str, list[str]]:
     if len(parts) < 4 or parts[0] != ROOT or parts[1] != session:
         raise ProtocolError(f"key {key!r} is not in session {session!r}")
     kind, ids = parts[2], parts[3:]
-    arity = {"peer": 1, "info": 1, "photo": 2, "features": 2, "look": 2, "answer": 2, "cancel": 1}
+    arity = {"peer": 1, "info": 1, "photo": 2, "features": 2, "copy": 3, "look": 2, "answer": 2, "cancel": 1}
     if kind not in arity:
         raise ProtocolError(f"unknown key kind {kind!r} in {key!r}")
     if len(ids) != arity[kind]:

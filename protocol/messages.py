@@ -26,7 +26,7 @@ from protocol.limits import (
     MAX_STRING,
 )
 
-PROTOCOL_VERSION = 1  # bump on any incompatible change of a message; decoders refuse other versions
+PROTOCOL_VERSION = 2  # 2: PeerInfo.held. Bump on any incompatible change of a message; decoders refuse other versions
 
 
 def _set(obj: Any, name: str, value: Any) -> None:
@@ -136,6 +136,8 @@ class PeerInfo:
     name: str = ""  # human-readable name
     photos: int = 0  # number of own photos it serves
     photo_ids: tuple[str, ...] = ()  # ids (within the peer) of the photos it serves: lets others catch up
+    held: tuple[str, ...] = ()  # global ids ("<peer>.<photo>") of OTHER peers' photos its replica holds
+    #                             and serves on copy/<it>/...: catch-up after their publisher has left
     source: str = ""  # kind of image source ("world", "folder", "video", "none")
     can_answer: bool = False  # has a live camera, so it can answer look requests
     timestamp: float = 0.0  # seconds since the epoch, sender's clock
@@ -148,6 +150,12 @@ class PeerInfo:
         if not isinstance(ids, list | tuple) or len(ids) > MAX_LIST:
             raise ProtocolError(f"photo_ids must be a list of at most {MAX_LIST} ids")
         _set(self, "photo_ids", tuple(validate_id(i, "photo_ids item") for i in ids))
+        held = self.held
+        if not isinstance(held, list | tuple) or len(held) > MAX_LIST:
+            raise ProtocolError(f"held must be a list of at most {MAX_LIST} global photo ids")
+        for g in held:
+            split_global_photo_id(g)
+        _set(self, "held", tuple(held))
         _set(self, "source", _str(self.source, "source", 64))
         _set(self, "can_answer", _bool(self.can_answer, "can_answer"))
         _set(self, "timestamp", _float(self.timestamp, "timestamp"))

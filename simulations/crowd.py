@@ -1,9 +1,11 @@
 """The event scenario at scale (`havealook crowd`): N peer processes x M photos on loopback Zenoh.
 
-Figures: time from the last photo published to every replica holding all N*M photos (received,
-and ingested into its store); latency from a look request to each responder's first update
-("accepted", sent before any compute) and to its first guidance step, median and worst; answers
-and successes; peak memory per peer. Used by `havealook crowd` and simulations/bench/bench_net.py.
+Figures: time from the last photo published to every replica holding all N*M photos (received;
+complete = stored, quantised and ranked in its store; agreeing = every replica has finished its
+debounced rebuild and all have the same words and ranks fingerprint); latency from a look
+request to each responder's first update ("accepted", sent before any compute) and to its first
+guidance step, median and worst; answers and successes; peak memory per peer. Used by
+`havealook crowd` and simulations/bench/bench_net.py.
 """
 
 from __future__ import annotations
@@ -110,14 +112,43 @@ def run_crowd(
         result["complete"] = ok
         result["replica_sizes"] = sorted({s.get("n_photos", 0) for s in sts})
         last_rcv = [s.get("last_receive_time") for s in sts]
-        if ok and all(pub) and all(last_ing):
-            t_last_photo = max(pub)
+        t_last_photo = max(pub) if ok and all(pub) else None
+        if t_last_photo is not None and all(last_ing):
             result["startup_to_last_photo_s"] = t_last_photo - t_start
             # transport: every replica has received every feature set (own ones count as received)
             if all(last_rcv):
                 result["last_photo_to_all_received_s"] = max(0.0, max(last_rcv) - t_last_photo)
-            # store: every replica has ingested every photo (bound by the store's ingest cost on 2 cores)
+            # complete: every replica has every photo stored (SQLite, committed), quantised into its
+            # current dictionary and placed in its SOFA ranks, i.e. usable by guidance
             result["last_photo_to_all_replicas_s"] = max(last_ing) - t_last_photo
+        # settled: every replica has rebuilt after its last photo (no rebuild running or due) and
+        # all agree on the words and ranks (same fingerprint): what users eventually see
+        if ok:
+            say("waiting for every replica to finish its rebuild and agree ...")
+
+            def states() -> list[dict]:
+                return [(p.status() or {}).get("store_state", {}) for p in procs]
+
+            def agreed() -> bool:
+                st = states()
+                return (
+                    all(x.get("photos") == total and x.get("unsettled") == 0 and not x.get("rebuilding") for x in st)
+                    and len({x.get("fingerprint") for x in st}) == 1
+                )
+
+            agree = wait_until(agreed, timeout, 0.5)
+            st = states()
+            result["agreed"] = agree
+            result["fingerprints"] = len({x.get("fingerprint") for x in st})
+            result["words"] = sorted({x.get("words", 0) for x in st})
+            result["rebuilds_per_peer_median"] = statistics.median(x.get("rebuilds", 0) for x in st)
+            builds = [x.get("last_build_s") for x in st if x.get("last_build_s") is not None]
+            if builds:
+                result["last_rebuild_s_median"] = statistics.median(builds)
+            if agree and t_last_photo is not None:
+                result["last_photo_to_all_agree_s"] = max(x["time"] for x in st) - t_last_photo
+            say("replicas agree" if agree else "replicas do NOT agree within the timeout")
+            sts = [p.status() or {} for p in procs]
         rss0 = [s.get("peak_rss_mb") or 0.0 for s in sts]
         result["peak_rss_mb_before_looks_median"] = statistics.median(rss0)
         result["ingest_errors"] = sum(s.get("counters", {}).get("ingest_errors", 0) for s in sts)

@@ -23,6 +23,9 @@ class StoreConfig:
     rebuild_fit_drop: float = 0.5  # or when the recent photos' share of worded features falls below
     #                                this fraction of the share measured at build time
     rebuild_fit_window: int = 5  # number of recent incremental photos averaged for the fit test
+    batch_incremental_max: int = 2  # add_photos batches up to this size go photo by photo (geometric
+    #                                 check, warm-started ranks); larger bursts: one quantisation and
+    #                                 one rank solve, cleaning at the next rebuild (cheaper from ~3 on)
     # --- word cleaning (geometry; decides SOFA quality, DESIGN.md) ---
     word_radius: float = 0.2  # a feature joins its leaf's word only within this distance of the centroid
     #                            (unit-norm RootSIFT; a 2-feature word then has descriptors < ~0.4 apart)

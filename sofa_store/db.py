@@ -1,7 +1,8 @@
 """SQLite persistence of the store (all SQL of sofa_store lives here), through sqlite-utils.
 
-WAL journal; a schema version in table ``meta``; one transaction per photo ingest (the photo,
-its word assignment and the updated SOFA state commit together or not at all), so a killed
+WAL journal; a schema version in table ``meta``; one transaction per ingest of a photo or of a
+batch of photos (the photos, their word assignment and the updated SOFA state commit together or
+not at all), so a killed
 process leaves every photo whose ingest returned and nothing half-written. Arrays are stored as
 BLOBs in ``.npy`` format (self-describing dtype and shape).
 """
@@ -134,25 +135,35 @@ class StoreDB:
         state: dict[str, bytes | None],
     ) -> None:
         """Insert one photo, (re)write word rows of the given photos and state keys atomically."""
+        self.ingest_many([photo], words, state)
+
+    def ingest_many(
+        self,
+        photos: list[dict[str, Any]],
+        words: dict[str, tuple[int, np.ndarray, np.ndarray, np.ndarray]],
+        state: dict[str, bytes | None],
+    ) -> None:
+        """Insert several photos, (re)write word rows and state keys, all in ONE transaction."""
         with self.db.atomic():
-            self.db.execute(
-                "INSERT INTO photos (id, seq, n, width, height, keypoints, descriptors, scales, angles, K, "
-                "meta, digest) VALUES (?,?,?,?,?,?,?,?,?,?,?,?)",
-                [
-                    photo["id"],
-                    photo["seq"],
-                    len(photo["keypoints"]),
-                    photo["width"],
-                    photo["height"],
-                    pack(photo["keypoints"]),
-                    pack(photo["descriptors"]),
-                    pack(photo["scales"]),
-                    pack(photo["angles"]),
-                    pack(photo["K"]),
-                    None if photo["meta"] is None else json.dumps(photo["meta"], sort_keys=True),
-                    photo["digest"],
-                ],
-            )
+            for photo in photos:
+                self.db.execute(
+                    "INSERT INTO photos (id, seq, n, width, height, keypoints, descriptors, scales, angles, K, "
+                    "meta, digest) VALUES (?,?,?,?,?,?,?,?,?,?,?,?)",
+                    [
+                        photo["id"],
+                        photo["seq"],
+                        len(photo["keypoints"]),
+                        photo["width"],
+                        photo["height"],
+                        pack(photo["keypoints"]),
+                        pack(photo["descriptors"]),
+                        pack(photo["scales"]),
+                        pack(photo["angles"]),
+                        pack(photo["K"]),
+                        None if photo["meta"] is None else json.dumps(photo["meta"], sort_keys=True),
+                        photo["digest"],
+                    ],
+                )
             self._write_words(words)
             self._write_state(state)
 

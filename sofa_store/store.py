@@ -27,6 +27,7 @@ import os
 import threading
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from functools import wraps
 from typing import Any, TypeVar
 
@@ -110,6 +111,40 @@ def _npz(**arrays) -> bytes:
     buf = io.BytesIO()
     np.savez(buf, **arrays)
     return buf.getvalue()
+
+
+PhotoIn = tuple  # (photo_id, Features, K or None, meta or None), see Store.add_photos
+
+
+class RebuildCancelled(Exception):
+    """prepare_rebuild stopped because its ``cancel`` said so (e.g. the peer is closing)."""
+
+
+class _CaptureDB:
+    """Stands in for the SQLite file while a rebuild is prepared off the store: keeps what the
+    rebuild would write, for install_rebuild to write in one transaction."""
+
+    path = "(prepared rebuild)"
+
+    def __init__(self) -> None:
+        self.words: dict = {}
+        self.state: dict = {}
+
+    def replace_derived(self, words: dict, state: dict) -> None:
+        self.words, self.state = words, state
+
+
+@dataclass
+class PreparedRebuild:
+    """A from-scratch rebuild computed off the store (Store.prepare_rebuild)."""
+
+    base_generation: int  # generation of the store it was prepared from
+    ids: frozenset  # the photos it covers
+    shadow: Store  # holds the rebuilt dictionary, words and ranks
+
+    @property
+    def seconds(self) -> float:
+        return float(self.shadow.last_build_s)
 
 
 class Store:
@@ -250,58 +285,130 @@ class Store:
         """Store one photo (one transaction). Returns False when the same photo (same id, same
         content) is already stored; raises ValueError for the same id with other content and for
         bad input (nothing is stored then)."""
-        f, K = _validate(photo_id, features, K)
-        dg = _digest(f, K)
-        if photo_id in self._digests:
-            if self._digests[photo_id] == dg:
-                return False
-            raise ValueError(f"photo {photo_id!r} is already stored with different content")
-        if meta is not None:
-            if not isinstance(meta, dict):
-                raise ValueError(f"meta must be a dict, got {type(meta).__name__}")
-            try:
-                json.dumps(meta)
-            except (TypeError, ValueError) as exc:
-                raise ValueError(f"photo {photo_id!r}: meta must be JSON-serialisable: {exc}") from exc
-        row = {
-            "id": photo_id,
-            "seq": self.db.next_seq(),
-            "width": f.width,
-            "height": f.height,
-            "keypoints": f.keypoints,
-            "descriptors": f.descriptors,
-            "scales": f.scales,
-            "angles": f.angles,
-            "K": K,
-            "meta": meta,
-            "digest": dg,
-        }
-        self._features[photo_id] = f
-        self._K[photo_id] = K
-        self._meta[photo_id] = meta
+        return self.add_photos([(photo_id, features, K, meta)])[0]
+
+    @_locked
+    def add_photos(self, photos: Sequence[PhotoIn], *, rebuild: bool | None = None) -> list[bool]:
+        """Store several photos in ONE transaction (a burst arriving from the network).
+
+        photos: (photo id, Features, K (3, 3) or None, meta dict or None) each. Returns one bool per
+        item (False = already stored with the same content, or repeated within the batch). All or
+        nothing: a bad item (bad arrays, same id with other content, non-JSON meta) raises
+        ValueError and nothing of the batch is stored.
+
+        Every stored photo is quantised into the current dictionary and placed in the ranks before
+        this returns (once a dictionary exists; the first one is built here as soon as
+        config.min_photos_to_build photos are in). Batches of at most config.batch_incremental_max
+        photos take the per-photo path (geometric check, warm-started ranks); larger ones one
+        quantisation of all their features and one rank solve (cleaning waits for the next
+        rebuild). rebuild: run the rebuild policy here (None: config.auto_rebuild); a caller that
+        schedules rebuilds itself (a peer, after a burst) passes False and asks ``rebuild_due()``.
+        """
+        result: list[bool] = []
+        fresh: dict[str, tuple[Features, np.ndarray | None, dict | None, str]] = {}
+        for item in photos:
+            if not isinstance(item, tuple | list) or len(item) not in (2, 3, 4):
+                raise ValueError("each photo must be (photo_id, features[, K[, meta]])")
+            photo_id, features, K, meta = (tuple(item) + (None, None))[:4]
+            f, K = _validate(photo_id, features, K)
+            dg = _digest(f, K)
+            known = self._digests.get(photo_id) or (fresh[photo_id][3] if photo_id in fresh else None)
+            if known is not None:
+                if known == dg:
+                    result.append(False)
+                    continue
+                raise ValueError(f"photo {photo_id!r} is already stored with different content")
+            if meta is not None:
+                if not isinstance(meta, dict):
+                    raise ValueError(f"meta must be a dict, got {type(meta).__name__}")
+                try:
+                    json.dumps(meta)
+                except (TypeError, ValueError) as exc:
+                    raise ValueError(f"photo {photo_id!r}: meta must be JSON-serialisable: {exc}") from exc
+            fresh[photo_id] = (f, K, meta, dg)
+            result.append(True)
+        if not fresh:
+            return result
+        seq0 = self.db.next_seq()
+        rows = [
+            {
+                "id": pid,
+                "seq": seq0 + i,
+                "width": f.width,
+                "height": f.height,
+                "keypoints": f.keypoints,
+                "descriptors": f.descriptors,
+                "scales": f.scales,
+                "angles": f.angles,
+                "K": K,
+                "meta": meta,
+                "digest": dg,
+            }
+            for i, (pid, (f, K, meta, dg)) in enumerate(fresh.items())
+        ]
+        new = list(fresh)
+        for pid, (f, K, meta, _) in fresh.items():
+            self._features[pid] = f
+            self._K[pid] = K
+            self._meta[pid] = meta
         try:
             if self.tree is None:
-                self.db.ingest(row, {}, {})
-                self._digests[photo_id] = dg
+                self.db.ingest_many(rows, {}, {})
+                self._digests.update({pid: v[3] for pid, v in fresh.items()})
                 if len(self._features) >= self.config.min_photos_to_build:
                     self.rebuild()
-                return True
+                return result
             snapshot = self._snapshot()
             try:
-                words_row, state = self._ingest_derived(photo_id, persist=False)
-                self.db.ingest(row, words_row, state)
+                words_rows, state = self._derive_batch(new)
+                self.db.ingest_many(rows, words_rows, state)
             except BaseException:
                 self._restore(snapshot)
                 raise
         except BaseException:
-            self._features.pop(photo_id, None)
-            self._K.pop(photo_id, None)
-            self._meta.pop(photo_id, None)
+            for pid in new:
+                self._features.pop(pid, None)
+                self._K.pop(pid, None)
+                self._meta.pop(pid, None)
             raise
-        self._digests[photo_id] = dg
-        if self.config.auto_rebuild and self._needs_rebuild():
+        self._digests.update({pid: v[3] for pid, v in fresh.items()})
+        if (self.config.auto_rebuild if rebuild is None else rebuild) and self._needs_rebuild():
             self.rebuild()
-        return True
+        return result
+
+    def _derive_batch(self, new: list[str]) -> tuple[dict, dict]:
+        """Words and ranks of newly stored photos (in memory); returns (word rows, state) to persist."""
+        c = self.config
+        assert self.tree is not None
+        if len(new) <= max(1, c.batch_incremental_max):
+            words_rows: dict = {}
+            state: dict[str, bytes | None] = {}
+            for pid in new:
+                w, st = self._ingest_derived(pid, persist=False)
+                words_rows.update(w)
+                state.update(st)
+            return words_rows, state
+        # a burst: one quantisation of all its features, one rank solve of the whole table
+        leaf, dist = self.tree.quantize(np.concatenate([self._features[p].descriptors for p in new]))
+        words_rows = {}
+        start = 0
+        for pid in new:
+            n = len(self._features[pid])
+            rep = representatives(leaf[start : start + n], dist[start : start + n], self._max_d2())
+            d32 = dist[start : start + n].astype(np.float32)
+            ok = np.ones(n, bool)
+            self._leaf[pid], self._dist[pid], self._ok[pid] = rep, d32, ok
+            words_rows[pid] = (self.generation, rep, d32, ok)
+            start += n
+        self._install_table(self._ids + new)
+        self._full_ranks(clean=False)
+        for pid in new:
+            s0, s1 = self._rows[pid]
+            self._recent_fit.append(float(self._o_mv[s0:s1].sum()) / max(1, len(self._features[pid])))
+        self._recent_fit = self._recent_fit[-max(1, c.rebuild_fit_window) :]
+        self._touch()
+        self._unsaved = 0
+        return words_rows, {"sofa": self._sofa_bytes()}
 
     def _snapshot(self) -> dict:
         keys = (
@@ -507,8 +614,9 @@ class Store:
         i = np.searchsorted(t[0], words)
         return t[1][i]
 
-    def _full_ranks(self) -> None:
-        """Aggregate the ranks of all multi-view words from scratch (with rank cleaning)."""
+    def _full_ranks(self, clean: bool = True) -> None:
+        """Aggregate the ranks of all multi-view words from scratch (with rank cleaning unless
+        ``clean`` is False: a burst's interim solve, cleaned at the next rebuild)."""
         c = self.config
         rows = np.flatnonzero(self._o_mv)
         self._wids, cidx = np.unique(self._o_word[rows], return_inverse=True)
@@ -532,7 +640,7 @@ class Store:
                     iter_lim=c.lsq_iter_lim,
                 )
             )
-        if c.rank_clean:
+        if c.rank_clean and clean:
             bad = np.zeros(len(rows), bool)
             for a in (0, 1):
                 e = sols[a].residuals(cidx, self._o_photo[rows], self._axis_u(rows, a))
@@ -623,6 +731,85 @@ class Store:
     def rebuild(self) -> None:
         """Rebuild dictionary, words and the full rank aggregation from scratch. Deterministic:
         photos are taken in sorted id order, all seeds come from the config."""
+        self.install_rebuild(self.prepare_rebuild())
+
+    def prepare_rebuild(self, cancel: Callable[[], bool] | None = None) -> PreparedRebuild:
+        """Compute a from-scratch rebuild of the photos stored now, WITHOUT holding the store:
+        meanwhile the store keeps answering (and ingesting) with its current dictionary. Safe to
+        call from another thread; hand the result to ``install_rebuild`` (any thread). ``cancel``
+        is asked between the stages; when it says True, RebuildCancelled is raised."""
+        with self._lock:
+            sh = Store.__new__(Store)
+            sh._lock = threading.RLock()
+            sh.config = self.config
+            sh.db = _CaptureDB()  # type: ignore[assignment]
+            sh._features, sh._K = dict(self._features), dict(self._K)
+            sh._meta, sh._digests = dict(self._meta), dict(self._digests)
+            sh.last_build_s = float("nan")
+            sh._reset_derived()
+            sh.generation = base = self.generation
+        sh._cancel = cancel
+        sh._rebuild_here()
+        return PreparedRebuild(base, frozenset(sh._features), sh)
+
+    @_locked
+    def install_rebuild(self, rb: PreparedRebuild) -> bool:
+        """Install a prepared rebuild: one transaction writes its dictionary, words and ranks; photos
+        stored since it was prepared are then quantised into the new dictionary (same transaction).
+        Returns False (nothing changes) when the store was rebuilt in between."""
+        if rb.base_generation != self.generation or not rb.ids.issubset(self._features):
+            return False
+        old = {k: getattr(self, k) for k in _DERIVED}
+        try:
+            for k in _DERIVED:
+                setattr(self, k, getattr(rb.shadow, k))
+            self._version = old["_version"] + 1  # versions only grow (readers key caches on them)
+            cap: _CaptureDB = rb.shadow.db  # type: ignore[assignment]
+            words, state = dict(cap.words), dict(cap.state)
+            late = [p for p in self._features if p not in rb.ids]  # ingest order
+            if late and self.tree is not None:
+                w, st = self._derive_batch(late)
+                words.update(w)
+                state.update(st)
+            self.db.replace_derived(words, state)
+        except BaseException:
+            for k, v in old.items():
+                setattr(self, k, v)
+            raise
+        self.last_build_s = rb.shadow.last_build_s
+        return True
+
+    @_locked
+    def rebuild_due(self) -> bool:
+        """The rebuild policy (module docstring) asks for a rebuild now."""
+        if self.tree is None:
+            return len(self._features) >= self.config.min_photos_to_build
+        return self._needs_rebuild()
+
+    @_locked
+    def unsettled(self) -> int:
+        """Photos stored since the last rebuild (0: the store equals a from-scratch build of its
+        photos, the same on every replica holding the same photos)."""
+        return len(self._features) - self._built_photos if self.tree is not None else len(self._features)
+
+    @_locked
+    def fingerprint(self) -> str:
+        """Short hash of the photo set, the words and the ranks: equal on two stores holding the
+        same photos after a rebuild (whatever order the photos came in)."""
+        w, x, y = self._rank_table()
+        h = hashlib.sha256()
+        h.update("\n".join(sorted(self._features)).encode())
+        h.update(np.asarray(w, np.int64).tobytes())
+        h.update(np.round(np.asarray(x, float), 9).tobytes())
+        h.update(np.round(np.asarray(y, float), 9).tobytes())
+        return h.hexdigest()[:16]
+
+    def _check_cancel(self) -> None:
+        cancel = getattr(self, "_cancel", None)
+        if cancel is not None and cancel():
+            raise RebuildCancelled("rebuild cancelled")
+
+    def _rebuild_here(self) -> None:
         t0 = time.perf_counter()
         c = self.config
         ids = sorted(self._features)
@@ -635,6 +822,7 @@ class Store:
             self.generation = gen
             self.last_build_s = time.perf_counter() - t0
             return
+        self._check_cancel()
         desc = np.concatenate([self._features[p].descriptors for p in ids])
         tree, leaf, dist = build_tree(
             desc,
@@ -655,7 +843,9 @@ class Store:
             self._dist[pid] = dist[start : start + n].astype(np.float32)
             self._ok[pid] = np.ones(n, bool)
             start += n
+        del desc
         self._install_table(ids)
+        self._check_cancel()
         if c.geo_check:
             rows = np.flatnonzero(self._o_mv)
             inl, outl, _ = geometric_votes(
@@ -675,6 +865,7 @@ class Store:
                 self._ok[ids[int(self._o_photo[r])]][int(self._o_feat[r])] = False
             if len(bad):
                 self._install_table(ids)
+        self._check_cancel()
         self._full_ranks()
         self._built_photos = len(ids)
         fits = [
@@ -939,3 +1130,14 @@ class Store:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _derived_names() -> tuple[str, ...]:
+    """Attributes that make up the derived state (dictionary, words, ranks): what a rebuild replaces."""
+    probe = Store.__new__(Store)
+    probe.config = StoreConfig()
+    probe._reset_derived()
+    return tuple(k for k in probe.__dict__ if k != "config")
+
+
+_DERIVED = _derived_names()

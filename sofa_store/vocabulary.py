@@ -53,15 +53,6 @@ class VocabTree:
             cache[lev] = nn
         return cache[lev]
 
-    def _float_centroids(self, lev: int) -> np.ndarray:
-        """float32 copy of a level's centroids, cached (the leaves are stored as uint8; converting
-        the gathered blocks on every query cost more than the distances themselves)."""
-        cache = self.__dict__.setdefault("_float_cache", {})
-        if lev not in cache:
-            c = self.centroids[lev]
-            cache[lev] = c if c.dtype == np.float32 else c.astype(np.float32)
-        return cache[lev]
-
     def quantize(self, desc: np.ndarray, chunk: int = 256) -> tuple[np.ndarray, np.ndarray]:
         """Descend the tree. desc: (N, 128) uint8. Returns (leaf ids (N,) int64, squared distance
         to the leaf centroid (N,) float32)."""
@@ -80,14 +71,20 @@ class VocabTree:
                 node = b.astype(np.int64)
                 best_d = d[np.arange(n), b]
                 continue
-            C3 = self._float_centroids(lev).reshape(-1, self.K, D)  # children blocks of each parent
+            C3 = self.centroids[lev].reshape(-1, self.K, D)  # children blocks of each parent (leaves uint8)
             N3 = nn.reshape(-1, self.K)
             child = np.empty(n, np.int64)
-            uniq = np.unique(node)
-            if len(uniq) * 8 <= n:
-                # few parents (upper levels): one small GEMM per parent, no gathering
-                for par in uniq.tolist():
-                    idx = np.flatnonzero(node == par)
+            order = np.argsort(node, kind="stable")
+            sn = node[order]
+            cuts = np.flatnonzero(sn[1:] != sn[:-1]) + 1
+            starts = np.concatenate([[0], cuts]).tolist()
+            ends = np.concatenate([cuts, [n]]).tolist()
+            if n >= 3 * len(starts):
+                # several points per parent (a batch of photos): one small GEMM per parent; gathering
+                # each point's (K, D) children block would copy K*D floats per point
+                for s0, s1 in zip(starts, ends, strict=True):
+                    par = int(sn[s0])
+                    idx = order[s0:s1]
                     d = N3[par][None, :] - 2.0 * (X[idx] @ C3[par].astype(np.float32).T)
                     b = np.argmin(d, axis=1)
                     child[idx] = b
@@ -97,6 +94,8 @@ class VocabTree:
             for s in range(0, n, chunk):
                 par = node[s : s + chunk]
                 Cg = C3[par]  # (b, K, D)
+                if Cg.dtype != np.float32:
+                    Cg = Cg.astype(np.float32)
                 d = N3[par] - 2.0 * np.matmul(Cg, X[s : s + chunk, :, None])[:, :, 0]
                 b = np.argmin(d, axis=1)
                 child[s : s + chunk] = b
@@ -168,12 +167,19 @@ def build_tree(
         valid.append(V.reshape(n_groups * K))
         group = group * K + child
         n_groups *= K
+        del C, V, child  # (the last level's float centroids are rounded to uint8 below, in place)
     if depth >= 1:
         # leaves are kept as uint8; re-measure distances against the stored (rounded) centroids
-        Cl = np.rint(centroids[-1]).astype(np.uint8) if centroids[-1].dtype != np.uint8 else centroids[-1]
+        # (rounded in place: a rounded float copy of every leaf centroid was the build's peak)
+        Cl = centroids[-1]
+        if Cl.dtype != np.uint8:
+            Cl = np.rint(Cl, out=Cl).astype(np.uint8)
         centroids[-1] = Cl
-        diff = X - Cl[group].astype(np.float32)
-        dist = np.einsum("nd,nd->n", diff, diff)
+        dist = np.empty(n, np.float32)
+        step = max(1, _CHUNK_ELEMS // (16 * D))  # in blocks: a full-size difference array doubled the peak
+        for s in range(0, n, step):
+            diff = X[s : s + step] - Cl[group[s : s + step]].astype(np.float32)
+            dist[s : s + step] = np.einsum("nd,nd->n", diff, diff)
     tree = VocabTree(K=K, depth=depth, centroids=centroids, valid=valid, n_train=n)
     return tree, group, dist.astype(np.float32)
 
@@ -206,7 +212,9 @@ def _kmeans_groups(
     small = [g for g in range(n_groups) if 0 < sizes[g] <= 4 * K]
     for g in big:
         idx = members[g]
-        Cg, Vg, lab, dg = _kmeans_one(X[idx], K, iters, train_max, rng)
+        # the root's group is every point in order: no copy of X (the biggest array of a build)
+        Xg = X if len(idx) == n else X[idx]
+        Cg, Vg, lab, dg = _kmeans_one(Xg, K, iters, train_max, rng)
         C[g], V[g], child[idx], dist[idx] = Cg, Vg, lab, dg
     if small:
         small.sort(key=lambda g: (sizes[g], g))
@@ -241,10 +249,12 @@ def _kmeans_one(
         S = A @ train
         nz = cnt > 0
         Cg[nz] = S[nz] / cnt[nz, None]
-    # final assignment of every member against the final centres
+    # final assignment of every member against the final centres, in blocks of rows small enough
+    # that the (rows, D) temporaries stay small too (not only the (rows, K) distances)
+    del train, ones
     lab = np.empty(m, np.int64)
     dg = np.empty(m, np.float32)
-    step = max(1, _CHUNK_ELEMS // K)
+    step = max(1, _CHUNK_ELEMS // (4 * max(K, Xg.shape[1])))
     for s in range(0, m, step):
         d = _sqdist(Xg[s : s + step], Cg)
         b = np.argmin(d, axis=1)

@@ -3,11 +3,14 @@
 - a late joiner catches up with every photo published before it joined;
 - a peer killed with SIGKILL mid-session does not stop the others, and its photos they already
   received are kept (in the running replicas and in their SQLite files);
+- a peer joining after another died still gets the dead peer's photos (every replica serves the
+  photos it holds), bit-identical to the publisher's;
 - a peer that comes back with its old store file catches up with what it missed.
 """
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 from _net_util import SECRET, SESSION, lund_photos, write_folder
 
@@ -84,8 +87,11 @@ def test_late_joiner_sigkill_and_comeback(tmp_path, shared_data) -> None:
             amy.photos(),
             cy.photos(),
         ]
-        # di joined after bo died: it gets the live peers' photos (bo served only its own).
-        assert wait_until(lambda: di.photos() >= {"amy.a0", "amy.a1", "cy.c0", "cy.c1", "di.d0"}, TIMEOUT)
+        # di joined after bo died: it gets every photo, bo's too, from the replicas that hold them
+        # (copy/<amy|cy>/bo/..., listed in their PeerInfo.held), while bo is still gone.
+        assert wait_until(lambda: di.photos() == third, TIMEOUT), di.photos()
+        assert not bo.alive() and "bo" not in di.status()["present"]
+        assert di.status()["counters"]["rejected"] == 0
         assert amy.alive() and cy.alive() and di.alive()
 
         # bo comes back with its old store: it catches up with cy's and di's photos.
@@ -110,8 +116,15 @@ def test_late_joiner_sigkill_and_comeback(tmp_path, shared_data) -> None:
     from sofa_store import Store
 
     s = Store(str(wd / "amy.sqlite"))
+    d = Store(str(wd / "di.sqlite"))
     try:
         assert {"bo.b0", "bo.b1"} <= set(s.photo_ids())  # kept on disk after bo was killed
-        assert set(s.photo_ids()) == third
+        assert set(s.photo_ids()) == third == set(d.photo_ids())
+        for gid in ("bo.b0", "bo.b1"):  # the copy di got from a replica is the publisher's content
+            fa, fd = s.features(gid), d.features(gid)
+            for name in ("keypoints", "descriptors", "scales", "angles"):
+                np.testing.assert_array_equal(getattr(fa, name), getattr(fd, name))
+            assert d.photo_meta(gid) == s.photo_meta(gid)
     finally:
         s.close()
+        d.close()

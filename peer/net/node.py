@@ -12,7 +12,18 @@ What it does
 - Catch-up (late joiners, peers coming back, messages lost): each peer serves its OWN photos from
   queryables (features/<me>/*, photo/<me>/*) and its PeerInfo (info/<me>, also re-put as a
   heartbeat) which lists its photo ids. Whoever sees a PeerInfo listing ids it lacks fetches
-  exactly those with get() (QueryTarget.ALL, ConsolidationMode.NONE). Why not zenoh.ext
+  exactly those with get() (QueryTarget.ALL, ConsolidationMode.NONE). Every replica also serves
+  every OTHER peer's photo it holds on copy/<me>/<peer>/<photo> (rebuilt from its store, signed
+  with the session key) and lists them in PeerInfo.held: a photo whose publisher is not present
+  (it died or left) is fetched from one replica that holds it (one at a time, another after
+  REFETCH_AFTER_S), so a late joiner still gets it; ingest is idempotent, so a copy that races
+  the original changes nothing.
+- Bursts: the ingest thread takes everything queued (up to NetworkConfig.ingest_batch_max) and
+  stores the photos among it in ONE transaction (Store.add_photos: quantised and ranked before it
+  returns). Dictionary rebuilds are not done per photo: once no photo has arrived for
+  rebuild_debounce_s, a rebuild that is due (the store's policy), or a settle rebuild of photos
+  added since the last one, is computed in a background thread (Store.prepare_rebuild: the store
+  answers guidance from its current dictionary meanwhile) and installed by the ingest thread. Why not zenoh.ext
   AdvancedPublisher history: it lives only in the publisher's memory (lost on restart, bounded by
   a sample count) and replays everything to every late joiner; the id list makes the fetch
   incremental and the queryable serves whatever the peer has, restarted or not.
@@ -21,8 +32,9 @@ What it does
   on ``answer/<request>/<me>``; the requester's LookHandle gathers them and can cancel.
 
 Threads: Zenoh callbacks only verify small control messages and enqueue; one ingest thread owns
-the Store (SQLite objects stay in the thread that made them); one guidance thread opens its own
-Store on the same file (WAL) for each request; one heartbeat thread.
+the Store's writes; a rebuild thread while a rebuild is prepared; one guidance thread reads the
+store under _store_lock; one serving thread answers copy/ queries from the store; one heartbeat
+thread.
 """
 
 from __future__ import annotations
@@ -58,6 +70,7 @@ from protocol import (
     session_key,
     unseal,
 )
+from protocol.limits import MAX_LIST
 
 log = logging.getLogger("havealook.peer")
 
@@ -86,8 +99,11 @@ def encode_jpeg(image: np.ndarray, quality: int = 90, width: int | None = None) 
     return buf.tobytes()
 
 
-def features_message(peer_id: str, photo_id: str, feats: Any, K: np.ndarray | None, meta: dict) -> PhotoFeatures:
-    """The compact wire form of a sofa_store Features (scales/angles as float16)."""
+def features_message(
+    peer_id: str, photo_id: str, feats: Any, K: np.ndarray | None, meta: dict, timestamp: float | None = None
+) -> PhotoFeatures:
+    """The compact wire form of a sofa_store Features (scales/angles as float16; a store holds them
+    as float32 of those float16 values, so a copy rebuilt from a store is the same content)."""
     return PhotoFeatures(
         peer_id=peer_id,
         photo_id=photo_id,
@@ -98,7 +114,7 @@ def features_message(peer_id: str, photo_id: str, feats: Any, K: np.ndarray | No
         scales=np.asarray(feats.scales).astype(np.float16),
         angles=np.asarray(feats.angles).astype(np.float16),
         K=None if K is None else np.asarray(K, float),
-        timestamp=_now(),
+        timestamp=_now() if timestamp is None else float(timestamp),
         meta=meta,
     )
 
@@ -316,6 +332,13 @@ class Peer:
         self._decls: list[Any] = []
         self._store_stats: dict[str, Any] = {}
         self._last_status = 0.0
+        self._serve_q: queue.Queue = queue.Queue()  # copy/ queries waiting for the serving thread
+        self._rebuilding = False  # a rebuild is being prepared in the background
+        self._last_added = -1e9  # monotonic time photos were last stored (debounce of rebuilds)
+        self._last_rebuild_end = -1e9  # monotonic time the last background rebuild ended
+        self._store_state: dict[str, Any] = {}  # generation, words, fingerprint, unsettled, ... (status)
+        self.rebuilds = 0  # background rebuilds installed
+        self._rebuild_thread: threading.Thread | None = None
 
     # --- lifecycle ----------------------------------------------------------------------------
 
@@ -360,6 +383,11 @@ class Peer:
             z.declare_queryable(keys.photos(s, me), self._serve_photos),
             z.declare_queryable(keys.info(s, me), self._serve_info),
         ]
+        if self.replica and self.net.serve_copies:
+            sv = threading.Thread(target=self._serve_loop, name=f"serve-{me}", daemon=True)
+            sv.start()
+            self._threads.append(sv)
+            self._decls.append(z.declare_queryable(keys.copies(s, me), self._serve_q.put))
         if self.jpeg_dir is not None:
             self._decls.append(
                 z.declare_subscriber(keys.photos(s), lambda smp: self._on_data(smp, "photo"), allowed_origin=REMOTE)
@@ -379,8 +407,11 @@ class Peer:
             h.close()
         self._ingest_q.put(None)
         self._guide_q.put(None)
+        self._serve_q.put(None)
         for t in self._threads:
             t.join(timeout=10)
+        if self._rebuild_thread is not None:
+            self._rebuild_thread.join(timeout=60)  # it stops at its next stage (a few seconds at most)
         if self._z is not None:
             try:
                 self._z.close()
@@ -416,7 +447,7 @@ class Peer:
             except ProtocolError as exc:
                 self._reject(key, exc)
                 return
-            if kind in ("features", "photo"):
+            if kind in ("features", "photo", "copy"):
                 self._enqueue(kind, key, ok.payload.to_bytes())
             else:
                 self._ingest_q.put((kind, key, ok.payload.to_bytes()))
@@ -535,6 +566,48 @@ class Peer:
                 out.append((key, sealed[which]))
         return out
 
+    def _serve_loop(self) -> None:
+        """Answer copy/<me>/... queries (store reads may wait for an ingest batch: not in Zenoh's threads)."""
+        while True:
+            query = self._serve_q.get()
+            if query is None or self._closing.is_set():
+                return
+            try:
+                with query:
+                    for key, sealed in self._matching_copies(query):
+                        query.reply(key, sealed)
+            except Exception as exc:  # closing, or the querier went away
+                log.debug("copy query not answered: %s", exc)
+
+    def _held(self) -> list[str]:
+        """Global ids of other peers' photos in this replica, sorted."""
+        mine = self.peer_id + "."
+        with self._lock:
+            return sorted(g for g in self._have if not g.startswith(mine))
+
+    def _matching_copies(self, query: Any) -> list[tuple[str, bytes]]:
+        """(copy key, sealed PhotoFeatures rebuilt from the store) of held photos the query asks for."""
+        store = self._store
+        if store is None:
+            return []
+        ke = query.key_expr
+        out = []
+        for gid in self._held():
+            origin, pid = keys.split_global_photo_id(gid)
+            key = keys.copy(self.session, self.peer_id, origin, pid)
+            if not ke.intersects(key):
+                continue
+            try:
+                feats, K, meta = store.features(gid), store.photo_K(gid), dict(store.photo_meta(gid) or {})
+            except Exception:  # closed meanwhile
+                continue
+            # the ingest added peer/photo/timestamp to the sender's meta: give the original back
+            ts = meta.pop("timestamp", 0.0)
+            meta.pop("peer", None)
+            meta.pop("photo", None)
+            out.append((key, seal(self.key, features_message(origin, pid, feats, K, meta, timestamp=ts))))
+        return out
+
     def _serve_info(self, query: Any) -> None:
         with query:
             query.reply(keys.info(self.session, self.peer_id), seal(self.key, self.info()))
@@ -563,28 +636,27 @@ class Peer:
                 self.jpeg_dir.mkdir(parents=True, exist_ok=True)
                 self._have_jpeg = {p.stem for p in self.jpeg_dir.glob("*.jpg")}
             self._ready.set()
+            self._refresh_store_state(store)
             while True:
                 try:
                     item = self._ingest_q.get(timeout=self.net.status_interval_s)
                 except queue.Empty:
+                    self._maybe_rebuild(store)
                     self._write_status()
                     continue
-                if item is None or self._closing.is_set():
+                items = [item]
+                while item is not None and len(items) < max(1, self.net.ingest_batch_max):
+                    try:
+                        item = self._ingest_q.get_nowait()
+                    except queue.Empty:
+                        break
+                    items.append(item)
+                if items[-1] is None or self._closing.is_set():
                     # Closing: leave the backlog (nothing of it is stored yet; catch-up fetches it
                     # next time) rather than outlive the caller's grace period.
                     break
-                try:
-                    self._ingest_one(store, *item)
-                except Exception as exc:  # one bad photo must not stop the replica
-                    with self._lock:
-                        self.counters["ingest_errors"] += 1
-                    log.exception("ingest of %s failed: %s", item[1], exc)
-                finally:
-                    if item[0] in ("features", "photo"):
-                        with self._lock:
-                            n = self._queued.pop(item[1], 1) - 1
-                            if n > 0:
-                                self._queued[item[1]] = n
+                self._ingest_items(store, items)
+                self._maybe_rebuild(store)
                 # rate-limited (status_interval_s); also while a backlog is ingested, or the
                 # status file (what launchers watch for convergence) lags by the whole backlog
                 self._write_status()
@@ -594,6 +666,180 @@ class Peer:
                 self._store_stats = _safe_stats(store)
                 self._store = None
                 store.close()
+
+    def _ingest_items(self, store: Any, items: list[tuple[str, str, Any]]) -> None:
+        """Handle what the ingest thread took from its queue: control messages one by one, the
+        photos among them in one store transaction."""
+        batch: list[tuple[str, str, PhotoFeatures]] = []  # (global id, key, message)
+        feature_keys = []
+        try:
+            for kind, key, payload in items:
+                if kind in ("features", "copy"):
+                    feature_keys.append(key)
+                    try:
+                        r = self._open_features(kind, key, payload, {g for g, _, _ in batch})
+                    except Exception as exc:  # one bad message must not stop the replica
+                        with self._lock:
+                            self.counters["ingest_errors"] += 1
+                        log.exception("ingest of %s failed: %s", key, exc)
+                        continue
+                    if r is not None:
+                        batch.append(r)
+                    continue
+                try:
+                    if kind == "rebuilt":
+                        self._install_rebuild(store, payload)
+                    else:
+                        self._ingest_one(store, kind, key, payload)
+                except Exception as exc:
+                    with self._lock:
+                        self.counters["ingest_errors"] += 1
+                    log.exception("ingest of %s %s failed: %s", kind, key, exc)
+                finally:
+                    if kind == "photo":
+                        self._unqueue(key)
+            if batch:
+                try:
+                    self._store_batch(store, batch)
+                except Exception as exc:  # a store error: anti-entropy fetches them again
+                    with self._lock:
+                        self.counters["ingest_errors"] += len(batch)
+                    log.exception("ingest of %d photos failed: %s", len(batch), exc)
+        finally:
+            for key in feature_keys:
+                self._unqueue(key)
+
+    def _unqueue(self, key: str) -> None:
+        with self._lock:
+            n = self._queued.pop(key, 1) - 1
+            if n > 0:
+                self._queued[key] = n
+
+    def _open_features(
+        self, kind: str, key: str, payload: bytes, pending: set[str]
+    ) -> tuple[str, str, PhotoFeatures] | None:
+        """Check a features (or copy) message against its key: (global id, key, message), or None
+        (a duplicate, or rejected and logged)."""
+        self.counters["received"] += 1
+        try:
+            k, ids = keys.parse(key, self.session)
+        except ProtocolError as exc:
+            self._reject(key, exc)
+            return None
+        if k != kind:
+            self._reject(key, ProtocolError(f"a {kind} arrived on a {k} key"))
+            return None
+        origin = ids if kind == "features" else ids[1:]  # copy/<relay>/<peer>/<photo>
+        gid = keys.global_photo_id(*origin)
+        # Dedup before verifying/decoding: a photo arrives live, from catch-up, from heartbeats...
+        if gid in self._have or gid in pending:
+            self.counters["duplicates"] += 1
+            return None
+        r = self._open_msg(key, payload, kind, PhotoFeatures)
+        if r is None:
+            return None
+        msg = r[0]
+        if (msg.peer_id, msg.photo_id) != tuple(origin):
+            self._reject(key, ProtocolError(f"{kind} message for {msg.peer_id}.{msg.photo_id} on key of {gid}"))
+            return None
+        return gid, key, msg
+
+    def _store_batch(self, store: Any, batch: list[tuple[str, str, PhotoFeatures]]) -> None:
+        """Ingest checked photos in one transaction (one by one if one of them is refused)."""
+        items = []
+        for gid, _, msg in batch:
+            meta = dict(msg.meta)
+            meta.update({"peer": msg.peer_id, "photo": msg.photo_id, "timestamp": msg.timestamp})
+            items.append((gid, store_features(msg), msg.K, meta))
+        rebuild = None if not self.net.background_rebuild else False
+        stored: list[str] = []
+        try:
+            with self._store_lock:
+                store.add_photos(items, rebuild=rebuild)
+            stored = [b[0] for b in batch]
+        except ValueError:
+            for (gid, key, _), it in zip(batch, items, strict=True):
+                try:
+                    with self._store_lock:
+                        store.add_photos([it], rebuild=rebuild)
+                    stored.append(gid)
+                except ValueError as exc:  # same id, other content: keep what we have
+                    self._reject(key, ProtocolError(f"conflicting content for {gid}: {exc}"))
+        now = _now()
+        with self._lock:
+            self._have.update(stored)
+        for gid in stored:
+            self.ingest_times[gid] = now
+        self.counters["ingested"] += len(stored)
+        if stored:
+            self._last_added = time.monotonic()
+            log.debug("ingested %d photos (%s ...)", len(stored), stored[0])
+        self._refresh_store_state(store)
+
+    # --- dictionary rebuilds (debounced, in the background) -------------------------------------
+
+    def _maybe_rebuild(self, store: Any) -> None:
+        """Start a background rebuild once the burst is over (see the module docstring)."""
+        if not self.net.background_rebuild or self._rebuilding or self._closing.is_set():
+            return
+        now = time.monotonic()
+        if now - self._last_added < self.net.rebuild_debounce_s:
+            return
+        if not store.rebuild_due():
+            if not self.net.settle_rebuild or store.unsettled() == 0 or len(store) < 2:
+                return
+            last = store.last_build_s if np.isfinite(store.last_build_s) else 0.0
+            if now - self._last_rebuild_end < self.net.settle_gap_factor * last:
+                return
+        self._rebuilding = True
+        self._refresh_store_state(store)
+        # not a daemon: a thread killed inside OpenCV at interpreter exit aborts the process; close()
+        # cancels it (between stages) and joins it
+        t = threading.Thread(target=self._rebuild_worker, args=(store,), name=f"rebuild-{self.peer_id}")
+        self._rebuild_thread = t
+        t.start()
+
+    def _rebuild_worker(self, store: Any) -> None:
+        from sofa_store.store import RebuildCancelled
+
+        rb = None
+        try:
+            rb = store.prepare_rebuild(cancel=self._closing.is_set)
+        except RebuildCancelled:
+            return
+        except Exception as exc:
+            log.exception("rebuild failed: %s", exc)
+        self._ingest_q.put(("rebuilt", "", rb))
+
+    def _install_rebuild(self, store: Any, rb: Any) -> None:
+        self._rebuilding = False
+        self._last_rebuild_end = time.monotonic()
+        if rb is None:
+            return
+        with self._store_lock:
+            ok = store.install_rebuild(rb)
+        if ok:
+            self.rebuilds += 1
+            log.info("rebuilt the dictionary of %d photos in %.2f s", len(rb.ids), rb.seconds)
+        self._refresh_store_state(store)
+
+    def _refresh_store_state(self, store: Any) -> None:
+        """What the status file says about the store (cheap: no Kendall figures)."""
+        try:
+            words = len(store.ranks()[0])
+            self._store_state = {
+                "photos": len(store),
+                "generation": int(store.generation),
+                "words": words,
+                "fingerprint": store.fingerprint(),
+                "unsettled": int(store.unsettled()),
+                "rebuilding": self._rebuilding,
+                "rebuilds": self.rebuilds,
+                "last_build_s": float(store.last_build_s) if np.isfinite(store.last_build_s) else None,
+                "time": _now(),
+            }
+        except Exception as exc:  # a store without a dictionary yet
+            self._store_state = {"error": str(exc), "rebuilding": self._rebuilding, "time": _now()}
 
     def _ingest_one(self, store: Any, kind: str, key: str, payload: bytes) -> None:
         if kind == "ask_info":
@@ -612,6 +858,8 @@ class Peer:
                 self._infos[pid] = info
                 self._fetch_missing(info)
             return
+        if kind != "photo":
+            raise ValueError(f"unknown ingest item {kind!r}")
         self.counters["received"] += 1
         try:
             k, ids = keys.parse(key, self.session)
@@ -622,39 +870,22 @@ class Peer:
             self._reject(key, ProtocolError(f"a {kind} arrived on a {k} key"))
             return
         gid = keys.global_photo_id(*ids)
-        # Dedup before verifying/decoding: a photo arrives live, from catch-up, from heartbeats...
-        if (kind == "features" and gid in self._have) or (kind == "photo" and gid in self._have_jpeg):
+        if gid in self._have_jpeg:
             self.counters["duplicates"] += 1
             return
-        want = PhotoFeatures if kind == "features" else PhotoPublished
-        r = self._open_msg(key, payload, kind, want)
+        r = self._open_msg(key, payload, kind, PhotoPublished)
         if r is None:
             return
         msg = r[0]
         if (msg.peer_id, msg.photo_id) != tuple(ids):
             self._reject(key, ProtocolError(f"{kind} message for {msg.peer_id}.{msg.photo_id} on key of {gid}"))
             return
-        if kind == "photo":
-            assert self.jpeg_dir is not None
-            tmp = self.jpeg_dir / f".{gid}.tmp"
-            tmp.write_bytes(msg.jpeg)
-            os.replace(tmp, self.jpeg_dir / f"{gid}.jpg")
-            self._have_jpeg.add(gid)
-            self.counters["jpegs"] += 1
-            return
-        meta = dict(msg.meta)
-        meta.update({"peer": msg.peer_id, "photo": msg.photo_id, "timestamp": msg.timestamp})
-        try:
-            with self._store_lock:
-                store.add_photo(gid, store_features(msg), K=msg.K, meta=meta)
-        except ValueError as exc:  # same id, other content: keep what we have
-            self._reject(key, ProtocolError(f"conflicting content for {gid}: {exc}"))
-            return
-        with self._lock:
-            self._have.add(gid)
-        self.ingest_times[gid] = _now()
-        self.counters["ingested"] += 1
-        log.debug("ingested %s (%d features)", gid, len(msg))
+        assert self.jpeg_dir is not None
+        tmp = self.jpeg_dir / f".{gid}.tmp"
+        tmp.write_bytes(msg.jpeg)
+        os.replace(tmp, self.jpeg_dir / f"{gid}.jpg")
+        self._have_jpeg.add(gid)
+        self.counters["jpegs"] += 1
 
     def _fetch_missing(self, info: PeerInfo) -> None:
         now = time.monotonic()
@@ -668,6 +899,21 @@ class Peer:
                     continue
                 self._asked[key] = now
                 self._get(key)
+        if not self.net.serve_copies or not info.held:
+            return
+        present = self.present()
+        for gid in info.held:
+            if gid in self._have:
+                continue
+            origin, pid = keys.split_global_photo_id(gid)
+            # the publisher serves its own photos; a copy only for one that is not here (any more)
+            if origin == self.peer_id or origin in present:
+                continue
+            tag = "copy:" + gid  # one replica at a time for a photo, another after REFETCH_AFTER_S
+            if now - self._asked.get(tag, -1e9) < REFETCH_AFTER_S:
+                continue
+            self._asked[tag] = now
+            self._get(keys.copy(self.session, info.peer_id, origin, pid))
 
     # --- publishing ---------------------------------------------------------------------------
 
@@ -734,11 +980,13 @@ class Peer:
     def info(self) -> PeerInfo:
         with self._lock:
             ids = tuple(sorted(self._own))
+        held = tuple(self._held()[:MAX_LIST]) if self.replica and self.net.serve_copies else ()
         return PeerInfo(
             self.peer_id,
             name=self.name,
             photos=len(ids),
             photo_ids=ids,
+            held=held,
             source=self.source.kind if self.source is not None else "none",
             can_answer=self.source is not None,
             timestamp=_now(),
@@ -790,6 +1038,7 @@ class Peer:
                 "present": sorted(self._present),
                 "counters": dict(self.counters),
                 "store": dict(self._store_stats),
+                "store_state": dict(self._store_state),
                 "time": _now(),
                 "published_time": self.published_time,
                 "last_ingest_time": max(self.ingest_times.values(), default=None),

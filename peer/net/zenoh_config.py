@@ -1,7 +1,8 @@
 """One helper turning the CLI flags (--mode --listen --connect) into a zenoh.Config.
 
 Defaults from peer.config.NetworkConfig: loopback only, multicast scouting off (no multicast on
-these machines), gossip scouting on (peers that share only a seed still meet), no scouting delay.
+these machines), gossip scouting on (peers that share only a seed still meet), no scouting delay,
+shared-memory transport off (its pools dominated each peer's memory in a loopback mesh).
 """
 
 from __future__ import annotations
@@ -61,6 +62,7 @@ def make_config(
     conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(net.multicast)))
     conf.insert_json5("scouting/gossip/enabled", json.dumps(bool(net.gossip)))
     conf.insert_json5("scouting/delay", "0")
+    conf.insert_json5("transport/shared_memory/enabled", json.dumps(bool(net.shared_memory)))
     return conf
 
 
