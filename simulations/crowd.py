@@ -73,6 +73,37 @@ def crowd_sources(
     return srcs, ids
 
 
+def _world_target(world, own: list[str], start: int):
+    """(photo id, P_T) for a look at a world peer's photo: from ``start`` on, its first photo whose
+    centre sees one static surface (as the demo chooses Alice's photo), P_T the 3D point behind it."""
+    import numpy as np
+
+    from simulations.demo import _static_centre
+
+    order = own[start:] + own[:start]
+    pid = order[0]
+    for c in order:
+        j = int(c[1:])
+        if _static_centre(world, world.crowd_cameras()[j], j):
+            pid = c
+            break
+    cam = world.crowd_cameras()[int(pid[1:])]
+    return pid, world.point_at(cam, np.array([cam.width / 2, cam.height / 2]))
+
+
+def _world_success(world, target_X, detail: str) -> bool:
+    """Ground truth for a world responder's final report (its final camera), as the demo scores it."""
+    import json
+
+    from simulations.demo import _score
+
+    try:
+        report = json.loads(detail) if detail else {}
+    except ValueError:
+        return False
+    return bool(_score(world, target_X, report)[0]) if isinstance(report, dict) else False
+
+
 def run_crowd(
     n_peers: int,
     per_peer: int,
@@ -154,12 +185,23 @@ def run_crowd(
         result["ingest_errors"] = sum(s.get("counters", {}).get("ingest_errors", 0) for s in sts)
         # Look requests from a bystander (no replica), one at a time.
         acc, step, answers, successes, expected = [], [], 0, 0, 0
+        world = None
+        if scene is not None:
+            from simulations.world import make_world
+
+            world = make_world(scene, seed=seed)
+        truth = 0  # world peers: guided to success by ground truth (P_T in the final view's centre region)
         conf = make_config("peer", ["tcp/127.0.0.1:0"], [procs[0].endpoint])
         with Peer(SESSION, SECRET, "asker", zconf=conf, replica=False) as me:
             wait_until(lambda: len(me.present()) >= n_peers, 30)
             for k in range(looks):
                 i = (k * 7) % n_peers
-                target = f"{ids[i]}.{photo_ids[i][(k * 3) % len(photo_ids[i])]}"
+                own = photo_ids[i]
+                pid = own[(k * 3) % len(own)]
+                target_X = None
+                if world is not None:
+                    pid, target_X = _world_target(world, own, (k * 3) % len(own))
+                target = f"{ids[i]}.{pid}"
                 say(f"look {k + 1}/{looks}: {target}")
                 h = me.look(target)
                 h.wait(timeout=max(120.0, 20.0 * n_peers))
@@ -170,10 +212,14 @@ def run_crowd(
                 step += list(h.first_step_s.values())
                 answers += len(h.done)
                 successes += sum(d.success for d in h.done.values())
+                if target_X is not None:
+                    truth += sum(_world_success(world, target_X, d.detail) for d in h.done.values())
                 h.close()
         result["looks"] = looks
         result["answers"] = f"{answers}/{expected}"
         result["successes"] = successes
+        if world is not None:
+            result["successes_ground_truth"] = truth
         for name, v in (("first_update", acc), ("first_step", step)):
             if v:
                 result[f"{name}_median_s"] = statistics.median(v)

@@ -1,7 +1,7 @@
 """SOFA store figures: build and incremental times, peak memory, word quality, Kendall distances.
 
     python -m simulations.bench bench_store                    (synthetic 200-photo scene + herz-jesus)
-    python -m simulations.bench.bench_store [synthetic] [herz] [world [SCENE [N]]]
+    python -m simulations.bench.bench_store [synthetic] [burst] [herz] [world [SCENE [N]]]
 
 synthetic: 200 photos at 1280x720 with 2000 features each (simulations.store_synth: points on a
   facade, noisy descriptors, distractors); full build (ingest + dictionary + cleaning + ranks,
@@ -12,6 +12,8 @@ synthetic: 200 photos at 1280x720 with 2000 features each (simulations.store_syn
   Baseline run in the same process: brute-force pairwise matching (mutual nearest neighbours,
   one GEMM per photo pair), the O(n^2) work the dictionary avoids, timed on 10 pairs and scaled
   to all pairs (build) and to one photo against all (incremental).
+burst: a crowd's burst at one replica, 200 photos x 500 features arriving at once: photo by photo
+  with inline rebuilds (baseline) vs batches (Store.add_photos) and one rebuild after the burst.
 herz: ../shared/data/herz-jesus-p25 (features extracted once): build figures and the precision
   of word correspondences by the ground-truth epipolar test (< 2 px) for t_k = 0.9 and 0.5.
 world: a rendered world of simulations.world (default urban1, 60 photos): precision / recall of
@@ -172,6 +174,43 @@ def bench_synthetic(n_photos: int = 200, extra: int = 10, seed: int = 1) -> dict
     out["baseline_pairwise_incremental_s"] = pair_s * n_photos
     out["ratio_build"] = out["baseline_pairwise_build_s"] / out["build_s"]
     out["ratio_incremental"] = out["baseline_pairwise_incremental_s"] / out["incremental_median_s"]
+    return out
+
+
+# ---------------------------------------------------------------------------- burst ---------
+def bench_burst(n_photos: int = 200, max_features: int = 500, batch: int = 20, seed: int = 2) -> dict:
+    """A crowd's burst (as a peer replica sees it): n photos arriving at once, ingested (a) photo by
+    photo with the rebuild policy inside add_photo (the peer before batching: the baseline) and
+    (b) in batches of ``batch`` (Store.add_photos, rebuild=False) then one rebuild prepared off the
+    store and installed. Complete = every photo stored, quantised and ranked; settled = rebuilt."""
+    from simulations.store_synth import make_scene
+
+    sc = make_scene(n_photos, n_points=9000, facade=150.0, distractors=0.4, max_features=max_features, seed=seed)
+    order = np.random.default_rng(seed).permutation(n_photos)  # arrival order is interleaved
+    items = [(sc.ids[i], sc.features[i], None, None) for i in order]
+    out: dict = {"photos": n_photos, "features": int(sum(len(f) for f in sc.features)), "batch": batch}
+    t0, c0 = time.perf_counter(), time.process_time()
+    one = Store(":memory:")
+    for pid, f, _, _ in items:
+        one.add_photo(pid, f)
+    out.update(baseline_complete_s=time.perf_counter() - t0, baseline_cpu_s=time.process_time() - c0)
+    out["baseline_rebuilds"] = one.generation
+    t0, c0 = time.perf_counter(), time.process_time()
+    two = Store(":memory:")
+    for k in range(0, n_photos, batch):
+        two.add_photos(items[k : k + batch], rebuild=False)
+    out["complete_s"] = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    rb = two.prepare_rebuild()
+    two.install_rebuild(rb)
+    out.update(rebuild_s=time.perf_counter() - t1, settled_s=time.perf_counter() - t0)
+    out["cpu_s"] = time.process_time() - c0
+    out["ratio_complete"] = out["baseline_complete_s"] / out["complete_s"]
+    out["ratio_settled"] = out["baseline_complete_s"] / out["settled_s"]
+    # determinism: the settled store equals a from-scratch build of the same photos
+    one.rebuild()
+    out["same_as_rebuilt_baseline"] = one.fingerprint() == two.fingerprint()
+    out["multi_view_words"] = len(two.ranks()[0])
     return out
 
 
@@ -399,7 +438,7 @@ def _fmt(d: dict) -> str:
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
     args = [a for a in args if not a.startswith("bench_")]  # `python -m simulations.bench bench_store`
-    todo = args or ["synthetic", "herz"]
+    todo = args or ["synthetic", "burst", "herz"]
     if "synthetic" in todo:
         r = bench_synthetic()
         print(
@@ -425,6 +464,17 @@ def main(argv: list[str] | None = None) -> int:
             f"  Kendall vs truth x {r['kendall_true_x']:.4f} y {r['kendall_true_y']:.4f}; photo-vs-global "
             f"x {r['kendall_photo_x']:.4f} y {r['kendall_photo_y']:.4f} (raw words: "
             f"{r['raw_kendall_photo_x']:.4f} {r['raw_kendall_photo_y']:.4f})"
+        )
+        print("  " + _fmt(r), flush=True)
+    if "burst" in todo:
+        r = bench_burst()
+        print(
+            f"burst of {r['photos']} photos x 500 features (batches of {r['batch']}): "
+            f"complete {r['complete_s']:.2f} s, "
+            f"rebuild {r['rebuild_s']:.2f} s, settled {r['settled_s']:.2f} s; baseline photo by photo with "
+            f"inline rebuilds ({r['baseline_rebuilds']}) {r['baseline_complete_s']:.2f} s -> ratio "
+            f"{r['ratio_complete']:.1f}x complete, {r['ratio_settled']:.1f}x settled; same store as a rebuild: "
+            f"{r['same_as_rebuilt_baseline']}"
         )
         print("  " + _fmt(r), flush=True)
     if "herz" in todo:
