@@ -157,3 +157,71 @@ def test_large_batch_config_uses_incremental_path(scene):
     for it in _items(scene, range(4, 24)):
         b.add_photos([it], rebuild=False)
     assert a.fingerprint() == b.fingerprint()
+
+
+CHILD = """
+import sys
+from simulations.store_synth import make_scene
+from sofa_store import Store
+sc = make_scene(n_photos=18, n_points=1800, facade=60.0, max_features=300, seed=5)
+s = Store(sys.argv[1])
+print("ready", flush=True)
+items = [(pid, f, None, {"n": len(f)}) for pid, f in zip(sc.ids, sc.features)]
+for k in range(0, 18, 3):
+    s.add_photos(items[k : k + 3], rebuild=False)
+    if k % 6 == 3:
+        s.install_rebuild(s.prepare_rebuild())
+    print(" ".join(p for p, _, _, _ in items[k : k + 3]), flush=True)
+print("end", flush=True)
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kill_after", [1, 4])
+def test_sigkill_mid_batch_leaves_whole_batches(tmp_path, kill_after):
+    """A process killed in the middle of batches and rebuilds: the file is sound, holds every batch
+    whose add_photos returned and each other batch whole or not at all; it carries on."""
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    db = tmp_path / "crash.db"
+    env = {"PYTHONPATH": str(root), "OPENBLAS_NUM_THREADS": "1", "PATH": "/usr/bin:/bin"}
+    p = subprocess.Popen([sys.executable, "-c", CHILD, str(db)], stdout=subprocess.PIPE, text=True, env=env, cwd=root)
+    done: list[str] = []
+    try:
+        assert p.stdout.readline().strip() == "ready"
+        for _ in range(kill_after):
+            line = p.stdout.readline().strip()
+            assert line and line != "end", "child ended before the kill point"
+            done += line.split()
+        time.sleep(0.05)  # inside the next batch or rebuild
+        p.send_signal(signal.SIGKILL)
+        p.wait(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    assert p.returncode == -signal.SIGKILL
+    sc = make_scene(n_photos=18, n_points=1800, facade=60.0, max_features=300, seed=5)
+    s = Store(db)
+    assert s.integrity_check() == "ok"
+    ids = s.photo_ids()
+    assert set(done) <= set(ids)
+    assert len(ids) % 3 == 0 and ids == sc.ids[: len(ids)]  # whole batches, in order
+    for i, pid in enumerate(ids):
+        np.testing.assert_array_equal(s.features(pid).descriptors, sc.features[i].descriptors)
+        assert s.photo_meta(pid) == {"n": len(sc.features[i])}
+    # it carries on: the next batch, then a rebuild equal to a fresh store of the same photos
+    n = len(ids)
+    nxt = [(sc.ids[i], sc.features[i], None, {"n": len(sc.features[i])}) for i in range(n, min(n + 3, 18))]
+    assert s.add_photos(nxt, rebuild=False) == [True] * len(nxt)
+    s.rebuild()
+    ref = Store(":memory:")
+    ref.add_photos([(sc.ids[i], sc.features[i]) for i in range(n + len(nxt))])
+    ref.rebuild()
+    assert s.fingerprint() == ref.fingerprint()
+    s.close()
