@@ -131,5 +131,7 @@ class NetworkConfig:
     settle_rebuild: bool = True  # also rebuild photos added since the last rebuild once quiet, so that
     #                              replicas with the same photos end with the same words and ranks
     settle_gap_factor: float = 2.0  # ... but at most one settle rebuild per this many x its duration
+    look_wait_rebuild_s: float = 60.0  # a responder (after "accepted") waits up to this for a due or
+    #                                    running rebuild, so guidance does not run on an interim dictionary
     serve_copies: bool = True  # serve every photo this replica holds on copy/<me>/... and list them
     #                            in PeerInfo.held: late joiners get the photos of peers that have left

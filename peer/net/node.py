@@ -339,6 +339,8 @@ class Peer:
         self._store_state: dict[str, Any] = {}  # generation, words, fingerprint, unsettled, ... (status)
         self.rebuilds = 0  # background rebuilds installed
         self._rebuild_thread: threading.Thread | None = None
+        self._pending_rebuild: Any = None  # a prepared rebuild waiting for a guidance session to end
+        self._guiding = False  # a guidance session is running on the store (no rebuild installed then)
 
     # --- lifecycle ----------------------------------------------------------------------------
 
@@ -780,7 +782,11 @@ class Peer:
 
     def _maybe_rebuild(self, store: Any) -> None:
         """Start a background rebuild once the burst is over (see the module docstring)."""
+        if self._pending_rebuild is not None and not self._guiding:
+            self._install_rebuild(store, self._pending_rebuild)
         if not self.net.background_rebuild or self._rebuilding or self._closing.is_set():
+            return
+        if self._pending_rebuild is not None:
             return
         now = time.monotonic()
         if now - self._last_added < self.net.rebuild_debounce_s:
@@ -816,6 +822,10 @@ class Peer:
         self._last_rebuild_end = time.monotonic()
         if rb is None:
             return
+        if self._guiding:  # installed once the guidance session ends (_maybe_rebuild)
+            self._pending_rebuild = rb
+            return
+        self._pending_rebuild = None
         with self._store_lock:
             ok = store.install_rebuild(rb)
         if ok:
@@ -1085,9 +1095,12 @@ class Peer:
                 return
             try:
                 self._answer(req)
+                self._guiding = False
             except _Stop:
+                self._guiding = False
                 self._send_done(req, "cancelled" if req.request_id in self._cancelled else "peer closing")
             except Exception as exc:
+                self._guiding = False
                 log.exception("guidance for %s failed", req.request_id)
                 self._send_done(req, f"error: {type(exc).__name__}: {exc}"[:500])
 
@@ -1149,6 +1162,9 @@ class Peer:
         if store is None:
             self._cannot(req, "cannot help: my store is closed")
             return
+        self._wait_for_rebuild(req, store)
+        # from here on no rebuild is installed until this session ends (word ids change with one)
+        self._guiding = True
         K = self.source.K
         holder: dict[str, _ReportingSession] = {}
 
@@ -1177,6 +1193,16 @@ class Peer:
             support=tuple(getattr(res, "support", ()) or ()),
             detail=detail,
         )
+
+    def _wait_for_rebuild(self, req: LookRequest, store: Any) -> None:
+        """Right after a burst the dictionary is the interim one (built from the first photos, words
+        not yet cleaned) and a rebuild is due or running: wait for it (bounded), so guidance runs on
+        the rebuilt store. The requester already has its "accepted" update."""
+        end = time.monotonic() + self.net.look_wait_rebuild_s
+        while time.monotonic() < end and not self._closing.is_set() and req.request_id not in self._cancelled:
+            if not (self._rebuilding or self._pending_rebuild is not None or store.rebuild_due()):
+                return
+            time.sleep(0.1)
 
     def _send_update(self, req: LookRequest, res: Any, frame: np.ndarray, step: int, inner: Any) -> bool:
         """Stream one step; returns whether the target is centred in this view."""
