@@ -17,6 +17,8 @@ def test_layout() -> None:
     assert keys.answer("s", "r1", "bob") == "havealook/s/answer/r1/bob"
     assert keys.answers("s", "r1") == "havealook/s/answer/r1/*"
     assert keys.cancel("s", "r1") == "havealook/s/cancel/r1"
+    assert keys.copy("s", "bob", "alice", "p1") == "havealook/s/copy/bob/alice/p1"
+    assert keys.copies("s", "bob") == "havealook/s/copy/bob/*/*"
 
 
 BAD_IDS = ["", "a/b", "*", "**", "a b", "a.b", "@x", "a#", "a?b", "é", "x" * 65, None, 3]
@@ -34,11 +36,13 @@ def test_parse_round_trip() -> None:
     assert keys.parse(keys.photo("s", "a", "p"), "s") == ("photo", ["a", "p"])
     assert keys.parse(keys.answer("s", "r", "b"), "s") == ("answer", ["r", "b"])
     assert keys.parse(keys.peer_token("s", "a"), "s") == ("peer", ["a"])
+    assert keys.parse(keys.copy("s", "b", "a", "p"), "s") == ("copy", ["b", "a", "p"])
 
 
 @pytest.mark.parametrize(
     "key", ["other/s/photo/a/p", "havealook/t/photo/a/p", "havealook/s/photo/a", "havealook/s/nope/a",
-            "havealook/s/photo/a/p/q", "havealook/s/photo/a/p.q"]
+            "havealook/s/photo/a/p/q", "havealook/s/photo/a/p.q", "havealook/s/copy/b/a",
+            "havealook/s/copy/b/a/p/q"]
 )
 def test_parse_refuses_foreign_keys(key: str) -> None:
     with pytest.raises(ProtocolError):

@@ -49,6 +49,7 @@ def _all_messages() -> list:
     return [
         PeerInfo("alice", name="Alice", photos=3, photo_ids=("a", "b-2", "c"), source="world",
                  can_answer=True, timestamp=2.0),
+        PeerInfo("carl", photo_ids=("c1",), held=("alice.a", "bob.x-1")),
         PhotoPublished("alice", "p-007", 1280, 720, JPEG, K=np.eye(3), timestamp=3.0),
         PhotoPublished("bob", "x", 10, 10, JPEG),
         _features(),
@@ -197,6 +198,9 @@ def test_error_names_the_field() -> None:
 def test_invalid_messages_cannot_be_built_locally() -> None:
     with pytest.raises(ProtocolError, match="peer_id"):
         PeerInfo("bad id with spaces")
+    for bad in (("alice",), ("a.b.c",), ("a/b.c",), "alice.a", (3,)):
+        with pytest.raises(ProtocolError):
+            PeerInfo("carl", held=bad)
     with pytest.raises(ProtocolError, match="keypoints"):
         PhotoFeatures("a", "b", 4, 4, np.zeros((2, 2), np.float64), np.zeros((2, 128), np.uint8),
                       np.zeros(2, np.float32), np.zeros(2, np.float32))
