@@ -1,6 +1,7 @@
 """Crowd over loopback: N `havealook peer` processes x M photos each, replicas, look latency, memory.
 
-Figures: time from the last photo published to every replica holding all N*M photos; latency
+Figures: time from the last photo published to every replica holding all N*M photos (received,
+complete = stored + quantised + ranked, agreeing = rebuilt with one fingerprint); latency
 from a look request to each responder's first update ("accepted") and first guidance step,
 median and worst; answers and successes; peak RSS per peer. The same run with a small baseline
 crowd (2 peers) in the same process gives the ratios (machines are noisy).
@@ -24,7 +25,8 @@ from simulations.crowd import crowd_photos, run_crowd
 
 
 def store_ingest_baseline(n: int, max_features: int, wd: Path) -> dict:
-    """One Store in this process ingesting the same n photos (wire form) one by one: the floor for a replica."""
+    """One Store in this process ingesting the same n photos (wire form) one by one with inline
+    rebuilds (the replica before batching), and as one burst plus one rebuild (a replica now)."""
     from dataclasses import replace
 
     from peer.config import FeatureConfig
@@ -45,7 +47,24 @@ def store_ingest_baseline(n: int, max_features: int, wd: Path) -> dict:
         total = time.perf_counter() - t0
     finally:
         store.close()
-    return {"photos": n, "ingest_total_s": total, "ingest_per_photo_s": total / n}
+    # what a replica does now: the burst in one add_photos, then one rebuild prepared and installed
+    store = Store(str(wd / "batched.sqlite"))
+    try:
+        t0 = time.perf_counter()
+        store.add_photos([(f"p.x{i}", f) for i, f in enumerate(feats[:2])], rebuild=False)  # first tree
+        store.add_photos([(f"p.x{i}", f) for i, f in enumerate(feats) if i >= 2], rebuild=False)
+        complete = time.perf_counter() - t0
+        store.install_rebuild(store.prepare_rebuild())
+        settled = time.perf_counter() - t0
+    finally:
+        store.close()
+    return {
+        "photos": n,
+        "ingest_total_s": total,
+        "ingest_per_photo_s": total / n,
+        "batched_complete_s": complete,
+        "batched_settled_s": settled,
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -79,6 +98,7 @@ def main(argv: list[str] | None = None) -> int:
     for k in (
         "last_photo_to_all_received_s",
         "last_photo_to_all_replicas_s",
+        "last_photo_to_all_agree_s",
         "first_update_median_s",
         "first_step_median_s",
         "peak_rss_mb_max",
