@@ -13,6 +13,7 @@ from peer.geometry.fundamental import (
     epipolar_lines,
     estimate_fundamental,
     match_descriptors,
+    match_descriptors_grouped,
     two_view,
 )
 
@@ -75,6 +76,51 @@ def test_ratio_test_matching_is_mutual():
     dup = np.vstack([db, db[:5]])  # duplicates make the ratio test reject those
     ia2, _ = match_descriptors(da, dup)
     assert len(ia2) == 45
+
+
+def _unit(x):
+    return (x / np.linalg.norm(x, axis=1, keepdims=True)).astype(np.float32)
+
+
+def test_grouped_matching_with_one_group_is_exact_matching():
+    rng = np.random.default_rng(3)
+    da = _unit(rng.normal(size=(300, 128)))
+    perm = rng.permutation(300)
+    db = _unit(np.vstack([da[perm[:200]] + rng.normal(0, 0.05, (200, 128)), rng.normal(size=(150, 128))]))
+    db[-5:] = db[:5] + 1e-3  # near duplicates: the ratio test rejects their matches
+    ia, ib = match_descriptors(da, db)
+    ga, gb = match_descriptors_grouped(da, np.zeros(300, int), db, np.zeros((350, 1), int))
+    assert len(ia) > 150 and np.array_equal(ia, ga) and np.array_equal(ib, gb)
+
+
+def test_grouped_matching_finds_matches_across_group_borders_and_no_wrong_ones():
+    """Groups = nearest of 8 centres; a noisy copy near a border may fall in another group than
+    its original: searching each b row in its 3 nearest groups recovers those matches."""
+    rng = np.random.default_rng(4)
+    centres = _unit(rng.normal(size=(8, 128)))
+    w = rng.uniform(0, 1, (600, 1))  # each descriptor between two centres: many lie near a border
+    da = _unit(w * centres[rng.integers(0, 8, 600)] + (1 - w) * centres[rng.integers(0, 8, 600)]
+               + rng.normal(0, 0.09, (600, 128)))
+    perm = rng.permutation(600)
+    db = _unit(da[perm] + rng.normal(0, 0.04, (600, 128)))
+    sim_a, sim_b = da @ centres.T, db @ centres.T
+    ga = sim_a.argmax(axis=1)
+    near_b = np.argsort(-sim_b, axis=1)
+    exact = match_descriptors(da, db)
+    one = match_descriptors_grouped(da, ga, db, near_b[:, :1])
+    three = match_descriptors_grouped(da, ga, db, near_b[:, :3])
+    for ia, ib in (exact, one, three):
+        assert np.array_equal(perm[ib], ia)  # every match is the true one
+    crossing = int((ga[perm] != near_b[:, 0]).sum())  # copies in another group than their original
+    assert crossing >= 10
+    assert len(one[0]) <= len(exact[0]) - crossing // 2  # one group per b row loses most of them
+    assert len(three[0]) >= 0.98 * len(exact[0])
+
+
+def test_grouped_matching_rejects_bad_groups():
+    d = _unit(np.random.default_rng(5).normal(size=(10, 128)))
+    with pytest.raises(ValueError, match="groups_a"):
+        match_descriptors_grouped(d, np.zeros(9, int), d, np.zeros((10, 1), int))
 
 
 @pytest.mark.realdata

@@ -87,6 +87,110 @@ def _nearest(q: np.ndarray, train: np.ndarray, half_nt: np.ndarray) -> np.ndarra
     return out
 
 
+@dataclass(frozen=True, eq=False)
+class GroupedDescriptors:
+    """Descriptors laid out by coarse group for ``match_grouped``: the rows of each group contiguous.
+
+    A row listed in k groups appears k times. Build once per descriptor set and reuse it.
+    """
+
+    rows: np.ndarray  # (R,) int64 original row of each entry, entries sorted by group
+    desc: np.ndarray  # (R, D) float32 the entries' descriptors, contiguous
+    half_norms: np.ndarray  # (R,) float32 |d|^2 / 2 of the entries
+    starts: np.ndarray  # (G + 1,) int64 entries of group g are starts[g]:starts[g + 1]
+    n: int  # number of original rows
+
+    @classmethod
+    def build(cls, desc: np.ndarray, groups: np.ndarray, n_groups: int | None = None) -> GroupedDescriptors:
+        """desc (N, D) float32; groups (N,) or (N, k) int in [0, n_groups): the group(s) of each row."""
+        desc = np.asarray(desc, np.float32)
+        n = len(desc)
+        groups = np.asarray(groups, np.int64).reshape(n, -1)
+        if n and (groups.min() < 0 or (n_groups is not None and groups.max() >= n_groups)):
+            raise ValueError(f"groups must lie in [0, {n_groups}), got {groups.min()}..{groups.max()}")
+        G = int(n_groups) if n_groups is not None else (int(groups.max()) + 1 if n else 0)
+        flat = groups.ravel()
+        order = np.argsort(flat, kind="stable")
+        rows = order // groups.shape[1]
+        d = np.ascontiguousarray(desc[rows])
+        starts = np.searchsorted(flat[order], np.arange(G + 1), "left").astype(np.int64)
+        return cls(rows, d, 0.5 * np.einsum("ij,ij->i", d, d), starts, n)
+
+
+def match_grouped(a: GroupedDescriptors, b: GroupedDescriptors, *, ratio: float = 0.8,
+                  mutual: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Ratio-test matches a -> b searched only among entries of the same group.
+
+    a must list each row in one group; b may list a row in k groups (its k nearest, so a match across
+    a group border is still found). An a row's nearest and second-nearest are taken among the b
+    entries of its group; a match needs both (no second candidate: the ratio test cannot vouch for
+    it). ``mutual`` requires a to be b's nearest among the a entries of b's groups. With one group for
+    everything this is ``match_descriptors`` exactly. Returns original row indices (K,), (K,) sorted by a.
+    """
+    if len(a.rows) != a.n:
+        raise ValueError("a must list every row in exactly one group")
+    n, m = a.n, b.n
+    if n < 2 or m < 2:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    s1 = np.full(n, -np.inf, np.float32)  # a.b - |b|^2/2 of the nearest and second-nearest b
+    s2 = np.full(n, -np.inf, np.float32)
+    best = np.full(n, -1, np.int64)
+    back = np.full(m, -1, np.int64)  # nearest a of each b (within b's groups)
+    back_s = np.full(m, -np.inf, np.float32)
+    G = min(len(a.starts), len(b.starts)) - 1
+    for g in np.flatnonzero((np.diff(a.starts[: G + 1]) > 0) & (np.diff(b.starts[: G + 1]) > 0)).tolist():
+        a0, a1, b0, b1 = int(a.starts[g]), int(a.starts[g + 1]), int(b.starts[g]), int(b.starts[g + 1])
+        P = a.desc[a0:a1] @ b.desc[b0:b1].T
+        D = P - b.half_norms[None, b0:b1]
+        r = np.arange(a1 - a0)
+        i1 = D.argmax(axis=1)
+        best[a.rows[a0:a1]] = b.rows[b0 + i1]
+        s1[a.rows[a0:a1]] = D[r, i1]
+        if b1 - b0 > 1:
+            D[r, i1] = -np.inf
+            s2[a.rows[a0:a1]] = D.max(axis=1)
+        if mutual:
+            P -= a.half_norms[a0:a1, None]
+            j = P.argmax(axis=0)
+            v = P[j, np.arange(b1 - b0)]
+            B = b.rows[b0:b1]
+            up = v > back_s[B]  # a row of b listed in several groups keeps its best over them
+            back_s[B[up]] = v[up]
+            back[B[up]] = a.rows[a0 + j[up]]
+    half_na = np.empty(n, np.float32)
+    half_na[a.rows] = a.half_norms
+    d1 = np.maximum(2.0 * half_na - 2.0 * s1, 0.0)
+    d2 = np.maximum(2.0 * half_na - 2.0 * s2, 0.0)
+    keep = (best >= 0) & np.isfinite(s2) & (d1 < (ratio * ratio) * d2)
+    ia_arr = np.flatnonzero(keep).astype(np.int64)
+    ib_arr = best[keep]
+    if mutual and len(ia_arr):
+        ok = back[ib_arr] == ia_arr
+        ia_arr, ib_arr = ia_arr[ok], ib_arr[ok]
+    return ia_arr, ib_arr
+
+
+def match_descriptors_grouped(
+    desc_a: np.ndarray,
+    groups_a: np.ndarray,
+    desc_b: np.ndarray,
+    groups_b: np.ndarray,
+    *,
+    ratio: float = 0.8,
+    mutual: bool = True,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``match_grouped`` on arrays: desc_a (N, D), desc_b (M, D) float32 unit-norm; groups_a (N,) int,
+    the group of each a row (e.g. its coarse vocabulary-tree node); groups_b (M, k) int, the k groups
+    each b row is searched in. Returns index arrays (K,), (K,) sorted by a."""
+    groups_a = np.asarray(groups_a, np.int64).ravel()
+    if len(groups_a) != len(desc_a):
+        raise ValueError(f"groups_a must be ({len(desc_a)},), got {groups_a.shape}")
+    groups_b = np.asarray(groups_b, np.int64).reshape(len(desc_b), -1)
+    G = int(max(groups_a.max(initial=-1), groups_b.max(initial=-1))) + 1
+    return match_grouped(GroupedDescriptors.build(desc_a, groups_a, G), GroupedDescriptors.build(desc_b, groups_b, G),
+                         ratio=ratio, mutual=mutual)
+
+
 def estimate_fundamental(
     pts_a: np.ndarray,
     pts_b: np.ndarray,
@@ -131,14 +235,39 @@ def two_view(
     threshold_px: float = 1.5,
     min_inliers: int = 15,
     seed: int = 0,
+    groups: tuple[np.ndarray, np.ndarray] | tuple[GroupedDescriptors, GroupedDescriptors] | None = None,
 ) -> TwoView | None:
     """Robust F between images a and b from descriptor matches plus optional word correspondences.
 
     kp_* (N, 2) pixels, desc_* (N, D) float32 unit-norm. ``seed_pairs`` = (idx_a, idx_b) from shared
     words; they are merged with the ratio-test matches (descriptor matching refines the noisy words).
+    ``groups`` = (groups_a (N,), groups_b (M, k)) or their GroupedDescriptors layouts: match only
+    within coarse groups (``match_grouped``); None: exact brute force.
     Returns None when there are too few inliers for a reliable F.
     """
-    ia, ib = match_descriptors(desc_a, desc_b, ratio=ratio)
+    if groups is None:
+        ia, ib = match_descriptors(desc_a, desc_b, ratio=ratio)
+    elif isinstance(groups[0], GroupedDescriptors):
+        ia, ib = match_grouped(groups[0], groups[1], ratio=ratio)
+    else:
+        ia, ib = match_descriptors_grouped(desc_a, groups[0], desc_b, groups[1], ratio=ratio)
+    return fit_two_view(kp_a, kp_b, ia, ib, seed_pairs=seed_pairs, threshold_px=threshold_px,
+                        min_inliers=min_inliers, seed=seed)
+
+
+def fit_two_view(
+    kp_a: np.ndarray,
+    kp_b: np.ndarray,
+    ia: np.ndarray,
+    ib: np.ndarray,
+    *,
+    seed_pairs: tuple[np.ndarray, np.ndarray] | None = None,
+    threshold_px: float = 1.5,
+    min_inliers: int = 15,
+    seed: int = 0,
+) -> TwoView | None:
+    """Robust F from putative matches ia (K,) -> ib (K,) (feature indices in a and b) plus optional
+    ``seed_pairs``; None when there are too few inliers for a reliable F."""
     if seed_pairs is not None and len(seed_pairs[0]):
         ia = np.r_[ia, np.asarray(seed_pairs[0], np.int64)]
         ib = np.r_[ib, np.asarray(seed_pairs[1], np.int64)]

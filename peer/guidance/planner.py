@@ -122,7 +122,11 @@ class StepPlanner:
     def features(self, pid: str) -> Features:
         f = self._features.get(pid)
         if f is None:
-            f = self._features[pid] = self.store.features(pid)
+            from peer.guidance.link import coarse_nodes, index_features
+
+            # with matching caches (float descriptors, coarse tree nodes) kept for the session
+            f = self._features[pid] = index_features(self.store.features(pid),
+                                                     coarse_nodes(getattr(self.store, "tree", None)))
         return f
 
     def words_of(self, pid: str) -> np.ndarray:
@@ -212,9 +216,15 @@ class StepPlanner:
             return None
         df, t = self.dest
         cfg = self.config
+        from peer.guidance.link import IndexedFeatures, coarse_nodes, index_features, indexed_view, match_groups
+
+        if not isinstance(df, IndexedFeatures):  # I_d with matching caches, once per session
+            df = index_features(df, coarse_nodes(getattr(self.store, "tree", None)))
+            self.dest = (df, t)
+        view = indexed_view(view, df.coarse)  # shares the step's view caches with the linking
         pair = two_view(df.keypoints, df.descriptors_float(), view.keypoints, view.descriptors_float(),
                         ratio=cfg.ratio, threshold_px=cfg.f_threshold_px, min_inliers=cfg.min_f_inliers,
-                        seed=cfg.seed)
+                        seed=cfg.seed, groups=match_groups(df, view, cfg))
         if pair is None:
             return None
         diag = float(np.hypot(df.width, df.height))
