@@ -225,9 +225,15 @@ def run_crowd(
                 result[f"{name}_median_s"] = statistics.median(v)
                 result[f"{name}_worst_s"] = max(v)
         time.sleep(1.0)  # one more status write with the peak memory after the looks
-        rss = [(p.status() or {}).get("peak_rss_mb") or 0.0 for p in procs]
+        time.sleep(5.0)  # the proportional set size is re-read every 5 s
+        sts = [p.status() or {} for p in procs]
+        rss = [s.get("peak_rss_mb") or 0.0 for s in sts]
         result["peak_rss_mb_median"] = statistics.median(rss)
         result["peak_rss_mb_max"] = max(rss)
+        # RSS counts pages shared by several peers (libraries, Zenoh) in each; PSS splits them
+        pss = [s.get("pss_mb") or 0.0 for s in sts]
+        result["pss_mb_end_median"] = statistics.median(pss)
+        result["pss_mb_end_sum"] = sum(pss)
     finally:
         stop_all(procs)
     result["exit_codes"] = sorted({p.proc.returncode for p in procs})

@@ -1055,6 +1055,7 @@ class Peer:
                 "received_keys": len(self._seen_keys),
                 "last_receive_time": self.last_receive_time,
                 "peak_rss_mb": _peak_rss_mb(),
+                "pss_mb": _pss_mb(),
                 "pid": os.getpid(),
             }
 
@@ -1261,6 +1262,28 @@ def _peak_rss_mb() -> float | None:
     except OSError:
         pass
     return None
+
+
+_PSS_CACHE: list[float | None] = [None, -1e9]  # (value, monotonic time read)
+
+
+def _pss_mb() -> float | None:
+    """Proportional set size now (shared pages split among the processes mapping them), MiB; read
+    at most every 5 s (walking the mappings costs milliseconds). RSS counts a page shared by 20
+    peers 20 times; PSS adds up to the machine's real use."""
+    now = time.monotonic()
+    if now - float(_PSS_CACHE[1] or 0.0) < 5.0:
+        return _PSS_CACHE[0]
+    val = None
+    try:
+        for line in Path("/proc/self/smaps_rollup").read_text().splitlines():
+            if line.startswith("Pss:"):
+                val = int(line.split()[1]) / 1024.0
+                break
+    except OSError:
+        pass
+    _PSS_CACHE[0], _PSS_CACHE[1] = val, now
+    return val
 
 
 def _safe_stats(store: Any) -> dict[str, Any]:
