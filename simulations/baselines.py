@@ -6,7 +6,8 @@
    graph whose edges are RANSAC homographies on word correspondences (the store's dictionary).
 2. Guidance through SfM with pycolmap (optional `sfm` extra, imported lazily, skipped when absent):
    reconstruct a subset of 20-120 store photos together with I^0 (known intrinsics, one thread), put
-   P_T on I_d's centre ray at the median depth of the sparse points seen near it, and turn Bob's
+   P_T on I_d's centre ray at its photo-consistent depth (a one-pixel plane sweep over the depths of
+   the sparse points near it), and turn Bob's
    camera by the rotation that centres P_T in the recovered I^0 camera (paper Table 2; the full
    table with our time beside it: simulations/sfm_table.py).
 
@@ -221,7 +222,8 @@ def sfm_transfer(images: dict[str, np.ndarray], initial_name: str, dest_name: st
 
     images: name -> BGR image (I^0 and I_d among them); intrinsics: name -> K (3, 3) given to COLMAP
     as fixed cameras (None: COLMAP estimates them). P_T is put on I_d's ray through target_d at the
-    median depth of the sparse points I_d observes near it (simulations.sfm_table.target_from_model);
+    depth where I_d's patch around it is photo-consistent with the photos sharing the sparse points
+    near it (else their median depth; simulations.sfm_table.target_from_model);
     the result is its direction from the recovered I^0 camera, as a homogeneous pixel of I^0 with
     I^0's known K (or the recovered K when intrinsics are not given): turning Bob's camera to centre
     that pixel is the rotation SfM asks for. Returns (p_T^0 (3,) or None, info with 'seconds',
@@ -254,7 +256,7 @@ def sfm_transfer(images: dict[str, np.ndarray], initial_name: str, dest_name: st
     if rec is None:
         info["note"] = "I^0 and I_d not registered in one model"
         return None, info
-    P, tinfo = target_from_model(rec, dest_name, target_d, cfg)
+    P, tinfo = target_from_model(rec, dest_name, target_d, cfg, image_dir=src, exclude=(initial_name,))
     info.update(tinfo)
     if P is None:
         return None, info

@@ -68,6 +68,10 @@ class SfmTableConfig:
     near_px: float = 40.0  # sparse points observed this close to I_d's target pixel fix P_T's depth
     far_px: float = 150.0  # ... or, when fewer than min_near_points are that close, the nearest within this
     min_near_points: int = 3  # sparse points needed for P_T's depth
+    sweep_patch: int = 7  # half side of the patch compared along the target's ray (px): 15 x 15
+    sweep_images: int = 6  # photos compared (those sharing most sparse points near the target)
+    sweep_steps: int = 128  # depths tried (uniform in inverse depth)
+    sweep_min_ncc: float = 0.5  # below this best score the sweep is not trusted (median depth instead)
     known_intrinsics: bool = True  # give COLMAP the phones' K and keep it fixed (ours gets K too)
 
 
@@ -149,15 +153,100 @@ def model_K(rec, image) -> np.ndarray:
     return np.asarray(rec.cameras[image.camera_id].calibration_matrix(), float)
 
 
-def target_from_model(rec, dest_name: str, target_px, config: SfmTableConfig = SfmTableConfig()
+def _grey(path: Path) -> np.ndarray | None:
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    return None if img is None else img.astype(np.float32)
+
+
+def _ncc(a: np.ndarray, b: np.ndarray) -> float:
+    a = a - a.mean()
+    b = b - b.mean()
+    den = float(np.sqrt((a * a).sum() * (b * b).sum()))
+    return float((a * b).sum() / den) if den > 1e-6 else -1.0
+
+
+def sweep_depth(rec, im_d, target_px, depths_near: np.ndarray, point_ids: list[int], image_dir: Path,
+                config: SfmTableConfig, exclude: tuple[str, ...] = ()) -> tuple[float | None, dict]:
+    """Depth (model units, I_d's camera z) of the target pixel by photo-consistency along its ray.
+
+    A (2h+1)^2 patch of I_d around the target, on a fronto-parallel plane at depth z, is projected into
+    the registered photos that share most of the sparse points near the target (point_ids); z sweeps
+    inverse-uniformly over [min/2, 2 max] of the nearby sparse depths; the score is the mean NCC of the
+    better half of the photos. A one-pixel plane sweep (what an SfM pipeline's dense step would give).
+    """
+    import cv2
+
+    h = int(config.sweep_patch)
+    Kd = model_K(rec, im_d)
+    Rd, td = _pose(im_d)
+    gd = _grey(Path(image_dir) / im_d.name)
+    if gd is None:
+        return None, {"note": f"cannot read {im_d.name}"}
+    u, v = float(target_px[0]), float(target_px[1])
+    ys, xs = np.mgrid[-h:h + 1, -h:h + 1].astype(np.float32)
+    ref = cv2.remap(gd, xs + u, ys + v, cv2.INTER_LINEAR)
+    pix = np.stack([xs.ravel() + u, ys.ravel() + v, np.ones(xs.size)], 0)
+    rays = np.linalg.solve(Kd, pix)  # (3, P), z = 1
+    counts: dict[int, int] = {}
+    for pid in point_ids:
+        for el in rec.points3D[pid].track.elements:
+            if el.image_id != im_d.image_id:
+                counts[el.image_id] = counts.get(el.image_id, 0) + 1
+    others = [rec.images[i] for i, _ in sorted(counts.items(), key=lambda kv: -kv[1])
+              if rec.images[i].name not in exclude][: config.sweep_images]
+    if not others:
+        return None, {"note": "no other photo sees the target's neighbourhood"}
+    views = []
+    for im in others:
+        g = _grey(Path(image_dir) / im.name)
+        if g is not None:
+            views.append((g, model_K(rec, im), *_pose(im)))
+    lo, hi = 0.5 * float(depths_near.min()), 2.0 * float(depths_near.max())
+    zs = 1.0 / np.linspace(1.0 / lo, 1.0 / hi, config.sweep_steps)
+    scores = []
+    for z in zs:
+        Xw = Rd.T @ (rays * z - td[:, None])  # (3, P) world points of the patch at depth z
+        per = []
+        for g, K, R, t in views:
+            Xc = R @ Xw + t[:, None]
+            if np.any(Xc[2] <= 0):
+                continue
+            q = K @ Xc
+            qx, qy = (q[0] / q[2]).astype(np.float32), (q[1] / q[2]).astype(np.float32)
+            if qx.min() < 0 or qy.min() < 0 or qx.max() > g.shape[1] - 1 or qy.max() > g.shape[0] - 1:
+                continue
+            patch = cv2.remap(g, qx.reshape(xs.shape), qy.reshape(xs.shape), cv2.INTER_LINEAR)
+            per.append(_ncc(ref, patch))
+        if len(per) < 1:
+            scores.append(-np.inf)
+            continue
+        per = np.sort(per)[::-1]
+        scores.append(float(np.mean(per[: max(1, (len(per) + 1) // 2)])))
+    scores = np.array(scores)
+    if not np.isfinite(scores).any():
+        return None, {"note": "the target's patch projects into no photo"}
+    k = int(np.argmax(scores))
+    return float(zs[k]), {"sweep_score": float(scores[k]), "sweep_views": len(views)}
+
+
+def target_from_model(rec, dest_name: str, target_px, config: SfmTableConfig = SfmTableConfig(),
+                      image_dir: Path | None = None, exclude: tuple[str, ...] = ()
                       ) -> tuple[np.ndarray | None, dict]:
-    """P_T (3,) in the model's frame: on I_d's ray through target_px at the median depth of the sparse
-    points I_d observes near that pixel. Returns (P_T or None, info with 'near_points', 'note')."""
+    """P_T (3,) in the model's frame, on I_d's ray through target_px.
+
+    Its depth: with image_dir (the photos), a photo-consistency sweep along the ray (sweep_depth) over
+    the depth range of the sparse points I_d observes near the pixel, in the photos that share them
+    (names in `exclude` are left out: Bob's views, which may not see P_T); without, or when the sweep
+    finds no consistent depth (best NCC < sweep_min_ncc), the median depth of those sparse points.
+    Returns (P_T or None, info with 'near_points', 'depth_from', 'note').
+    """
     im = rec.find_image_with_name(dest_name)
     if im is None or not im.has_pose:
         return None, {"note": "I_d not registered"}
     R, t = _pose(im)
-    xy, depth = [], []
+    xy, depth, ids = [], [], []
     for p2d in im.points2D:
         if p2d.has_point3D():
             X = np.asarray(rec.points3D[p2d.point3D_id].xyz, float)
@@ -165,6 +254,7 @@ def target_from_model(rec, dest_name: str, target_px, config: SfmTableConfig = S
             if z > 0:
                 xy.append(np.asarray(p2d.xy, float))
                 depth.append(z)
+                ids.append(int(p2d.point3D_id))
     if not xy:
         return None, {"note": "I_d has no 3D points"}
     xy, depth = np.array(xy), np.array(depth)
@@ -178,10 +268,19 @@ def target_from_model(rec, dest_name: str, target_px, config: SfmTableConfig = S
         return None, {"note": f"fewer than {config.min_near_points} 3D points within {config.far_px:.0f} px "
                               f"of the target", "near_points": int(near.sum())}
     z = float(np.median(depth[near]))
+    info: dict = {"near_points": int(near.sum()), "median_depth": z, "depth_from": "median", "note": ""}
+    if image_dir is not None:
+        wide = d <= config.far_px
+        zs, sinfo = sweep_depth(rec, im, target_px, depth[wide], [i for i, w in zip(ids, wide, strict=True) if w],
+                                Path(image_dir), config, exclude)
+        info.update(sinfo)
+        if zs is not None and sinfo.get("sweep_score", -1.0) >= config.sweep_min_ncc:
+            z = zs
+            info.update(sweep_depth=zs, depth_from="sweep")
     ray_cam = np.linalg.solve(model_K(rec, im), np.array([target_px[0], target_px[1], 1.0]))
     X_cam = ray_cam * (z / ray_cam[2])
     P = R.T @ (X_cam - t)
-    return P, {"near_points": int(near.sum()), "median_depth": z, "note": ""}
+    return P, info
 
 
 def direction_in_initial(rec, initial_name: str, P: np.ndarray) -> np.ndarray | None:
@@ -267,17 +366,7 @@ def reconstruct(workdir: Path, images: dict[str, str], intrinsics: dict[str, np.
     ver.ransac.random_seed = int(config.seed)
     pycolmap.match_exhaustive(db_path, matching_options=mopt, verification_options=ver, device=pycolmap.Device.cpu)
     times["match_s"], times["match_cpu_s"] = time.perf_counter() - w0, time.process_time() - c0
-    opts = pycolmap.IncrementalPipelineOptions()
-    opts.num_threads = th
-    opts.random_seed = int(config.seed)
-    opts.mapper.num_threads = th
-    if intrinsics:
-        # Calibrated phones: keep K fixed, as our guidance uses the known K.
-        opts.ba_refine_focal_length = False
-        opts.ba_refine_extra_params = False
-        opts.ba_refine_principal_point = False
-        opts.mapper.abs_pose_refine_focal_length = False
-        opts.mapper.abs_pose_refine_extra_params = False
+    opts = _mapping_options(config, known_intrinsics=bool(intrinsics))
     sparse = workdir / "sparse"
     shutil.rmtree(sparse, ignore_errors=True)
     sparse.mkdir()
@@ -286,6 +375,24 @@ def reconstruct(workdir: Path, images: dict[str, str], intrinsics: dict[str, np.
     times["map_s"], times["map_cpu_s"] = time.perf_counter() - w0, time.process_time() - c0
     models = sorted(maps.values(), key=lambda r: -r.num_reg_images())
     return models, times
+
+
+def _mapping_options(config: SfmTableConfig, known_intrinsics: bool):
+    import pycolmap
+
+    th = int(config.threads)
+    opts = pycolmap.IncrementalPipelineOptions()
+    opts.num_threads = th
+    opts.random_seed = int(config.seed)
+    opts.mapper.num_threads = th
+    if known_intrinsics:
+        # Calibrated phones: keep K fixed, as our guidance uses the known K.
+        opts.ba_refine_focal_length = False
+        opts.ba_refine_extra_params = False
+        opts.ba_refine_principal_point = False
+        opts.mapper.abs_pose_refine_focal_length = False
+        opts.mapper.abs_pose_refine_extra_params = False
+    return opts
 
 
 def relative_rotation_errors(models: list, cameras: dict[str, Camera]) -> list[float]:
@@ -355,30 +462,83 @@ def sfm_worker(config: SfmTableConfig, out: Path, size: int) -> dict:
         images[f.name] = str(f)
         Ks[f.name] = p.initial.K
     models, times = reconstruct(out / "sfm" / "work", images, Ks if config.known_intrinsics else None, config)
-    crowd_names = [f"{j:04d}.png" for j in order[:size]]
+    saved = out / "sfm" / "work" / f"sparse-{size}"
+    shutil.rmtree(saved, ignore_errors=True)
+    shutil.copytree(out / "sfm" / "work" / "sparse", saved)  # kept: the pairs can be judged again
+    return {"size": size, "images": len(images), "bob_views": len(pairs), **judge_pairs(
+        models, pairs, [f"{j:04d}.png" for j in order[:size]], out / "sfm" / "work" / "images", config),
+        "times": times}
+
+
+def judge_pairs(models: list, pairs, crowd_names: list[str], image_dir: Path, config: SfmTableConfig) -> dict:
+    """SfM guidance for every pair from the reconstructions; registration counts and per-pair rows."""
+    def registered(n: str) -> bool:
+        return any((im := r.find_image_with_name(n)) is not None and im.has_pose for r in models)
+
+    bob = tuple(f"initial{p.index:02d}.png" for p in pairs)
     reg_crowd = max((sum(1 for n in crowd_names if (im := r.find_image_with_name(n)) is not None and im.has_pose)
                      for r in models), default=0)
-    reg_bob = sum(1 for p in pairs if any((im := r.find_image_with_name(f"initial{p.index:02d}.png")) is not None
-                                          and im.has_pose for r in models))
     rows = []
     for p in pairs:
         n0, nd = f"initial{p.index:02d}.png", f"{p.destination:04d}.png"
         rec = best_model_for(models, (n0, nd))
         if rec is None:
-            reg = [any((im := r.find_image_with_name(n)) is not None and im.has_pose for r in models) for n in (n0, nd)]
+            reg = [registered(n0), registered(nd)]
             note = ("I^0 and I_d in different models" if all(reg) else
                     "I^0 not registered" if not reg[0] else "I_d not registered")
             rows.append({"pair": p.index, "success": False, "angle_error_deg": float("inf"), "note": note})
             continue
-        P, info = target_from_model(rec, nd, p.target_pixel_d, config)
+        w0 = time.perf_counter()
+        P, info = target_from_model(rec, nd, p.target_pixel_d, config, image_dir=image_dir, exclude=bob)
         d = direction_in_initial(rec, n0, P) if P is not None else None
+        guide_s = time.perf_counter() - w0
         ok, err = judge_direction(p.initial, d, p.target_array)
-        rows.append({"pair": p.index, "success": bool(ok), "angle_error_deg": err, **info})
-    res = {"size": size, "images": len(images), "bob_views": len(pairs), "models": len(models),
-           "registered_crowd": int(reg_crowd), "registered_bob": int(reg_bob),
-           "registered_largest": int(models[0].num_reg_images()) if models else 0,
-           "times": times, "pairs": rows}
-    return res
+        rows.append({"pair": p.index, "success": bool(ok), "angle_error_deg": err, "guide_s": guide_s, **info})
+    return {"models": len(models), "registered_crowd": int(reg_crowd),
+            "registered_bob": sum(registered(n) for n in bob),
+            "registered_largest": int(models[0].num_reg_images()) if models else 0, "pairs": rows}
+
+
+def load_models(sparse: Path) -> list:
+    """The reconstructions pycolmap wrote under sparse/ (0, 1, ...), largest first."""
+    import pycolmap
+
+    models = [pycolmap.Reconstruction(str(d)) for d in sorted(Path(sparse).iterdir()) if d.is_dir()]
+    return sorted(models, key=lambda r: -r.num_reg_images())
+
+
+def remap(out: Path, config: SfmTableConfig, size: int) -> dict:
+    """Map `size`'s images again from the nested database (image_names restricts the mapper to them)
+    into sparse-N, for a size whose model was not kept; returns the new mapping's times."""
+    import pycolmap
+
+    _, pairs, _ = _world_and_pairs(config, out)
+    order = json.loads((out / "subset_order.json").read_text())
+    work = out / "sfm" / "work"
+    names = [f"{j:04d}.png" for j in order[:size]] + [f"initial{p.index:02d}.png" for p in pairs]
+    opts = _mapping_options(config, known_intrinsics=config.known_intrinsics)
+    opts.image_names = names
+    saved = work / f"sparse-{size}"
+    shutil.rmtree(saved, ignore_errors=True)
+    saved.mkdir()
+    w0, c0 = time.perf_counter(), time.process_time()
+    pycolmap.incremental_mapping(work / "database.db", work / "images", saved, options=opts)
+    return {"remap_s": time.perf_counter() - w0, "remap_cpu_s": time.process_time() - c0}
+
+
+def rejudge(out: Path, config: SfmTableConfig, size: int) -> bool:
+    """Judge the pairs again on the saved model of `size` (times kept); False when it was not saved."""
+    res_p = out / "sfm" / f"size-{size}.json"
+    saved = out / "sfm" / "work" / f"sparse-{size}"
+    if not res_p.is_file() or not saved.is_dir():
+        return False
+    _, pairs, _ = _world_and_pairs(config, out)
+    order = json.loads((out / "subset_order.json").read_text())
+    res = json.loads(res_p.read_text())
+    res.update(judge_pairs(load_models(saved), pairs, [f"{j:04d}.png" for j in order[:size]],
+                           out / "sfm" / "work" / "images", config))
+    res_p.write_text(json.dumps(res, indent=1, default=_json_default))
+    return True
 
 
 class _CpuTimedSession:
@@ -671,6 +831,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cache", default=d.cache_root, help="photo/feature cache root (PhotoCache)")
     ap.add_argument("--estimate-intrinsics", action="store_true", help="let COLMAP estimate K (default: known K)")
     ap.add_argument("--only", choices=("sfm", "ours", "both"), default="both", help="which side to run")
+    ap.add_argument("--rejudge", action="store_true",
+                    help="judge the pairs again on the kept models of finished sizes (re-mapping those not kept "
+                         "from the database), then rewrite the report; times are kept")
     ap.add_argument("--out", required=True, help="output folder (report.md, results.json, work files)")
     ap.add_argument("--worker", choices=("sfm", "ours"), help=argparse.SUPPRESS)
     ap.add_argument("--worker-config", help=argparse.SUPPRESS)
@@ -715,6 +878,22 @@ def main(argv: list[str] | None = None) -> int:
         order = subset_order(world, pairs, n_all, cfg)
         op.write_text(json.dumps(order))
     print(f"{cfg.scene}: {len(pairs)} pairs; subset order starts {order[:20]}", file=sys.stderr, flush=True)
+    if a.rejudge:
+        for size in sizes:
+            res_p = out / "sfm" / f"size-{size}.json"
+            if not res_p.is_file() or "pairs" not in json.loads(res_p.read_text()):
+                continue
+            extra = {}
+            if not (out / "sfm" / "work" / f"sparse-{size}").is_dir():
+                extra = remap(out, cfg, size)
+            rejudge(out, cfg, size)
+            if extra:
+                res = json.loads(res_p.read_text())
+                res["times"].update(extra)
+                res_p.write_text(json.dumps(res, indent=1, default=_json_default))
+            print(f"{cfg.scene} sfm {size} judged again: " + _one_line("sfm", json.loads(res_p.read_text())),
+                  file=sys.stderr, flush=True)
+        a.only = "none"
     sfm_rows, ours_rows = _load_rows(out, "sfm", sizes), _load_rows(out, "ours", sizes)
     sfm_dead = ours_dead = False
     for size in sizes:

@@ -74,8 +74,11 @@ def test_tiny_reconstruction_matches_the_world_and_guides_to_the_true_target(wor
     cd = truth[nd]
     centre = np.array([(cd.width - 1) / 2.0, (cd.height - 1) / 2.0])
     X = world.point_at(cams[int(nd[:4])], centre * 2 + 0.5)  # the same scene point at full resolution
-    P, info = target_from_model(rec, nd, centre, cfg)
+    P, info = target_from_model(rec, nd, centre, cfg, image_dir=tmp_path, exclude=(n0,))
     assert P is not None, info
+    assert info["depth_from"] == "sweep", info
+    P_med, _ = target_from_model(rec, nd, centre, cfg)  # without the photos: the sparse points' median
+    assert _angle(direction_in_initial(rec, n0, P_med), np.asarray(truth[n0].R) @ (X - truth[n0].center)) < 3.0
     d = direction_in_initial(rec, n0, P)
     c0 = truth[n0]
     d_true = np.asarray(c0.R) @ (X - c0.center)
