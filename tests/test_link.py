@@ -80,3 +80,33 @@ def test_indexed_features_are_the_same_features_with_caches(pair):
     assert np.array_equal(g.nodes(3), nodes.assign(fp.descriptors, 3))
     assert index_features(g, nodes) is g
     assert index_features(fp, None).nodes(1) is None
+
+
+@pytest.mark.realdata
+def test_planner_word_overlap_and_pairs_are_the_set_definitions(shared_data):
+    """StepPlanner.overlap_order / word_pairs (indexed once per session) against plain set operations."""
+    from peer.features import extract_features, read_image
+    from peer.guidance.planner import StepPlanner
+    from sofa_store import Store, StoreConfig
+
+    img = shared_data / "herz-jesus-p25" / "images"
+    names = ("0008.jpg", "0009.jpg", "0010.jpg", "0012.jpg")
+    store = Store(":memory:", StoreConfig(min_photos_to_build=len(names)))
+    for n in names:
+        store.add_photo(n, extract_features(read_image(img / n)))
+    planner = StepPlanner(store, {}, None)
+    full = read_image(img / "0011.jpg")
+    for x, y in ((256, 304), (0, 0)):
+        vw = planner._quantize(extract_features(full[y:y + 720, x:x + 1280]))
+        assert (vw >= 0).sum() > 10
+        vw = np.r_[vw, vw[vw >= 0][:5]]  # a word twice in the view: its first feature counts
+        u = np.unique(vw[vw >= 0])
+        want = sorted(((p, int(np.isin(store.words_of(p), u).sum())) for p in names), key=lambda t: (-t[1], t[0]))
+        assert planner.overlap_order(vw) == want and want[0][1] > 0
+        for p in names:
+            pw = store.words_of(p)
+            vp, vv = np.flatnonzero(pw >= 0), np.flatnonzero(vw >= 0)
+            _, ip, iv = np.intersect1d(pw[vp], vw[vv], return_indices=True)
+            got = planner.word_pairs(p, vw)
+            assert np.array_equal(got[0], vp[ip]) and np.array_equal(got[1], vv[iv])
+    store.close()

@@ -148,19 +148,49 @@ class StepPlanner:
     def overlap_order(self, view_words: np.ndarray) -> list[tuple[str, int]]:
         """Stored photos by the number of words they share with the view, best first."""
         vw = np.unique(view_words[view_words >= 0])
-        out = []
-        for pid in self.store.photo_ids():
-            shared = int(np.isin(self.words_of(pid), vw, assume_unique=False).sum()) if len(vw) else 0
-            out.append((pid, shared))
+        ids = self.store.photo_ids()
+        # the worded features of every photo in one array, built once per session (and when photos
+        # come in): one table lookup per step instead of one set operation per photo
+        idx = self.__dict__.get("_overlap_index")
+        if idx is None or idx[0] != ids:
+            words = [self.words_of(pid) for pid in ids]
+            allw = np.concatenate(words) if words else np.zeros(0, np.int64)
+            owner = np.repeat(np.arange(len(ids)), [len(w) for w in words])
+            keep = allw >= 0
+            idx = self._overlap_index = (ids, allw[keep], owner[keep])
+        _, allw, owner = idx
+        counts = np.zeros(len(ids), np.int64)
+        if len(vw) and len(allw):
+            table = np.zeros(int(max(allw.max(), vw.max())) + 1, bool)
+            table[vw] = True
+            counts = np.bincount(owner[table[allw]], minlength=len(ids))
+        out = [(pid, int(c)) for pid, c in zip(ids, counts.tolist(), strict=True)]
         out.sort(key=lambda t: (-t[1], t[0]))
         return out
 
     def word_pairs(self, pid: str, view_words: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        pw = self.words_of(pid)
-        valid_v = np.flatnonzero(view_words >= 0)
-        valid_p = np.flatnonzero(pw >= 0)
-        _, ip, iv = np.intersect1d(pw[valid_p], view_words[valid_v], return_indices=True)
-        return valid_p[ip], valid_v[iv]
+        # (photo feature, view feature) of each shared word, the first feature of a word on each side,
+        # by shared word id (as np.intersect1d); the sorted words of each photo and of the step's view
+        # are kept, so each call is one binary search
+        cache = self.__dict__.setdefault("_pair_index", {})
+        ent = cache.get(pid)
+        if ent is None:
+            pw = self.words_of(pid)
+            valid_p = np.flatnonzero(pw >= 0)
+            up, first = np.unique(pw[valid_p], return_index=True)
+            ent = cache[pid] = (up, valid_p[first])
+        last = self.__dict__.get("_pair_view")
+        if last is None or last[0] is not view_words:
+            valid_v = np.flatnonzero(view_words >= 0)
+            uv, first = np.unique(view_words[valid_v], return_index=True)
+            last = self._pair_view = (view_words, uv, valid_v[first])
+        up, ip = ent
+        _, uv, iv = last
+        if not len(up) or not len(uv):
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        pos = np.minimum(np.searchsorted(up, uv), len(up) - 1)
+        hit = up[pos] == uv
+        return ip[pos[hit]].astype(np.int64), iv[hit].astype(np.int64)
 
     # --- one step -----------------------------------------------------------------------------
 
