@@ -41,6 +41,11 @@ class GuidanceConfig:
     min_final_conditioning: float = 0.2  # ... a 2-line intermediate point is taken when its conditioning reaches this
     max_final_sigma: float = 0.03  # a final answer's std along its weakest direction, share of the view width ...
     max_final_sigma_rel: float = 0.15  # ... or share of its distance from the view centre (far outside the view)
+    inter_sigma: float = 0.05  # an intermediate point's std along its weakest direction, share of the width ...
+    inter_sigma_rel: float = 0.25  # ... or share of its distance from the view centre
+    max_link_photos: int = 24  # photos linked at most in a step that finds no intermediate point among the first
+    graph_min_shared: int = 0  # > 0: intermediate words must be nearer the target in the overlap graph; 0: paper
+    rank_margin: float = 0.05  # intermediate candidates: the B_c..B_T rank box widened by this (SOFA rank noise)
     target_min_f_inliers: int = 20  # I_d <-> photo F inliers to look for the target in that photo
     target_min_local: int = 8  # local correspondences agreeing on the target's affine map
     target_radius: float = 0.18  # neighbourhood of the target used to map it, share of the photo diagonal

@@ -69,21 +69,13 @@ def _tile(images: list[np.ndarray | None], labels: list[str], height: int = 240)
     return out
 
 
-def _static_centre(
-    world: Any, cam: Camera, people_index: int, share: float = 0.05, depth_jump: float = 0.15
-) -> bool:
-    """Whether the photo's centre and a 5 x 5 grid within +-share of its size around it see one
-    static surface: no sky, no person of that photo's moment in front, and no depth edge (every
-    grid point within depth_jump of the centre's distance). On a depth edge (a pole's side, a
-    skyline) P_T is ill-defined: a pixel of error moves it metres, and the ground truth with it."""
-    g = np.linspace(-share, share, 5)
-    px = np.array([(cam.width * (0.5 + u), cam.height * (0.5 + v)) for u in g for v in g])
-    static = world.point_at(cam, px)
-    moment = world.point_at(cam, px, index=people_index)
-    if not (np.all(np.isfinite(static)) and np.allclose(static, moment, atol=1e-6)):
-        return False
-    dist = np.linalg.norm(static - cam.center, axis=1)
-    return bool(np.all(np.abs(dist - dist[len(dist) // 2]) <= depth_jump * dist[len(dist) // 2]))
+def _static_centre(world: Any, cam: Camera, people_index: int, share: float = 0.05,
+                   depth_jump: float = 0.15) -> bool:
+    """I_d's centre sees one static surface (simulations.pairs.static_centre: the same rule as the
+    evaluation's pairs)."""
+    from simulations.pairs import static_centre
+
+    return static_centre(world, cam, people_index, share, depth_jump)
 
 
 def _score(world: Any, target_X: np.ndarray, report: dict[str, Any]) -> tuple[bool, float | None]:

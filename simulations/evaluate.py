@@ -89,6 +89,7 @@ class PairResult:
     final_offset: float  # |p_T - centre| / width in the final view (ground truth)
     statuses: list[str]  # StepResult.status of each view, I^0 first
     final_camera: dict = field(default_factory=dict)  # ground-truth camera of the final view (Camera.to_json)
+    steps_detail: list[dict] = field(default_factory=list)  # per captured view: guidance diagnostics + truth
 
 
 @dataclass
@@ -314,8 +315,27 @@ def run_pair(world, store, pair: Pair, dest_image: np.ndarray, config: EvalConfi
         final_offset=target_offset(final, X),
         statuses=[s.status for s in run.steps],
         final_camera=final.to_json(),
+        steps_detail=[step_truth(s, X) for s in run.steps],
     )
     return res, run
+
+
+def step_truth(step, X: np.ndarray) -> dict:
+    """One captured view's guidance diagnostics beside the ground truth of P_T in that view:
+    its pixel (the mirror pixel when behind), whether it is behind the camera, its angle from the
+    view centre (degrees) and the guidance point's error in pixels (None unless both are in front)."""
+    cam = step.camera
+    px, z = cam.project(np.asarray(X, float).reshape(1, 3))
+    from simulations.pairs import rotation_to_face
+
+    d = dict(getattr(step, "detail", {}) or {})
+    d["true_px"] = [float(v) for v in px[0]] if np.all(np.isfinite(px[0])) else None
+    d["true_behind"] = bool(z[0] <= 0)
+    d["true_angle_deg"] = rotation_to_face(cam, X)
+    p = step.point
+    d["error_px"] = (float(np.hypot(p[0] - px[0, 0], p[1] - px[0, 1]))
+                     if p is not None and z[0] > 0 and not d.get("behind") and np.all(np.isfinite(px[0])) else None)
+    return d
 
 
 # --- figure strips ---------------------------------------------------------------------------

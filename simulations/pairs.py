@@ -36,6 +36,10 @@ class PairConfig:
     cover_share: float = 0.3  # share of I^0's scene points a photo must frame to count as covering it
     min_centre_height: float = 0.5  # Bob's centre ray must hit the scene this high (m): not sky or floor
     overlap_grid: tuple[int, int] = (16, 9)  # pixel grid of the overlap test (World.overlap)
+    # I_d's centre must see one static surface (static_centre): within +-centre_share of the photo's
+    # size no sky, no passer-by of that photo's moment in front, no depth jump over centre_depth_jump
+    centre_share: float = 0.05
+    centre_depth_jump: float = 0.15
 
 
 @dataclass(frozen=True)
@@ -221,6 +225,26 @@ class _Candidate:
     occluded: bool | None = None
 
 
+def static_centre(world, cam: Camera, people_index: int | None, share: float = 0.05,
+                  depth_jump: float = 0.15) -> bool:
+    """Whether a photo's centre and a 5 x 5 grid within +-share of its size around it see one static
+    surface: no sky, no person of that photo's moment (people_index) in front, and no depth edge
+    (every grid point within depth_jump of the centre's distance). On a depth edge (a pole's side,
+    a skyline) P_T is ill-defined: a pixel moves it metres, and the ground truth with it; a passer-by
+    at the centre hides P_T in I_d itself (the photo shows the person, not the scene point)."""
+    g = np.linspace(-share, share, 5)
+    px = np.array([(cam.width * (0.5 + u), cam.height * (0.5 + v)) for u in g for v in g])
+    static = world.point_at(cam, px)
+    if not np.all(np.isfinite(static)):
+        return False
+    if people_index is not None:
+        moment = world.point_at(cam, px, index=people_index)
+        if not (np.all(np.isfinite(moment)) and np.allclose(static, moment, atol=1e-6)):
+            return False
+    dist = np.linalg.norm(static - cam.center, axis=1)
+    return bool(np.all(np.abs(dist - dist[len(dist) // 2]) <= depth_jump * dist[len(dist) // 2]))
+
+
 def target_of(world, camera: Camera) -> tuple[np.ndarray, tuple[float, float]]:
     """P_T (3,) behind the centre pixel of a crowd photo (static scene: people move) and that pixel."""
     u, v = camera.width / 2.0, camera.height / 2.0
@@ -246,7 +270,8 @@ def choose_pairs(world, scene: str, seed: int = 0, config: PairConfig = PairConf
     Destinations are crowd photos among the first n_photos (those the store holds). Bob's initial
     camera is a seat from World.bob_cameras (not a crowd photo) turned to a random heading; the
     pair is kept when I^0 and I_d do not overlap (World.overlap both ways, static scene), Bob sees
-    scene (not sky) at his centre and the rotation to face P_T lies in the configured range. The set
+    scene (not sky) at his centre, I_d's centre sees one static surface (static_centre) and the
+    rotation to face P_T lies in the configured range. The set
     holds at least config.n_large pairs needing > 100 degrees and config.n_occluded pairs whose
     P_T is hidden from Bob's seat, when the world offers them.
     """
@@ -297,6 +322,8 @@ def choose_pairs(world, scene: str, seed: int = 0, config: PairConfig = PairConf
         X, px_d = target_of(world, crowd[di])
         if not np.all(np.isfinite(X)):
             continue  # I_d's centre sees the sky: no target
+        if not static_centre(world, crowd[di], di, config.centre_share, config.centre_depth_jump):
+            continue  # P_T ill-defined (depth edge) or hidden by a passer-by in I_d (crowd photo i: people i)
         for si in rng.permutation(seat_ok)[: config.heading_tries]:
             cam = seats[int(si)]
             rot = rotation_to_face(cam, X)

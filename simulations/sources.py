@@ -51,6 +51,7 @@ class WorldSource(ImageSource):
         photos_per_seat: int | None = None,
         seed: int = 0,
         user_seed: int | None = None,
+        look_around: int = 3,
     ) -> None:
         from simulations.world import SCENES, make_world
 
@@ -67,6 +68,7 @@ class WorldSource(ImageSource):
 
         self.camera = _UserCamera(RotatingCamera(self.world, bob, index=10_000 + self.seat))
         self.user_seed = self.seat if user_seed is None else int(user_seed)
+        self.look_around = int(look_around)  # UserConfig.look_around of the simulated user in guide()
         self.last_run: Any = None
 
     def photos(self) -> Iterator[SourcePhoto]:
@@ -93,7 +95,10 @@ class WorldSource(ImageSource):
 
         from simulations.user import SimulatedUser, UserConfig
 
-        user = SimulatedUser(self.camera, replace(UserConfig(), max_captures=max_steps), seed=self.user_seed)
+        # A person whose view overlaps none of the crowd's photos looks around and asks again (the
+        # guidance reports that failure; turning elsewhere is the user's move, not the guidance's).
+        user = SimulatedUser(self.camera, replace(UserConfig(), max_captures=max_steps, look_around=self.look_around),
+                             seed=self.user_seed)
         self.last_run = user.run(make_session)
         return str(self.last_run.outcome)
 

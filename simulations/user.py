@@ -31,6 +31,13 @@ class UserConfig:
     max_frames_per_step: int = 180  # preview frames in one step before he gives up and captures
     max_captures: int = 8  # captures after I^0 (intermediate views + final) before he stops
     max_frames: int = 1200  # preview frames in the whole run before he stops
+    # When guidance says his view overlaps no stored photo (or offers no supporting set), he looks
+    # around: turns by look_step_deg (right, then left of where he started, then further right, ...)
+    # and starts again from the new view, at most look_around times. A behaviour of the user, not of
+    # the guidance (paper 5 counts such a run as a failure: the default 0 keeps that protocol).
+    look_around: int = 0
+    look_step_deg: float = 35.0
+    look_reasons: tuple[str, ...] = ("no overlapping photo", "no supporting set")
 
 
 @dataclass
@@ -43,6 +50,7 @@ class StepRecord:
     point: tuple[float, float] | None  # guidance point in this view's pixels
     seconds: float  # guidance compute time of this step (features, F, transfer, planner)
     frames: int  # preview frames fed while turning from the previous view to this one
+    detail: dict = field(default_factory=dict)  # the step's diagnostics (StepResult.to_json without lines)
 
 
 @dataclass
@@ -57,6 +65,7 @@ class UserRun:
     first_overlay: object = None  # the OverlayState on I^0 (for the figure strip)
     second_overlay: object = None  # the OverlayState on I^1 right after its capture
     images: dict = field(default_factory=dict)  # "I0", "I1", "Im": captured images (BGR)
+    looks: int = 0  # times he looked around and started again (UserConfig.look_around)
 
     @property
     def final_camera(self) -> Camera:
@@ -232,10 +241,30 @@ class SimulatedUser:
         return False
 
     def run(self, make_session) -> UserRun:
-        """Run the closed loop.
+        """Run the closed loop; when it ends on a look_reasons failure, look around and start again
+        (config.look_around times at most). The returned run holds every attempt's views in order.
 
         make_session(frame) -> GuidanceSession started from Bob's first captured view I^0.
         """
+        cfg = self.config
+        run = self._run_once(make_session)
+        looks = 0
+        pans = _look_pans(cfg.look_around, cfg.look_step_deg)
+        while run.outcome in cfg.look_reasons and looks < len(pans) and run.frames < cfg.max_frames:
+            from peer.geometry.rotation import pan_tilt_rotation
+
+            self.camera.rotate(pan_tilt_rotation(pans[looks], 0.0))
+            looks += 1
+            again = self._run_once(make_session)
+            again.steps = run.steps + again.steps
+            again.frames += run.frames
+            again.guidance_seconds += run.guidance_seconds
+            again.feed_seconds += run.feed_seconds
+            again.looks = looks
+            run = again
+        return run
+
+    def _run_once(self, make_session) -> UserRun:
         cfg = self.config
         frame0 = self.camera.capture()
         t0 = time.perf_counter()
@@ -246,7 +275,7 @@ class SimulatedUser:
         run.images["I0"] = frame0
         run.steps.append(
             StepRecord(self._cam(), str(first.status), bool(getattr(first, "final", False)),
-                       _pt(first), t_step, 0)
+                       _pt(first), t_step, 0, _detail(first))
         )
         run.guidance_seconds += t_step
         run.first_overlay = (frame0, _captured_state(session))  # the interface on I^0 itself
@@ -288,7 +317,7 @@ class SimulatedUser:
             run.guidance_seconds += dt
             run.steps.append(
                 StepRecord(self._cam(), str(res.status), bool(getattr(res, "final", False)),
-                           _pt(res), dt, step_frames)
+                           _pt(res), dt, step_frames, _detail(res))
             )
             if captures == 1:
                 run.images["I1"] = img
@@ -304,6 +333,16 @@ class SimulatedUser:
         return run
 
 
+def _look_pans(n: int, step: float) -> list[float]:
+    """Relative pans (degrees) that visit +step, -step, +2 step, -2 step, ... from the start heading."""
+    out, pos = [], 0.0
+    for k in range(n):
+        target = step * (k // 2 + 1) * (1 if k % 2 == 0 else -1)
+        out.append(target - pos)
+        pos = target
+    return out
+
+
 def _captured_state(session):
     """The overlay state of the session's last captured view, when the session offers one."""
     f = getattr(session, "overlay_state", None)
@@ -311,6 +350,18 @@ def _captured_state(session):
         return f() if callable(f) else None
     except Exception:  # the figure must not break the run
         return None
+
+
+def _detail(res) -> dict:
+    """The step's JSON diagnostics without its line arrays (they are large and drawn elsewhere)."""
+    f = getattr(res, "to_json", None)
+    if not callable(f):
+        return {}
+    try:
+        d = f()
+    except Exception:  # diagnostics must not break the run
+        return {}
+    return {k: v for k, v in d.items() if k not in ("inlier_lines", "outlier_lines")}
 
 
 def _pt(res) -> tuple[float, float] | None:

@@ -97,3 +97,72 @@ def test_real_cameras_occluded_point(shared_data):
     t = transfer_point(np.array(lines), center=np.array([307.0, 204.0]))
     assert t.n_inliers == 5
     assert np.linalg.norm(t.point - p_true[0]) < 1.0
+
+
+# --- the oriented epipolar constraint: a target behind the view, on ground truth -----------------
+
+
+_K = np.array([[1000.0, 0, 640], [0, 1000.0, 360], [0, 0, 1]])
+
+
+def _look(c, at, K=_K):
+
+    z = np.asarray(at, float) - c
+    z /= np.linalg.norm(z)
+    x = np.cross([0.0, -1.0, 0.0], z)
+    x /= np.linalg.norm(x)
+    R = np.stack([x, np.cross(z, x), z])
+    return Camera(K, R, -R @ c, 1280, 720)
+
+
+def _oriented_world(seed: int = 0):
+    """Bob's view at the origin looking +z; four photos 16 m behind him looking +z as well (they see
+    the scene in front of Bob and the plaza behind him); scene points in front of everyone."""
+    from peer.geometry.camera import fundamental_from_cameras
+    from peer.geometry.fundamental import TwoView
+
+    rng = np.random.default_rng(seed)
+    view = _look(np.zeros(3), [0.0, 0.0, 10.0])
+    photos = {f"p{i}": _look(np.array([dx, 0.5, -16.0]), [dx * 0.5, 0.0, 10.0]) for i, dx in enumerate((-6, -2, 3, 7))}
+    scene = np.c_[rng.uniform(-4, 4, 300), rng.uniform(-2, 2, 300), rng.uniform(8, 14, 300)]
+    links = {}
+    for k, (pid, ph) in enumerate(photos.items()):
+        F = fundamental_from_cameras(ph, view) * (-1.0) ** k  # the sign of an estimated F is arbitrary
+        pa, za = ph.project(scene)
+        pb, zb = view.project(scene)
+        ok = (za > 0) & (zb > 0)
+        n = int(ok.sum())
+        links[pid] = TwoView(F=F / np.linalg.norm(F), idx_a=np.arange(n), idx_b=np.arange(n), pts_a=pa[ok],
+                             pts_b=pb[ok], n_putative=n)
+    return view, photos, links
+
+
+@pytest.mark.parametrize("X, behind", [((1.0, 0.5, 9.0), False), ((2.0, 0.3, -8.0), True), ((-5.0, 1.0, -3.0), True)])
+def test_oriented_constraint_tells_behind_from_front(X, behind):
+    from peer.geometry.ept import orientation, point_side
+
+    view, photos, links = _oriented_world()
+    X = np.array(X)
+    px_view, z_view = view.project(X[None])
+    assert (z_view[0] < 0) == behind
+    for pid, tv in links.items():
+        sign, agree = orientation(tv.F, tv.pts_a, tv.pts_b)
+        assert sign != 0 and agree == 1.0  # exact correspondences: all agree
+        xa, za = photos[pid].project(X[None])
+        assert za[0] > 0  # every photo sees the target in front of it
+        side = point_side(tv.F, sign, xa[0], px_view[0])  # the projective pixel: the mirror one when behind
+        assert (side < -0.9) if behind else (side > 0.9)
+
+
+@pytest.mark.parametrize("X, behind", [((1.0, 0.5, 9.0), False), ((2.0, 0.3, -8.0), True)])
+def test_supported_transfer_carries_behind(X, behind):
+    from peer.config import GuidanceConfig
+    from peer.guidance.support import transfer_supported
+
+    view, photos, links = _oriented_world()
+    X = np.array(X)
+    pts = {pid: (photos[pid].project(X[None])[0][0], 1.0) for pid in photos}
+    sp = transfer_supported(links, pts, (1280, 720), GuidanceConfig())
+    truth = view.project(X[None])[0][0]
+    assert sp.point is not None and np.linalg.norm(sp.point - truth) < 1.0  # the projective intersection
+    assert sp.behind == behind and abs(sp.side_vote) > 0.9

@@ -131,3 +131,27 @@ def test_no_overlapping_photo_is_reported(world, shared_data):
     planner = StepPlanner(world["store"], pts, (0.5, 0.5))
     r = planner.step(extract_features(other))
     assert r.status == NO_OVERLAP and r.point is None and not r.final
+
+
+def test_a_target_behind_the_view_turns_the_other_way():
+    """Ground truth (synthetic cameras): P_T 150 degrees to Bob's left, behind his image plane.
+    The transfer's pixel is the mirror image (to the right); the step must say behind, point the
+    arrow left, give the true rotation (> 90 deg) and never call the point in view."""
+    from test_ept import _oriented_world
+
+    from peer.geometry.rotation import direction
+    from peer.guidance.planner import _result
+    from peer.guidance.support import transfer_supported
+
+    view, photos, links = _oriented_world()
+    ang = np.radians(150.0)
+    d_cam = np.array([-np.sin(ang), -0.1, np.cos(ang)])  # camera frame: x right, y down, z forward
+    X = view.center + view.R.T @ d_cam * 8.0
+    pts = {pid: (photos[pid].project(X[None])[0][0], 1.0) for pid in photos}
+    sp = transfer_supported(links, pts, (1280, 720), GuidanceConfig())
+    assert sp.behind and sp.point[0] > 640  # the mirror pixel lies to the right
+    r = _result(sp, (1280, 720), view.K, final=True, word=None, config=GuidanceConfig(), extra={})
+    assert r.behind and not r.in_view and r.to_json()["behind"] is True
+    assert r.direction[0] < -0.9  # turn left
+    true_deg = np.degrees(np.arccos(d_cam @ direction(view.K, np.array([640.0, 360.0])) / np.linalg.norm(d_cam)))
+    assert r.rotation_deg > 90 and abs(r.rotation_deg - true_deg) < 1.0

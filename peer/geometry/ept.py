@@ -161,3 +161,68 @@ def transfer_point(
 
 def _with_reason(t: Transfer, reason: str) -> Transfer:
     return Transfer(t.point, t.inliers, t.residuals, t.conditioning, t.sigma_px, t.weak_axis, reason)
+
+
+# --- the oriented epipolar constraint (Chum, Werner, Matas 2004) ------------------------------
+#
+# With F_ab (x_b^T F x_a = 0) and the epipole e_b of image b (F^T e_b = 0), a scene point in front
+# of both cameras satisfies  e_b x x_b  ~+  F x_a  (equal up to a POSITIVE scale) once the signs of
+# F and e_b are fixed; if it is behind camera b the scale is negative. The sign is fixed by the F's
+# own inlier correspondences (real scene points, in front of both cameras). A projective
+# intersection [x, y, 1] of epipolar lines cannot tell a point in front from one behind the view:
+# for a target more than 90 degrees away the pixel is its mirror image. This tells them apart.
+
+
+def epipole_b(F: np.ndarray) -> np.ndarray:
+    """Epipole (3,) of image b for F_ab (x_b^T F x_a = 0): the left null vector, F^T e_b = 0, unit norm."""
+    U, _, _ = np.linalg.svd(np.asarray(F, np.float64))
+    return U[:, 2]
+
+
+def _side_cos(F: np.ndarray, e_b: np.ndarray, x_a: np.ndarray, x_b: np.ndarray) -> np.ndarray:
+    """cos of the angle between lines e_b x x_b and F x_a (N,), x_a (N, 2), x_b (N, 3) homogeneous."""
+    xa = np.c_[np.asarray(x_a, np.float64).reshape(-1, 2), np.ones(len(x_a))]
+    la = xa @ np.asarray(F, np.float64).T  # F x_a, rows
+    lb = np.cross(np.broadcast_to(e_b, x_b.shape), x_b)
+    num = np.einsum("ij,ij->i", la, lb)
+    den = np.linalg.norm(la, axis=1) * np.linalg.norm(lb, axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        c = np.where(den > 0, num / den, 0.0)
+    return np.nan_to_num(c)
+
+
+def orientation(F: np.ndarray, pts_a: np.ndarray, pts_b: np.ndarray) -> tuple[float, float]:
+    """(sign, agreement) of F's oriented constraint from its inlier correspondences (M, 2), (M, 2).
+
+    sign in {-1, +1}: the sign of (e_b x x_b) . (F x_a) for points in front of both cameras
+    (majority of the inliers); agreement: the share of the inliers that have it (0.5 .. 1; near 0.5
+    the orientation is unknown). (0, 0) without correspondences.
+    """
+    pts_a = np.asarray(pts_a, np.float64).reshape(-1, 2)
+    pts_b = np.asarray(pts_b, np.float64).reshape(-1, 2)
+    if len(pts_a) == 0:
+        return 0.0, 0.0
+    e = epipole_b(F)
+    c = _side_cos(F, e, pts_a, np.c_[pts_b, np.ones(len(pts_b))])
+    s = np.sign(c[np.abs(c) > 1e-6])
+    if len(s) == 0:
+        return 0.0, 0.0
+    pos = float(np.mean(s > 0))
+    return (1.0, pos) if pos >= 0.5 else (-1.0, 1.0 - pos)
+
+
+def point_side(F: np.ndarray, sign: float, x_a: np.ndarray, p_b: np.ndarray) -> float:
+    """Where the scene point seen at x_a (2,) in image a lies for image b, given its pixel p_b.
+
+    p_b: (2,) pixels or (3,) homogeneous point in b on (or near) the epipolar line of x_a, e.g. an
+    epipolar transfer. sign: from ``orientation``. Returns a value in [-1, 1]: > 0 the point is
+    in front of camera b at p_b, < 0 it is behind (its true direction is -K^-1 p_b); near 0
+    undetermined (p_b at the epipole, or far off the line). Pure arrays.
+    """
+    p = np.asarray(p_b, np.float64).reshape(-1)
+    if p.shape == (2,):
+        p = np.r_[p, 1.0]
+    if p.shape != (3,):
+        raise ValueError(f"p_b must be (2,) or (3,), got {np.shape(p_b)}")
+    c = _side_cos(F, epipole_b(F), np.asarray(x_a, np.float64).reshape(1, 2), p[None])[0]
+    return float(sign * c)

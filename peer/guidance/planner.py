@@ -45,6 +45,7 @@ class StepResult:
     conditioning: float = 0.0  # 0 (parallel lines) .. 1 (perpendicular)
     word: int | None = None  # the intermediate word B (None for the target)
     extra: dict = field(default_factory=dict)  # diagnostics (candidate counts, timings)
+    behind: bool = False  # the point is behind the view (> 90 deg away): `point` is its mirror pixel
 
     def to_json(self) -> dict:
         def arr(a):
@@ -64,7 +65,8 @@ class StepResult:
             "sigma_px": float(self.sigma_px) if np.isfinite(self.sigma_px) else None,
             "conditioning": float(self.conditioning),
             "word": self.word,
-            **{k: v for k, v in self.extra.items() if isinstance(v, int | float | str | list | bool)},
+            "behind": bool(self.behind),
+            **{k: v for k, v in self.extra.items() if isinstance(v, int | float | str | list | bool | dict)},
         }
 
 
@@ -77,22 +79,26 @@ def _result(sp: SupportedPoint, view_size: tuple[int, int], K: np.ndarray | None
             word: int | None, config: GuidanceConfig, extra: dict) -> StepResult:
     w, h = view_size
     p = np.asarray(sp.point, float)
-    v = p - np.array([w / 2.0, h / 2.0])
+    behind = bool(sp.behind)
+    # behind the view the pixel is the mirror image of the point: Bob must turn the other way
+    v = (p - np.array([w / 2.0, h / 2.0])) * (-1.0 if behind else 1.0)
     n = float(np.linalg.norm(v))
     direction = v / n if n > 1e-9 else np.zeros(2)
     rot = None
     if K is not None:
         from peer.geometry.rotation import axis_angle_to_center
 
-        rot = float(axis_angle_to_center(np.asarray(K, float), p)[1])
+        ph = np.r_[p, 1.0] * (-1.0 if behind else 1.0)  # homogeneous: the sign keeps "behind"
+        rot = float(axis_angle_to_center(np.asarray(K, float), ph, np.array([w / 2.0, h / 2.0]))[1])
     t = sp.transfer
     conf = min(1.0, len(sp.support) / max(config.max_support, 1)) / (1.0 + t.sigma_px / (0.05 * w))
     return StepResult(
         status="ok" if final else "intermediate", point=p,
-        in_view=bool(0 <= p[0] < w and 0 <= p[1] < h), final=final, support=list(sp.support),
+        in_view=bool(not behind and 0 <= p[0] < w and 0 <= p[1] < h), final=final, support=list(sp.support),
         inlier_lines=sp.inlier_lines, outlier_lines=sp.outlier_lines, direction=direction,
         rotation_deg=rot, confidence=float(conf), sigma_px=float(t.sigma_px),
-        conditioning=float(t.conditioning), word=word, extra=extra,
+        conditioning=float(t.conditioning), word=word, extra=dict(extra, side_vote=float(sp.side_vote)),
+        behind=behind,
     )
 
 
@@ -116,6 +122,9 @@ class StepPlanner:
         self.target_points = dict(target_points)
         self.target_ranks = target_ranks
         self.dest = dest
+        # (word ids, hops) of the photo-overlap graph from the target's photos (peer.guidance.graph);
+        # None: intermediate words are chosen by the SOFA ranks alone (paper 3.3.3)
+        self.word_hops: tuple[np.ndarray, np.ndarray] | None = None
         self._features: dict[str, Features] = {}
         self._words: dict[str, np.ndarray] = {}
 
@@ -214,12 +223,15 @@ class StepPlanner:
             extra["direct"] = True
         weak: SupportedPoint | None = None
         if sp.point is not None and len(sp.support) >= cfg.min_support:
-            if direct is not None and np.linalg.norm(direct - sp.point) < 0.1 * size[0]:
+            if direct is not None and not sp.behind and np.linalg.norm(direct - sp.point) < 0.1 * size[0]:
                 sp = _replace_point(sp, direct)
                 return _result(sp, size, K, final=True, word=None, config=cfg, extra=extra)
-            if len(sp.support) >= cfg.min_final_support or sp.transfer.conditioning >= cfg.min_final_conditioning:
+            if _well_determined(sp, size, cfg):
                 return _result(sp, size, K, final=True, word=None, config=cfg, extra=extra)
-            weak = sp  # two nearly parallel lines: a well-supported intermediate point is safer
+            # nearly parallel lines pin the target down across them only: along them it may be
+            # far off (repeated arches). Lead Bob towards it as an intermediate point instead
+            # (paper 3.2): from the next view the target is seen, and transferred, better.
+            weak = sp
         if direct is not None:  # the target is seen in the view: no lines needed
             z = np.zeros((0, 3))
             from peer.geometry.ept import Transfer
@@ -234,10 +246,15 @@ class StepPlanner:
         if not links:
             return failure(NO_OVERLAP, extra)
         inter = self._intermediate(view, vw, links, size, K, extra)
+        more = [p for p in ranked if p not in cache][: max(0, cfg.max_link_photos - len(cache))]
+        if inter is None and more:  # no candidate among the best-overlapping photos: link more of them
+            links.update(link_view(view, photos, more, cfg, wp, cache))
+            extra["linked"] = len(links)
+            inter = self._intermediate(view, vw, links, size, K, extra)
         if inter is not None:
             return inter
-        if weak is not None:  # nothing better: the weak transfer of the target itself
-            return _result(weak, size, K, final=True, word=None, config=cfg, extra=dict(extra, weak=True))
+        if weak is not None:  # nothing better: the weak transfer of the target, as an intermediate point
+            return _result(weak, size, K, final=False, word=None, config=cfg, extra=dict(extra, weak=True))
         return failure(NO_SUPPORT, extra)
 
     def _direct(self, view: Features) -> np.ndarray | None:
@@ -280,9 +297,12 @@ class StepPlanner:
         alpha, alpha_p = float(np.median(rx[near])), float(np.median(ry[near]))
         gamma, gamma_p = self.target_ranks
         words, sx, sy = self.store.ranks()
+        # the box between B_c and B_T on both axes, widened by the ranks' noise: when both sit at
+        # about the same height the y interval alone would be empty of words
+        m = cfg.rank_margin
         lo_x, hi_x = sorted((alpha, gamma))
         lo_y, hi_y = sorted((alpha_p, gamma_p))
-        sel = (sx >= lo_x) & (sx <= hi_x) & (sy >= lo_y) & (sy <= hi_y)
+        sel = (sx >= lo_x - m) & (sx <= hi_x + m) & (sy >= lo_y - m) & (sy <= hi_y + m)
         cand = words[sel]
         dB = np.abs(sx[sel] - gamma) + np.abs(sy[sel] - gamma_p)
         cand = cand[np.argsort(dB, kind="stable")]
@@ -293,7 +313,29 @@ class StepPlanner:
             kp = self.features(pid).keypoints
             for i in np.flatnonzero(pw >= 0):
                 obs.setdefault(int(pw[i]), {})[pid] = kp[i].astype(np.float64)
+        graph = False
+        if self.word_hops is not None:
+            from peer.guidance.graph import lookup
+
+            h_c = lookup(self.word_hops, vw[ok][near])
+            h_c = float(np.median(h_c[np.isfinite(h_c)])) if np.isfinite(h_c).any() else np.inf
+            seen = np.array([b for b, o in obs.items() if len(o) >= cfg.min_support], np.int64)
+            hb = lookup(self.word_hops, seen)
+            closer = np.isfinite(hb) & (hb < h_c)
+            extra.update(hop_centre=h_c if np.isfinite(h_c) else None)
+            if np.isfinite(h_c) and closer.any():
+                # the overlap graph knows which words lie closer to the target than the view's centre:
+                # fewest hops first, then the paper's d(B) (no rank box and no rank side: on a circle
+                # cut open they may point the long way round)
+                graph = True
+                seen, hb = seen[closer], hb[closer]
+                rxs, rys = self.store.rank_of(seen)
+                db = np.where(np.isfinite(rxs) & np.isfinite(rys), np.abs(rxs - gamma) + np.abs(rys - gamma_p), 2.0)
+                cand = seen[np.lexsort((db, hb))]
+        extra.update(ranks=[round(alpha, 3), round(alpha_p, 3), round(gamma, 3), round(gamma_p, 3)])
         tried = 0
+        why = {"no_transfer": 0, "parallel": 0, "near": 0, "side": 0}  # rejected candidates, by reason
+        extra.update(cand_box=int(len(cand)), cand_why=why, graph=graph)
         for b in cand:
             o = obs.get(int(b))
             if o is None or len(o) < cfg.min_support:
@@ -303,19 +345,40 @@ class StepPlanner:
                 break
             sp = transfer_supported(links, {p: (xy, 1.0) for p, xy in o.items()}, size, cfg)
             if sp.point is None or len(sp.support) < cfg.min_support:
+                why["no_transfer"] += 1
                 continue
-            if len(sp.support) < cfg.min_final_support and sp.transfer.conditioning < cfg.min_final_conditioning:
-                continue  # two nearly parallel lines: not a point to lead Bob to
-            p = sp.point
+            if not _well_determined(sp, size, cfg, sigma=cfg.inter_sigma, sigma_rel=cfg.inter_sigma_rel):
+                why["parallel"] += 1
+                continue  # nearly parallel lines: the point could lie anywhere along them
             # progress: the point must lead Bob away from where he looks (a fifth of the view at least)
-            # and, when the x ranks of B_c and B_T clearly differ, to the same side as B_T
-            if np.hypot(p[0] - w / 2, p[1] - h / 2) < 0.2 * w:
+            # and, when the x ranks of B_c and B_T clearly differ, to the same side as B_T. Behind
+            # the view the pixel is the point's mirror image: it is far away, the other way.
+            v = (sp.point - np.array([w / 2, h / 2])) * (-1.0 if sp.behind else 1.0)
+            if not sp.behind and np.hypot(v[0], v[1]) < 0.2 * w:
+                why["near"] += 1
                 continue
-            if abs(gamma - alpha) > 0.05 and np.sign(p[0] - w / 2) != np.sign(gamma - alpha):
+            if not graph and abs(gamma - alpha) > 0.05 and np.sign(v[0]) != np.sign(gamma - alpha):
+                why["side"] += 1
                 continue
             extra = dict(extra, candidates_tried=tried)
             return _result(sp, size, K, final=False, word=int(b), config=cfg, extra=extra)
         return None
+
+
+def _well_determined(sp: SupportedPoint, size: tuple[int, int], cfg: GuidanceConfig,
+                     sigma: float | None = None, sigma_rel: float | None = None) -> bool:
+    """Whether a transfer of the target is precise enough for a final answer: its std along the
+    weakest direction (sigma_px) small against the view width, or, for a point far outside the
+    view, against its distance from the centre (what matters there is the direction to turn;
+    the views on the way refine it). Nearly parallel lines give a large sigma along them."""
+    t = sp.transfer
+    if t.point is None or not np.isfinite(t.sigma_px):
+        return False
+    w, h = size
+    dist = float(np.hypot(t.point[0] - w / 2.0, t.point[1] - h / 2.0))
+    sig = cfg.max_final_sigma if sigma is None else sigma
+    rel = cfg.max_final_sigma_rel if sigma_rel is None else sigma_rel
+    return bool(t.sigma_px <= max(sig * w, rel * dist))
 
 
 def _replace_point(sp: SupportedPoint, p: np.ndarray) -> SupportedPoint:

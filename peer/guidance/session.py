@@ -94,8 +94,16 @@ class GuidanceSession:
             return shared[key]
 
         planner.target_points = locate_targets(dest, tgt, photos, ids, dest_photo_id=dest_id, config=config,
-                                               affinity=affinity, word_pairs=self._word_pairs(dest, dw, tgt))
+                                               affinity=affinity, word_pairs=self._word_pairs(dest, dw, tgt),
+                                               check=self._photo_check(photos) if config.target_check_px > 0 else None)
         planner.target_ranks = self._target_ranks(dest, dw, tgt, dest_id)
+        if config.graph_min_shared > 0 and planner.target_points:
+            from peer.guidance.graph import photo_hops, shared_words, word_hops
+
+            every = {p: planner.words_of(p) for p in store.photo_ids()}
+            gids, shared = shared_words(every)
+            hops = photo_hops(gids, shared, planner.target_points, config.graph_min_shared)
+            planner.word_hops = word_hops(every, hops)
         self.planner = planner
         self.setup_s = time.perf_counter() - t0
         self.steps: list[StepResult] = []
@@ -111,6 +119,41 @@ class GuidanceSession:
     @property
     def done(self) -> bool:
         return self.outcome is not None
+
+    def _photo_check(self, photos: dict[str, Features]):
+        """check(a, b, p_a, p_b) for peer.guidance.target: the target carried from store photo a to b
+        must obey the two photos' epipolar geometry (a robust F from their descriptor matches and
+        shared words, cached; the t_k = 0.9 dictionary alone shares too few words between two photos)."""
+        from peer.geometry.fundamental import TwoView, two_view
+        from peer.guidance.target import epipolar_check
+
+        cfg = self.config
+        geom: dict[tuple[str, str], TwoView | None] = {}
+        desc: dict[str, np.ndarray] = {}
+
+        def d(p: str) -> np.ndarray:
+            if p not in desc:
+                desc[p] = photos[p].descriptors_float()
+            return desc[p]
+
+        def pair(a: str, b: str) -> TwoView | None:
+            if (a, b) not in geom:
+                try:
+                    seeds = self.store.correspondences(a, b)
+                except Exception:  # no dictionary: descriptor matches alone
+                    seeds = None
+                geom[(a, b)] = two_view(photos[a].keypoints, d(a), photos[b].keypoints, d(b), seed_pairs=seeds,
+                                        ratio=cfg.ratio, threshold_px=cfg.f_threshold_px,
+                                        min_inliers=cfg.target_min_f_inliers, seed=cfg.seed)
+            return geom[(a, b)]
+
+        def check(a: str, b: str, p_a: np.ndarray, p_b: np.ndarray) -> np.ndarray | None:
+            if a not in photos or b not in photos:
+                return p_b  # no geometry to check against (I_d given as an image)
+            tv = pair(a, b)
+            return None if tv is None else epipolar_check(tv, p_a, p_b, cfg.target_check_px)
+
+        return check
 
     def _word_pairs(self, dest: Features, dw: np.ndarray, t: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """Photo id -> (pixels in I_d, pixels in the photo) of the words seen near the target."""
@@ -164,7 +207,7 @@ class GuidanceSession:
         h, w = frame.shape[:2]
         if res.point is None:
             self.outcome = res.status
-        elif res.final and _centred(res.point, w, h):
+        elif res.final and not res.behind and _centred(res.point, w, h):  # a point behind is never centred
             self.outcome = "success"
         elif len(self.steps) > self.config.max_steps:
             self.outcome = TOO_MANY_STEPS
@@ -180,7 +223,7 @@ class GuidanceSession:
             return None
         r = self.steps[-1]
         st = OverlayState(point=r.point, inlier_lines=r.inlier_lines, outlier_lines=r.outlier_lines,
-                          step=len(self.steps) - 1, final=r.final)
+                          step=len(self.steps) - 1, final=r.final, behind=bool(r.behind))
         h, w = self._frame.shape[:2]
         return with_frame_status(st, w, h)
 

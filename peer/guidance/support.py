@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from peer.config import GuidanceConfig
-from peer.geometry.ept import Transfer, transfer_point, weighted_intersection
+from peer.geometry.ept import Transfer, orientation, point_side, transfer_point, weighted_intersection
 from peer.geometry.fundamental import TwoView, epipolar_lines
 
 _DEFAULT = GuidanceConfig()
@@ -32,6 +32,8 @@ class SupportedPoint:
     inlier_lines: np.ndarray  # (S, 3) lines of the supporting set in the view, unit normals
     outlier_lines: np.ndarray  # (O, 3) candidate lines rejected by the EPT
     candidates: list[str]  # every photo that gave a line (support + unused inliers + outliers)
+    behind: bool = False  # the point is behind the view (oriented epipolar constraint): point is its mirror pixel
+    side_vote: float = 0.0  # weighted vote of the supporting set, -1 (all say behind) .. 1 (all say in front)
 
     @property
     def point(self) -> np.ndarray | None:
@@ -101,4 +103,32 @@ def transfer_supported(
         pick = inl
     support = [ids[i] for i in pick]
     outl = np.flatnonzero(~full.inliers)
-    return SupportedPoint(sub, support, lines[pick], lines[outl], ids)
+    vote = side_vote(links, points, support, wts[pick], sub.point)
+    return SupportedPoint(sub, support, lines[pick], lines[outl], ids, behind=vote < 0, side_vote=vote)
+
+
+def side_vote(
+    links: Mapping[str, TwoView],
+    points: Mapping[str, tuple[np.ndarray, float]],
+    support: list[str],
+    weights: np.ndarray,
+    p: np.ndarray | None,
+) -> float:
+    """Weighted vote in [-1, 1] of the supporting photos on whether point p (2,) px of the view is
+    in front of it (> 0) or behind it (< 0), by the oriented epipolar constraint (peer.geometry.ept).
+
+    Each photo votes with its line weight times its orientation's agreement margin (2 * agreement - 1)
+    times |cos| of the oriented test; 0 when nothing can tell.
+    """
+    if p is None or not support:
+        return 0.0
+    num = den = 0.0
+    for pid, wt in zip(support, weights, strict=True):
+        tv = links[pid]
+        sign, agree = orientation(tv.F, tv.pts_a, tv.pts_b)
+        if sign == 0.0:
+            continue
+        v = point_side(tv.F, sign, np.asarray(points[pid][0], float), p)
+        num += float(wt) * (2.0 * agree - 1.0) * v
+        den += float(wt)
+    return num / den if den > 0 else 0.0

@@ -184,6 +184,49 @@ def locate_from_pairs(
                    residual_px=float(np.median(res)), snapped_px=0.0)
 
 
+Check = Callable[[str, str, np.ndarray, np.ndarray], "np.ndarray | None"]
+
+
+def epipolar_check(pair: TwoView, p_a: np.ndarray, p_b: np.ndarray, tol_px: float) -> np.ndarray | None:
+    """Whether p_b (2,) in image b can be the scene point seen at p_a (2,) in image a, by the
+    geometry of ``pair`` (a -> b): within ``tol_px`` of the epipolar line of p_a and in front of
+    camera b by the oriented epipolar constraint (the F's inliers fix its sign). Returns p_b
+    snapped onto the line, or None. A local appearance match alone is not enough: repeated
+    textures (a tiled wall, a row of arches) give affine-consistent matches on the wrong object.
+    """
+    from peer.geometry.ept import orientation, point_side
+
+    pa = np.asarray(p_a, np.float64).reshape(2)
+    pb = np.asarray(p_b, np.float64).reshape(2)
+    line = epipolar_lines(pair.F, pa[None])[0]
+    dist = float(line[:2] @ pb + line[2])
+    if not abs(dist) <= tol_px:
+        return None
+    sign, agree = orientation(pair.F, pair.pts_a, pair.pts_b)
+    if sign == 0.0 or agree < 0.75 or point_side(pair.F, sign, pa, pb) <= 0.0:
+        return None
+    return pb - dist * line[:2]
+
+
+def _checked(loc: Located | None, check: Check | None, src: str, dst: str, p_src: np.ndarray,
+             root: tuple[str, np.ndarray] | None = None) -> Located | None:
+    """loc checked against the photo it came from and, when given, against the root photo (the
+    target's most reliable observation): one epipolar line leaves the point free along it, and
+    hop after hop the error along the lines would add up; two lines at an angle pin it down."""
+    if loc is None or check is None:
+        return loc
+    q = check(src, dst, np.asarray(p_src, np.float64), loc.point)
+    if q is None:
+        return None
+    if root is not None and root[0] not in (src, dst):
+        q2 = check(root[0], dst, np.asarray(root[1], np.float64), q)
+        if q2 is None:
+            return None
+        q = q2  # on the root's line (the exact observation)
+    return Located(point=np.asarray(q, np.float64), n_local=loc.n_local, radius_px=loc.radius_px,
+                   residual_px=loc.residual_px, snapped_px=float(np.linalg.norm(q - loc.point)))
+
+
 def propagate(
     located: dict[str, Located],
     features: dict[str, tuple[np.ndarray, np.ndarray]],
@@ -194,6 +237,7 @@ def propagate(
     max_hops: int = 3,
     max_attempts: int | None = None,
     seed: int = 0,
+    check: Check | None = None,
 ) -> dict[str, tuple[Located, int]]:
     """Carry the target from the photos where it was found to the other photos, edge by edge.
 
@@ -202,11 +246,16 @@ def propagate(
     how alike two photos are (e.g. shared SOFA words); the target always moves along the most alike
     pair (located, not located) first, like a maximum spanning tree grown from the seeds, so that
     it crosses a wide baseline in several short steps: a single long jump lands on the wrong arch
-    of a repeated facade. Without ``affinity`` the local match count decides. Returns photo id ->
-    (Located, hops). Like a visual word tracked across the store, this reaches photos that share
-    no view with I_d.
+    of a repeated facade. Without ``affinity`` the local match count decides. ``check(j, k, p_j,
+    p_k)`` (e.g. ``epipolar_check`` with the two photos' F) accepts a hop from j to k or rejects it
+    (None); it returns the point to keep. Returns photo id -> (Located, hops). Like a visual word
+    tracked across the store, this reaches photos that share no view with I_d.
     """
     out: dict[str, tuple[Located, int]] = {k: (v, 0) for k, v in located.items()}
+    root = None
+    if located:
+        r = max(sorted(located), key=lambda k: located[k].n_local)  # I_d itself when it is a store photo
+        root = (r, located[r].point)
     todo = [p for p in sorted(features) if p not in out]
     budget = 3 * len(todo) if max_attempts is None else max_attempts
     tried: set[tuple[str, str]] = set()
@@ -229,6 +278,7 @@ def propagate(
         ka, da = features[j]
         kb, db = features[k]
         got = locate_local(src.point, ka, da, kb, db, radius_px=radius_px, min_local=min_local, seed=seed)
+        got = _checked(got, check, j, k, src.point, root)
         if got is not None:
             out[k] = (got, hop + 1)
             todo.remove(k)
@@ -242,6 +292,7 @@ def propagate(
                 continue
             got = locate_local(src.point, *features[j], *features[k], radius_px=radius_px,
                                min_local=min_local, seed=seed)
+            got = _checked(got, check, j, k, src.point, root)
             if got is not None and (best_loc is None or got.n_local > best_loc[0].n_local):
                 best_loc = (got, hop + 1)
         if best_loc is not None:
@@ -260,6 +311,7 @@ def locate_targets(
     config: GuidanceConfig | None = None,
     affinity: Callable[[str, str], float] | None = None,
     word_pairs: dict[str, tuple[np.ndarray, np.ndarray]] | None = None,
+    check: Check | None = None,
 ) -> dict[str, tuple[np.ndarray, float]]:
     """Where the target lies in each store photo: photo id -> (pixel (2,), weight in (0, 1]).
 
@@ -267,7 +319,8 @@ def locate_targets(
     ``ids`` (best overlap with I_d first). When I_d is itself a store photo (``dest_photo_id``) the
     target is exact there. Photos matched to I_d by a reliable F get the target by
     ``locate_in_photo`` (hop 0); the rest get it carried from those (``propagate``). Weight falls
-    with hops and rises with local agreement.
+    with hops and rises with local agreement. ``check`` (see ``propagate``) verifies every location
+    carried photo to photo, and those from I_d's words when I_d is a store photo.
     """
     from peer.config import GuidanceConfig
     from peer.geometry.fundamental import two_view
@@ -298,13 +351,15 @@ def locate_targets(
         if pid in direct or pid not in photos:
             continue
         loc = locate_from_pairs(t, src, dst, min_local=cfg.target_min_local, seed=cfg.seed)
+        if dest_photo_id is not None:
+            loc = _checked(loc, check, dest_photo_id, pid, t)
         if loc is not None:
             direct[pid] = loc
     feats = {pid: (photos[pid].keypoints.astype(np.float64), photos[pid].descriptors_float()) for pid in ids}
     diags = [np.hypot(photos[p].width, photos[p].height) for p in ids]
     radius = cfg.target_radius * float(np.median(diags)) if ids else 250.0
     allloc = propagate(direct, feats, affinity=affinity, min_local=max(cfg.target_min_local, 10),
-                       radius_px=radius, max_hops=cfg.propagate_rounds, seed=cfg.seed)
+                       radius_px=radius, max_hops=cfg.propagate_rounds, seed=cfg.seed, check=check)
     out: dict[str, tuple[np.ndarray, float]] = {}
     for pid, (loc, hop) in allloc.items():
         agree = min(1.0, loc.n_local / 16.0)

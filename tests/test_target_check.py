@@ -1,0 +1,83 @@
+"""The epipolar check of a target carried photo to photo (peer.guidance.target.epipolar_check) on
+ground-truth cameras: the true location passes (snapped onto its line), a location off the line or
+on the wrong half of the line (behind the photo's camera) is rejected."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from peer.geometry.camera import Camera, fundamental_from_cameras
+from peer.geometry.fundamental import TwoView, epipolar_lines
+from peer.guidance.target import Located, epipolar_check, propagate
+
+K = np.array([[900.0, 0, 640], [0, 900.0, 360], [0, 0, 1]])
+
+
+def _look(c, at) -> Camera:
+    c = np.asarray(c, float)
+    z = np.asarray(at, float) - c
+    z /= np.linalg.norm(z)
+    x = np.cross([0.0, -1.0, 0.0], z)
+    x /= np.linalg.norm(x)
+    R = np.stack([x, np.cross(z, x), z])
+    return Camera(K, R, -R @ c, 1280, 720)
+
+
+def _pair(a: Camera, b: Camera, sign: float = 1.0, seed: int = 0) -> TwoView:
+    rng = np.random.default_rng(seed)
+    X = np.c_[rng.uniform(-5, 5, 200), rng.uniform(-2, 2, 200), rng.uniform(9, 15, 200)]
+    pa, za = a.project(X)
+    pb, zb = b.project(X)
+    inside = np.all(np.abs(pa - [640, 360]) < [640, 360], 1) & np.all(np.abs(pb - [640, 360]) < [640, 360], 1)
+    ok = (za > 0) & (zb > 0) & inside
+    n = int(ok.sum())
+    F = sign * fundamental_from_cameras(a, b)
+    return TwoView(F / np.linalg.norm(F), np.arange(n), np.arange(n), pa[ok], pb[ok], n)
+
+
+def test_true_location_passes_and_is_snapped():
+    a, b = _look([0, 0, 0], [0, 0, 12]), _look([3, 0, 1], [0, 0, 12])
+    X = np.array([[1.0, 0.5, 11.0]])
+    pa, pb = a.project(X)[0][0], b.project(X)[0][0]
+    for sign in (1.0, -1.0):  # the sign of an estimated F is arbitrary
+        tv = _pair(a, b, sign)
+        q = epipolar_check(tv, pa, pb + [0.0, 3.0], tol_px=8.0)
+        assert q is not None
+        line = epipolar_lines(tv.F, pa[None])[0]
+        assert abs(line[:2] @ q + line[2]) < 1e-6  # on the line
+        assert np.linalg.norm(q - pb) < 3.0
+
+
+def test_off_the_line_and_behind_are_rejected():
+    a, b = _look([0, 0, 0], [0, 0, 12]), _look([3, 0, 4], [0, 0, 12])
+    tv = _pair(a, b)
+    X = np.array([[1.0, 0.5, 11.0]])
+    pa, pb = a.project(X)[0][0], b.project(X)[0][0]
+    line = epipolar_lines(tv.F, pa[None])[0]
+    normal = line[:2] / np.linalg.norm(line[:2])
+    assert epipolar_check(tv, pa, pb + 30 * normal, tol_px=8.0) is None  # a repeated texture off the line
+    # a point of the same ray behind camera b (0.5 m in front of a, 3.5 m behind b): on the line, wrong side
+    ray = a.rays(pa[None])[0]
+    Xr = a.center + ray * 0.5  # on a's ray, 0.5 m from a: behind b
+    pr, zr = b.project(Xr[None])
+    assert zr[0] < 0
+    assert abs(line[:2] @ pr[0] + line[2]) / np.linalg.norm(line[:2]) < 1e-6
+    assert epipolar_check(tv, pa, pr[0], tol_px=8.0) is None
+    assert epipolar_check(tv, pa, pb, tol_px=8.0) is not None  # the true one on the same line passes
+
+
+def test_propagate_with_check_drops_a_wrong_hop():
+    """A hop whose local match lands on a look-alike elsewhere is dropped by the check."""
+    rng = np.random.default_rng(1)
+    kp = rng.uniform(0, 600, (80, 2))
+    desc = rng.normal(size=(80, 16)).astype(np.float32)
+    desc /= np.linalg.norm(desc, axis=1, keepdims=True)
+    shift = np.array([40.0, 0.0])
+    feats = {"a": (kp, desc), "b": (kp + shift, desc)}
+    seed = {"a": Located(np.array([300.0, 300.0]), 20, 0.0, 0.0, 0.0)}
+    got = propagate(seed, feats, radius_px=200, min_local=8)
+    assert "b" in got and np.allclose(got["b"][0].point, [340.0, 300.0], atol=1.0)
+    refused = propagate(seed, feats, radius_px=200, min_local=8, check=lambda j, k, pj, pk: None)
+    assert "b" not in refused
+    kept = propagate(seed, feats, radius_px=200, min_local=8, check=lambda j, k, pj, pk: pk + [0.0, 1.0])
+    assert np.allclose(kept["b"][0].point, [340.0, 301.0], atol=1.0)
