@@ -145,3 +145,30 @@ def test_user_stops_on_budget_when_guidance_never_centres():
     assert run.outcome == "budget"
     assert run.frames <= 60
     assert not target_centred(run.final_camera, X)
+
+
+class BlindSession(TruthSession):
+    """Guidance that finds no overlapping photo while Bob faces away from the photographed side (a
+    view within 50 degrees of the target's direction sees it), then shows the truth."""
+
+    def __init__(self, holder: HeldCamera, X: np.ndarray) -> None:
+        super().__init__(holder, X)
+        cam = holder.camera
+        d = (X - cam.center) / np.linalg.norm(X - cam.center)
+        axis = cam.R.T @ np.array([0.0, 0.0, 1.0])
+        if np.degrees(np.arccos(np.clip(d @ axis, -1, 1))) > 50.0:
+            self.done, self.outcome = True, "no overlapping photo"
+            self.step_result = Result("no overlapping photo", None, False)
+
+
+def test_user_looks_around_when_no_photo_overlaps():
+    holder = HeldCamera(_cam())
+    X = _target_at(holder.camera, -75.0)  # to his left, beyond what he can be guided from here
+    run = SimulatedUser(holder, UserConfig(look_around=0), seed=2).run(lambda f: BlindSession(holder, X))
+    assert run.outcome == "no overlapping photo" and run.looks == 0  # the paper's protocol: a failure
+    holder = HeldCamera(_cam())
+    run = SimulatedUser(holder, UserConfig(look_around=3, look_step_deg=35.0), seed=2).run(
+        lambda f: BlindSession(holder, X))
+    # +35 (further away), then -35 (40 deg from the target: guidance works again) -> guided to success
+    assert run.looks == 2 and run.outcome == "success" and target_centred(run.final_camera, X)
+    assert [s.status for s in run.steps][:2] == ["no overlapping photo", "no overlapping photo"]
