@@ -58,8 +58,8 @@ class GuidanceConfig:
     max_candidates: int = 60  # intermediate words tried per step (sorted by d(B)) before giving up
     max_steps: int = 8  # captured views in one session before it stops ("too many steps")
     seed: int = 0  # RANSAC / MAGSAC seed
-    coarse_match: bool = True  # view<->photo matching only within shared top vocabulary-tree nodes (~10x faster)
-    coarse_view_nodes: int = 3  # nearest top nodes each view feature is searched in (more: closer to exact)
+    coarse_match: bool = True  # view<->photo matching only within shared top vocabulary-tree nodes (~5x faster)
+    coarse_view_nodes: int = 6  # top nodes each view feature is searched in (6: F as accurate as exact; 3: a bit less)
 
 # --- live tracker and overlay ---------------------------------------------------------------
 
