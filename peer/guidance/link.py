@@ -6,9 +6,12 @@ as Features, nothing here reads the store.
 
 Speed: a view feature is compared only with photo features in the same first-level node of the
 store's vocabulary tree (searched in its ``coarse_view_nodes`` nearest nodes, so matches across a
-node border are kept), about 10x fewer descriptor products than exact brute force for ~95% of its
-matches. Photos come as ``IndexedFeatures`` (the planner wraps them once per session): float
-descriptors and node of every feature computed once, reused by every step.
+node border are kept). With the tree's ~34 top nodes and 6 nodes per view feature: ~5x less CPU
+than exact brute force per photo at 1280x720 (19 vs ~100 ms), and F as accurate at the target
+(herz-jesus guide cases against ground truth: median line error 1.2 px both; 3 nodes: 12.7 ms,
+95% of the exact matches, 1.3-1.7 px). Photos come as ``IndexedFeatures`` (the planner wraps
+them once per session): float descriptors and node layout of every photo computed once, reused
+by every step.
 """
 
 from __future__ import annotations
