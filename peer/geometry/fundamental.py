@@ -137,11 +137,22 @@ def match_grouped(a: GroupedDescriptors, b: GroupedDescriptors, *, ratio: float 
     best = np.full(n, -1, np.int64)
     back = np.full(m, -1, np.int64)  # nearest a of each b (within b's groups)
     back_s = np.full(m, -np.inf, np.float32)
+    # Unit-norm rows (RootSIFT floats): |b|^2 / 2 is one constant, so the nearest b of an a row is its
+    # largest product and no per-block subtraction is needed (likewise |a|^2 / 2 for b's nearest a).
+    cb, ca = _constant(b.half_norms), _constant(a.half_norms)
     G = min(len(a.starts), len(b.starts)) - 1
     for g in np.flatnonzero((np.diff(a.starts[: G + 1]) > 0) & (np.diff(b.starts[: G + 1]) > 0)).tolist():
         a0, a1, b0, b1 = int(a.starts[g]), int(a.starts[g + 1]), int(b.starts[g]), int(b.starts[g + 1])
         P = a.desc[a0:a1] @ b.desc[b0:b1].T
-        D = P - b.half_norms[None, b0:b1]
+        if mutual:
+            Q = P if ca is not None else P - a.half_norms[a0:a1, None]
+            j = Q.argmax(axis=0)
+            v = Q[j, np.arange(b1 - b0)]
+            B = b.rows[b0:b1]
+            up = v > back_s[B]  # a row of b listed in several groups keeps its best over them
+            back_s[B[up]] = v[up]
+            back[B[up]] = a.rows[a0 + j[up]]
+        D = P if cb is not None else P - b.half_norms[None, b0:b1]  # P is not needed after this
         r = np.arange(a1 - a0)
         i1 = D.argmax(axis=1)
         best[a.rows[a0:a1]] = b.rows[b0 + i1]
@@ -149,14 +160,9 @@ def match_grouped(a: GroupedDescriptors, b: GroupedDescriptors, *, ratio: float 
         if b1 - b0 > 1:
             D[r, i1] = -np.inf
             s2[a.rows[a0:a1]] = D.max(axis=1)
-        if mutual:
-            P -= a.half_norms[a0:a1, None]
-            j = P.argmax(axis=0)
-            v = P[j, np.arange(b1 - b0)]
-            B = b.rows[b0:b1]
-            up = v > back_s[B]  # a row of b listed in several groups keeps its best over them
-            back_s[B[up]] = v[up]
-            back[B[up]] = a.rows[a0 + j[up]]
+    if cb is not None:
+        s1 -= cb
+        s2 -= cb
     half_na = np.empty(n, np.float32)
     half_na[a.rows] = a.half_norms
     d1 = np.maximum(2.0 * half_na - 2.0 * s1, 0.0)
@@ -168,6 +174,14 @@ def match_grouped(a: GroupedDescriptors, b: GroupedDescriptors, *, ratio: float 
         ok = back[ib_arr] == ia_arr
         ia_arr, ib_arr = ia_arr[ok], ib_arr[ok]
     return ia_arr, ib_arr
+
+
+def _constant(v: np.ndarray, tol: float = 1e-6) -> float | None:
+    """The common value of v (its mean) when all entries lie within tol of each other, else None."""
+    if not len(v):
+        return 0.0
+    lo, hi = float(v.min()), float(v.max())
+    return 0.5 * (lo + hi) if hi - lo <= tol else None
 
 
 def match_descriptors_grouped(
