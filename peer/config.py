@@ -57,6 +57,7 @@ class GuidanceConfig:
     line_inlier_rel: float = 0.02  # ... widened by this share of the point's distance from the view centre
     max_candidates: int = 60  # intermediate words tried per step (sorted by d(B)) before giving up
     max_steps: int = 8  # captured views in one session before it stops ("too many steps")
+    carry_final: bool = True  # a view without a precise transfer keeps the last final answer, tracked into it
     seed: int = 0  # RANSAC / MAGSAC seed
     coarse_match: bool = True  # view<->photo matching only within shared top vocabulary-tree nodes (~5x faster)
     coarse_view_nodes: int = 6  # top nodes each view feature is searched in (6: F as accurate as exact; 3: a bit less)

@@ -97,3 +97,25 @@ def test_session_stops_after_max_steps(world):
     n = len(s.steps)
     s.capture(crop(world["full"], X0, Y0))  # a finished session takes no more steps
     assert len(s.steps) == n
+
+
+def test_a_view_without_a_precise_transfer_keeps_the_tracked_final_answer(world):
+    """Bob turns 150 px towards the answer and captures; from there the transfer is (made) imprecise:
+    the previous final answer, moved by the tracker's homography, is kept (within 3% of the truth)."""
+    from dataclasses import replace
+
+    truth_full = np.array(world["case"]["truth"]) + [X0, Y0]
+    s = GuidanceSession(world["store"], crop(world["full"], X0, Y0), None, world["dest"],
+                        tuple(world["case"]["target"]))
+    assert s.step_result.final
+    for dx in (30, 60, 90, 120, 150):  # preview frames while he turns left
+        s.feed(crop(world["full"], X0 - dx, Y0))
+    # from the next view on no transfer is precise enough to be final
+    s.planner.config = replace(s.planner.config, max_final_sigma=0.0, max_final_sigma_rel=0.0)
+    r = s.capture(crop(world["full"], X0 - 150, Y0))
+    assert r.final and r.extra.get("carried") is True
+    assert np.linalg.norm(r.point + [X0 - 150, Y0] - truth_full) < 0.03 * W
+    off = GuidanceSession(world["store"], crop(world["full"], X0, Y0), None, world["dest"],
+                          tuple(world["case"]["target"]), config=GuidanceConfig(carry_final=False))
+    off.planner.config = replace(off.planner.config, max_final_sigma=0.0, max_final_sigma_rel=0.0)
+    assert not off.capture(crop(world["full"], X0 - 150, Y0)).final  # without carrying: not final

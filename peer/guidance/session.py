@@ -15,6 +15,7 @@ region, with a failure reason when a step fails, and with "too many steps" after
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -199,8 +200,14 @@ class GuidanceSession:
         frame = np.asarray(frame)
         K = self.K if K is None else np.asarray(K, float)
         t0 = time.perf_counter()
+        carried = self._carried(frame, K) if self.config.carry_final else None
         view = _features(frame)
         res = self.planner.step(view, K)
+        if carried is not None and not res.final:
+            # the new view gave no precise transfer of the target (parallel or too few lines, or no
+            # overlap at all), but the previous view's precise one, moved into this view by the
+            # tracker's homography (paper 3.4, as on the live preview), still holds: keep it
+            res = replace(carried, extra=dict(res.extra, carried=True, carried_from=res.status))
         res.extra["step_s"] = time.perf_counter() - t0
         res.extra["step"] = len(self.steps)
         self.steps.append(res)
@@ -214,6 +221,42 @@ class GuidanceSession:
         self._frame = frame
         self._tracker = None
         return res
+
+    def _carried(self, frame: np.ndarray, K: np.ndarray | None) -> StepResult | None:
+        """The previous captured view's final answer moved into this newly captured frame by the
+        tracker's homography (None when there is none, it was not final, is behind, or tracking
+        is lost)."""
+        if not self.steps or self._frame is None:
+            return None
+        prev = self.steps[-1]
+        if not prev.final or prev.behind or prev.point is None:
+            return None
+        try:
+            from peer.geometry.homography import transform_lines, transform_points_h
+            from peer.live.tracker import FrameTracker
+        except ImportError:
+            return None
+        if self._tracker is None:
+            self._tracker = FrameTracker(self._frame, K=self.K)
+        H = self._tracker.update(np.asarray(frame))
+        if H is None:
+            return None
+        q = transform_points_h(H, np.asarray(prev.point, float)[None])[0]
+        if not q[2] > 1e-9:  # turned past it: no longer in front
+            return None
+        p = q[:2] / q[2]
+        h, w = np.asarray(frame).shape[:2]
+        v = p - np.array([w / 2.0, h / 2.0])
+        n = float(np.linalg.norm(v))
+        rot = None
+        if K is not None:
+            from peer.geometry.rotation import axis_angle_to_center
+
+            rot = float(axis_angle_to_center(np.asarray(K, float), p, np.array([w / 2.0, h / 2.0]))[1])
+        return replace(prev, point=p, in_view=bool(0 <= p[0] < w and 0 <= p[1] < h),
+                       inlier_lines=transform_lines(H, prev.inlier_lines),
+                       outlier_lines=transform_lines(H, prev.outlier_lines),
+                       direction=v / n if n > 1e-9 else np.zeros(2), rotation_deg=rot, extra={})
 
     def overlay_state(self):
         """OverlayState of the last captured view (None when peer.live is not available)."""
