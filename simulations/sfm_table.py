@@ -752,7 +752,8 @@ def write_report(out: Path, config: SfmTableConfig, order: list[int], sfm_rows: 
                  ours_rows: list[dict], pairs, commandline: str) -> Path:
     table = summarize(sfm_rows, ours_rows, len(pairs))
     lines = [f"# Guidance through SfM beside ours (paper Table 2), scene {config.scene}", "",
-             f"Command: `{commandline}`", "",
+             "Commands run into this folder (a rerun continues: finished sizes are kept):", "",
+             *[f"    {c}" for c in _commands(out, commandline)], "",
              *table_lines(table, len(pairs)), "",
              f"Pairs: {len(pairs)} (simulations.pairs.choose_pairs, seed {config.seed}): "
              + ", ".join(f"#{p.index} I_d={p.destination} {p.rotation_deg:.0f} deg"
@@ -798,6 +799,16 @@ def write_report(out: Path, config: SfmTableConfig, order: list[int], sfm_rows: 
                                                   "table": table, "sfm": sfm_rows, "ours": ours_rows,
                                                   "subset_order": order}, indent=1, default=_json_default))
     return rep
+
+
+def _commands(out: Path, commandline: str) -> list[str]:
+    """The command lines run into `out`, oldest first (commands.txt), this one added once."""
+    p = out / "commands.txt"
+    cmds = p.read_text().splitlines() if p.is_file() else []
+    if not cmds or cmds[-1] != commandline:
+        cmds.append(commandline)
+        p.write_text("\n".join(cmds) + "\n")
+    return cmds
 
 
 def _json_default(o):
