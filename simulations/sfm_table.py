@@ -6,10 +6,11 @@ For each subset size n it runs, on the same photos:
 
 * SfM guidance (paper section 3, "a direct way"): pycolmap SIFT extraction, exhaustive matching and
   incremental mapping of the n crowd photos together with Bob's initial views I^0 of all pairs
-  (one model serves every pair); P_T is put on I_d's centre ray at the median depth of the sparse
-  points observed near the target pixel (a local triangulation of P_T from I_d and the photos that
-  see its neighbourhood); Bob's camera is turned by the rotation that centres P_T in the recovered
-  I^0 camera; success = P_T's true projection falls in the centre region of that view (the same
+  (one model serves every pair); P_T is put on I_d's centre ray at the depth where a patch of I_d
+  around the target is photo-consistent with the photos sharing the sparse points near it (a
+  one-pixel plane sweep over those points' depth range; their median depth when no depth is
+  consistent); Bob's camera is turned by the rotation that centres P_T in the recovered I^0 camera;
+  success = P_T's true projection falls in the centre region of that view (the same
   region as ours; a perfect user, which favours SfM).
 * Ours: SIFT of the n photos, the SOFA store built from them, and each pair in closed loop with the
   simulated user (GuidanceSession as simulations.evaluate runs it); success as in Experiment 1.
@@ -764,9 +765,10 @@ def write_report(out: Path, config: SfmTableConfig, order: list[int], sfm_rows: 
              + f", {config.threads} thread. Each model also holds Bob's {len(pairs)} initial views I^0 "
              "(one model serves all pairs). SfM time = extraction + matching done so far on the nested "
              "database + this size's mapping.",
-             "- SfM success: P_T on I_d's centre ray at the median depth of the sparse points within "
-             f"{config.near_px:.0f} px of it, Bob turned to centre it with the recovered I^0 pose, a perfect "
-             "user; success when P_T's true projection lands in the central 20% of width and height.",
+             "- SfM success: P_T on I_d's centre ray at its photo-consistent depth (15x15 patch NCC over "
+             f"{config.sweep_steps} depths in the photos sharing the sparse points near it; their median depth "
+             "as fallback), Bob turned to centre it with the recovered I^0 pose, a perfect user; success when "
+             "P_T's true projection lands in the central 20% of width and height.",
              "- Ours: SIFT of the subset's photos + SOFA store build + the closed loop of every pair with the "
              "simulated user (guidance step time only, no rendering/turning/tracker); success as Experiment 1.",
              "- Ratio: SfM time / our time for all pairs on the same photos.",
