@@ -90,6 +90,7 @@ class PairResult:
     statuses: list[str]  # StepResult.status of each view, I^0 first
     final_camera: dict = field(default_factory=dict)  # ground-truth camera of the final view (Camera.to_json)
     steps_detail: list[dict] = field(default_factory=list)  # per captured view: guidance diagnostics + truth
+    guidance_cpu_seconds: float = 0.0  # process CPU of session start + every capture step (one thread)
 
 
 @dataclass
@@ -285,8 +286,13 @@ def run_pair(world, store, pair: Pair, dest_image: np.ndarray, config: EvalConfi
     bob = _bob_camera(world, pair.initial, seed=config.seed * 1000 + pair.index)
     dest = dest_image if config.destination_as_image else photo_id(pair.scene, pair.destination)
 
+    cpu = [0.0]
+
     def make_session(frame):
-        return GuidanceSession(store, frame, pair.initial.K, dest, target=None, config=gcfg)
+        c0 = time.process_time()
+        session = GuidanceSession(store, frame, pair.initial.K, dest, target=None, config=gcfg)
+        cpu[0] += time.process_time() - c0
+        return _CpuTimedSession(session, cpu)
 
     user = SimulatedUser(bob, config.user, seed=config.seed * 7919 + pair.index)
     try:
@@ -316,8 +322,26 @@ def run_pair(world, store, pair: Pair, dest_image: np.ndarray, config: EvalConfi
         statuses=[s.status for s in run.steps],
         final_camera=final.to_json(),
         steps_detail=[step_truth(s, X) for s in run.steps],
+        guidance_cpu_seconds=cpu[0],
     )
     return res, run
+
+
+class _CpuTimedSession:
+    """A GuidanceSession whose capture() process CPU time is added to ``acc[0]``."""
+
+    def __init__(self, session, acc: list[float]) -> None:
+        self._s, self._acc = session, acc
+
+    def capture(self, frame):
+        c0 = time.process_time()
+        try:
+            return self._s.capture(frame)
+        finally:
+            self._acc[0] += time.process_time() - c0
+
+    def __getattr__(self, name):
+        return getattr(self._s, name)
 
 
 def step_truth(step, X: np.ndarray) -> dict:

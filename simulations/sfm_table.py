@@ -63,7 +63,7 @@ class SfmTableConfig:
     max_features: int = 4000  # SIFT features per photo for COLMAP (= ours, peer.config.FeatureConfig)
     threads: int = 1  # threads of every worker (COLMAP and ours)
     time_limit_s: float = 2400.0  # wall-clock limit of one worker (one size's reconstruction / our runs)
-    cache_root: str = "/work/cache/eval"  # rendered photos + features (simulations.evaluate.PhotoCache)
+    cache_root: str | None = None  # rendered photos + features (simulations.evaluate.PhotoCache); None: OUT/cache
     path_views: int = 5  # views along Bob's rotation from I^0 to P_T used to choose the subset
     min_view_overlap: float = 0.05  # a photo counts for a path view when it sees this share of it
     near_px: float = 40.0  # sparse points observed this close to I_d's target pixel fix P_T's depth
@@ -448,7 +448,7 @@ def sfm_worker(config: SfmTableConfig, out: Path, size: int) -> dict:
     cv2.setNumThreads(1)
     world, pairs, n_all = _world_and_pairs(config, out)
     order = json.loads((out / "subset_order.json").read_text())
-    cache = PhotoCache(Path(config.cache_root), world, config.scene, config.seed)
+    cache = PhotoCache(_cache_root(config, out), world, config.scene, config.seed)
     images, Ks = {}, {}
     for j in order[:size]:
         _, cam = cache.image(j)  # renders (and caches) if absent
@@ -542,21 +542,8 @@ def rejudge(out: Path, config: SfmTableConfig, size: int) -> bool:
     return True
 
 
-class _CpuTimedSession:
-    """A GuidanceSession whose capture() CPU time is added up (process CPU, one thread)."""
-
-    def __init__(self, session, acc: list[float]) -> None:
-        self._s, self._acc = session, acc
-
-    def capture(self, frame):
-        c0 = time.process_time()
-        try:
-            return self._s.capture(frame)
-        finally:
-            self._acc[0] += time.process_time() - c0
-
-    def __getattr__(self, name):
-        return getattr(self._s, name)
+def _cache_root(config: SfmTableConfig, out: Path) -> Path:
+    return Path(config.cache_root) if config.cache_root else Path(out) / "cache"
 
 
 def ours_worker(config: SfmTableConfig, out: Path, size: int) -> dict:
@@ -566,16 +553,13 @@ def ours_worker(config: SfmTableConfig, out: Path, size: int) -> dict:
     import cv2
 
     from peer.features import extract_features
-    from peer.guidance import GuidanceConfig, GuidanceSession
-    from simulations.evaluate import EvalConfig, PhotoCache, photo_id, target_centred
-    from simulations.rotating import RotatingCamera
-    from simulations.user import SimulatedUser
+    from simulations.evaluate import EvalConfig, PhotoCache, photo_id, run_pair
     from sofa_store import Store, StoreConfig
 
     cv2.setNumThreads(1)
     world, pairs, n_all = _world_and_pairs(config, out)
     order = json.loads((out / "subset_order.json").read_text())[:size]
-    cache = PhotoCache(Path(config.cache_root), world, config.scene, config.seed)
+    cache = PhotoCache(_cache_root(config, out), world, config.scene, config.seed)
     tpath = out / "ours" / "sift_times.json"
     tpath.parent.mkdir(parents=True, exist_ok=True)
     sift_t = json.loads(tpath.read_text()) if tpath.is_file() else {}
@@ -603,28 +587,11 @@ def ours_worker(config: SfmTableConfig, out: Path, size: int) -> dict:
     ecfg = EvalConfig(seed=config.seed)
     rows = []
     try:
-        for p in pairs:
-            bob = RotatingCamera(world, p.initial, seed=ecfg.seed * 1000 + p.index)
-            acc = [0.0]
-
-            def make_session(frame, p=p, acc=acc):
-                c0 = time.process_time()
-                s = GuidanceSession(store, frame, p.initial.K, photo_id(config.scene, p.destination),
-                                    target=None, config=GuidanceConfig())
-                acc[0] += time.process_time() - c0
-                return _CpuTimedSession(s, acc)
-
-            user = SimulatedUser(bob, ecfg.user, seed=ecfg.seed * 7919 + p.index)
-            try:
-                run = user.run(make_session)
-                outcome, final = run.outcome, run.final_camera
-                views, gsec = run.intermediate_views, run.guidance_seconds
-            except Exception as exc:  # a crash is this pair's failure, by name
-                outcome, final, views, gsec = f"error:{type(exc).__name__}: {exc}", bob.camera, 0, 0.0
-            centred = target_centred(final, p.target_array)
-            rows.append({"pair": p.index, "outcome": outcome, "centred": bool(centred),
-                         "success": bool(outcome == "success" and centred), "intermediate_views": views,
-                         "guidance_s": gsec, "guidance_cpu_s": acc[0]})
+        for p in pairs:  # the closed loop of Experiment 1, same seeds and defaults
+            res, _run = run_pair(world, store, p, None, ecfg)
+            rows.append({"pair": p.index, "outcome": res.outcome, "centred": bool(res.centred),
+                         "success": bool(res.success), "intermediate_views": res.intermediate_views,
+                         "guidance_s": res.guidance_seconds, "guidance_cpu_s": res.guidance_cpu_seconds})
     finally:
         store.close()
     sw = float(sum(sift_t[str(j)][0] for j in order))
@@ -841,7 +808,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=d.seed)
     ap.add_argument("--max-features", type=int, default=d.max_features, help="COLMAP SIFT features per photo")
     ap.add_argument("--time-limit", type=float, default=d.time_limit_s, help="wall seconds per worker")
-    ap.add_argument("--cache", default=d.cache_root, help="photo/feature cache root (PhotoCache)")
+    ap.add_argument("--cache", default=d.cache_root, help="photo/feature cache root (PhotoCache; default OUT/cache)")
     ap.add_argument("--estimate-intrinsics", action="store_true", help="let COLMAP estimate K (default: known K)")
     ap.add_argument("--only", choices=("sfm", "ours", "both"), default="both", help="which side to run")
     ap.add_argument("--rejudge", action="store_true",
