@@ -148,7 +148,7 @@ class PreparedRebuild:
 
 
 class Store:
-    """All photos of a session and their SOFA (see module docstring and /work/contracts.md)."""
+    """All photos of a session and their SOFA (see module docstring)."""
 
     def __init__(self, path: str | os.PathLike = ":memory:", config: StoreConfig | None = None) -> None:
         config = config or StoreConfig()
