@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+from _camera_util import look_at_y_down
 
 from peer.geometry.camera import Camera, fundamental_from_cameras
 from peer.geometry.ept import intersect, transfer_point
@@ -106,13 +107,7 @@ _K = np.array([[1000.0, 0, 640], [0, 1000.0, 360], [0, 0, 1]])
 
 
 def _look(c, at, K=_K):
-
-    z = np.asarray(at, float) - c
-    z /= np.linalg.norm(z)
-    x = np.cross([0.0, -1.0, 0.0], z)
-    x /= np.linalg.norm(x)
-    R = np.stack([x, np.cross(z, x), z])
-    return Camera(K, R, -R @ c, 1280, 720)
+    return look_at_y_down(c, at, K)
 
 
 def _oriented_world(seed: int = 0):

@@ -5,6 +5,7 @@ on the wrong half of the line (behind the photo's camera) is rejected."""
 from __future__ import annotations
 
 import numpy as np
+from _camera_util import look_at_y_down
 
 from peer.geometry.camera import Camera, fundamental_from_cameras
 from peer.geometry.fundamental import TwoView, epipolar_lines
@@ -14,13 +15,7 @@ K = np.array([[900.0, 0, 640], [0, 900.0, 360], [0, 0, 1]])
 
 
 def _look(c, at) -> Camera:
-    c = np.asarray(c, float)
-    z = np.asarray(at, float) - c
-    z /= np.linalg.norm(z)
-    x = np.cross([0.0, -1.0, 0.0], z)
-    x /= np.linalg.norm(x)
-    R = np.stack([x, np.cross(z, x), z])
-    return Camera(K, R, -R @ c, 1280, 720)
+    return look_at_y_down(c, at, K)
 
 
 def _pair(a: Camera, b: Camera, sign: float = 1.0, seed: int = 0) -> TwoView:
