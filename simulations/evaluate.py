@@ -41,6 +41,8 @@ class EvalConfig:
     destination_as_image: bool = False  # pass I_d as an image (Alice's photo) instead of its store id
     strips: int = 3  # Figure-1 strips written per scene
     cache_dir: str | None = None  # rendered photos + features cache (None: OUT/cache); shareable between runs
+    only_pairs: tuple[int, ...] | None = None  # run only these pair indices (quick runs on chosen pairs)
+    reuse_store: bool = False  # keep OUT/<scene>/store.sqlite from an earlier run of the same world code
 
 
 # --- the success criterion (pure geometry) ---------------------------------------------------
@@ -250,6 +252,21 @@ def build_store(cache: PhotoCache, scene: str, n: int, db_path: Path, progress=N
     return store, time.perf_counter() - t0
 
 
+def reused_store(scene_dir: Path, n: int):
+    """The store an earlier run left in scene_dir when it belongs to this world code and holds n
+    photos, else None (the caller builds a fresh one)."""
+    from sofa_store import Store
+
+    db, tag = scene_dir / "store.sqlite", scene_dir / "world_tag.txt"
+    if not db.exists() or not tag.exists() or tag.read_text().strip() != world_code_tag():
+        return None
+    store = Store(str(db))
+    if len(store.photo_ids()) != n:
+        store.close()
+        return None
+    return store
+
+
 # --- one pair in closed loop -------------------------------------------------------------------
 
 
@@ -422,13 +439,23 @@ def evaluate_scene(scene: str, out: Path, config: EvalConfig = EvalConfig(), pro
     say(f"{scene}: {n} photos (render + features, cached)")
     scene_dir = out / scene
     scene_dir.mkdir(parents=True, exist_ok=True)
-    store, dict_s = build_store(cache, scene, n, scene_dir / "store.sqlite", progress=say)
-    say(f"{scene}: store built in {dict_s:.1f} s; choosing {config.n_pairs} pairs")
+    store = reused_store(scene_dir, n) if config.reuse_store else None
+    if store is None:
+        store, dict_s = build_store(cache, scene, n, scene_dir / "store.sqlite", progress=say)
+        say(f"{scene}: store built in {dict_s:.1f} s; choosing {config.n_pairs} pairs")
+    else:
+        dict_s = float("nan")  # not measured: the dictionary of an earlier run
+        say(f"{scene}: reusing the store of an earlier run in {scene_dir}")
     pcfg = _with(config.pairs, n_pairs=config.n_pairs)
     pairs = choose_pairs(world, scene, seed=config.seed, config=pcfg, n_photos=n)
     (scene_dir / "pairs.json").write_text(json.dumps([p.to_json() for p in pairs], indent=1))
     # The world code these pairs and this store belong to: later runs (baselines) must match it.
     (scene_dir / "world_tag.txt").write_text(world_code_tag() + "\n")
+    if config.only_pairs is not None:
+        bad = sorted(set(config.only_pairs) - {p.index for p in pairs})
+        if bad:
+            raise ValueError(f"{scene}: no pair(s) {bad}; pairs are 0..{len(pairs) - 1}")
+        pairs = [p for p in pairs if p.index in set(config.only_pairs)]
     results = []
     try:
         for pair in pairs:

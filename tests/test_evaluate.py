@@ -67,3 +67,17 @@ def test_small_evaluation_writes_report_strips_and_success_from_ground_truth(tmp
         assert recomputed[-1] == row["success"]
     assert scene["successes"] == sum(recomputed)
     assert results[0].success_rate == pytest.approx(np.mean(recomputed))
+    # A quick rerun on chosen pairs reuses that store (same photos, same world code) and runs only them.
+    import shutil
+    from dataclasses import replace
+
+    rerun = tmp_path / "rerun"
+    (rerun / "park1").mkdir(parents=True)
+    for name in ("store.sqlite", "world_tag.txt"):
+        shutil.copy(tmp_path / "park1" / name, rerun / "park1" / name)
+    reused = evaluate(["park1"], rerun, replace(cfg, only_pairs=(1,), reuse_store=True))
+    assert np.isnan(reused[0].dictionary_seconds)  # no dictionary built: the earlier store served
+    assert [r.index for r in reused[0].pairs] == [1]
+    assert reused[0].pairs[0].outcome == next(r for r in results[0].pairs if r.index == 1).outcome
+    with pytest.raises(ValueError, match="no pair"):
+        evaluate(["park1"], rerun, replace(cfg, only_pairs=(7,), reuse_store=True))

@@ -26,6 +26,15 @@ def _clean(v):
     return v
 
 
+def _indices(text: str | None) -> tuple[int, ...] | None:
+    if not text:
+        return None
+    try:
+        return tuple(int(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise ValueError(f"--only-pairs takes comma-separated pair numbers, got {text!r}") from None
+
+
 def run(args) -> int:
     from simulations.evaluate import EvalConfig, evaluate, stderr_progress, write_report
     from simulations.user import UserConfig
@@ -45,7 +54,8 @@ def run(args) -> int:
     out = Path(args.out)
     cfg = EvalConfig(n_pairs=args.pairs, seed=args.seed, photos=args.photos,
                      user=UserConfig(max_captures=args.max_captures),
-                     destination_as_image=args.destination_image, cache_dir=args.cache)
+                     destination_as_image=args.destination_image, cache_dir=args.cache,
+                     only_pairs=_indices(args.only_pairs), reuse_store=args.reuse_store)
     results = [] if args.skip_table else evaluate(scenes, out, cfg, progress=stderr_progress)
     report = out / ("extra.md" if args.skip_table else "report.md")
     summary = {"scenes": [r.summary() for r in results], "report": str(report)}
@@ -108,4 +118,7 @@ def register(sub) -> None:
     p.add_argument("--out", required=True, help="output folder (report.md, results.json, strips, cache)")
     p.add_argument("--cache", default=None, help="photo/feature cache folder (default OUT/cache)")
     p.add_argument("--json", action="store_true", help="last stdout line: one JSON object with the figures")
+    p.add_argument("--only-pairs", default=None, help="run only these pair numbers, e.g. 1,5,11 (quick runs)")
+    p.add_argument("--reuse-store", action="store_true",
+                   help="reuse OUT/<scene>/store.sqlite of an earlier run of the same world code (no dictionary time)")
     p.set_defaults(func=run)
