@@ -39,6 +39,9 @@ class PairConfig:
     # I_d's centre must see one static surface (static_centre): within +-centre_share of the photo's
     # size no sky, no passer-by of that photo's moment in front, no depth jump over centre_depth_jump
     centre_share: float = 0.05
+    # a scene whose photos leave fewer than n_pairs pairs under that window (park2: 11 of 141 photos pass
+    # it) fills the rest with destinations passing this narrower window, +-38 px at 1280 (park2: 25 pass)
+    centre_share_fallback: float = 0.03
     centre_depth_jump: float = 0.15
 
 
@@ -263,6 +266,31 @@ def views_overlap(world, a: Camera, b: Camera, grid: tuple[int, int] = (16, 9)) 
     return max(ab, float(world.overlap(b, a, grid=grid, index=None)))
 
 
+def _try_destination(world, config: PairConfig, crowd: list[Camera], seats: list[Camera], seat_ok: list[int],
+                     rng: np.random.Generator, di: int, share: float, pool: list[_Candidate]) -> None:
+    """Add one candidate pair for destination crowd photo di to pool, when a covered seat suits it."""
+    if share != config.centre_share and static_centre(world, crowd[di], di, config.centre_share,
+                                                      config.centre_depth_jump):
+        return  # the fallback window adds only destinations the strict window refused
+    X, px_d = target_of(world, crowd[di])
+    if not np.all(np.isfinite(X)):
+        return  # I_d's centre sees the sky: no target
+    if not static_centre(world, crowd[di], di, share, config.centre_depth_jump):
+        return  # P_T ill-defined (depth edge) or hidden by a passer-by in I_d (crowd photo i: people i)
+    for si in rng.permutation(seat_ok)[: config.heading_tries]:
+        cam = seats[int(si)]
+        rot = rotation_to_face(cam, X)
+        if not (config.min_rotation_deg <= rot <= config.max_rotation_deg):
+            continue
+        if overlap_share(cam, X[None]) > 0:
+            continue  # P_T itself inside I^0: not the hard case
+        ov = views_overlap(world, cam, crowd[di], config.overlap_grid)
+        if ov > config.max_overlap:
+            continue
+        pool.append(_Candidate(int(si), cam, di, X, px_d, rot, ov))
+        return
+
+
 def choose_pairs(world, scene: str, seed: int = 0, config: PairConfig = PairConfig(),
                  n_photos: int | None = None) -> list[Pair]:
     """Choose config.n_pairs pairs in `world` (simulations.world.World), deterministic by seed.
@@ -315,27 +343,18 @@ def choose_pairs(world, scene: str, seed: int = 0, config: PairConfig = PairConf
     pool: list[_Candidate] = []
     order_d = rng.permutation(len(crowd))
     target_pool = 5 * config.n_pairs
-    for k in range(len(order_d) * 3):
-        if len(pool) >= target_pool:
+    # the strict centre window first; the narrower fallback window only when the strict one leaves
+    # too few pairs, and only for destinations the strict window refused (scenes with enough pairs
+    # keep exactly the pairs of the strict rule)
+    fallback = 0 < config.centre_share_fallback < config.centre_share
+    for share in (config.centre_share, config.centre_share_fallback) if fallback else (config.centre_share,):
+        if share != config.centre_share and len(pool) >= config.n_pairs:
             break
-        di = int(order_d[k % len(order_d)])
-        X, px_d = target_of(world, crowd[di])
-        if not np.all(np.isfinite(X)):
-            continue  # I_d's centre sees the sky: no target
-        if not static_centre(world, crowd[di], di, config.centre_share, config.centre_depth_jump):
-            continue  # P_T ill-defined (depth edge) or hidden by a passer-by in I_d (crowd photo i: people i)
-        for si in rng.permutation(seat_ok)[: config.heading_tries]:
-            cam = seats[int(si)]
-            rot = rotation_to_face(cam, X)
-            if not (config.min_rotation_deg <= rot <= config.max_rotation_deg):
-                continue
-            if overlap_share(cam, X[None]) > 0:
-                continue  # P_T itself inside I^0: not the hard case
-            ov = views_overlap(world, cam, crowd[di], config.overlap_grid)
-            if ov > config.max_overlap:
-                continue
-            pool.append(_Candidate(int(si), cam, di, X, px_d, rot, ov))
-            break
+        for k in range(len(order_d) * 3):
+            if len(pool) >= target_pool:
+                break
+            di = int(order_d[k % len(order_d)])
+            _try_destination(world, config, crowd, seats, seat_ok, rng, di, share, pool)
 
     if len(pool) < config.n_pairs:
         raise ValueError(f"{scene}: found only {len(pool)} valid pairs of {config.n_pairs} (seed {seed})")

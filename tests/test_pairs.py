@@ -95,3 +95,23 @@ def test_pairs_in_a_world_are_valid_against_ground_truth():
         facing = face_point(p.initial, p.target_array)
         depth = world.render(facing, index=0, people=False, photometric=False).depth
         assert is_occluded(depth, facing, p.target_array, 0.02) == p.occluded
+
+
+def test_narrower_centre_window_fills_only_what_the_strict_one_leaves():
+    from simulations.pairs import PairConfig, choose_pairs, static_centre
+    from simulations.world import make_world
+
+    world = make_world("park1", seed=0)
+    crowd = world.crowd_cameras(40)
+    # A strict window so wide that few photos pass it: the fallback must fill up to n_pairs, with
+    # destinations the strict window refused and the narrow one accepts (checked on ground truth).
+    strict = PairConfig(n_pairs=4, n_large=0, n_occluded=0, n_seats=8, centre_share=0.12, centre_share_fallback=0.0)
+    with pytest.raises(ValueError, match="found only"):
+        choose_pairs(world, "park1", seed=3, config=strict, n_photos=40)
+    cfg = PairConfig(n_pairs=4, n_large=0, n_occluded=0, n_seats=8, centre_share=0.12, centre_share_fallback=0.03)
+    pairs = choose_pairs(world, "park1", seed=3, config=cfg, n_photos=40)
+    assert len(pairs) == 4
+    wide = [static_centre(world, crowd[p.destination], p.destination, 0.12) for p in pairs]
+    assert not all(wide)
+    for p, w in zip(pairs, wide, strict=True):
+        assert w or static_centre(world, crowd[p.destination], p.destination, 0.03)
