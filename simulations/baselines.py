@@ -31,7 +31,6 @@ import numpy as np
 from peer.geometry.camera import Camera
 from simulations.evaluate import (
     EvalConfig,
-    PhotoCache,
     photo_id,
     target_centred,
 )
@@ -325,46 +324,29 @@ def homography_baseline(scene: str, out: Path, config: EvalConfig, progress=None
 
 
 def sfm_baseline(scene: str, out: Path, config: EvalConfig, sizes: list[int], progress=None,
-                 pairs_per_size: int = 1) -> list[dict]:
-    """Paper Table 2: SfM (pycolmap) on random subsets of the crowd photos plus I^0; time and success."""
-    from simulations.sfm_table import initial_image
-    from simulations.world import make_world
+                 pairs_per_size: int = 6) -> list[dict]:
+    """Paper Table 2 through the one Table 2 runner (simulations.sfm_table): SfM (pycolmap) and ours
+    on nested subsets of `sizes` crowd photos, `pairs_per_size` pairs judged per size, in OUT/sfm_table.
+
+    Returns the table rows of simulations.sfm_table.summarize (SfM and our wall/CPU time, registered
+    cameras, successes, speed ratios), or one {"skipped": ...} row without pycolmap."""
+    from simulations import sfm_table
 
     say = progress or (lambda m: None)
     if not have_pycolmap():
         say("sfm baseline skipped: pycolmap is not installed (pip install '.[sfm]')")
         return [{"skipped": "pycolmap not installed"}]
-    out = Path(out)
-    world = make_world(scene, seed=config.seed)
-    n_all = len(world.crowd_cameras())
-    n = min(config.photos, n_all) if config.photos else n_all
-    pairs_p = out / scene / "pairs.json"
-    check_world_tag(out / scene)
-    pairs = ([Pair.from_json(d) for d in json.loads(pairs_p.read_text())] if pairs_p.is_file()
-             else choose_pairs(world, scene, config.seed, PairConfig(n_pairs=config.n_pairs), n_photos=n))
-    cache = PhotoCache(Path(config.cache_dir) if config.cache_dir else out / "cache", world, scene, config.seed)
-    rng = np.random.default_rng(config.seed + 17)
-    rows = []
-    for size in sizes:
-        size = min(size, n)
-        for k in range(pairs_per_size):
-            pair = pairs[(k + size) % len(pairs)]
-            others = [i for i in range(n) if i != pair.destination]
-            pick = sorted(rng.choice(others, size=size - 1, replace=False).tolist()) + [pair.destination]
-            images = {f"{i:04d}.png": cache.image(i)[0] for i in pick}
-            Ks = {f"{i:04d}.png": cache.image(i)[1].K for i in pick}
-            images["initial.png"] = initial_image(world, pair, config.seed)  # Bob's I^0 as ours sees it
-            Ks["initial.png"] = pair.initial.K
-            p, info = sfm_transfer(images, "initial.png", f"{pair.destination:04d}.png",
-                                   out / "sfm" / f"{scene}-{size}-{k}", np.asarray(pair.target_pixel_d),
-                                   intrinsics=Ks)
-            ok, err = judge_transfer(pair.initial, p, pair.target_array)
-            row = {"scene": scene, "size": size, "pair": pair.index, "success": ok, "angle_error_deg": err,
-                   **info}
-            rows.append(row)
-            say(f"{scene} sfm {size} photos pair {pair.index}: success={ok}, registered "
-                f"{info.get('registered')}/{info.get('images')}, {info['seconds']:.0f} s")
-    return rows
+    out = Path(out) / "sfm_table" / scene
+    argv = ["--scene", scene, "--sizes", ",".join(str(int(v)) for v in sizes), "--pairs", str(pairs_per_size),
+            "--seed", str(config.seed), "--out", str(out)]
+    if config.cache_dir:
+        argv += ["--cache", str(config.cache_dir)]
+    say("sfm baseline: python -m simulations.sfm_table " + " ".join(argv))
+    sfm_table.main(argv)
+    szs = sorted({int(v) for v in sizes})
+    table = sfm_table.summarize(sfm_table._load_rows(out, "sfm", szs), sfm_table._load_rows(out, "ours", szs),
+                                pairs_per_size)
+    return [dict(r, scene=scene, report=str(out / "report.md")) for r in table]
 
 
 def run_baselines(scenes: list[str], out: Path, config: EvalConfig, which: list[str], progress=None,
@@ -415,23 +397,16 @@ def append_report(report: Path, baselines: dict | None, real: dict | None) -> No
                     f"| {o.get('guidance_seconds_mean', float('nan')):.2f} |"
                 )
         if "sfm" in baselines:
+            from simulations.sfm_table import table_lines
+
             rows = [r for r in baselines["sfm"] if "size" in r]
             scene = baselines.get("sfm_scene")
-            o = ours.get(scene, {})
             lines += ["", f"## Baseline: guidance through SfM (pycolmap), scene {scene} (paper Table 2)", ""]
             if not rows:
                 lines.append("Skipped: pycolmap is not installed (`pip install '.[sfm]'`).")
             else:
-                nan = float("nan")
-                ours_t = o.get("dictionary_seconds", nan) + o.get("guidance_seconds_mean", nan)
-                lines += ["| photos | SfM time (s) | registered | SfM success "
-                          "| ours: dictionary + one run (s) | speed ratio SfM / ours |",
-                          "| --- | --- | --- | --- | --- | --- |"]
-                for r in rows:
-                    lines.append(
-                        f"| {r['size']} | {r['seconds']:.0f} | {r['registered']}/{r['images']} "
-                        f"| {'yes' if r['success'] else 'no'} | {ours_t:.0f} | {r['seconds'] / ours_t:.1f} |"
-                    )
+                lines += table_lines(rows, int(rows[0]["pairs"]))
+                lines += ["", f"Details: {rows[0]['report']}"]
     if real:
         lines += ["", "## Real photos (herz-jesus-p25), single step", ""]
         lines += [f"- {k}: {v}" for k, v in real.items() if not isinstance(v, list)]

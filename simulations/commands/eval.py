@@ -90,9 +90,10 @@ def run(args) -> int:
             print(f"homography baseline: success {ok}/{len(rows)}")
         elif name == "sfm":
             for r in rows:
-                if "size" in r:
-                    print(f"sfm {r['size']} photos: {r['seconds']:.0f} s, registered {r['registered']}/"
-                          f"{r['images']}, success {r['success']}")
+                if "sfm_success" in r and "ours_success" in r:
+                    print(f"sfm {r['size']} photos: SfM {r['sfm_cpu_s']:.0f} s CPU, success {r['sfm_success']}/"
+                          f"{r['pairs']}; ours {r['ours_cpu_s']:.0f} s CPU, success {r['ours_success']}/"
+                          f"{r['pairs']}; ratio {r['ratio_cpu']:.1f}")
     if "real" in summary:
         print("real photos: " + ", ".join(f"{k} {v}" for k, v in summary["real"].items()))
     print(f"report: {report}")
