@@ -185,6 +185,16 @@ def world_code_tag() -> str:
     return h.hexdigest()[:10]
 
 
+def store_code_tag() -> str:
+    """Short hash of the store code (sofa_store/*.py): a store built by other code is never reused."""
+    import sofa_store
+
+    h = hashlib.sha1()
+    for p in sorted(Path(sofa_store.__file__).resolve().parent.glob("*.py")):
+        h.update(p.name.encode() + p.read_bytes())
+    return h.hexdigest()[:10]
+
+
 class PhotoCache:
     """Crowd photos (JPEG as the world writes them) and their features, on disk per scene/seed."""
 
@@ -253,13 +263,15 @@ def build_store(cache: PhotoCache, scene: str, n: int, db_path: Path, progress=N
 
 
 def reused_store(scene_dir: Path, n: int):
-    """The store an earlier run left in scene_dir when it belongs to this world code and holds n
-    photos, else None (the caller builds a fresh one)."""
+    """The store an earlier run left in scene_dir when it belongs to this world code and this store
+    code and holds n photos, else None (the caller builds a fresh one)."""
     from sofa_store import Store
 
-    db, tag = scene_dir / "store.sqlite", scene_dir / "world_tag.txt"
+    db, tag, stag = scene_dir / "store.sqlite", scene_dir / "world_tag.txt", scene_dir / "store_tag.txt"
     if not db.exists() or not tag.exists() or tag.read_text().strip() != world_code_tag():
         return None
+    if not stag.exists() or stag.read_text().strip() != store_code_tag():
+        return None  # built by other store code (or by a run that did not record it)
     store = Store(str(db))
     if len(store.photo_ids()) != n:
         store.close()
@@ -451,6 +463,7 @@ def evaluate_scene(scene: str, out: Path, config: EvalConfig = EvalConfig(), pro
     (scene_dir / "pairs.json").write_text(json.dumps([p.to_json() for p in pairs], indent=1))
     # The world code these pairs and this store belong to: later runs (baselines) must match it.
     (scene_dir / "world_tag.txt").write_text(world_code_tag() + "\n")
+    (scene_dir / "store_tag.txt").write_text(store_code_tag() + "\n")
     if config.only_pairs is not None:
         bad = sorted(set(config.only_pairs) - {p.index for p in pairs})
         if bad:

@@ -73,7 +73,7 @@ def test_small_evaluation_writes_report_strips_and_success_from_ground_truth(tmp
 
     rerun = tmp_path / "rerun"
     (rerun / "park1").mkdir(parents=True)
-    for name in ("store.sqlite", "world_tag.txt"):
+    for name in ("store.sqlite", "world_tag.txt", "store_tag.txt"):
         shutil.copy(tmp_path / "park1" / name, rerun / "park1" / name)
     reused = evaluate(["park1"], rerun, replace(cfg, only_pairs=(1,), reuse_store=True))
     assert np.isnan(reused[0].dictionary_seconds)  # no dictionary built: the earlier store served
