@@ -38,6 +38,18 @@ class StoreConfig:
     geo_max_iters: int = 2000  # MAGSAC iterations per pair
     geo_confidence: float = 0.999  # MAGSAC confidence
     geo_min_inlier_share: float = 0.15  # a pair whose F keeps fewer inliers than this is ignored
+    link_min_shared: int = 10  # a word links two photos only through pairs sharing at least this many
+    #                             words (after the geometric check; fewer are as often look-alike
+    #                             textures as the same scene, and too few to verify); cut until stable
+    bridge: bool = True  # after the cut, match photos outside the largest linked group directly
+    #                      against it (descriptor matching + F) and add the verified matches as words
+    bridge_coarse: int = 400  # features per photo (largest scales) for picking the partners to match
+    bridge_partners: int = 3  # partners matched in full per bridged photo (most coarse votes)
+    bridge_features: int = 1500  # features per photo (largest scales) in the full matching
+    bridge_ratio: float = 0.8  # ratio test of the direct matching (both ways, mutual nearest neighbours)
+    bridge_min_inliers: int = 15  # a bridge needs at least this many F inliers ...
+    bridge_min_inlier_share: float = 0.3  # ... and this share of the matches
+    bridge_max_photos: int = 30  # at most this many photos bridged per rebuild (largest groups first)
     rank_clean: bool = True  # after a first rank fit, drop observations with large rank residuals
     rank_clean_sigma: float = 3.0  # drop residuals beyond this many robust sigmas (MAD * 1.4826)
     rank_clean_min: float = 0.02  # ... but never drop residuals below this share of the photo width

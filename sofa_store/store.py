@@ -35,13 +35,14 @@ import numpy as np
 
 from sofa_store import aggregate_lsq as lsq
 from sofa_store.aggregate_markov import markov_order
+from sofa_store.bridge import components, find_bridges
 from sofa_store.config import StoreConfig
 from sofa_store.db import StoreDB
 from sofa_store.features import Features
 from sofa_store.intervals import Interval, interval, overlap_share
 from sofa_store.kendall import mean_photo_distance
 from sofa_store.vocabulary import VocabTree, build_tree
-from sofa_store.words import geometric_votes, multi_view_mask, representatives
+from sofa_store.words import geometric_votes, multi_view_mask, representatives, supported_mask
 
 log = logging.getLogger(__name__)
 
@@ -867,6 +868,17 @@ class Store:
                 self._install_table(ids)
         self._check_cancel()
         self._full_ranks()
+        # after the first fit (and its rank cleaning, which drops most look-alike matches between
+        # photos the fit places far apart) cut the links no pair supports, join what falls off the
+        # largest linked group through direct matches, and fit again
+        self._check_cancel()
+        changed = self._cut_weak_links(ids)
+        if c.bridge:
+            self._check_cancel()
+            changed |= self._add_bridges(ids)
+        if changed:
+            self._check_cancel()
+            self._full_ranks()
         self._built_photos = len(ids)
         fits = [
             float(self._o_mv[self._rows[p][0] : self._rows[p][1]].sum()) / max(1, len(self._features[p])) for p in ids
@@ -877,6 +889,85 @@ class Store:
         words_rows = {p: (self.generation, self._leaf[p], self._dist[p], self._ok[p]) for p in ids}
         self.db.replace_derived(words_rows, {"tree": tree.to_bytes(), "sofa": self._sofa_bytes()})
         self.last_build_s = time.perf_counter() - t0
+
+    def bridge_word_base(self) -> int:
+        """The lowest word id a bridge (a direct match added at the rebuild) can have: every leaf id
+        of the current tree (a base-K number of depth digits) lies below it."""
+        return int(self.tree.K**self.tree.depth) if self.tree is not None else 0
+
+    def _cut_weak_links(self, ids: list[str]) -> bool:
+        """Reject the observations that link their photo only through pairs sharing fewer than
+        config.link_min_shared words (words.supported_mask). Returns whether any was rejected."""
+        T = self.config.link_min_shared
+        if T <= 1:
+            return False
+        rows = np.flatnonzero(self._o_mv)
+        keep = supported_mask(self._o_photo[rows], self._o_word[rows], len(ids), T)
+        bad = rows[~keep]
+        for r in bad:
+            self._ok[ids[int(self._o_photo[r])]][int(self._o_feat[r])] = False
+        if len(bad):
+            self._install_table(ids)
+        return len(bad) > 0
+
+    def _add_bridges(self, ids: list[str]) -> bool:
+        """Join photos outside the largest linked group to it through verified direct matches
+        (sofa_store.bridge). A match extends the word one side already has to the other side,
+        or becomes a new word (ids from bridge_word_base() up, never a leaf of the tree, and small:
+        readers index dense tables by word id). Returns whether any word changed."""
+        c = self.config
+        rows = np.flatnonzero(self._o_mv)
+        label = components(self._o_photo[rows], self._o_word[rows], len(ids), max(1, c.link_min_shared))
+        if not (label != 0).any():
+            return False
+        feats = [self._features[p] for p in ids]
+        bridges = find_bridges(
+            feats,
+            label,
+            coarse=c.bridge_coarse,
+            partners=c.bridge_partners,
+            match_features=c.bridge_features,
+            ratio=c.bridge_ratio,
+            min_inliers=c.bridge_min_inliers,
+            min_inlier_share=c.bridge_min_inlier_share,
+            threshold=c.geo_threshold_px,
+            max_iters=c.geo_max_iters,
+            confidence=c.geo_confidence,
+            max_photos=c.bridge_max_photos,
+        )
+        if not bridges:
+            return False
+        mv_words = set(self._o_word[rows].tolist())
+        have = {p: set(self._leaf[p][self._ok[p] & (self._leaf[p] >= 0)].tolist()) for p in ids}
+        next_id = self.bridge_word_base()
+        changed = False
+        for a, b, ia, ib in bridges:
+            pa, pb = ids[a], ids[b]
+            for fa, fb in zip(ia.tolist(), ib.tolist(), strict=True):
+                la, lb = int(self._leaf[pa][fa]), int(self._leaf[pb][fb])
+                wa = la if (self._ok[pa][fa] and la in mv_words) else -1
+                wb = lb if (self._ok[pb][fb] and lb in mv_words) else -1
+                if wa >= 0 and wb >= 0:
+                    continue  # both already worded (the same word, or a conflict the matches cannot settle)
+                if wa >= 0:
+                    pairs = [(pb, fb, wa)]
+                elif wb >= 0:
+                    pairs = [(pa, fa, wb)]
+                else:
+                    pairs = [(pa, fa, next_id), (pb, fb, next_id)]
+                    next_id += 1
+                if any(w in have[p] for p, _, w in pairs):
+                    continue  # one feature per photo per word
+                for p, f, w in pairs:
+                    have[p].discard(int(self._leaf[p][f]))
+                    self._leaf[p][f] = w
+                    self._ok[p][f] = True
+                    have[p].add(w)
+                mv_words.add(pairs[0][2])
+                changed = True
+        if changed:
+            self._install_table(ids)
+        return changed
 
     # ----------------------------------------------------------------------- queries -------
     @_locked

@@ -166,3 +166,61 @@ def geometric_votes(
         np.add.at(outl, ra[~mask], 1)
         np.add.at(outl, rb[~mask], 1)
     return inl, outl, fitted
+
+
+def supported_mask(obs_photo: np.ndarray, obs_word: np.ndarray, n_photos: int, min_shared: int) -> np.ndarray:
+    """(M,) bool: the observations kept once words no longer link photo pairs sharing fewer than
+    ``min_shared`` words.
+
+    A word ties all its photos together in the rank aggregation. Its observers are grouped by the
+    strong pairs among them (pairs sharing >= min_shared words, directly or through other
+    observers of the word); the largest group keeps the word (ties: the group holding the lowest
+    photo index), the other observations are dropped. Repeated until stable (dropping can shrink
+    other pairs below the bar). Depends only on the table's content, not on its row order."""
+    M = len(obs_word)
+    keep = np.ones(M, bool)
+    if min_shared <= 1 or M == 0:
+        return keep
+    while True:
+        idx = np.flatnonzero(keep)
+        if len(idx) == 0:
+            return keep
+        S = shared_counts(obs_photo[idx], obs_word[idx], n_photos).tocsr()
+        order = idx[np.lexsort((obs_photo[idx], obs_word[idx]))]  # by word, then photo
+        ws = obs_word[order]
+        n = len(order)
+        starts = np.flatnonzero(np.r_[True, ws[1:] != ws[:-1]])
+        sizes = np.diff(np.r_[starts, n])
+        group = np.repeat(np.arange(len(starts)), sizes)
+        pos = np.arange(n) - starts[group]  # position inside the word's group (= photo order)
+        # every ordered pair of observers of the same word, and whether the pair is strong
+        n_pairs = sizes * sizes
+        g = np.repeat(np.arange(len(starts)), n_pairs)
+        k = np.arange(int(n_pairs.sum())) - np.repeat(np.cumsum(n_pairs) - n_pairs, n_pairs)
+        i = starts[g] + k // sizes[g]
+        j = starts[g] + k % sizes[g]
+        off = i != j
+        i, j = i[off], j[off]
+        ph = obs_photo[order]
+        strong = np.asarray(S[ph[i], ph[j]]).ravel() >= min_shared
+        i, j = i[strong], j[strong]
+        # connected groups of observers over strong pairs: propagate the lowest position
+        lab = pos.copy()
+        while True:
+            new = lab.copy()
+            np.minimum.at(new, i, lab[j])
+            if np.array_equal(new, lab):
+                break
+            lab = new
+        # per word the largest group keeps it (ties: the lowest label, i.e. the lowest photo)
+        key = group * (int(sizes.max()) + 1) + lab
+        uk, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
+        ug = uk // (int(sizes.max()) + 1)
+        pick = np.lexsort((uk, -cnt, ug))
+        first = np.r_[True, ug[pick][1:] != ug[pick][:-1]]
+        best = np.zeros(len(uk), bool)
+        best[pick[first]] = True
+        ok = best[inv] & (cnt[inv] >= 2)
+        if ok.all():
+            return keep
+        keep[order[~ok]] = False

@@ -92,10 +92,12 @@ def test_intervals_and_overlap(scene, built):
         theirs = set(scene.point_of[j][scene.point_of[j] >= 0])
         truth.append(len(mine & theirs) / len(mine))
     assert np.corrcoef([s for _, s in ov[1:]], truth)[0, 1] > 0.5
-    # a new view's words give nearly the same interval as the photo itself
+    # a new view's words give nearly the same interval as the photo itself (not exactly: the
+    # stored photo keeps only the words the weak-link cut left it, a new view sees every ranked
+    # word, also those at the photo's edges that it shares with few photos)
     q = built.quantize(scene.features[0])
     iq = built.interval_of_words(q[q >= 0])
-    assert np.allclose(iq, iv, atol=0.05)
+    assert np.allclose(iq, iv, atol=0.1)
 
 
 def test_queries_agree(scene, built):

@@ -17,7 +17,9 @@ burst: a crowd's burst at one replica, 200 photos x 500 features arriving at onc
 herz: ../shared/data/herz-jesus-p25 (features extracted once): build figures and the precision
   of word correspondences by the ground-truth epipolar test (< 2 px) for t_k = 0.9 and 0.5.
 world: a rendered world of simulations.world (default urban1, 60 photos): precision / recall of
-  word correspondences (same 3D point within 5 cm), Kendall vs the world's true order.
+  word correspondences (same 3D point within 5 cm), Kendall vs the world's true order; baseline in
+  the same process: the store without the weak-link cut and the bridges (StoreConfig link_min_shared=0,
+  bridge=False), build time ratio.
 """
 
 from __future__ import annotations
@@ -382,8 +384,14 @@ def bench_world(scene: str = "urban1", n: int = 60, radius: float = 0.05) -> dic
         nb = tree.query_ball_point(allp[sel], r=radius)
         # one true correspondence per feature and later photo that sees the same point
         n_true += sum(len({int(owner[q]) for q in lst if owner[q] > i}) for lst in nb)
-    for t_k in (0.9, 0.5):
-        s, ingest_s, rebuild_s = _build(feats, StoreConfig(t_k=t_k))
+    # baseline in the same process: the same store without the weak-link cut and the bridges
+    variants = [
+        ("tk0.9", StoreConfig(t_k=0.9)),
+        ("tk0.5", StoreConfig(t_k=0.5)),
+        ("tk0.9_no_link_cut", StoreConfig(t_k=0.9, link_min_shared=0, bridge=False)),
+    ]
+    for name, cfg in variants:
+        s, ingest_s, rebuild_s = _build(feats, cfg)
         ia_all, ib_all, pairs = word_pairs(s, ids)
         good = tot = 0
         for ia, ib, (i, j) in zip(ia_all, ib_all, pairs, strict=True):
@@ -414,7 +422,7 @@ def bench_world(scene: str = "urban1", n: int = 60, radius: float = 0.05) -> dic
         S = shared_counts(ph, wd, len(ids))
         n_comp, _ = connected_components(S.multiply(S >= 10), directed=False)
         st = s.stats()
-        out[f"tk{t_k}"] = {
+        out[name] = {
             "build_s": ingest_s + rebuild_s,
             "multi_view_words": st["multi_view_words"],
             "correspondences": tot,
@@ -428,6 +436,7 @@ def bench_world(scene: str = "urban1", n: int = 60, radius: float = 0.05) -> dic
             "photo_own_vs_true_y": float(np.mean([f[1] for f in fl])) if fl else float("nan"),
             "photo_graph_components": int(n_comp),
         }
+    out["ratio_build_vs_no_link_cut"] = out["tk0.9"]["build_s"] / max(out["tk0.9_no_link_cut"]["build_s"], 1e-9)
     return out
 
 

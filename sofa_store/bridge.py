@@ -1,0 +1,135 @@
+"""Bridges: geometric links the dictionary missed between weakly linked groups of photos.
+
+With ~1 feature per leaf (t_k = 0.9) the vocabulary tree splits many true correspondences
+between photos seen from rather different places (RootSIFT distance ~0.3): a group of photos
+(e.g. of something beside the crowd) can end up with no reliable word link to the rest, and
+then its ranks are set by nothing but look-alike textures. Once the weak links are cut (see
+``words.supported_mask``), the photo graph (pairs sharing enough words) falls into connected
+components; every photo outside the largest one is matched directly (mutual nearest neighbours
+with a ratio test) against the largest component's photos: a coarse screen on each photo's
+largest-scale features picks the best partners, full matching and a robust fundamental matrix
+(OpenCV USAC MAGSAC) keep only geometrically consistent matches. Pure arrays in, arrays out.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+
+from sofa_store.features import Features
+from sofa_store.words import pair_inliers, shared_counts
+
+
+def components(obs_photo: np.ndarray, obs_word: np.ndarray, n_photos: int, min_shared: int) -> np.ndarray:
+    """(P,) int64 component label of each photo in the graph of pairs sharing >= min_shared words;
+    label 0 is the largest component (ties: the one holding the lowest photo index), the others
+    follow by size. Photos without words are components of their own."""
+    S = shared_counts(obs_photo, obs_word, n_photos).tocsr()
+    S.setdiag(0)
+    S.eliminate_zeros()
+    A = (S >= max(1, min_shared)).astype(np.int8)
+    n, lab = connected_components(sp.csr_matrix(A), directed=False)
+    size = np.bincount(lab, minlength=n)
+    first = np.full(n, n_photos, np.int64)
+    np.minimum.at(first, lab, np.arange(n_photos))
+    order = np.lexsort((first, -size))  # largest first, then by lowest photo index
+    remap = np.empty(n, np.int64)
+    remap[order] = np.arange(n)
+    return remap[lab]
+
+
+def _coarse(f: Features, n: int) -> np.ndarray:
+    """Indices of the n largest-scale features (ties by index): the most repeatable across views."""
+    order = np.lexsort((np.arange(len(f.scales)), -np.asarray(f.scales, np.float64)))
+    return np.sort(order[:n])
+
+
+def mutual_ratio_matches(da: np.ndarray, db: np.ndarray, ratio: float) -> tuple[np.ndarray, np.ndarray]:
+    """Mutual nearest neighbours of unit-norm descriptors da (Na, 128), db (Nb, 128) passing the
+    ratio test on distances both ways. Returns index arrays (M,), (M,) sorted by the first."""
+    if len(da) < 2 or len(db) < 2:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    sim = da @ db.T
+    ab = np.argmax(sim, axis=1)
+    ba = np.argmax(sim, axis=0)
+    ia = np.flatnonzero(ba[ab] == np.arange(len(da)))
+    ib = ab[ia]
+    top2a = -np.partition(-sim[ia], 1, axis=1)[:, :2]
+    top2b = -np.partition(-sim[:, ib].T, 1, axis=1)[:, :2]
+
+    def dist(s):
+        return np.sqrt(np.maximum(0.0, 2.0 - 2.0 * s))
+
+    ok = (dist(top2a[:, 0]) < ratio * dist(top2a[:, 1])) & (dist(top2b[:, 0]) < ratio * dist(top2b[:, 1]))
+    return ia[ok].astype(np.int64), ib[ok].astype(np.int64)
+
+
+def find_bridges(
+    feats: list[Features],
+    label: np.ndarray,
+    *,
+    coarse: int = 400,
+    partners: int = 3,
+    match_features: int = 1500,
+    ratio: float = 0.8,
+    min_inliers: int = 15,
+    min_inlier_share: float = 0.3,
+    threshold: float = 3.0,
+    max_iters: int = 2000,
+    confidence: float = 0.999,
+    max_photos: int = 30,
+) -> list[tuple[int, int, np.ndarray, np.ndarray]]:
+    """Verified matches between each photo outside component 0 and its best partners in
+    component 0. feats: the photos' features (P,), label: (P,) from ``components``. Returns
+    (photo a, photo b, features of a (M,), features of b (M,)) per bridged pair, a outside the
+    main component; at most ``max_photos`` photos are bridged (smallest components last). The
+    full matching uses each photo's ``match_features`` largest-scale features (cost bound)."""
+    main = np.flatnonzero(label == 0)
+    weak = np.flatnonzero(label != 0)
+    if len(main) == 0 or len(weak) == 0:
+        return []
+    weak = weak[np.lexsort((weak, label[weak]))][:max_photos]
+    cidx = [_coarse(feats[p], coarse) for p in main]
+    cdesc = np.concatenate([feats[p].descriptors_float()[c] for p, c in zip(main, cidx, strict=True)])
+    cown = np.concatenate([np.full(len(c), k) for k, c in enumerate(cidx)])
+    out = []
+    for a in weak:
+        fa = feats[a]
+        da_all = fa.descriptors_float()
+        qa = da_all[_coarse(fa, coarse)]
+        sa = _coarse(fa, match_features)
+        da = da_all[sa]
+        # coarse screen: ratio-test nearest neighbours of a's coarse features among all main photos'
+        # coarse features, counted per photo
+        sim = qa @ cdesc.T
+        top = np.argpartition(-sim, 1, axis=1)[:, :2]
+        s2 = np.take_along_axis(sim, top, axis=1)
+        swap = s2[:, 1] > s2[:, 0]
+        best = np.where(swap, top[:, 1], top[:, 0])
+        s_best = np.maximum(s2[:, 0], s2[:, 1])
+        s_sec = np.minimum(s2[:, 0], s2[:, 1])
+        d1 = np.sqrt(np.maximum(0.0, 2 - 2 * s_best))
+        d2 = np.sqrt(np.maximum(0.0, 2 - 2 * s_sec))
+        votes = np.bincount(cown[best[d1 < ratio * d2]], minlength=len(main))
+        cand = np.lexsort((main, -votes))[:partners]
+        for k in cand:
+            if votes[k] == 0:
+                continue
+            b = int(main[k])
+            sb = _coarse(feats[b], match_features)
+            ia, ib = mutual_ratio_matches(da, feats[b].descriptors_float()[sb], ratio)
+            ia, ib = sa[ia], sb[ib]
+            if len(ia) < min_inliers:
+                continue
+            mask = pair_inliers(
+                fa.keypoints[ia].astype(np.float64),
+                feats[b].keypoints[ib].astype(np.float64),
+                threshold,
+                max_iters,
+                confidence,
+            )
+            if mask is None or mask.sum() < min_inliers or mask.mean() < min_inlier_share:
+                continue
+            out.append((int(a), b, ia[mask], ib[mask]))
+    return out
