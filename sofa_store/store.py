@@ -15,6 +15,13 @@ word, averaged over the last ``rebuild_fit_window`` incremental photos, dropped 
 ``rebuild_fit_drop`` times the share measured over the photos at build time. Rule (a) keeps the
 total work of repeated rebuilds within a constant factor of one build; rule (b) catches a crowd
 that turns to a part of the scene the tree never saw.
+
+Rebuild pipeline: dictionary -> one word per photo per leaf -> geometric check of the photo pairs
+sharing many words -> first rank fit with rank cleaning -> weak-link cut (a word links photos only
+through pairs sharing >= config.link_min_shared words, words.supported_mask) -> bridges for the
+photos that fell off the largest linked group (direct matches + F, sofa_store.bridge) -> second
+rank fit. Incremental ingests (add_photo between rebuilds) keep the geometric check and the
+warm-started ranks only; the cut and the bridges wait for the next rebuild.
 """
 
 from __future__ import annotations

@@ -6,7 +6,10 @@ leaf centroid. Raw words at the paper's t_k = 0.9 are only ~2/3 right on real ph
 (DESIGN.md), so observations are cleaned geometrically: for photo pairs sharing many words, a
 fundamental matrix is fitted robustly (OpenCV USAC MAGSAC) to their word correspondences and
 each observation collects inlier/outlier votes; an observation with more outlier than inlier
-votes is rejected. Pure arrays in, arrays out (cv2 only for the robust F fit).
+votes is rejected. A pair sharing only a few words is too small a sample for F, and such pairs
+are as often look-alike textures as the same scene: ``supported_mask`` keeps a word only among
+photos joined by pairs sharing enough words. Pure arrays in, arrays out (cv2 only for the robust
+F fit).
 """
 
 from __future__ import annotations
