@@ -201,3 +201,22 @@ def test_mutual_ratio_matches_on_known_pairs():
     b /= np.linalg.norm(b, axis=1, keepdims=True)
     ia, ib = mutual_ratio_matches(a.astype(np.float32), b.astype(np.float32), 0.8)
     assert len(ia) == 200 and np.array_equal(perm[ib], ia)
+
+
+def test_incremental_ingest_after_a_bridged_rebuild():
+    photos, truth, side = _scene(seed=2)
+    last = photos[5]  # a main-crowd photo, ingested after the rebuild
+    rest = [p for p in photos if p[0] != last[0]]
+    s = _build(rest, StoreConfig())
+    assert (s.ranks()[0] >= s.bridge_word_base()).any()
+    assert s.add_photo(last[0], last[1], K=last[2]) is True
+    w = s.words_of(last[0])
+    rx, _ = s.rank_of(w[w >= 0])
+    assert np.isfinite(rx).sum() >= 50
+    # its words sit where its neighbours' do (ground truth: the mean true x of its points)
+    words, rxa, tr = _truth(s, photos, truth)
+    sel = np.isin(words, w[w >= 0])
+    assert abs(float(np.median(rxa[sel])) - float(np.median(tr[sel]))) < 0.1
+    iv = s.interval(last[0])
+    assert np.isfinite(iv).all()
+    assert _side_error(s, photos, truth, side) < 0.1
