@@ -45,6 +45,9 @@ class GuidanceConfig:
     inter_sigma_rel: float = 0.25  # ... or share of its distance from the view centre
     max_link_photos: int = 24  # photos linked at most in a step that finds no intermediate point among the first
     graph_min_shared: int = 0  # > 0: intermediate words must be nearer the target in the overlap graph; 0: paper
+    side_fallback: bool = True  # no rank-box word usable: any shared word on B_T's side (planner._toward_side)
+    side_candidates: int = 8  # ... of this many passing words, the one leading farthest that way
+    side_max_offset: float = 1.0  # ... offsets beyond this share of the view width count as this (less sure)
     rank_margin: float = 0.05  # intermediate candidates: the B_c..B_T rank box widened by this (SOFA rank noise)
     target_min_f_inliers: int = 20  # I_d <-> photo F inliers to look for the target in that photo
     target_min_local: int = 8  # local correspondences agreeing on the target's affine map

@@ -336,6 +336,7 @@ class StepPlanner:
         tried = 0
         why = {"no_transfer": 0, "parallel": 0, "near": 0, "side": 0}  # rejected candidates, by reason
         extra.update(cand_box=int(len(cand)), cand_why=why, graph=graph)
+        side = 0.0 if graph or abs(gamma - alpha) <= 0.05 else float(np.sign(gamma - alpha))
         for b in cand:
             o = obs.get(int(b))
             if o is None or len(o) < cfg.min_support:
@@ -343,26 +344,75 @@ class StepPlanner:
             tried += 1
             if tried > cfg.max_candidates:
                 break
-            sp = transfer_supported(links, {p: (xy, 1.0) for p, xy in o.items()}, size, cfg)
-            if sp.point is None or len(sp.support) < cfg.min_support:
-                why["no_transfer"] += 1
-                continue
-            if not _well_determined(sp, size, cfg, sigma=cfg.inter_sigma, sigma_rel=cfg.inter_sigma_rel):
-                why["parallel"] += 1
-                continue  # nearly parallel lines: the point could lie anywhere along them
-            # progress: the point must lead Bob away from where he looks (a fifth of the view at least)
-            # and, when the x ranks of B_c and B_T clearly differ, to the same side as B_T. Behind
-            # the view the pixel is the point's mirror image: it is far away, the other way.
-            v = (sp.point - np.array([w / 2, h / 2])) * (-1.0 if sp.behind else 1.0)
-            if not sp.behind and np.hypot(v[0], v[1]) < 0.2 * w:
-                why["near"] += 1
-                continue
-            if not graph and abs(gamma - alpha) > 0.05 and np.sign(v[0]) != np.sign(gamma - alpha):
-                why["side"] += 1
+            sp, v, reason = self._candidate(links, o, size, side)
+            if reason is not None:
+                why[reason] += 1
                 continue
             extra = dict(extra, candidates_tried=tried)
             return _result(sp, size, K, final=False, word=int(b), config=cfg, extra=extra)
+        if side != 0.0 and cfg.side_fallback:
+            return self._toward_side(links, obs, size, K, side, alpha, extra)
         return None
+
+    def _candidate(self, links: Mapping[str, TwoView], o: Mapping[str, np.ndarray], size: tuple[int, int],
+                   side: float) -> tuple[SupportedPoint | None, np.ndarray | None, str | None]:
+        """Transfer one intermediate word from its observations ``o`` (photo id -> pixel (2,)) and
+        check it: (supported point, its offset from the view centre (2,) px, mirrored when behind,
+        rejection reason or None). ``side`` -1/+1: the point must lie to that side (0: any)."""
+        cfg = self.config
+        w, h = size
+        sp = transfer_supported(links, {p: (xy, 1.0) for p, xy in o.items()}, size, cfg)
+        if sp.point is None or len(sp.support) < cfg.min_support:
+            return sp, None, "no_transfer"
+        if not _well_determined(sp, size, cfg, sigma=cfg.inter_sigma, sigma_rel=cfg.inter_sigma_rel):
+            return sp, None, "parallel"  # nearly parallel lines: the point could lie anywhere along them
+        # progress: the point must lead Bob away from where he looks (a fifth of the view at least)
+        # and, when the x ranks of B_c and B_T clearly differ, to the same side as B_T. Behind
+        # the view the pixel is the point's mirror image: it is far away, the other way.
+        v = (sp.point - np.array([w / 2, h / 2])) * (-1.0 if sp.behind else 1.0)
+        if not sp.behind and np.hypot(v[0], v[1]) < 0.2 * w:
+            return sp, v, "near"
+        if side != 0.0 and np.sign(v[0]) != side:
+            return sp, v, "side"
+        return sp, v, None
+
+    def _toward_side(self, links: Mapping[str, TwoView], obs: Mapping[int, Mapping[str, np.ndarray]],
+                     size: tuple[int, int], K: np.ndarray | None, side: float, alpha: float,
+                     extra: dict) -> StepResult | None:
+        """Fallback when no word of the rank box B_c..B_T can be transferred usefully (departs from
+        paper 3.3.3, which then has no next view): the SIGN of gamma - alpha is kept (which way
+        to turn), its size is not trusted. On park3 the x rank of a stage backdrop's B_T was 0.47
+        while the words at the left edge of Bob's view, 27 deg nearer the target, ranked 0.1-0.2:
+        the box held only words near the view's centre ("near"). Here every word the linked photos
+        share is a candidate, most x-rank beyond B_c towards that side first; of the first
+        ``cfg.side_candidates`` that pass the checks, the one leading farthest that way (its offset
+        capped at ``cfg.side_max_offset`` view widths: a point far out is transferred less surely) is
+        the intermediate point."""
+        cfg = self.config
+        w, _ = size
+        many = np.array([b for b, o in obs.items() if len(o) >= cfg.min_support], np.int64)
+        if not len(many):
+            return None
+        rx, _ = self.store.rank_of(many)
+        ahead = side * (np.where(np.isfinite(rx), rx, alpha) - alpha)
+        order = many[np.argsort(-ahead, kind="stable")]
+        best: tuple[float, int, SupportedPoint] | None = None
+        passed = tried = 0
+        for b in order[: cfg.max_candidates * 2]:
+            tried += 1
+            sp, v, reason = self._candidate(links, obs[int(b)], size, side)
+            if reason is not None:
+                continue
+            passed += 1
+            score = 0.0 if sp.behind else min(abs(float(v[0])), cfg.side_max_offset * w)  # behind: least sure
+            if best is None or score > best[0]:
+                best = (score, int(b), sp)
+            if passed >= cfg.side_candidates:
+                break
+        extra = dict(extra, side_fallback=True, side_tried=tried, side_passed=passed)
+        if best is None:
+            return None
+        return _result(best[2], size, K, final=False, word=best[1], config=cfg, extra=extra)
 
 
 def _well_determined(sp: SupportedPoint, size: tuple[int, int], cfg: GuidanceConfig,
