@@ -48,6 +48,10 @@ class GuidanceConfig:
     side_fallback: bool = True  # no rank-box word usable: any shared word on B_T's side (planner._toward_side)
     side_candidates: int = 8  # ... of this many passing words, the one leading farthest that way
     side_max_offset: float = 1.0  # ... offsets beyond this share of the view width count as this (less sure)
+    chain_turn: bool = True  # K known: which way to turn from rotations chained to the target's photos (chain.py)
+    chain_min_shared: int = 10  # ... photos sharing at least this many SOFA words may be a hop of a chain
+    chain_max_verify: int = 24  # ... new photo-photo F verified per step at most (cached for the session)
+    chain_min_yaw: float = 30.0  # ... its yaw overrides the ranks' side from this many degrees (no rank side: a third)
     rank_margin: float = 0.05  # intermediate candidates: the B_c..B_T rank box widened by this (SOFA rank noise)
     target_min_f_inliers: int = 20  # I_d <-> photo F inliers to look for the target in that photo
     target_min_local: int = 8  # local correspondences agreeing on the target's affine map

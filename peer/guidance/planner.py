@@ -279,6 +279,43 @@ class StepPlanner:
                               max_radius_px=cfg.target_radius * diag, seed=cfg.seed)
         return None if loc is None else loc.point
 
+    def chains(self):
+        """The session's RotationChains (peer.guidance.chain) over the store photos, built once."""
+        ch = self.__dict__.get("_chains")
+        if ch is None:
+            from peer.geometry.fundamental import fit_two_view, match_grouped
+            from peer.guidance.chain import RotationChains
+            from peer.guidance.graph import shared_words
+
+            cfg = self.config
+            ids, A = shared_words({p: self.words_of(p) for p in self.store.photo_ids()})
+
+            def pair(a: str, b: str) -> TwoView | None:
+                fa, fb = self.features(a), self.features(b)
+                try:
+                    seeds = self.store.correspondences(a, b)
+                except Exception:  # no dictionary: descriptor matches alone
+                    seeds = None
+                if getattr(fa, "coarse", None) is not None and cfg.coarse_match:
+                    ia, ib = match_grouped(fa.layout(1), fb.layout(cfg.coarse_view_nodes), ratio=cfg.ratio)
+                else:
+                    return two_view(fa.keypoints, fa.descriptors_float(), fb.keypoints, fb.descriptors_float(),
+                                    seed_pairs=seeds, ratio=cfg.ratio, threshold_px=cfg.f_threshold_px,
+                                    min_inliers=cfg.min_f_inliers, seed=cfg.seed)
+                return fit_two_view(fa.keypoints, fb.keypoints, ia, ib, seed_pairs=seeds,
+                                    threshold_px=cfg.f_threshold_px, min_inliers=cfg.min_f_inliers, seed=cfg.seed)
+
+            def K_of(pid: str) -> np.ndarray | None:
+                try:
+                    k = self.store.photo_K(pid)
+                except Exception:
+                    return None
+                return None if k is None else np.asarray(k, float)
+
+            ch = self._chains = RotationChains(ids, A, pair, K_of, cfg.chain_min_shared, cfg.chain_max_verify,
+                                               cfg.min_f_inliers)
+        return ch
+
     def _intermediate(self, view: Features, vw: np.ndarray, links: Mapping[str, TwoView],
                       size: tuple[int, int], K: np.ndarray | None, extra: dict) -> StepResult | None:
         cfg = self.config
@@ -337,6 +374,12 @@ class StepPlanner:
         why = {"no_transfer": 0, "parallel": 0, "near": 0, "side": 0}  # rejected candidates, by reason
         extra.update(cand_box=int(len(cand)), cand_why=why, graph=graph)
         side = 0.0 if graph or abs(gamma - alpha) <= 0.05 else float(np.sign(gamma - alpha))
+        chain = self._chain_side(links, K, side, extra)
+        if chain is not None:  # the chained rotations contradict the ranks (or the ranks cannot tell)
+            turn, yaw = chain
+            # aim about as far as the chain says (it is coarse: never less than the "near" fifth of the view)
+            goal = float(np.asarray(K, float)[0, 0] * np.tan(np.radians(min(abs(yaw), 80.0))))
+            return self._toward_side(links, obs, size, K, turn, alpha, dict(extra, chain_side=True), goal_px=goal)
         for b in cand:
             o = obs.get(int(b))
             if o is None or len(o) < cfg.min_support:
@@ -350,8 +393,11 @@ class StepPlanner:
                 continue
             extra = dict(extra, candidates_tried=tried)
             return _result(sp, size, K, final=False, word=int(b), config=cfg, extra=extra)
-        if side != 0.0 and cfg.side_fallback:
-            return self._toward_side(links, obs, size, K, side, alpha, extra)
+        if cfg.side_fallback:
+            # no clear rank side: as a last resort the sign of even a small rank difference
+            weak = side if side != 0.0 else float(np.sign(gamma - alpha)) if not graph else 0.0
+            if weak != 0.0:
+                return self._toward_side(links, obs, size, K, weak, alpha, dict(extra, weak_side=side == 0.0))
         return None
 
     def _candidate(self, links: Mapping[str, TwoView], o: Mapping[str, np.ndarray], size: tuple[int, int],
@@ -376,9 +422,35 @@ class StepPlanner:
             return sp, v, "side"
         return sp, v, None
 
+    def _chain_side(self, links: Mapping[str, TwoView], K: np.ndarray | None, side: float,
+                    extra: dict) -> tuple[float, float] | None:
+        """(The way to turn, -1 left / +1 right, and the chain's yaw in degrees) by rotations chained
+        to a photo holding the target (peer.guidance.chain; departs from paper 3.3.3), when it
+        overrides the ranks' ``side``: the chain's yaw reaches ``cfg.chain_min_yaw`` degrees and the
+        ranks say the other way, or the ranks cannot tell (then a third of it suffices; also once
+        the chain has contradicted the ranks in this session). None: the ranks decide."""
+        cfg = self.config
+        if not cfg.chain_turn or K is None or not self.target_points:
+            return None
+        cd = self.chains().direction(links, np.asarray(K, float), self.target_points)
+        if cd is None:
+            return None
+        extra.update(chain_yaw=round(cd.yaw_deg, 1), chain_hops=len(cd.path))
+        turn = float(np.sign(cd.yaw_deg))
+        # once the chain has clearly contradicted the ranks in this session, B_T's rank is known to
+        # be wrong: the chain decides from then on from a third of the yaw (the chain's yaw is coarse,
+        # translation is ignored: 15 deg for a target 51 deg away beside the crowd on park1)
+        lax = side == 0.0 or self.__dict__.get("_ranks_contradicted", False)
+        need = cfg.chain_min_yaw / 3.0 if lax else cfg.chain_min_yaw
+        if abs(cd.yaw_deg) < need or turn == side:
+            return None
+        if abs(cd.yaw_deg) >= cfg.chain_min_yaw and side != 0.0:
+            self._ranks_contradicted = True
+        return turn, cd.yaw_deg
+
     def _toward_side(self, links: Mapping[str, TwoView], obs: Mapping[int, Mapping[str, np.ndarray]],
                      size: tuple[int, int], K: np.ndarray | None, side: float, alpha: float,
-                     extra: dict) -> StepResult | None:
+                     extra: dict, goal_px: float | None = None) -> StepResult | None:
         """Fallback when no word of the rank box B_c..B_T can be transferred usefully (departs from
         paper 3.3.3, which then has no next view): the SIGN of gamma - alpha is kept (which way
         to turn), its size is not trusted. On park3 the x rank of a stage backdrop's B_T was 0.47
@@ -387,7 +459,9 @@ class StepPlanner:
         share is a candidate, most x-rank beyond B_c towards that side first; of the first
         ``cfg.side_candidates`` that pass the checks, the one leading farthest that way (its offset
         capped at ``cfg.side_max_offset`` view widths: a point far out is transferred less surely) is
-        the intermediate point."""
+        the intermediate point; with ``goal_px`` (how far that way the target is thought to be, px)
+        the one whose offset is nearest to it. Points behind the view are not taken here (their
+        transfers were the least reliable: a mirror pixel sends Bob far round)."""
         cfg = self.config
         w, _ = size
         many = np.array([b for b, o in obs.items() if len(o) >= cfg.min_support], np.int64)
@@ -403,8 +477,11 @@ class StepPlanner:
             sp, v, reason = self._candidate(links, obs[int(b)], size, side)
             if reason is not None:
                 continue
+            if sp.behind:
+                continue
             passed += 1
-            score = 0.0 if sp.behind else min(abs(float(v[0])), cfg.side_max_offset * w)  # behind: least sure
+            off = min(abs(float(v[0])), cfg.side_max_offset * w)
+            score = off if goal_px is None else -abs(off - min(goal_px, cfg.side_max_offset * w))
             if best is None or score > best[0]:
                 best = (score, int(b), sp)
             if passed >= cfg.side_candidates:
