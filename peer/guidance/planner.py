@@ -379,7 +379,10 @@ class StepPlanner:
             turn, yaw = chain
             # aim about as far as the chain says (it is coarse: never less than the "near" fifth of the view)
             goal = float(np.asarray(K, float)[0, 0] * np.tan(np.radians(min(abs(yaw), 80.0))))
-            return self._toward_side(links, obs, size, K, turn, alpha, dict(extra, chain_side=True), goal_px=goal)
+            r = self._toward_side(links, obs, size, K, turn, alpha, dict(extra, chain_side=True), goal_px=goal)
+            if r is not None:
+                return r
+            side = turn  # nothing that way among the shared words: the rank box, on the chain's side
         for b in cand:
             o = obs.get(int(b))
             if o is None or len(o) < cfg.min_support:
@@ -397,8 +400,39 @@ class StepPlanner:
             # no clear rank side: as a last resort the sign of even a small rank difference
             weak = side if side != 0.0 else float(np.sign(gamma - alpha)) if not graph else 0.0
             if weak != 0.0:
-                return self._toward_side(links, obs, size, K, weak, alpha, dict(extra, weak_side=side == 0.0))
-        return None
+                r = self._toward_side(links, obs, size, K, weak, alpha, dict(extra, weak_side=side == 0.0))
+                if r is not None:
+                    return r
+        return self._chain_point(links, size, K, extra)
+
+    def _chain_point(self, links: Mapping[str, TwoView], size: tuple[int, int], K: np.ndarray | None,
+                     extra: dict) -> StepResult | None:
+        """Last resort when no shared word can be transferred usefully: the chain's direction of
+        P_T itself (peer.guidance.chain) as the intermediate point. With one hop (a linked photo
+        holds P_T, the paper's single-image support set, section 5) that point lies on the target's
+        epipolar line from that photo (the line is drawn): Bob turns to bring it into the frame,
+        and the next view links more of the target's photos. Coarse (translation ignored): only a
+        way to go on, not an answer."""
+        cd = self.__dict__.get("_step_chain")
+        if cd is None or K is None or cd.angle_deg < 5.0:
+            return None
+        from peer.geometry.ept import Transfer
+
+        ph = np.asarray(K, float) @ cd.direction
+        if abs(ph[2]) < 1e-9:
+            return None
+        p = ph[:2] / ph[2]  # behind the view (d_z < 0): the mirror pixel
+        w, h = size
+        lines = np.zeros((0, 3))
+        if len(cd.path) == 1 and cd.path[0] in self.target_points and cd.path[0] in links:
+            from peer.geometry.fundamental import epipolar_lines
+
+            lines = epipolar_lines(links[cd.path[0]].F, np.asarray(self.target_points[cd.path[0]][0])[None])
+        dist = float(np.hypot(p[0] - w / 2.0, p[1] - h / 2.0))
+        t = Transfer(p, np.ones(len(lines), bool), np.zeros(len(lines)), 0.0, 0.5 * dist, np.array([1.0, 0.0]), "ok")
+        sp = SupportedPoint(t, list(cd.path[:1]), lines, np.zeros((0, 3)), list(cd.path[:1]),
+                            behind=bool(cd.direction[2] <= 0))
+        return _result(sp, size, K, final=False, word=None, config=self.config, extra=dict(extra, chain_point=True))
 
     def _candidate(self, links: Mapping[str, TwoView], o: Mapping[str, np.ndarray], size: tuple[int, int],
                    side: float) -> tuple[SupportedPoint | None, np.ndarray | None, str | None]:
@@ -430,9 +464,11 @@ class StepPlanner:
         ranks say the other way, or the ranks cannot tell (then a third of it suffices; also once
         the chain has contradicted the ranks in this session). None: the ranks decide."""
         cfg = self.config
+        self._step_chain = None
         if not cfg.chain_turn or K is None or not self.target_points:
             return None
         cd = self.chains().direction(links, np.asarray(K, float), self.target_points)
+        self._step_chain = cd  # for _chain_point in this step
         if cd is None:
             return None
         extra.update(chain_yaw=round(cd.yaw_deg, 1), chain_hops=len(cd.path))
@@ -486,6 +522,15 @@ class StepPlanner:
                 best = (score, int(b), sp)
             if passed >= cfg.side_candidates:
                 break
+        if best is None:
+            # nothing leads a fifth of the view that way: a smaller step that way (a tenth at least)
+            # rather than no next view
+            for b in order[: cfg.max_candidates * 2]:
+                sp, v, reason = self._candidate(links, obs[int(b)], size, side)
+                if reason == "near" and np.sign(v[0]) == side and abs(float(v[0])) >= 0.1 * w:
+                    if best is None or abs(float(v[0])) > best[0]:
+                        best = (abs(float(v[0])), int(b), sp)
+            extra = dict(extra, side_small=best is not None)
         extra = dict(extra, side_fallback=True, side_tried=tried, side_passed=passed)
         if best is None:
             return None
