@@ -7,6 +7,16 @@ give ranks alpha, alpha' and gamma, gamma'; every ranked word between them on bo
 candidate, sorted by d(B) = |sx(B) - gamma| + |sy(B) - gamma'|, and the first with a supporting
 set is transferred (status "intermediate"). A view that overlaps no stored photo is the failure
 the paper names ("no overlapping photo"). The store is only read.
+
+Departures from the paper in the choice of the intermediate point (each where the SOFA ranks were
+measured wrong on the park scenes; the paper's rank box and d(B) stay the first choice):
+- the way to turn from rotations chained over verified overlapping photos to a photo holding P_T
+  (peer.guidance.chain, needs K) overrides the sign of gamma - alpha when they clearly disagree
+  (``_chain_side``);
+- when no word of the rank box is usable, any shared word on the chosen side (``_toward_side``):
+  the sign of gamma - alpha is kept, its size is not trusted;
+- when nothing at all is usable, the chain's own direction of P_T (``_chain_point``; with one
+  linked photo holding P_T this is the paper's single-image support step of section 5).
 """
 
 from __future__ import annotations
