@@ -486,12 +486,18 @@ class StepPlanner:
         # once the chain has clearly contradicted the ranks in this session, B_T's rank is known to
         # be wrong: the chain decides from then on from a third of the yaw (the chain's yaw is coarse,
         # translation is ignored: 15 deg for a target 51 deg away beside the crowd on park1)
-        lax = side == 0.0 or self.__dict__.get("_ranks_contradicted", False)
-        need = cfg.chain_min_yaw / 3.0 if lax else cfg.chain_min_yaw
+        contradicted = self.__dict__.get("_ranks_contradicted", False)
+        need = cfg.chain_min_yaw / 3.0 if side == 0.0 or contradicted else cfg.chain_min_yaw
+        last = self.__dict__.get("_chain_turn")
+        if abs(cd.yaw_deg) < need and contradicted and last is not None and last != side:
+            # the ranks are known wrong and a small yaw is within the chain's error (a target
+            # photo near the target: large parallax): keep turning the way the chain last said
+            return last, cd.yaw_deg
         if abs(cd.yaw_deg) < need or turn == side:
             return None
         if abs(cd.yaw_deg) >= cfg.chain_min_yaw and side != 0.0:
             self._ranks_contradicted = True
+        self._chain_turn = turn
         return turn, cd.yaw_deg
 
     def _toward_side(self, links: Mapping[str, TwoView], obs: Mapping[int, Mapping[str, np.ndarray]],
