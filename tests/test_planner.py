@@ -155,3 +155,30 @@ def test_a_target_behind_the_view_turns_the_other_way():
     assert r.direction[0] < -0.9  # turn left
     true_deg = np.degrees(np.arccos(d_cam @ direction(view.K, np.array([640.0, 360.0])) / np.linalg.norm(d_cam)))
     assert r.rotation_deg > 90 and abs(r.rotation_deg - true_deg) < 1.0
+
+
+def test_side_fallback_when_the_rank_box_holds_no_usable_word(world):
+    """An empty rank box (as when B_T's rank is wrong in size, park3): the sign of gamma - alpha
+    alone still leads Bob towards the target (planner._toward_side); without the fallback the
+    step fails as the paper's planner would."""
+    from dataclasses import replace
+
+    from peer.guidance.planner import NO_SUPPORT
+
+    store = world["store"]
+    dest = extract_features(world["dest"])
+    dw = store.quantize(dest)
+    ok = np.flatnonzero(dw >= 0)
+    near = ok[np.argsort(np.linalg.norm(dest.keypoints[ok] - np.array(world["case"]["target"]), axis=1))[:10]]
+    rx, ry = store.rank_of(dw[near])
+    ranks = (float(np.nanmedian(rx)), float(np.nanmedian(ry)))
+    empty_box = replace(GuidanceConfig(), rank_margin=-1.0)  # no word lies in the box
+    view = extract_features(world["view"])
+    r = StepPlanner(store, {}, ranks, empty_box).step(view)
+    assert r.status == "intermediate" and r.extra.get("side_fallback") and r.word is not None
+    truth = np.array(world["case"]["truth"])
+    c = np.array([307.0, 204.0])
+    assert (r.point[0] - c[0]) * (truth[0] - c[0]) > 0  # the target's side
+    assert abs(r.point[0] - c[0]) >= 0.1 * 614
+    off = StepPlanner(store, {}, ranks, replace(empty_box, side_fallback=False)).step(view)
+    assert off.status == NO_SUPPORT
