@@ -52,6 +52,7 @@ class GuidanceConfig:
     chain_min_shared: int = 10  # ... photos sharing at least this many SOFA words may be a hop of a chain
     chain_max_verify: int = 24  # ... new photo-photo F verified per step at most (cached for the session)
     chain_min_yaw: float = 30.0  # ... its yaw overrides the ranks' side from this many degrees (no rank side: a third)
+    chain_max_photos: int = 2000  # ... stores with more photos: no chains (the word graph is a dense P x P matrix)
     rank_margin: float = 0.05  # intermediate candidates: the B_c..B_T rank box widened by this (SOFA rank noise)
     target_min_f_inliers: int = 20  # I_d <-> photo F inliers to look for the target in that photo
     target_min_local: int = 8  # local correspondences agreeing on the target's affine map

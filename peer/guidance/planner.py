@@ -477,6 +477,8 @@ class StepPlanner:
         self._step_chain = None
         if not cfg.chain_turn or K is None or not self.target_points:
             return None
+        if len(self.store.photo_ids()) > cfg.chain_max_photos:  # the word graph is a dense (P, P) matrix
+            return None
         cd = self.chains().direction(links, np.asarray(K, float), self.target_points)
         self._step_chain = cd  # for _chain_point in this step
         if cd is None:
