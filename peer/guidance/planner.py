@@ -7,6 +7,16 @@ give ranks alpha, alpha' and gamma, gamma'; every ranked word between them on bo
 candidate, sorted by d(B) = |sx(B) - gamma| + |sy(B) - gamma'|, and the first with a supporting
 set is transferred (status "intermediate"). A view that overlaps no stored photo is the failure
 the paper names ("no overlapping photo"). The store is only read.
+
+Departures from the paper in the choice of the intermediate point (each where the SOFA ranks were
+measured wrong on the park scenes; the paper's rank box and d(B) stay the first choice):
+- the way to turn from rotations chained over verified overlapping photos to a photo holding P_T
+  (peer.guidance.chain, needs K) overrides the sign of gamma - alpha when they clearly disagree
+  (``_chain_side``);
+- when no word of the rank box is usable, any shared word on the chosen side (``_toward_side``):
+  the sign of gamma - alpha is kept, its size is not trusted;
+- when nothing at all is usable, the chain's own direction of P_T (``_chain_point``; with one
+  linked photo holding P_T this is the paper's single-image support step of section 5).
 """
 
 from __future__ import annotations
@@ -279,6 +289,43 @@ class StepPlanner:
                               max_radius_px=cfg.target_radius * diag, seed=cfg.seed)
         return None if loc is None else loc.point
 
+    def chains(self):
+        """The session's RotationChains (peer.guidance.chain) over the store photos, built once."""
+        ch = self.__dict__.get("_chains")
+        if ch is None:
+            from peer.geometry.fundamental import fit_two_view, match_grouped
+            from peer.guidance.chain import RotationChains
+            from peer.guidance.graph import shared_words
+
+            cfg = self.config
+            ids, A = shared_words({p: self.words_of(p) for p in self.store.photo_ids()})
+
+            def pair(a: str, b: str) -> TwoView | None:
+                fa, fb = self.features(a), self.features(b)
+                try:
+                    seeds = self.store.correspondences(a, b)
+                except Exception:  # no dictionary: descriptor matches alone
+                    seeds = None
+                if getattr(fa, "coarse", None) is not None and cfg.coarse_match:
+                    ia, ib = match_grouped(fa.layout(1), fb.layout(cfg.coarse_view_nodes), ratio=cfg.ratio)
+                else:
+                    return two_view(fa.keypoints, fa.descriptors_float(), fb.keypoints, fb.descriptors_float(),
+                                    seed_pairs=seeds, ratio=cfg.ratio, threshold_px=cfg.f_threshold_px,
+                                    min_inliers=cfg.min_f_inliers, seed=cfg.seed)
+                return fit_two_view(fa.keypoints, fb.keypoints, ia, ib, seed_pairs=seeds,
+                                    threshold_px=cfg.f_threshold_px, min_inliers=cfg.min_f_inliers, seed=cfg.seed)
+
+            def K_of(pid: str) -> np.ndarray | None:
+                try:
+                    k = self.store.photo_K(pid)
+                except Exception:
+                    return None
+                return None if k is None else np.asarray(k, float)
+
+            ch = self._chains = RotationChains(ids, A, pair, K_of, cfg.chain_min_shared, cfg.chain_max_verify,
+                                               cfg.min_f_inliers)
+        return ch
+
     def _intermediate(self, view: Features, vw: np.ndarray, links: Mapping[str, TwoView],
                       size: tuple[int, int], K: np.ndarray | None, extra: dict) -> StepResult | None:
         cfg = self.config
@@ -336,6 +383,16 @@ class StepPlanner:
         tried = 0
         why = {"no_transfer": 0, "parallel": 0, "near": 0, "side": 0}  # rejected candidates, by reason
         extra.update(cand_box=int(len(cand)), cand_why=why, graph=graph)
+        side = 0.0 if graph or abs(gamma - alpha) <= 0.05 else float(np.sign(gamma - alpha))
+        chain = self._chain_side(links, K, side, extra)
+        if chain is not None:  # the chained rotations contradict the ranks (or the ranks cannot tell)
+            turn, yaw = chain
+            # aim about as far as the chain says (it is coarse: never less than the "near" fifth of the view)
+            goal = float(np.asarray(K, float)[0, 0] * np.tan(np.radians(min(abs(yaw), 80.0))))
+            r = self._toward_side(links, obs, size, K, turn, alpha, dict(extra, chain_side=True), goal_px=goal)
+            if r is not None:
+                return r
+            side = turn  # nothing that way among the shared words: the rank box, on the chain's side
         for b in cand:
             o = obs.get(int(b))
             if o is None or len(o) < cfg.min_support:
@@ -343,26 +400,159 @@ class StepPlanner:
             tried += 1
             if tried > cfg.max_candidates:
                 break
-            sp = transfer_supported(links, {p: (xy, 1.0) for p, xy in o.items()}, size, cfg)
-            if sp.point is None or len(sp.support) < cfg.min_support:
-                why["no_transfer"] += 1
-                continue
-            if not _well_determined(sp, size, cfg, sigma=cfg.inter_sigma, sigma_rel=cfg.inter_sigma_rel):
-                why["parallel"] += 1
-                continue  # nearly parallel lines: the point could lie anywhere along them
-            # progress: the point must lead Bob away from where he looks (a fifth of the view at least)
-            # and, when the x ranks of B_c and B_T clearly differ, to the same side as B_T. Behind
-            # the view the pixel is the point's mirror image: it is far away, the other way.
-            v = (sp.point - np.array([w / 2, h / 2])) * (-1.0 if sp.behind else 1.0)
-            if not sp.behind and np.hypot(v[0], v[1]) < 0.2 * w:
-                why["near"] += 1
-                continue
-            if not graph and abs(gamma - alpha) > 0.05 and np.sign(v[0]) != np.sign(gamma - alpha):
-                why["side"] += 1
+            sp, v, reason = self._candidate(links, o, size, side)
+            if reason is not None:
+                why[reason] += 1
                 continue
             extra = dict(extra, candidates_tried=tried)
             return _result(sp, size, K, final=False, word=int(b), config=cfg, extra=extra)
-        return None
+        if cfg.side_fallback:
+            # no clear rank side: as a last resort the sign of even a small rank difference
+            weak = side if side != 0.0 else float(np.sign(gamma - alpha)) if not graph else 0.0
+            if weak != 0.0:
+                r = self._toward_side(links, obs, size, K, weak, alpha, dict(extra, weak_side=side == 0.0))
+                if r is not None:
+                    return r
+        return self._chain_point(links, size, K, extra)
+
+    def _chain_point(self, links: Mapping[str, TwoView], size: tuple[int, int], K: np.ndarray | None,
+                     extra: dict) -> StepResult | None:
+        """Last resort when no shared word can be transferred usefully: the chain's direction of
+        P_T itself (peer.guidance.chain) as the intermediate point. With one hop (a linked photo
+        holds P_T, the paper's single-image support set, section 5) that point lies on the target's
+        epipolar line from that photo (the line is drawn): Bob turns to bring it into the frame,
+        and the next view links more of the target's photos. Coarse (translation ignored): only a
+        way to go on, not an answer."""
+        cd = self.__dict__.get("_step_chain")
+        if cd is None or K is None or cd.angle_deg < 5.0:
+            return None
+        from peer.geometry.ept import Transfer
+
+        ph = np.asarray(K, float) @ cd.direction
+        if abs(ph[2]) < 1e-9:
+            return None
+        p = ph[:2] / ph[2]  # behind the view (d_z < 0): the mirror pixel
+        w, h = size
+        lines = np.zeros((0, 3))
+        if len(cd.path) == 1 and cd.path[0] in self.target_points and cd.path[0] in links:
+            from peer.geometry.fundamental import epipolar_lines
+
+            lines = epipolar_lines(links[cd.path[0]].F, np.asarray(self.target_points[cd.path[0]][0])[None])
+        dist = float(np.hypot(p[0] - w / 2.0, p[1] - h / 2.0))
+        t = Transfer(p, np.ones(len(lines), bool), np.zeros(len(lines)), 0.0, 0.5 * dist, np.array([1.0, 0.0]), "ok")
+        sp = SupportedPoint(t, list(cd.path[:1]), lines, np.zeros((0, 3)), list(cd.path[:1]),
+                            behind=bool(cd.direction[2] <= 0))
+        return _result(sp, size, K, final=False, word=None, config=self.config, extra=dict(extra, chain_point=True))
+
+    def _candidate(self, links: Mapping[str, TwoView], o: Mapping[str, np.ndarray], size: tuple[int, int],
+                   side: float) -> tuple[SupportedPoint | None, np.ndarray | None, str | None]:
+        """Transfer one intermediate word from its observations ``o`` (photo id -> pixel (2,)) and
+        check it: (supported point, its offset from the view centre (2,) px, mirrored when behind,
+        rejection reason or None). ``side`` -1/+1: the point must lie to that side (0: any)."""
+        cfg = self.config
+        w, h = size
+        sp = transfer_supported(links, {p: (xy, 1.0) for p, xy in o.items()}, size, cfg)
+        if sp.point is None or len(sp.support) < cfg.min_support:
+            return sp, None, "no_transfer"
+        if not _well_determined(sp, size, cfg, sigma=cfg.inter_sigma, sigma_rel=cfg.inter_sigma_rel):
+            return sp, None, "parallel"  # nearly parallel lines: the point could lie anywhere along them
+        # progress: the point must lead Bob away from where he looks (a fifth of the view at least)
+        # and, when the x ranks of B_c and B_T clearly differ, to the same side as B_T. Behind
+        # the view the pixel is the point's mirror image: it is far away, the other way.
+        v = (sp.point - np.array([w / 2, h / 2])) * (-1.0 if sp.behind else 1.0)
+        if not sp.behind and np.hypot(v[0], v[1]) < 0.2 * w:
+            return sp, v, "near"
+        if side != 0.0 and np.sign(v[0]) != side:
+            return sp, v, "side"
+        return sp, v, None
+
+    def _chain_side(self, links: Mapping[str, TwoView], K: np.ndarray | None, side: float,
+                    extra: dict) -> tuple[float, float] | None:
+        """(The way to turn, -1 left / +1 right, and the chain's yaw in degrees) by rotations chained
+        to a photo holding the target (peer.guidance.chain; departs from paper 3.3.3), when it
+        overrides the ranks' ``side``: the chain's yaw reaches ``cfg.chain_min_yaw`` degrees and the
+        ranks say the other way, or the ranks cannot tell (then a third of it suffices; also once
+        the chain has contradicted the ranks in this session). None: the ranks decide."""
+        cfg = self.config
+        self._step_chain = None
+        if not cfg.chain_turn or K is None or not self.target_points:
+            return None
+        if len(self.store.photo_ids()) > cfg.chain_max_photos:  # the word graph is a dense (P, P) matrix
+            return None
+        cd = self.chains().direction(links, np.asarray(K, float), self.target_points)
+        self._step_chain = cd  # for _chain_point in this step
+        if cd is None:
+            return None
+        extra.update(chain_yaw=round(cd.yaw_deg, 1), chain_hops=len(cd.path))
+        turn = float(np.sign(cd.yaw_deg))
+        # once the chain has clearly contradicted the ranks in this session, B_T's rank is known to
+        # be wrong: the chain decides from then on from a third of the yaw (the chain's yaw is coarse,
+        # translation is ignored: 15 deg for a target 51 deg away beside the crowd on park1)
+        contradicted = self.__dict__.get("_ranks_contradicted", False)
+        need = cfg.chain_min_yaw / 3.0 if side == 0.0 or contradicted else cfg.chain_min_yaw
+        last = self.__dict__.get("_chain_turn")
+        if abs(cd.yaw_deg) < need and contradicted and last is not None and last != side:
+            # the ranks are known wrong and a small yaw is within the chain's error (a target
+            # photo near the target: large parallax): keep turning the way the chain last said
+            return last, cd.yaw_deg
+        if abs(cd.yaw_deg) < need or turn == side:
+            return None
+        if abs(cd.yaw_deg) >= cfg.chain_min_yaw and side != 0.0:
+            self._ranks_contradicted = True
+        self._chain_turn = turn
+        return turn, cd.yaw_deg
+
+    def _toward_side(self, links: Mapping[str, TwoView], obs: Mapping[int, Mapping[str, np.ndarray]],
+                     size: tuple[int, int], K: np.ndarray | None, side: float, alpha: float,
+                     extra: dict, goal_px: float | None = None) -> StepResult | None:
+        """Fallback when no word of the rank box B_c..B_T can be transferred usefully (departs from
+        paper 3.3.3, which then has no next view): the SIGN of gamma - alpha is kept (which way
+        to turn), its size is not trusted. On park3 the x rank of a stage backdrop's B_T was 0.47
+        while the words at the left edge of Bob's view, 27 deg nearer the target, ranked 0.1-0.2:
+        the box held only words near the view's centre ("near"). Here every word the linked photos
+        share is a candidate, most x-rank beyond B_c towards that side first; of the first
+        ``cfg.side_candidates`` that pass the checks, the one leading farthest that way (its offset
+        capped at ``cfg.side_max_offset`` view widths: a point far out is transferred less surely) is
+        the intermediate point; with ``goal_px`` (how far that way the target is thought to be, px)
+        the one whose offset is nearest to it. Points behind the view are not taken here (their
+        transfers were the least reliable: a mirror pixel sends Bob far round)."""
+        cfg = self.config
+        w, _ = size
+        many = np.array([b for b, o in obs.items() if len(o) >= cfg.min_support], np.int64)
+        if not len(many):
+            return None
+        rx, _ = self.store.rank_of(many)
+        ahead = side * (np.where(np.isfinite(rx), rx, alpha) - alpha)
+        order = many[np.argsort(-ahead, kind="stable")]
+        best: tuple[float, int, SupportedPoint] | None = None
+        passed = tried = 0
+        for b in order[: cfg.max_candidates * 2]:
+            tried += 1
+            sp, v, reason = self._candidate(links, obs[int(b)], size, side)
+            if reason is not None:
+                continue
+            if sp.behind:
+                continue
+            passed += 1
+            off = min(abs(float(v[0])), cfg.side_max_offset * w)
+            score = off if goal_px is None else -abs(off - min(goal_px, cfg.side_max_offset * w))
+            if best is None or score > best[0]:
+                best = (score, int(b), sp)
+            if passed >= cfg.side_candidates:
+                break
+        if best is None:
+            # nothing leads a fifth of the view that way: a smaller step that way (a tenth at least)
+            # rather than no next view
+            for b in order[: cfg.max_candidates * 2]:
+                sp, v, reason = self._candidate(links, obs[int(b)], size, side)
+                if reason == "near" and np.sign(v[0]) == side and abs(float(v[0])) >= 0.1 * w:
+                    if best is None or abs(float(v[0])) > best[0]:
+                        best = (abs(float(v[0])), int(b), sp)
+            extra = dict(extra, side_small=best is not None)
+        extra = dict(extra, side_fallback=True, side_tried=tried, side_passed=passed)
+        if best is None:
+            return None
+        return _result(best[2], size, K, final=False, word=best[1], config=cfg, extra=extra)
 
 
 def _well_determined(sp: SupportedPoint, size: tuple[int, int], cfg: GuidanceConfig,
