@@ -58,6 +58,8 @@ class GuidanceConfig:
     max_candidates: int = 60  # intermediate words tried per step (sorted by d(B)) before giving up
     max_steps: int = 8  # captured views in one session before it stops ("too many steps")
     carry_final: bool = True  # a view without a precise transfer keeps the last final answer, tracked into it
+    target_min_similar: int = 3  # too few matches near the target for an affine: this many 1-match similarities agree
+    target_min_f_inliers_similar: int = 12  # I_d <-> photo F inliers for that consensus (affine: target_min_f_inliers)
     seed: int = 0  # RANSAC / MAGSAC seed
     coarse_match: bool = True  # view<->photo matching only within shared top vocabulary-tree nodes (~5x faster)
     coarse_view_nodes: int = 6  # top nodes each view feature is searched in (6: F as accurate as exact; 3: a bit less)

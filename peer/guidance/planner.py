@@ -219,6 +219,8 @@ class StepPlanner:
         extra = {"linked": len(links), "shared_word_photos": sum(1 for _, s in order if s > 0)}
         sp = transfer_supported(links, self.target_points, size, cfg)
         direct = self._direct(view)
+        if direct is None:
+            direct = self._direct_linked(view, links, photos)
         if direct is not None:
             extra["direct"] = True
         weak: SupportedPoint | None = None
@@ -278,6 +280,26 @@ class StepPlanner:
         loc = locate_in_photo(t, pair, min_local=max(12, cfg.target_min_local),
                               max_radius_px=cfg.target_radius * diag, seed=cfg.seed)
         return None if loc is None else loc.point
+
+    def _direct_linked(self, view: Features, links: Mapping[str, TwoView],
+                       photos: Mapping[str, Features]) -> np.ndarray | None:
+        """The target found in the view from a linked photo where it is exact (I_d itself when it
+        is a store photo, weight 1): the link's F inliers near the target carry it into the view
+        (a local affine, or a consensus of single-match similarities when Bob sees it from 2-4x
+        farther than I_d), snapped onto its epipolar line. No extra matching: the link exists."""
+        cfg = self.config
+        exact = sorted((p for p, (_xy, w) in self.target_points.items() if w >= 0.999 and p in links),
+                       key=lambda p: -links[p].n_inliers)
+        for pid in exact:
+            f = photos[pid]
+            diag = float(np.hypot(f.width, f.height))
+            sim = cfg.target_min_similar + 1 if cfg.target_min_similar > 0 else 0
+            loc = locate_in_photo(np.asarray(self.target_points[pid][0], float), links[pid],
+                                  min_local=max(12, cfg.target_min_local), max_radius_px=cfg.target_radius * diag,
+                                  seed=cfg.seed, frames=(f, view), min_similar=sim)
+            if loc is not None:
+                return loc.point
+        return None
 
     def _intermediate(self, view: Features, vw: np.ndarray, links: Mapping[str, TwoView],
                       size: tuple[int, int], K: np.ndarray | None, extra: dict) -> StepResult | None:

@@ -43,31 +43,49 @@ def locate_in_photo(
     max_radius_px: float = 250.0,
     affine_px: float = 4.0,
     seed: int = 0,
+    frames: tuple[Features, Features] | None = None,
+    min_similar: int = 0,
+    min_affine_inliers: int = 0,
 ) -> Located | None:
     """Map ``target`` (2,) pixels in image a into image b using the inliers of ``pair`` (a -> b).
 
     Uses the ``k_near`` inlier correspondences nearest to the target in a (only those within
     ``max_radius_px``); needs ``min_local`` of them to agree with a RANSAC affine (``affine_px``).
+    When they are fewer (a close-up I_d against photos seen from 2-4x farther: a few matches on the
+    target's surface) and ``frames`` (the Features of a and b) is given, ``similar_consensus`` of
+    the nearest matches (at least ``min_similar`` agreeing) gives the point instead; the affine
+    needs ``min_affine_inliers`` F inliers (an F with fewer is only trusted with that consensus).
     Returns None when the target's neighbourhood is not matched in b (not visible or no texture).
     """
     t = np.asarray(target, np.float64).reshape(2)
-    if pair.n_inliers < min_local:
-        return None
     d = np.linalg.norm(pair.pts_a - t, axis=1)
     order = np.argsort(d)
     near = order[d[order] <= max_radius_px][: max(k_near, min_local)]
-    if len(near) < min_local:
-        return None
+    A = mask = None
+    if len(near) >= min_local and pair.n_inliers >= max(min_local, min_affine_inliers):
+        src = pair.pts_a[near].astype(np.float32)
+        dst = pair.pts_b[near].astype(np.float32)
+        cv2.setRNGSeed(int(seed))
+        A, mask = cv2.estimateAffine2D(src, dst, method=cv2.RANSAC, ransacReprojThreshold=affine_px,
+                                       maxIters=2000, confidence=0.999)
+    if A is None or mask is None or mask.ravel().astype(bool).sum() < min_local:
+        if frames is None or min_similar <= 0 or not len(near):
+            return None
+        fa, fb = frames
+        got = similar_consensus(t, pair.pts_a[near], pair.pts_b[near],
+                                fa.scales[pair.idx_a[near]], fb.scales[pair.idx_b[near]],
+                                fa.angles[pair.idx_a[near]], fb.angles[pair.idx_b[near]],
+                                tol_px=max(6.0, 0.012 * float(np.hypot(fb.width, fb.height))),
+                                min_agree=min_similar)
+        if got is None:
+            return None
+        p, n, r = got
+        line = epipolar_lines(pair.F, t[None])[0]
+        dist = float(line[:2] @ p + line[2])
+        return Located(point=p - dist * line[:2], n_local=n, radius_px=r, residual_px=0.0, snapped_px=abs(dist))
     src = pair.pts_a[near].astype(np.float32)
     dst = pair.pts_b[near].astype(np.float32)
-    cv2.setRNGSeed(int(seed))
-    A, mask = cv2.estimateAffine2D(src, dst, method=cv2.RANSAC, ransacReprojThreshold=affine_px,
-                                   maxIters=2000, confidence=0.999)
-    if A is None or mask is None:
-        return None
     m = mask.ravel().astype(bool)
-    if m.sum() < min_local:
-        return None
     # Refit on the inliers with weights falling with the distance to the target (locality).
     A = _weighted_affine(src[m].astype(np.float64), dst[m].astype(np.float64), d[near][m])
     res = np.linalg.norm(src[m] @ A[:, :2].T + A[:, 2] - dst[m], axis=1)
@@ -77,6 +95,37 @@ def locate_in_photo(
     q = p - dist * line[:2]
     return Located(point=q, n_local=int(m.sum()), radius_px=float(d[near][m].max()),
                    residual_px=float(np.median(res)), snapped_px=abs(dist))
+
+
+def similar_consensus(
+    t: np.ndarray, pa: np.ndarray, pb: np.ndarray, scale_a: np.ndarray, scale_b: np.ndarray,
+    angle_a: np.ndarray, angle_b: np.ndarray, *, tol_px: float, min_agree: int,
+) -> tuple[np.ndarray, int, float] | None:
+    """The target t (2,) px in a moved into b by each match alone: q_k = pb_k + s_k R_k (t - pa_k),
+    s_k, R_k the match's SIFT scale ratio and rotation (a similarity per feature). pa, pb (M, 2) px,
+    nearest to t first; scales (M,), angles (M,) degrees. Returns (median of the largest group of
+    estimates within ``tol_px`` of each other, its size, farthest distance in a used) or None when
+    fewer than ``min_agree`` agree: matches on other depths or objects disagree with each other.
+    """
+    t = np.asarray(t, np.float64).reshape(2)
+    s = np.asarray(scale_b, np.float64) / np.maximum(np.asarray(scale_a, np.float64), 1e-6)
+    th = np.radians(np.asarray(angle_b, np.float64) - np.asarray(angle_a, np.float64))
+    v = t - np.asarray(pa, np.float64)
+    c, sn = np.cos(th), np.sin(th)
+    # OpenCV SIFT angles grow clockwise on screen (atan2 in y-down pixels; measured: a 25 deg
+    # counter-clockwise warp changes them by -25): the offset turns by the plain rotation matrix
+    q = np.asarray(pb, np.float64) + s[:, None] * np.c_[c * v[:, 0] - sn * v[:, 1], sn * v[:, 0] + c * v[:, 1]]
+    if len(q) < min_agree:
+        return None
+    dq = np.linalg.norm(q[:, None] - q[None], axis=2)
+    close = dq <= tol_px
+    counts = close.sum(axis=1)
+    best = int(np.argmax(counts))  # the first (nearest) of the largest groups
+    if counts[best] < min_agree:
+        return None
+    grp = np.flatnonzero(close[best])
+    dist = np.linalg.norm(np.asarray(pa, np.float64)[grp] - t, axis=1)
+    return np.median(q[grp], axis=0), int(len(grp)), float(dist.max())
 
 
 def _weighted_affine(src: np.ndarray, dst: np.ndarray, dist: np.ndarray) -> np.ndarray:
@@ -102,31 +151,49 @@ def locate_local(
     min_local: int = 8,
     affine_px: float = 4.0,
     seed: int = 0,
+    shape_a: tuple[np.ndarray, np.ndarray] | None = None,
+    shape_b: tuple[np.ndarray, np.ndarray] | None = None,
+    min_similar: int = 0,
+    similar_tol_px: float = 12.0,
 ) -> Located | None:
     """Map ``point`` (2,) of image a into image b from descriptor matches of a's features near it.
 
     Only a's features within ``radius_px`` of the point are matched against all of b (cheap, and
     local: the neighbourhood of the target is what must be seen in b). A RANSAC affine fitted to
     the ``k_near`` nearest matches moves the point; None when fewer than ``min_local`` agree.
+    With ``shape_a``/``shape_b`` ((scales (N,), angles (N,) degrees) of the features of a and b)
+    and ``min_similar`` > 0, fewer matches may do: ``similar_consensus`` of the nearest ones.
     """
     from peer.geometry.fundamental import match_descriptors
 
     p = np.asarray(point, np.float64).reshape(2)
     d = np.linalg.norm(np.asarray(kp_a, np.float64) - p, axis=1)
+    sim = min_similar > 0 and shape_a is not None and shape_b is not None
+    least = min(min_local, min_similar) if sim else min_local
     sel = np.flatnonzero(d <= radius_px)
-    if len(sel) < min_local:
+    if len(sel) < least:
         return None
     ia, ib = match_descriptors(desc_a[sel], desc_b, ratio=ratio, mutual=False)
-    if len(ia) < min_local:
+    if len(ia) < least:
         return None
     ia = sel[ia]
     order = np.argsort(d[ia])[: max(3 * k_near, min_local)]
     src = np.asarray(kp_a, np.float64)[ia[order]]
     dst = np.asarray(kp_b, np.float64)[ib[order]]
     dd = d[ia[order]]
-    fit = _fit_local_affine(src, dst, dd, k_near=k_near, min_local=min_local, affine_px=affine_px, seed=seed)
+    fit = None
+    if len(src) >= min_local:
+        fit = _fit_local_affine(src, dst, dd, k_near=k_near, min_local=min_local, affine_px=affine_px, seed=seed)
     if fit is None:
-        return None
+        if not sim:
+            return None
+        a_, b_ = ia[order][:k_near], ib[order][:k_near]
+        got = similar_consensus(p, src[:k_near], dst[:k_near], shape_a[0][a_], shape_b[0][b_], shape_a[1][a_],
+                                shape_b[1][b_], tol_px=similar_tol_px, min_agree=min_similar)
+        if got is None:
+            return None
+        q, n, r = got
+        return Located(point=q, n_local=n, radius_px=r, residual_px=0.0, snapped_px=0.0)
     A, idx, n_inliers, res = fit
     return Located(point=A[:, :2] @ p + A[:, 2], n_local=n_inliers, radius_px=float(dd[idx].max()),
                    residual_px=float(np.median(res)), snapped_px=0.0)
@@ -238,6 +305,8 @@ def propagate(
     max_attempts: int | None = None,
     seed: int = 0,
     check: Check | None = None,
+    min_similar: int = 0,
+    similar_tol_px: float = 12.0,
 ) -> dict[str, tuple[Located, int]]:
     """Carry the target from the photos where it was found to the other photos, edge by edge.
 
@@ -258,6 +327,9 @@ def propagate(
         root = (r, located[r].point)
     todo = [p for p in sorted(features) if p not in out]
     budget = 3 * len(todo) if max_attempts is None else max_attempts
+    # (keypoints, descriptors[, scales, angles]) per photo: with the last two, few matches may do
+    shape = {k: (v[2], v[3]) if len(v) >= 4 else None for k, v in features.items()}
+    sim = dict(min_similar=min_similar, similar_tol_px=similar_tol_px)
     tried: set[tuple[str, str]] = set()
     aff = affinity or (lambda a, b: 0.0)
     while todo and budget > 0:
@@ -275,9 +347,10 @@ def propagate(
         tried.add((k, j))
         budget -= 1
         src, hop = out[j]
-        ka, da = features[j]
-        kb, db = features[k]
-        got = locate_local(src.point, ka, da, kb, db, radius_px=radius_px, min_local=min_local, seed=seed)
+        ka, da = features[j][:2]
+        kb, db = features[k][:2]
+        got = locate_local(src.point, ka, da, kb, db, radius_px=radius_px, min_local=min_local, seed=seed,
+                           shape_a=shape[j], shape_b=shape[k], **sim)
         got = _checked(got, check, j, k, src.point, root)
         if got is not None:
             out[k] = (got, hop + 1)
@@ -290,8 +363,8 @@ def propagate(
         for j, (src, hop) in sources:
             if (k, j) in tried or j not in features:
                 continue
-            got = locate_local(src.point, *features[j], *features[k], radius_px=radius_px,
-                               min_local=min_local, seed=seed)
+            got = locate_local(src.point, *features[j][:2], *features[k][:2], radius_px=radius_px,
+                               min_local=min_local, seed=seed, shape_a=shape[j], shape_b=shape[k], **sim)
             got = _checked(got, check, j, k, src.point, root)
             if got is not None and (best_loc is None or got.n_local > best_loc[0].n_local):
                 best_loc = (got, hop + 1)
@@ -338,12 +411,17 @@ def locate_targets(
             direct[pid] = Located(point=t.copy(), n_local=10**6, radius_px=0.0, residual_px=0.0,
                                   snapped_px=0.0)
             continue
+        sim = cfg.target_min_similar > 0
         pair = two_view(dest.keypoints, dd, f.keypoints, f.descriptors_float(), ratio=cfg.ratio,
-                        threshold_px=cfg.f_threshold_px, min_inliers=cfg.target_min_f_inliers, seed=cfg.seed)
+                        threshold_px=cfg.f_threshold_px, seed=cfg.seed,
+                        min_inliers=min(cfg.target_min_f_inliers, cfg.target_min_f_inliers_similar)
+                        if sim else cfg.target_min_f_inliers)
         if pair is None:
             continue
         loc = locate_in_photo(t, pair, min_local=cfg.target_min_local,
-                              max_radius_px=cfg.target_radius * diag, seed=cfg.seed)
+                              max_radius_px=cfg.target_radius * diag, seed=cfg.seed,
+                              frames=(dest, f) if sim else None, min_similar=cfg.target_min_similar,
+                              min_affine_inliers=cfg.target_min_f_inliers)
         if loc is not None:
             direct[pid] = loc
     # Photos holding the words seen near the target in I_d: the target from those words (hop 0)
@@ -355,11 +433,15 @@ def locate_targets(
             loc = _checked(loc, check, dest_photo_id, pid, t)
         if loc is not None:
             direct[pid] = loc
-    feats = {pid: (photos[pid].keypoints.astype(np.float64), photos[pid].descriptors_float()) for pid in ids}
+    feats = {pid: (photos[pid].keypoints.astype(np.float64), photos[pid].descriptors_float(),
+                   photos[pid].scales, photos[pid].angles) for pid in ids}
     diags = [np.hypot(photos[p].width, photos[p].height) for p in ids]
     radius = cfg.target_radius * float(np.median(diags)) if ids else 250.0
+    # a hop by few matches' similarities only when it can be checked (two epipolar lines)
+    sim = cfg.target_min_similar if check is not None else 0
     allloc = propagate(direct, feats, affinity=affinity, min_local=max(cfg.target_min_local, 10),
-                       radius_px=radius, max_hops=cfg.propagate_rounds, seed=cfg.seed, check=check)
+                       radius_px=radius, max_hops=cfg.propagate_rounds, seed=cfg.seed, check=check,
+                       min_similar=sim, similar_tol_px=0.012 * float(np.median(diags)) if ids else 12.0)
     out: dict[str, tuple[np.ndarray, float]] = {}
     for pid, (loc, hop) in allloc.items():
         agree = min(1.0, loc.n_local / 16.0)
