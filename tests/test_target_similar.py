@@ -69,3 +69,21 @@ def test_consensus_rejects_disagreeing_matches(warped):
     assert got is not None
     assert got[1] == 3
     assert np.linalg.norm(got[0] - (M[:, :2] @ t + M[:, 2])) < 1e-6
+
+
+def test_point_far_from_its_matches_is_refused(warped):
+    fa, fb, M = warped
+    t = np.array([500.0, 340.0])
+    truth = M[:, :2] @ t + M[:, 2]
+    kw = dict(radius_px=150.0, min_local=8, k_near=16)
+    got = locate_local(t, fa.keypoints, fa.descriptors_float(), fb.keypoints, fb.descriptors_float(),
+                       near_px=30.0, near_k=3, **kw)
+    assert got is not None and np.linalg.norm(got.point - truth) < 3.0
+    # only matches from the far side of the neighbourhood: an extrapolation, refused when none of
+    # them lies near the point in b
+    keep = np.linalg.norm(fa.keypoints - t, axis=1) > 100.0
+    far = locate_local(t, fa.keypoints[keep], fa.descriptors_float()[keep], fb.keypoints, fb.descriptors_float(),
+                       near_px=30.0, near_k=3, **kw)
+    assert far is None
+    assert locate_local(t, fa.keypoints[keep], fa.descriptors_float()[keep], fb.keypoints,
+                        fb.descriptors_float(), **kw) is not None

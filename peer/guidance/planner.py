@@ -278,7 +278,8 @@ class StepPlanner:
             return None
         diag = float(np.hypot(df.width, df.height))
         loc = locate_in_photo(t, pair, min_local=max(12, cfg.target_min_local),
-                              max_radius_px=cfg.target_radius * diag, seed=cfg.seed)
+                              max_radius_px=cfg.target_radius * diag, seed=cfg.seed, near_k=cfg.target_near_k,
+                              near_px=cfg.target_near_share * float(np.hypot(view.width, view.height)))
         return None if loc is None else loc.point
 
     def _direct_linked(self, view: Features, links: Mapping[str, TwoView],
@@ -296,7 +297,8 @@ class StepPlanner:
             sim = cfg.target_min_similar + 1 if cfg.target_min_similar > 0 else 0
             loc = locate_in_photo(np.asarray(self.target_points[pid][0], float), links[pid],
                                   min_local=max(12, cfg.target_min_local), max_radius_px=cfg.target_radius * diag,
-                                  seed=cfg.seed, frames=(f, view), min_similar=sim)
+                                  seed=cfg.seed, frames=(f, view), min_similar=sim, near_k=cfg.target_near_k,
+                                  near_px=cfg.target_near_share * float(np.hypot(view.width, view.height)))
             if loc is not None:
                 return loc.point
         return None

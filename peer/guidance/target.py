@@ -46,6 +46,8 @@ def locate_in_photo(
     frames: tuple[Features, Features] | None = None,
     min_similar: int = 0,
     min_affine_inliers: int = 0,
+    near_px: float = float("inf"),
+    near_k: int = 0,
 ) -> Located | None:
     """Map ``target`` (2,) pixels in image a into image b using the inliers of ``pair`` (a -> b).
 
@@ -55,7 +57,9 @@ def locate_in_photo(
     target's surface) and ``frames`` (the Features of a and b) is given, ``similar_consensus`` of
     the nearest matches (at least ``min_similar`` agreeing) gives the point instead; the affine
     needs ``min_affine_inliers`` F inliers (an F with fewer is only trusted with that consensus).
-    Returns None when the target's neighbourhood is not matched in b (not visible or no texture).
+    The point must have ``near_k`` of the correspondences used within ``near_px`` of it in b
+    (``supported_near``). Returns None when the target's neighbourhood is not matched in b (not
+    visible or no texture).
     """
     t = np.asarray(target, np.float64).reshape(2)
     d = np.linalg.norm(pair.pts_a - t, axis=1)
@@ -82,7 +86,10 @@ def locate_in_photo(
         p, n, r = got
         line = epipolar_lines(pair.F, t[None])[0]
         dist = float(line[:2] @ p + line[2])
-        return Located(point=p - dist * line[:2], n_local=n, radius_px=r, residual_px=0.0, snapped_px=abs(dist))
+        q = p - dist * line[:2]
+        if not supported_near(q, pair.pts_b[near], near_px, near_k):
+            return None
+        return Located(point=q, n_local=n, radius_px=r, residual_px=0.0, snapped_px=abs(dist))
     src = pair.pts_a[near].astype(np.float32)
     dst = pair.pts_b[near].astype(np.float32)
     m = mask.ravel().astype(bool)
@@ -93,8 +100,21 @@ def locate_in_photo(
     line = epipolar_lines(pair.F, t[None])[0]
     dist = float(line[:2] @ p + line[2])
     q = p - dist * line[:2]
+    if not supported_near(q, dst[m], near_px, near_k):
+        return None
     return Located(point=q, n_local=int(m.sum()), radius_px=float(d[near][m].max()),
                    residual_px=float(np.median(res)), snapped_px=abs(dist))
+
+
+def supported_near(q: np.ndarray, pts_b: np.ndarray, near_px: float, k: int) -> bool:
+    """Whether at least k of the correspondences used (pts_b (M, 2) px in image b) lie within
+    near_px of the located point q (2,) in b. Measured in b: what is extrapolated there from
+    matches farther off (another surface at another depth) lands 100-400 px along the epipolar
+    line (park3, I_d's neighbourhood unmatched within 0.1 of the diagonal, matched beyond it)."""
+    if k <= 0 or not np.isfinite(near_px):
+        return True
+    d = np.linalg.norm(np.asarray(pts_b, np.float64).reshape(-1, 2) - np.asarray(q, np.float64), axis=1)
+    return bool(np.sum(d <= near_px) >= k)
 
 
 def similar_consensus(
@@ -155,6 +175,8 @@ def locate_local(
     shape_b: tuple[np.ndarray, np.ndarray] | None = None,
     min_similar: int = 0,
     similar_tol_px: float = 12.0,
+    near_px: float = float("inf"),
+    near_k: int = 0,
 ) -> Located | None:
     """Map ``point`` (2,) of image a into image b from descriptor matches of a's features near it.
 
@@ -193,9 +215,14 @@ def locate_local(
         if got is None:
             return None
         q, n, r = got
+        if not supported_near(q, dst[:k_near], near_px, near_k):
+            return None
         return Located(point=q, n_local=n, radius_px=r, residual_px=0.0, snapped_px=0.0)
     A, idx, n_inliers, res = fit
-    return Located(point=A[:, :2] @ p + A[:, 2], n_local=n_inliers, radius_px=float(dd[idx].max()),
+    q = A[:, :2] @ p + A[:, 2]
+    if not supported_near(q, dst[idx], near_px, near_k):
+        return None
+    return Located(point=q, n_local=n_inliers, radius_px=float(dd[idx].max()),
                    residual_px=float(np.median(res)), snapped_px=0.0)
 
 
@@ -229,6 +256,8 @@ def locate_from_pairs(
     min_local: int = 6,
     affine_px: float = 6.0,
     seed: int = 0,
+    near_px: float = float("inf"),
+    near_k: int = 0,
 ) -> Located | None:
     """Map ``target`` (2,) by a RANSAC affine fitted to correspondences src (M, 2) -> dst (M, 2).
 
@@ -247,7 +276,10 @@ def locate_from_pairs(
     if fit is None:
         return None
     A, idx, _, res = fit
-    return Located(point=A[:, :2] @ t + A[:, 2], n_local=int(len(idx)), radius_px=float(d[idx].max()),
+    q = A[:, :2] @ t + A[:, 2]
+    if not supported_near(q, dst[idx], near_px, near_k):
+        return None
+    return Located(point=q, n_local=int(len(idx)), radius_px=float(d[idx].max()),
                    residual_px=float(np.median(res)), snapped_px=0.0)
 
 
@@ -307,6 +339,8 @@ def propagate(
     check: Check | None = None,
     min_similar: int = 0,
     similar_tol_px: float = 12.0,
+    near_px: float = float("inf"),
+    near_k: int = 0,
 ) -> dict[str, tuple[Located, int]]:
     """Carry the target from the photos where it was found to the other photos, edge by edge.
 
@@ -329,7 +363,7 @@ def propagate(
     budget = 3 * len(todo) if max_attempts is None else max_attempts
     # (keypoints, descriptors[, scales, angles]) per photo: with the last two, few matches may do
     shape = {k: (v[2], v[3]) if len(v) >= 4 else None for k, v in features.items()}
-    sim = dict(min_similar=min_similar, similar_tol_px=similar_tol_px)
+    sim = dict(min_similar=min_similar, similar_tol_px=similar_tol_px, near_px=near_px, near_k=near_k)
     tried: set[tuple[str, str]] = set()
     aff = affinity or (lambda a, b: 0.0)
     while todo and budget > 0:
@@ -421,14 +455,17 @@ def locate_targets(
         loc = locate_in_photo(t, pair, min_local=cfg.target_min_local,
                               max_radius_px=cfg.target_radius * diag, seed=cfg.seed,
                               frames=(dest, f) if sim else None, min_similar=cfg.target_min_similar,
-                              min_affine_inliers=cfg.target_min_f_inliers)
+                              min_affine_inliers=cfg.target_min_f_inliers, near_k=cfg.target_near_k,
+                              near_px=cfg.target_near_share * float(np.hypot(f.width, f.height)))
         if loc is not None:
             direct[pid] = loc
     # Photos holding the words seen near the target in I_d: the target from those words (hop 0)
     for pid, (src, dst) in sorted((word_pairs or {}).items()):
         if pid in direct or pid not in photos:
             continue
-        loc = locate_from_pairs(t, src, dst, min_local=cfg.target_min_local, seed=cfg.seed)
+        f = photos[pid]
+        loc = locate_from_pairs(t, src, dst, min_local=cfg.target_min_local, seed=cfg.seed, near_k=cfg.target_near_k,
+                                near_px=cfg.target_near_share * float(np.hypot(f.width, f.height)))
         if dest_photo_id is not None:
             loc = _checked(loc, check, dest_photo_id, pid, t)
         if loc is not None:
@@ -441,7 +478,9 @@ def locate_targets(
     sim = cfg.target_min_similar if check is not None else 0
     allloc = propagate(direct, feats, affinity=affinity, min_local=max(cfg.target_min_local, 10),
                        radius_px=radius, max_hops=cfg.propagate_rounds, seed=cfg.seed, check=check,
-                       min_similar=sim, similar_tol_px=0.012 * float(np.median(diags)) if ids else 12.0)
+                       min_similar=sim, similar_tol_px=0.012 * float(np.median(diags)) if ids else 12.0,
+                       near_k=cfg.target_near_k,
+                       near_px=cfg.target_near_share * float(np.median(diags)) if ids else float("inf"))
     out: dict[str, tuple[np.ndarray, float]] = {}
     for pid, (loc, hop) in allloc.items():
         agree = min(1.0, loc.n_local / 16.0)
