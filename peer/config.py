@@ -62,6 +62,7 @@ class GuidanceConfig:
     target_min_f_inliers_similar: int = 12  # I_d <-> photo F inliers for that consensus (affine: target_min_f_inliers)
     target_near_k: int = 3  # a target located in a photo needs this many of its matches near it (0: no check) ...
     target_near_share: float = 0.06  # ... within this share of that photo's diagonal (farther: another depth)
+    early_final_sigma: float = 0.0  # > 0: stop linking the target's photos once 3 lines give sigma <= this x width
     seed: int = 0  # RANSAC / MAGSAC seed
     coarse_match: bool = True  # view<->photo matching only within shared top vocabulary-tree nodes (~5x faster)
     coarse_view_nodes: int = 6  # top nodes each view feature is searched in (6: F as accurate as exact; 3: a bit less)

@@ -215,8 +215,22 @@ class StepPlanner:
         photos = {p: self.features(p) for p in ranked}
         wp = {p: self.word_pairs(p, vw) for p in ranked} if have_words else None
         cache: dict[str, TwoView | None] = {}
-        links = link_view(view, photos, tgt, cfg, wp, cache)
-        extra = {"linked": len(links), "shared_word_photos": sum(1 for _, s in order if s > 0)}
+        extra: dict = {}
+        if cfg.early_final_sigma > 0:
+            # photo by photo: stop once the target's lines already pin it down (~20 ms CPU per photo not linked)
+            links = {}
+            for i, pid in enumerate(tgt):
+                links.update(link_view(view, photos, [pid], cfg, wp, cache))
+                if len(links) < max(cfg.min_final_support, cfg.min_support) or i + 1 == len(tgt):
+                    continue
+                sp0 = transfer_supported(links, self.target_points, size, cfg)
+                if (sp0.point is not None and not sp0.behind and len(sp0.support) >= cfg.min_final_support
+                        and sp0.transfer.sigma_px <= cfg.early_final_sigma * size[0]):
+                    extra["early_stop"] = i + 1
+                    break
+        else:
+            links = link_view(view, photos, tgt, cfg, wp, cache)
+        extra.update(linked=len(links), shared_word_photos=sum(1 for _, s in order if s > 0))
         sp = transfer_supported(links, self.target_points, size, cfg)
         direct = self._direct(view)
         if direct is None:

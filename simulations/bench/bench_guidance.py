@@ -61,6 +61,7 @@ def main(rounds: int = 3) -> None:
         "ours": cfg,
         "previous": dataclasses.replace(cfg, coarse_match=False),
         "older": dataclasses.replace(cfg, coarse_match=False, words_first=False, max_f_candidates=10),
+        "early": dataclasses.replace(cfg, early_final_sigma=0.03),
     }
     sessions, setup = {}, {}
     for name, c in settings.items():
@@ -104,7 +105,8 @@ def main(rounds: int = 3) -> None:
     print(f"baseline naive (exact matching, F against all {len(STORE)} photos): median {mn:.3f} s wall, "
           f"{cn:.3f} s CPU; ratio baseline/ours {mn / mo:.2f} wall, {cn / co:.2f} CPU")
     for name, label in (("previous", "previous settings (coarse_match off: exact matching)"),
-                        ("older", "older settings (exact matching, words_first off, max_f_candidates=10)")):
+                        ("older", "older settings (exact matching, words_first off, max_f_candidates=10)"),
+                        ("early", "early stop (early_final_sigma=0.03: linking stops once 3 lines pin the target)")):
         mp, cp = med[name]
         d = np.linalg.norm(np.array(points[name]) - np.array(points["ours"]), axis=1)
         print(f"{label}: median {mp:.3f} s wall, {cp:.3f} s CPU, {finals[name]}/{n} final, setup "
