@@ -312,6 +312,7 @@ class StepPlanner:
             loc = locate_in_photo(np.asarray(self.target_points[pid][0], float), links[pid],
                                   min_local=max(12, cfg.target_min_local), max_radius_px=cfg.target_radius * diag,
                                   seed=cfg.seed, frames=(f, view), min_similar=sim, near_k=cfg.target_near_k,
+                                  min_scale_gap=cfg.target_similar_scale_gap,
                                   near_px=cfg.target_near_share * float(np.hypot(view.width, view.height)))
             if loc is not None:
                 return loc.point

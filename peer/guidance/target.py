@@ -48,6 +48,7 @@ def locate_in_photo(
     min_affine_inliers: int = 0,
     near_px: float = float("inf"),
     near_k: int = 0,
+    min_scale_gap: float = 1.0,
 ) -> Located | None:
     """Map ``target`` (2,) pixels in image a into image b using the inliers of ``pair`` (a -> b).
 
@@ -80,7 +81,7 @@ def locate_in_photo(
                                 fa.scales[pair.idx_a[near]], fb.scales[pair.idx_b[near]],
                                 fa.angles[pair.idx_a[near]], fb.angles[pair.idx_b[near]],
                                 tol_px=max(6.0, 0.012 * float(np.hypot(fb.width, fb.height))),
-                                min_agree=min_similar)
+                                min_agree=min_similar, min_scale_gap=min_scale_gap)
         if got is None:
             return None
         p, n, r = got
@@ -119,13 +120,16 @@ def supported_near(q: np.ndarray, pts_b: np.ndarray, near_px: float, k: int) -> 
 
 def similar_consensus(
     t: np.ndarray, pa: np.ndarray, pb: np.ndarray, scale_a: np.ndarray, scale_b: np.ndarray,
-    angle_a: np.ndarray, angle_b: np.ndarray, *, tol_px: float, min_agree: int,
+    angle_a: np.ndarray, angle_b: np.ndarray, *, tol_px: float, min_agree: int, min_scale_gap: float = 1.0,
 ) -> tuple[np.ndarray, int, float] | None:
     """The target t (2,) px in a moved into b by each match alone: q_k = pb_k + s_k R_k (t - pa_k),
     s_k, R_k the match's SIFT scale ratio and rotation (a similarity per feature). pa, pb (M, 2) px,
     nearest to t first; scales (M,), angles (M,) degrees. Returns (median of the largest group of
     estimates within ``tol_px`` of each other, its size, farthest distance in a used) or None when
     fewer than ``min_agree`` agree: matches on other depths or objects disagree with each other.
+    Also None unless the group's median scale ratio differs from 1 by ``min_scale_gap`` (either
+    way): at about equal scales enough matches survive for the affine, which is more precise
+    (herz-jesus guide case 06: 3.6% of the width by similarities vs 1.5% without them).
     """
     t = np.asarray(t, np.float64).reshape(2)
     s = np.asarray(scale_b, np.float64) / np.maximum(np.asarray(scale_a, np.float64), 1e-6)
@@ -144,6 +148,9 @@ def similar_consensus(
     if counts[best] < min_agree:
         return None
     grp = np.flatnonzero(close[best])
+    ratio = float(np.median(s[grp]))
+    if max(ratio, 1.0 / max(ratio, 1e-9)) < min_scale_gap:
+        return None
     dist = np.linalg.norm(np.asarray(pa, np.float64)[grp] - t, axis=1)
     return np.median(q[grp], axis=0), int(len(grp)), float(dist.max())
 
@@ -177,6 +184,7 @@ def locate_local(
     similar_tol_px: float = 12.0,
     near_px: float = float("inf"),
     near_k: int = 0,
+    min_scale_gap: float = 1.0,
 ) -> Located | None:
     """Map ``point`` (2,) of image a into image b from descriptor matches of a's features near it.
 
@@ -211,7 +219,8 @@ def locate_local(
             return None
         a_, b_ = ia[order][:k_near], ib[order][:k_near]
         got = similar_consensus(p, src[:k_near], dst[:k_near], shape_a[0][a_], shape_b[0][b_], shape_a[1][a_],
-                                shape_b[1][b_], tol_px=similar_tol_px, min_agree=min_similar)
+                                shape_b[1][b_], tol_px=similar_tol_px, min_agree=min_similar,
+                                min_scale_gap=min_scale_gap)
         if got is None:
             return None
         q, n, r = got
@@ -341,6 +350,7 @@ def propagate(
     similar_tol_px: float = 12.0,
     near_px: float = float("inf"),
     near_k: int = 0,
+    min_scale_gap: float = 1.0,
 ) -> dict[str, tuple[Located, int]]:
     """Carry the target from the photos where it was found to the other photos, edge by edge.
 
@@ -363,7 +373,8 @@ def propagate(
     budget = 3 * len(todo) if max_attempts is None else max_attempts
     # (keypoints, descriptors[, scales, angles]) per photo: with the last two, few matches may do
     shape = {k: (v[2], v[3]) if len(v) >= 4 else None for k, v in features.items()}
-    sim = dict(min_similar=min_similar, similar_tol_px=similar_tol_px, near_px=near_px, near_k=near_k)
+    sim = dict(min_similar=min_similar, similar_tol_px=similar_tol_px, near_px=near_px, near_k=near_k,
+               min_scale_gap=min_scale_gap)
     tried: set[tuple[str, str]] = set()
     aff = affinity or (lambda a, b: 0.0)
     while todo and budget > 0:
@@ -456,6 +467,7 @@ def locate_targets(
                               max_radius_px=cfg.target_radius * diag, seed=cfg.seed,
                               frames=(dest, f) if sim else None, min_similar=cfg.target_min_similar,
                               min_affine_inliers=cfg.target_min_f_inliers, near_k=cfg.target_near_k,
+                              min_scale_gap=cfg.target_similar_scale_gap,
                               near_px=cfg.target_near_share * float(np.hypot(f.width, f.height)))
         if loc is not None:
             direct[pid] = loc
@@ -479,7 +491,7 @@ def locate_targets(
     allloc = propagate(direct, feats, affinity=affinity, min_local=max(cfg.target_min_local, 10),
                        radius_px=radius, max_hops=cfg.propagate_rounds, seed=cfg.seed, check=check,
                        min_similar=sim, similar_tol_px=0.012 * float(np.median(diags)) if ids else 12.0,
-                       near_k=cfg.target_near_k,
+                       near_k=cfg.target_near_k, min_scale_gap=cfg.target_similar_scale_gap,
                        near_px=cfg.target_near_share * float(np.median(diags)) if ids else float("inf"))
     out: dict[str, tuple[np.ndarray, float]] = {}
     for pid, (loc, hop) in allloc.items():
