@@ -225,10 +225,26 @@ class StepPlanner:
         photos = {p: self.features(p) for p in ranked}
         wp = {p: self.word_pairs(p, vw) for p in ranked} if have_words else None
         cache: dict[str, TwoView | None] = {}
-        links = link_view(view, photos, tgt, cfg, wp, cache)
-        extra = {"linked": len(links), "shared_word_photos": sum(1 for _, s in order if s > 0)}
+        extra: dict = {}
+        if cfg.early_final_sigma > 0:
+            # photo by photo: stop once the target's lines already pin it down (~20 ms CPU per photo not linked)
+            links = {}
+            for i, pid in enumerate(tgt):
+                links.update(link_view(view, photos, [pid], cfg, wp, cache))
+                if len(links) < max(cfg.min_final_support, cfg.min_support) or i + 1 == len(tgt):
+                    continue
+                sp0 = transfer_supported(links, self.target_points, size, cfg)
+                if (sp0.point is not None and not sp0.behind and len(sp0.support) >= cfg.min_final_support
+                        and sp0.transfer.sigma_px <= cfg.early_final_sigma * size[0]):
+                    extra["early_stop"] = i + 1
+                    break
+        else:
+            links = link_view(view, photos, tgt, cfg, wp, cache)
+        extra.update(linked=len(links), shared_word_photos=sum(1 for _, s in order if s > 0))
         sp = transfer_supported(links, self.target_points, size, cfg)
         direct = self._direct(view)
+        if direct is None:
+            direct = self._direct_linked(view, links, photos)
         if direct is not None:
             extra["direct"] = True
         weak: SupportedPoint | None = None
@@ -286,7 +302,8 @@ class StepPlanner:
             return None
         diag = float(np.hypot(df.width, df.height))
         loc = locate_in_photo(t, pair, min_local=max(12, cfg.target_min_local),
-                              max_radius_px=cfg.target_radius * diag, seed=cfg.seed)
+                              max_radius_px=cfg.target_radius * diag, seed=cfg.seed, near_k=cfg.target_near_k,
+                              near_px=cfg.target_near_share * float(np.hypot(view.width, view.height)))
         return None if loc is None else loc.point
 
     def chains(self):
@@ -325,6 +342,28 @@ class StepPlanner:
             ch = self._chains = RotationChains(ids, A, pair, K_of, cfg.chain_min_shared, cfg.chain_max_verify,
                                                cfg.min_f_inliers)
         return ch
+
+    def _direct_linked(self, view: Features, links: Mapping[str, TwoView],
+                       photos: Mapping[str, Features]) -> np.ndarray | None:
+        """The target found in the view from a linked photo where it is exact (I_d itself when it
+        is a store photo, weight 1): the link's F inliers near the target carry it into the view
+        (a local affine, or a consensus of single-match similarities when Bob sees it from 2-4x
+        farther than I_d), snapped onto its epipolar line. No extra matching: the link exists."""
+        cfg = self.config
+        exact = sorted((p for p, (_xy, w) in self.target_points.items() if w >= 0.999 and p in links),
+                       key=lambda p: -links[p].n_inliers)
+        for pid in exact:
+            f = photos[pid]
+            diag = float(np.hypot(f.width, f.height))
+            sim = cfg.target_min_similar + 1 if cfg.target_min_similar > 0 else 0
+            loc = locate_in_photo(np.asarray(self.target_points[pid][0], float), links[pid],
+                                  min_local=max(12, cfg.target_min_local), max_radius_px=cfg.target_radius * diag,
+                                  seed=cfg.seed, frames=(f, view), min_similar=sim, near_k=cfg.target_near_k,
+                                  min_scale_gap=cfg.target_similar_scale_gap,
+                                  near_px=cfg.target_near_share * float(np.hypot(view.width, view.height)))
+            if loc is not None:
+                return loc.point
+        return None
 
     def _intermediate(self, view: Features, vw: np.ndarray, links: Mapping[str, TwoView],
                       size: tuple[int, int], K: np.ndarray | None, extra: dict) -> StepResult | None:
