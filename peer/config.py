@@ -68,7 +68,8 @@ class GuidanceConfig:
     carry_final: bool = True  # a view without a precise transfer keeps the last final answer, tracked into it
     target_min_similar: int = 3  # too few matches near the target for an affine: this many 1-match similarities agree
     target_min_f_inliers_similar: int = 12  # I_d <-> photo F inliers for that consensus (affine: target_min_f_inliers)
-    target_similar_scale_gap: float = 1.5  # ... only between photos whose scales differ this much (else: affine)
+    target_similar_scale_gap: float = 1.0  # ... only between photos whose scales differ this much (1: any; 1.5 helped
+    #                                        one herz-jesus case, 3.6% -> 1.5%, but lost park1 pair 4's final answer)
     target_near_k: int = 3  # a target located in a photo needs this many of its matches near it (0: no check) ...
     target_near_share: float = 0.06  # ... within this share of that photo's diagonal (farther: another depth)
     early_final_sigma: float = 0.0  # > 0: stop linking the target's photos once 3 lines give sigma <= this x width

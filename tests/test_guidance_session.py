@@ -122,14 +122,15 @@ def test_a_view_without_a_precise_transfer_keeps_the_tracked_final_answer(world)
 
 
 def test_an_imprecise_final_answer_is_not_carried(world):
-    """A final answer far outside the view may be imprecise in pixels (its std is bounded relative to
+    """A final answer outside the view may be imprecise in pixels (its std is bounded relative to
     its distance): it is not carried into the next view, which must transfer the target anew."""
     from dataclasses import replace
 
     s = GuidanceSession(world["store"], crop(world["full"], X0, Y0), None, world["dest"],
                         tuple(world["case"]["target"]))
     assert s.step_result.final
-    s.steps[-1] = replace(s.steps[-1], sigma_px=0.2 * W)  # as a far answer from nearly parallel lines
+    # as an answer far outside the first view from nearly parallel lines
+    s.steps[-1] = replace(s.steps[-1], in_view=False, sigma_px=0.2 * W)
     s.planner.config = replace(s.planner.config, max_final_sigma=0.0, max_final_sigma_rel=0.0)
     r = s.capture(crop(world["full"], X0 - 150, Y0))
     assert not r.final and not r.extra.get("carried")

@@ -224,18 +224,18 @@ class GuidanceSession:
 
     def _carried(self, frame: np.ndarray, K: np.ndarray | None) -> StepResult | None:
         """The previous captured view's final answer moved into this newly captured frame by the
-        tracker's homography (None when there is none, it was not final, is behind, was not precise
-        to max_final_sigma of the width, or tracking is lost)."""
+        tracker's homography (None when there is none, it was not final, is behind, lay outside
+        the view it was computed in without being precise to max_final_sigma of the width, or tracking
+        is lost)."""
         if not self.steps or self._frame is None:
             return None
         prev = self.steps[-1]
         if not prev.final or prev.behind or prev.point is None:
             return None
-        w_prev = self._frame.shape[1]
-        if not prev.sigma_px <= self.config.max_final_sigma * w_prev:
-            # a final answer far outside the view is only as precise as a share of its distance
+        if not (prev.in_view or prev.sigma_px <= self.config.max_final_sigma * self._frame.shape[1]):
+            # a final answer outside the view may be only as precise as a share of its distance
             # (GuidanceConfig.max_final_sigma_rel): good for the way to turn, not for centring it
-            # without a new transfer (park3 pair 0: carried 127 px std, centred 0.55 W off)
+            # without a new transfer (park3 pair 0: 127 px std from 2100 px away, centred 0.55 W off)
             return None
         try:
             from peer.geometry.homography import transform_lines, transform_points_h
