@@ -107,15 +107,21 @@ def test_rotation_when_K_is_known(world):
     assert abs(r.rotation_deg - true_deg) < 3.0 or r.rotation_deg > 20
 
 
-def test_intermediate_point_when_the_target_has_no_support(world):
-    """Without any photo holding P_T the planner picks a word between B_c and B_T (paper 3.3.3)."""
+def _target_ranks(world) -> tuple[float, float]:
+    """SOFA ranks (gamma, gamma') of B_T: the median ranks of the 10 words of I_d nearest the target."""
     store = world["store"]
     dest = extract_features(world["dest"])
     dw = store.quantize(dest)
     ok = np.flatnonzero(dw >= 0)
     near = ok[np.argsort(np.linalg.norm(dest.keypoints[ok] - np.array(world["case"]["target"]), axis=1))[:10]]
     rx, ry = store.rank_of(dw[near])
-    ranks = (float(np.nanmedian(rx)), float(np.nanmedian(ry)))
+    return float(np.nanmedian(rx)), float(np.nanmedian(ry))
+
+
+def test_intermediate_point_when_the_target_has_no_support(world):
+    """Without any photo holding P_T the planner picks a word between B_c and B_T (paper 3.3.3)."""
+    store = world["store"]
+    ranks = _target_ranks(world)
     planner = StepPlanner(store, {}, ranks)
     r = planner.step(extract_features(world["view"]))
     assert r.status == "intermediate" and not r.final and r.word is not None
@@ -166,12 +172,7 @@ def test_side_fallback_when_the_rank_box_holds_no_usable_word(world):
     from peer.guidance.planner import NO_SUPPORT
 
     store = world["store"]
-    dest = extract_features(world["dest"])
-    dw = store.quantize(dest)
-    ok = np.flatnonzero(dw >= 0)
-    near = ok[np.argsort(np.linalg.norm(dest.keypoints[ok] - np.array(world["case"]["target"]), axis=1))[:10]]
-    rx, ry = store.rank_of(dw[near])
-    ranks = (float(np.nanmedian(rx)), float(np.nanmedian(ry)))
+    ranks = _target_ranks(world)
     empty_box = replace(GuidanceConfig(), rank_margin=-1.0)  # no word lies in the box
     view = extract_features(world["view"])
     r = StepPlanner(store, {}, ranks, empty_box).step(view)

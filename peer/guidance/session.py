@@ -239,12 +239,9 @@ class GuidanceSession:
             return None
         try:
             from peer.geometry.homography import transform_lines, transform_points_h
-            from peer.live.tracker import FrameTracker
         except ImportError:
             return None
-        if self._tracker is None:
-            self._tracker = FrameTracker(self._frame, K=self.K)
-        H = self._tracker.update(np.asarray(frame))
+        H = self._track(frame)
         if H is None:
             return None
         q = transform_points_h(H, np.asarray(prev.point, float)[None])[0]
@@ -284,11 +281,19 @@ class GuidanceSession:
         state = self.overlay_state()
         try:
             from peer.live.overlay import state_in_frame
-            from peer.live.tracker import FrameTracker
         except ImportError:
             return state
-        if self._tracker is None:
-            self._tracker = FrameTracker(self._frame, K=self.K)
-        H = self._tracker.update(np.asarray(frame))
+        H = self._track(frame)
         h, w = np.asarray(frame).shape[:2]
         return state_in_frame(state, H, (w, h))
+
+    def _track(self, frame: np.ndarray) -> np.ndarray | None:
+        """Homography (3, 3) from the last captured view to ``frame`` by the session's live tracker
+        (made on first use from that view), None when tracking is lost or peer.live is absent."""
+        try:
+            from peer.live.tracker import FrameTracker
+        except ImportError:
+            return None
+        if self._tracker is None:
+            self._tracker = FrameTracker(self._frame, K=self.K)
+        return self._tracker.update(np.asarray(frame))
