@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from peer.guidance.graph import lookup, photo_hops, shared_words, word_hops
+from peer.guidance.graph import lookup, photo_hops, shared_words, spread_order, word_hops
 
 
 def _chain():
@@ -36,3 +36,17 @@ def test_word_hops_take_the_nearest_photo():
     h = lookup(table, np.array([0, 5, 15, 25, 105, 999]))
     # word 0 is in a (3 hops) and in d (0 hops); 5 in a, b (b: 2); 15 in b, c (c: 1); 25 in c, d
     assert h.tolist() == [0.0, 2.0, 1.0, 0.0, np.inf, np.inf]
+
+
+def test_spread_order_follows_chains_of_overlap():
+    """Candidates for the target grow from I_d along shared words: a photo two overlaps away comes
+    before photos sharing nothing with anything taken (an order by words shared with I_d alone put
+    those first, in id order)."""
+    ids = ["a", "b", "c", "d", "e", "f"]
+    S = np.zeros((6, 6), int)
+    for i, j, n in [(0, 1, 30), (1, 2, 25), (2, 3, 20), (4, 5, 3)]:
+        S[i, j] = S[j, i] = n
+    seeds = {"a": 100.0, "b": 30.0}
+    assert spread_order(ids, S, seeds, 4) == ["a", "b", "c", "d"]
+    assert spread_order(ids, S, seeds, 6)[:4] == ["a", "b", "c", "d"]
+    assert spread_order(ids, S, {}, 2) == ["a", "b"]  # no seeds: id order, then the strongest tie

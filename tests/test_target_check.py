@@ -76,3 +76,44 @@ def test_propagate_with_check_drops_a_wrong_hop():
     assert "b" not in refused
     kept = propagate(seed, feats, radius_px=200, min_local=8, check=lambda j, k, pj, pk: pk + [0.0, 1.0])
     assert np.allclose(kept["b"][0].point, [340.0, 301.0], atol=1.0)
+
+
+def _checker(pairs: dict[tuple[str, str], TwoView]):
+    def check(a, b, pa, pb):
+        tv = pairs.get((a, b))
+        return None if tv is None else epipolar_check(tv, pa, pb, tol_px=8.0)
+
+    check.has_geometry = lambda a, b: (a, b) in pairs
+    return check
+
+
+def test_second_line_from_another_photo_when_the_root_has_no_geometry():
+    """I_d (the root) seen from too far to share an F with the photo receiving the target: the
+    second epipolar line comes from another photo already holding it, so the target still gets
+    there, and a look-alike along the first line is still refused."""
+    from peer.guidance.target import _checked
+
+    X = np.array([[1.0, 0.5, 11.0]])
+    cams = {"root": _look([0, 0, 0], [0, 0, 12]), "src": _look([3, 0, 1], [0, 0, 12]),
+            "other": _look([-1, -4, 2], [0, 0, 12]), "dst": _look([6, 0, 3], [0, 0, 12])}
+    px = {k: c.project(X)[0][0] for k, c in cams.items()}
+    pairs = {(a, "dst"): _pair(cams[a], cams["dst"]) for a in ("src", "other")}
+    check = _checker(pairs)
+    root = ("root", px["root"])
+    others = [("other", px["other"]), ("src", px["src"])]
+    line = epipolar_lines(pairs[("src", "dst")].F, px["src"][None])[0]
+    along = np.array([-line[1], line[0]]) / np.linalg.norm(line[:2])
+
+    def loc(p):
+        return Located(np.asarray(p, float), 20, 0.0, 0.0, 0.0)
+
+    true = _checked(loc(px["dst"] + [1.0, 1.0]), check, "src", "dst", px["src"], root, others)
+    assert true is not None and np.linalg.norm(true.point - px["dst"]) < 3.0
+    # 60 px along the first line: that line alone accepts it, the second refuses it
+    slid = loc(px["dst"] + 60.0 * along)
+    assert check("src", "dst", px["src"], slid.point) is not None
+    assert _checked(slid, check, "src", "dst", px["src"], root, others) is None
+    # no photo with a geometry to dst but the source: no second line, refused (as without others)
+    assert _checked(loc(px["dst"]), check, "src", "dst", px["src"], root, [("src", px["src"])]) is None
+    assert _checked(loc(px["dst"]), check, "src", "dst", px["src"], root) is None
+

@@ -30,6 +30,36 @@ def shared_words(words: Mapping[str, np.ndarray]) -> tuple[list[str], np.ndarray
     return ids, A
 
 
+def spread_order(ids: list[str], shared: np.ndarray, seeds: Mapping[str, float], limit: int) -> list[str]:
+    """Up to ``limit`` photo ids, grown from ``seeds`` (photo id -> score, e.g. words shared with
+    I_d) like a maximum spanning tree: next is the photo sharing the most words with any photo
+    already taken (ties: the higher seed score, then the id). The target is carried photo to photo
+    along such edges, so the photos a chain of overlaps reaches come before photos that share
+    nothing with anything taken (those an order by words shared with I_d alone leaves last, in id
+    order: on park1 it cut off every photo near Bob's seat). ``shared``: (P, P) counts of ``ids``."""
+    index = {p: i for i, p in enumerate(ids)}
+    n = len(ids)
+    seed = np.zeros(n)
+    for p, v in seeds.items():
+        if p in index:
+            seed[index[p]] = float(v)
+    best = seed.copy()  # how strongly each photo is tied to what has been taken (the seeds at first)
+    taken = np.zeros(n, bool)
+    out: list[str] = []
+    rank = np.argsort(np.argsort(np.array(ids, dtype=object), kind="stable"), kind="stable")  # id order
+    while len(out) < min(limit, n):
+        # highest tie first; then the seed score; then the smallest id (deterministic)
+        key = np.lexsort((rank, -seed, -best))
+        key = key[~taken[key]]
+        if not len(key):
+            break
+        i = int(key[0])
+        taken[i] = True
+        out.append(ids[i])
+        best = np.maximum(best, shared[i].astype(float))
+    return out
+
+
 def photo_hops(ids: list[str], shared: np.ndarray, sources: Iterable[str], min_shared: int) -> dict[str, int]:
     """Breadth-first hops from the source photos over edges sharing >= min_shared words; unreachable
     photos are left out."""

@@ -306,31 +306,51 @@ class StepPlanner:
                               near_px=cfg.target_near_share * float(np.hypot(view.width, view.height)))
         return None if loc is None else loc.point
 
+    def shared_graph(self) -> tuple[list[str], np.ndarray]:
+        """(store photo ids, shared SOFA word counts (P, P)) of the session, built once."""
+        g = self.__dict__.get("_shared_graph")
+        if g is None or g[0] != self.store.photo_ids():
+            from peer.guidance.graph import shared_words
+
+            g = self._shared_graph = shared_words({p: self.words_of(p) for p in self.store.photo_ids()})
+        return g
+
+    def photo_pair(self, a: str, b: str, min_inliers: int) -> TwoView | None:
+        """The robust F between store photos a and b (descriptor matches within shared coarse
+        nodes, plus their shared words as seeds), cached for the session; None below
+        ``min_inliers``. One cache for the rotation chains and the target's epipolar checks."""
+        cfg = self.config
+        cache = self.__dict__.setdefault("_photo_pairs", {})
+        if (a, b) not in cache:
+            from peer.geometry.fundamental import fit_two_view, match_grouped
+
+            fa, fb = self.features(a), self.features(b)
+            try:
+                seeds = self.store.correspondences(a, b)
+            except Exception:  # no dictionary: descriptor matches alone
+                seeds = None
+            least = min(cfg.min_f_inliers, cfg.target_min_f_inliers)
+            if getattr(fa, "coarse", None) is not None and cfg.coarse_match:
+                ia, ib = match_grouped(fa.layout(1), fb.layout(cfg.coarse_view_nodes), ratio=cfg.ratio)
+                cache[(a, b)] = fit_two_view(fa.keypoints, fb.keypoints, ia, ib, seed_pairs=seeds,
+                                             threshold_px=cfg.f_threshold_px, min_inliers=least, seed=cfg.seed)
+            else:
+                cache[(a, b)] = two_view(fa.keypoints, fa.descriptors_float(), fb.keypoints, fb.descriptors_float(),
+                                         seed_pairs=seeds, ratio=cfg.ratio, threshold_px=cfg.f_threshold_px,
+                                         min_inliers=least, seed=cfg.seed)
+        tv = cache[(a, b)]
+        return tv if tv is not None and tv.n_inliers >= min_inliers else None
+
     def chains(self):
         """The session's RotationChains (peer.guidance.chain) over the store photos, built once."""
         ch = self.__dict__.get("_chains")
         if ch is None:
-            from peer.geometry.fundamental import fit_two_view, match_grouped
             from peer.guidance.chain import RotationChains
-            from peer.guidance.graph import shared_words
-
             cfg = self.config
-            ids, A = shared_words({p: self.words_of(p) for p in self.store.photo_ids()})
+            ids, A = self.shared_graph()
 
             def pair(a: str, b: str) -> TwoView | None:
-                fa, fb = self.features(a), self.features(b)
-                try:
-                    seeds = self.store.correspondences(a, b)
-                except Exception:  # no dictionary: descriptor matches alone
-                    seeds = None
-                if getattr(fa, "coarse", None) is not None and cfg.coarse_match:
-                    ia, ib = match_grouped(fa.layout(1), fb.layout(cfg.coarse_view_nodes), ratio=cfg.ratio)
-                else:
-                    return two_view(fa.keypoints, fa.descriptors_float(), fb.keypoints, fb.descriptors_float(),
-                                    seed_pairs=seeds, ratio=cfg.ratio, threshold_px=cfg.f_threshold_px,
-                                    min_inliers=cfg.min_f_inliers, seed=cfg.seed)
-                return fit_two_view(fa.keypoints, fb.keypoints, ia, ib, seed_pairs=seeds,
-                                    threshold_px=cfg.f_threshold_px, min_inliers=cfg.min_f_inliers, seed=cfg.seed)
+                return self.photo_pair(a, b, cfg.min_f_inliers)
 
             def K_of(pid: str) -> np.ndarray | None:
                 try:

@@ -78,12 +78,21 @@ class GuidanceSession:
         planner = StepPlanner(store, {}, None, config, dest=None if dest_id else (dest, tgt))
         dw = planner._quantize(dest)
         order = planner.overlap_order(dw)
-        # every photo may hold the target (those sharing no word with I_d get it carried photo to photo)
-        ids = [p for p, _ in order][: config.target_propagate_photos]
+        # every photo may hold the target (those sharing no word with I_d get it carried photo to
+        # photo): the candidates grow from I_d's best-overlapping photos along shared words
+        from peer.guidance.graph import spread_order
+
+        gids, shared = planner.shared_graph()
+        seeds = {p: float(c) for p, c in order if c > 0}
+        if dest_id is not None:
+            seeds[dest_id] = float("inf")
+        ids = spread_order(gids, shared, seeds, config.target_propagate_photos)
         if dest_id is not None and dest_id in ids:
             ids.remove(dest_id)
         if dest_id is not None:
             ids.insert(0, dest_id)
+        rest = [p for p, c in order if c > 0 and p not in ids]  # (never: seeds come first)
+        ids += rest
         photos = {p: planner.features(p) for p in ids}
         words = {p: np.unique(planner.words_of(p)[planner.words_of(p) >= 0]) for p in ids}
         shared: dict[tuple[str, str], float] = {}
@@ -94,9 +103,10 @@ class GuidanceSession:
                 shared[key] = float(len(np.intersect1d(words[a], words[b], assume_unique=True)))
             return shared[key]
 
+        check = self._photo_check(planner, photos) if config.target_check_px > 0 else None
         planner.target_points = locate_targets(dest, tgt, photos, ids, dest_photo_id=dest_id, config=config,
                                                affinity=affinity, word_pairs=self._word_pairs(dest, dw, tgt),
-                                               check=self._photo_check(photos) if config.target_check_px > 0 else None)
+                                               check=check)
         planner.target_ranks = self._target_ranks(dest, dw, tgt, dest_id)
         if config.graph_min_shared > 0 and planner.target_points:
             from peer.guidance.graph import photo_hops, shared_words, word_hops
@@ -121,32 +131,16 @@ class GuidanceSession:
     def done(self) -> bool:
         return self.outcome is not None
 
-    def _photo_check(self, photos: dict[str, Features]):
+    def _photo_check(self, planner: StepPlanner, photos: dict[str, Features]):
         """check(a, b, p_a, p_b) for peer.guidance.target: the target carried from store photo a to b
         must obey the two photos' epipolar geometry (a robust F from their descriptor matches and
-        shared words, cached; the t_k = 0.9 dictionary alone shares too few words between two photos)."""
-        from peer.geometry.fundamental import TwoView, two_view
+        shared words, cached by the planner; the t_k = 0.9 dictionary alone shares too few words
+        between two photos). ``check.has_geometry(a, b)``: whether a and b have such an F."""
         from peer.guidance.target import epipolar_check
 
         cfg = self.config
-        geom: dict[tuple[str, str], TwoView | None] = {}
-        desc: dict[str, np.ndarray] = {}
-
-        def d(p: str) -> np.ndarray:
-            if p not in desc:
-                desc[p] = photos[p].descriptors_float()
-            return desc[p]
-
-        def pair(a: str, b: str) -> TwoView | None:
-            if (a, b) not in geom:
-                try:
-                    seeds = self.store.correspondences(a, b)
-                except Exception:  # no dictionary: descriptor matches alone
-                    seeds = None
-                geom[(a, b)] = two_view(photos[a].keypoints, d(a), photos[b].keypoints, d(b), seed_pairs=seeds,
-                                        ratio=cfg.ratio, threshold_px=cfg.f_threshold_px,
-                                        min_inliers=cfg.target_min_f_inliers, seed=cfg.seed)
-            return geom[(a, b)]
+        def pair(a: str, b: str):
+            return planner.photo_pair(a, b, cfg.target_min_f_inliers)
 
         def check(a: str, b: str, p_a: np.ndarray, p_b: np.ndarray) -> np.ndarray | None:
             if a not in photos or b not in photos:
@@ -154,6 +148,7 @@ class GuidanceSession:
             tv = pair(a, b)
             return None if tv is None else epipolar_check(tv, p_a, p_b, cfg.target_check_px)
 
+        check.has_geometry = lambda a, b: a in photos and b in photos and pair(a, b) is not None
         return check
 
     def _word_pairs(self, dest: Features, dw: np.ndarray, t: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:

@@ -185,6 +185,7 @@ def locate_local(
     near_px: float = float("inf"),
     near_k: int = 0,
     min_scale_gap: float = 1.0,
+    match_sel: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray] | None] | None = None,
 ) -> Located | None:
     """Map ``point`` (2,) of image a into image b from descriptor matches of a's features near it.
 
@@ -193,6 +194,8 @@ def locate_local(
     the ``k_near`` nearest matches moves the point; None when fewer than ``min_local`` agree.
     With ``shape_a``/``shape_b`` ((scales (N,), angles (N,) degrees) of the features of a and b)
     and ``min_similar`` > 0, fewer matches may do: ``similar_consensus`` of the nearest ones.
+    ``match_sel(rows)``: a faster matcher of those rows of a against b (e.g. within coarse tree
+    nodes), returning (positions in rows, rows of b) like ``match_descriptors``, or None (exact).
     """
     from peer.geometry.fundamental import match_descriptors
 
@@ -203,7 +206,8 @@ def locate_local(
     sel = np.flatnonzero(d <= radius_px)
     if len(sel) < least:
         return None
-    ia, ib = match_descriptors(desc_a[sel], desc_b, ratio=ratio, mutual=False)
+    got = match_sel(sel) if match_sel is not None else None
+    ia, ib = got if got is not None else match_descriptors(desc_a[sel], desc_b, ratio=ratio, mutual=False)
     if len(ia) < least:
         return None
     ia = sel[ia]
@@ -317,20 +321,34 @@ def epipolar_check(pair: TwoView, p_a: np.ndarray, p_b: np.ndarray, tol_px: floa
 
 
 def _checked(loc: Located | None, check: Check | None, src: str, dst: str, p_src: np.ndarray,
-             root: tuple[str, np.ndarray] | None = None) -> Located | None:
+             root: tuple[str, np.ndarray] | None = None,
+             others: list[tuple[str, np.ndarray]] | None = None, max_refs: int = 4) -> Located | None:
     """loc checked against the photo it came from and, when given, against the root photo (the
     target's most reliable observation): one epipolar line leaves the point free along it, and
-    hop after hop the error along the lines would add up; two lines at an angle pin it down."""
+    hop after hop the error along the lines would add up; two lines at an angle pin it down.
+    When the check can tell which photo pairs have a geometry (``check.has_geometry(a, b)``) and
+    the root has none with ``dst`` (seen from too far apart: on park1 the photos near Bob's seat
+    share no reliable F with I_d 40 m away), the second line comes from the first of ``others``
+    (photos already holding the target, most reliable first) that has one; up to ``max_refs``."""
     if loc is None or check is None:
         return loc
     q = check(src, dst, np.asarray(p_src, np.float64), loc.point)
     if q is None:
         return None
     if root is not None and root[0] not in (src, dst):
-        q2 = check(root[0], dst, np.asarray(root[1], np.float64), q)
+        geom = getattr(check, "has_geometry", None)
+        refs = [root] + ([r for r in others if r[0] not in (src, dst, root[0])] if others and geom else [])
+        ref = None
+        for r in refs[:max_refs]:
+            if geom is None or geom(r[0], dst):
+                ref = r
+                break
+        if ref is None:
+            return None  # no second line: the point is free along the first
+        q2 = check(ref[0], dst, np.asarray(ref[1], np.float64), q)
         if q2 is None:
             return None
-        q = q2  # on the root's line (the exact observation)
+        q = q2  # on the second line (the root's: the exact observation, when it has one)
     return Located(point=np.asarray(q, np.float64), n_local=loc.n_local, radius_px=loc.radius_px,
                    residual_px=loc.residual_px, snapped_px=float(np.linalg.norm(q - loc.point)))
 
@@ -351,6 +369,7 @@ def propagate(
     near_px: float = float("inf"),
     near_k: int = 0,
     min_scale_gap: float = 1.0,
+    match: Callable[[str, str, np.ndarray], tuple[np.ndarray, np.ndarray] | None] | None = None,
 ) -> dict[str, tuple[Located, int]]:
     """Carry the target from the photos where it was found to the other photos, edge by edge.
 
@@ -361,7 +380,8 @@ def propagate(
     it crosses a wide baseline in several short steps: a single long jump lands on the wrong arch
     of a repeated facade. Without ``affinity`` the local match count decides. ``check(j, k, p_j,
     p_k)`` (e.g. ``epipolar_check`` with the two photos' F) accepts a hop from j to k or rejects it
-    (None); it returns the point to keep. Returns photo id -> (Located, hops). Like a visual word
+    (None); it returns the point to keep. ``match(j, k, rows)``: the ``match_sel`` of
+    ``locate_local`` for a hop from j to k. Returns photo id -> (Located, hops). Like a visual word
     tracked across the store, this reaches photos that share no view with I_d.
     """
     out: dict[str, tuple[Located, int]] = {k: (v, 0) for k, v in located.items()}
@@ -395,8 +415,8 @@ def propagate(
         ka, da = features[j][:2]
         kb, db = features[k][:2]
         got = locate_local(src.point, ka, da, kb, db, radius_px=radius_px, min_local=min_local, seed=seed,
-                           shape_a=shape[j], shape_b=shape[k], **sim)
-        got = _checked(got, check, j, k, src.point, root)
+                           shape_a=shape[j], shape_b=shape[k], match_sel=_sel(match, j, k), **sim)
+        got = _checked(got, check, j, k, src.point, root, _refs(out))
         if got is not None:
             out[k] = (got, hop + 1)
             todo.remove(k)
@@ -409,14 +429,46 @@ def propagate(
             if (k, j) in tried or j not in features:
                 continue
             got = locate_local(src.point, *features[j][:2], *features[k][:2], radius_px=radius_px,
-                               min_local=min_local, seed=seed, shape_a=shape[j], shape_b=shape[k], **sim)
-            got = _checked(got, check, j, k, src.point, root)
+                               min_local=min_local, seed=seed, shape_a=shape[j], shape_b=shape[k],
+                               match_sel=_sel(match, j, k), **sim)
+            got = _checked(got, check, j, k, src.point, root, _refs(out))
             if got is not None and (best_loc is None or got.n_local > best_loc[0].n_local):
                 best_loc = (got, hop + 1)
         if best_loc is not None:
             out[k] = best_loc
             todo.remove(k)
     return out
+
+
+def _coarse_matcher(photos: dict[str, Features], cfg: GuidanceConfig):
+    """match(j, k, rows) for ``propagate``: photo j's rows (target neighbourhood) matched against
+    photo k within shared coarse vocabulary-tree nodes (j's rows by their node, k's features by
+    their ``cfg.coarse_view_nodes`` nearest), as the view is linked in a step: several times faster
+    than exact matching, the same matches but for a few near node borders. None (exact matching)
+    without coarse nodes (photos not from peer.guidance.link.index_features) or when turned off."""
+    if not cfg.coarse_match:
+        return None
+    from peer.geometry.fundamental import GroupedDescriptors, match_grouped
+
+    def match(j: str, k: str, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        fj, fk = photos.get(j), photos.get(k)
+        coarse = getattr(fj, "coarse", None)
+        if coarse is None or getattr(fk, "coarse", None) is None or not len(rows):
+            return None
+        a = GroupedDescriptors.build(fj.descriptors_float()[rows], fj.nodes(1)[rows], len(coarse.centroids))
+        return match_grouped(a, fk.layout(cfg.coarse_view_nodes), ratio=0.85, mutual=False)
+
+    return match
+
+
+def _sel(match, j: str, k: str):
+    return None if match is None else (lambda rows: match(j, k, rows))
+
+
+def _refs(out: dict[str, tuple[Located, int]]) -> list[tuple[str, np.ndarray]]:
+    """(photo id, target pixel) of the photos holding the target, fewest hops and most local
+    agreement first: the references a carried target is checked against."""
+    return [(k, v[0].point) for k, v in sorted(out.items(), key=lambda kv: (kv[1][1], -kv[1][0].n_local, kv[0]))]
 
 
 def locate_targets(
@@ -490,6 +542,7 @@ def locate_targets(
     sim = cfg.target_min_similar if check is not None else 0
     allloc = propagate(direct, feats, affinity=affinity, min_local=max(cfg.target_min_local, 10),
                        radius_px=radius, max_hops=cfg.propagate_rounds, seed=cfg.seed, check=check,
+                       match=_coarse_matcher(photos, cfg),
                        min_similar=sim, similar_tol_px=0.012 * float(np.median(diags)) if ids else 12.0,
                        near_k=cfg.target_near_k, min_scale_gap=cfg.target_similar_scale_gap,
                        near_px=cfg.target_near_share * float(np.median(diags)) if ids else float("inf"))
