@@ -183,3 +183,4 @@ def test_side_fallback_when_the_rank_box_holds_no_usable_word(world):
     assert abs(r.point[0] - c[0]) >= 0.1 * 614
     off = StepPlanner(store, {}, ranks, replace(empty_box, side_fallback=False)).step(view)
     assert off.status == NO_SUPPORT
+

@@ -271,12 +271,12 @@ class StepPlanner:
         extra["linked"] = len(links)
         if not links:
             return failure(NO_OVERLAP, extra)
-        inter = self._intermediate(view, vw, links, size, K, extra)
+        inter = self._intermediate(view, vw, links, size, K, extra, weak)
         more = [p for p in ranked if p not in cache][: max(0, cfg.max_link_photos - len(cache))]
         if inter is None and more:  # no candidate among the best-overlapping photos: link more of them
             links.update(link_view(view, photos, more, cfg, wp, cache))
             extra["linked"] = len(links)
-            inter = self._intermediate(view, vw, links, size, K, extra)
+            inter = self._intermediate(view, vw, links, size, K, extra, weak)
         if inter is not None:
             return inter
         if weak is not None:  # nothing better: the weak transfer of the target, as an intermediate point
@@ -386,7 +386,12 @@ class StepPlanner:
         return None
 
     def _intermediate(self, view: Features, vw: np.ndarray, links: Mapping[str, TwoView],
-                      size: tuple[int, int], K: np.ndarray | None, extra: dict) -> StepResult | None:
+                      size: tuple[int, int], K: np.ndarray | None, extra: dict,
+                      weak: SupportedPoint | None = None) -> StepResult | None:
+        """The next intermediate point (paper 3.2, 3.3.3): a word of the rank box between B_c and
+        B_T, by d(B). Where none is usable: ``weak`` (an imprecise transfer of P_T itself) when it
+        lies within a view width of the centre, in front; then the fallbacks that depart from the
+        paper (a word on B_T's side, the chained rotations' direction)."""
         cfg = self.config
         if self.target_ranks is None:
             return None
@@ -465,6 +470,12 @@ class StepPlanner:
                 continue
             extra = dict(extra, candidates_tried=tried)
             return _result(sp, size, K, final=False, word=int(b), config=cfg, extra=extra)
+        if weak is not None and not weak.behind and weak.point is not None:
+            # Bob is near the target (B_c about B_T: the box is empty) and its own lines say where it
+            # is, if loosely: a word "on B_T's side" would send him away from it (herz-jesus case 8,
+            # park1 pair 8: centred on the target, sent 30 deg off, back, off again)
+            if np.hypot(*(np.asarray(weak.point, float) - [w / 2, h / 2])) <= w:
+                return _result(weak, size, K, final=False, word=None, config=cfg, extra=dict(extra, weak=True))
         if cfg.side_fallback:
             # no clear rank side: as a last resort the sign of even a small rank difference
             weak = side if side != 0.0 else float(np.sign(gamma - alpha)) if not graph else 0.0
