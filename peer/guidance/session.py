@@ -79,20 +79,16 @@ class GuidanceSession:
         dw = planner._quantize(dest)
         order = planner.overlap_order(dw)
         # every photo may hold the target (those sharing no word with I_d get it carried photo to
-        # photo): the candidates grow from I_d's best-overlapping photos along shared words
+        # photo): first I_d's best-overlapping photos, matched to it directly (locate_targets), then
+        # the others as they grow from those along shared words
         from peer.guidance.graph import spread_order
 
-        gids, shared = planner.shared_graph()
-        seeds = {p: float(c) for p, c in order if c > 0}
-        if dest_id is not None:
-            seeds[dest_id] = float("inf")
-        ids = spread_order(gids, shared, seeds, config.target_propagate_photos)
-        if dest_id is not None and dest_id in ids:
-            ids.remove(dest_id)
-        if dest_id is not None:
-            ids.insert(0, dest_id)
-        rest = [p for p, c in order if c > 0 and p not in ids]  # (never: seeds come first)
-        ids += rest
+        gids, S = planner.shared_graph()
+        head = ([dest_id] if dest_id is not None else []) + [p for p, c in order if c > 0 and p != dest_id]
+        head = head[: config.target_max_photos]
+        grown = spread_order(gids, S, {p: float(len(head) - i) for i, p in enumerate(head)},
+                             config.target_propagate_photos)
+        ids = head + [p for p in grown if p not in head][: max(0, config.target_propagate_photos - len(head))]
         photos = {p: planner.features(p) for p in ids}
         words = {p: np.unique(planner.words_of(p)[planner.words_of(p) >= 0]) for p in ids}
         shared: dict[tuple[str, str], float] = {}

@@ -328,8 +328,11 @@ def _checked(loc: Located | None, check: Check | None, src: str, dst: str, p_src
     hop after hop the error along the lines would add up; two lines at an angle pin it down.
     When the check can tell which photo pairs have a geometry (``check.has_geometry(a, b)``) and
     the root has none with ``dst`` (seen from too far apart: on park1 the photos near Bob's seat
-    share no reliable F with I_d 40 m away), the second line comes from the first of ``others``
-    (photos already holding the target, most reliable first) that has one; up to ``max_refs``."""
+    share no reliable F with I_d 40 m away), the other lines come from ``others`` (photos already
+    holding the target, most reliable first): of the first ``max_refs`` with a geometry to ``dst``,
+    at least one and at least as many must agree as disagree. Not the first alone: two photos
+    matched to I_d on the same look-alike texture agree with each other; not all: one wrong
+    reference would then refuse every right location after it."""
     if loc is None or check is None:
         return loc
     q = check(src, dst, np.asarray(p_src, np.float64), loc.point)
@@ -337,18 +340,18 @@ def _checked(loc: Located | None, check: Check | None, src: str, dst: str, p_src
         return None
     if root is not None and root[0] not in (src, dst):
         geom = getattr(check, "has_geometry", None)
-        refs = [root] + ([r for r in others if r[0] not in (src, dst, root[0])] if others and geom else [])
-        ref = None
-        for r in refs[:max_refs]:
-            if geom is None or geom(r[0], dst):
-                ref = r
-                break
-        if ref is None:
-            return None  # no second line: the point is free along the first
-        q2 = check(ref[0], dst, np.asarray(ref[1], np.float64), q)
-        if q2 is None:
-            return None
-        q = q2  # on the second line (the root's: the exact observation, when it has one)
+        if geom is None or geom(root[0], dst):
+            q2 = check(root[0], dst, np.asarray(root[1], np.float64), q)
+            if q2 is None:
+                return None
+            q = q2  # on the root's line (the exact observation)
+        else:
+            refs = [r for r in (others or []) if r[0] not in (src, dst, root[0]) and geom(r[0], dst)][:max_refs]
+            votes = [check(r[0], dst, np.asarray(r[1], np.float64), q) for r in refs]
+            agree = [v for v in votes if v is not None]
+            if not agree or len(agree) < len(votes) - len(agree):
+                return None  # no second line (the point is free along the first), or outvoted
+            q = agree[0]
     return Located(point=np.asarray(q, np.float64), n_local=loc.n_local, radius_px=loc.radius_px,
                    residual_px=loc.residual_px, snapped_px=float(np.linalg.norm(q - loc.point)))
 
