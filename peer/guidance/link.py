@@ -109,15 +109,18 @@ class IndexedFeatures(Features):
             g = cache[k] = self.coarse.assign(self.descriptors, k)
         return g
 
-    def layout(self, k: int) -> GroupedDescriptors | None:
-        """Float descriptors laid out by their k nearest coarse nodes (``match_grouped``), cached."""
+    def layout(self, k: int, keep: bool = True) -> GroupedDescriptors | None:
+        """Float descriptors laid out by their k nearest coarse nodes (``match_grouped``), cached
+        unless ``keep`` is False (a k-node layout holds k copies of the descriptors: ~12 MB per
+        photo for k = 6, too much to keep for every store photo a session matches photo to photo)."""
         if self.coarse is None:
             return None
         cache = self.__dict__.setdefault("_layouts", {})
         g = cache.get(k)
         if g is None:
-            g = cache[k] = GroupedDescriptors.build(self.descriptors_float(), self.nodes(k),
-                                                    len(self.coarse.centroids))
+            g = GroupedDescriptors.build(self.descriptors_float(), self.nodes(k), len(self.coarse.centroids))
+            if keep:
+                cache[k] = g
         return g
 
 

@@ -331,7 +331,7 @@ class StepPlanner:
                 seeds = None
             least = min(cfg.min_f_inliers, cfg.target_min_f_inliers)
             if getattr(fa, "coarse", None) is not None and cfg.coarse_match:
-                ia, ib = match_grouped(fa.layout(1), fb.layout(cfg.coarse_view_nodes), ratio=cfg.ratio)
+                ia, ib = match_grouped(fa.layout(1), fb.layout(cfg.coarse_view_nodes, keep=False), ratio=cfg.ratio)
                 cache[(a, b)] = fit_two_view(fa.keypoints, fb.keypoints, ia, ib, seed_pairs=seeds,
                                              threshold_px=cfg.f_threshold_px, min_inliers=least, seed=cfg.seed)
             else:
@@ -345,16 +345,24 @@ class StepPlanner:
         """The session's RotationChains (peer.guidance.chain) over the store photos, built once."""
         ch = self.__dict__.get("_chains")
         if ch is None:
+            import weakref
+
             from peer.guidance.chain import RotationChains
+
             cfg = self.config
             ids, A = self.shared_graph()
+            # the chains live in this planner: a strong reference back would make a cycle that keeps
+            # the session's photo caches (hundreds of MB) until the cyclic garbage collector runs
+            me = weakref.ref(self)
+            store = self.store
 
             def pair(a: str, b: str) -> TwoView | None:
-                return self.photo_pair(a, b, cfg.min_f_inliers)
+                p = me()
+                return None if p is None else p.photo_pair(a, b, cfg.min_f_inliers)
 
             def K_of(pid: str) -> np.ndarray | None:
                 try:
-                    k = self.store.photo_K(pid)
+                    k = store.photo_K(pid)
                 except Exception:
                     return None
                 return None if k is None else np.asarray(k, float)

@@ -459,7 +459,7 @@ def _coarse_matcher(photos: dict[str, Features], cfg: GuidanceConfig):
         if coarse is None or getattr(fk, "coarse", None) is None or not len(rows):
             return None
         a = GroupedDescriptors.build(fj.descriptors_float()[rows], fj.nodes(1)[rows], len(coarse.centroids))
-        return match_grouped(a, fk.layout(cfg.coarse_view_nodes), ratio=0.85, mutual=False)
+        return match_grouped(a, fk.layout(cfg.coarse_view_nodes, keep=False), ratio=0.85, mutual=False)
 
     return match
 
