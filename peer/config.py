@@ -59,8 +59,9 @@ class GuidanceConfig:
     target_radius: float = 0.18  # neighbourhood of the target used to map it, share of the photo diagonal
     target_max_photos: int = 12  # photos matched directly against I_d (most shared words first)
     propagate_rounds: int = 8  # hops the target is carried photo-to-photo beyond those matched to I_d
-    target_propagate_photos: int = 256  # photos that may receive the target (grown from I_d along shared words;
-    #                                     48 cut off the photos near Bob on park1: the target 40 m off their seat)
+    target_propagate_photos: int = 48  # photos that may receive the target: I_d's best-overlapping photos, then
+    #   grown from them along shared words. All of them (256) reached the photos near Bob's seat on park1 pair 8,
+    #   but carried look-alikes too: urban2 pairs 1 and 3 then claimed success off target, 3x the setup time
     target_check_px: float = 8.0  # a target carried photo to photo must lie this near its epipolar line (0: no check)
     line_inlier_px: float = 6.0  # EPT inlier band near the view, pixels
     line_inlier_rel: float = 0.02  # ... widened by this share of the point's distance from the view centre
