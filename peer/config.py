@@ -74,7 +74,8 @@ class GuidanceConfig:
     #                                        one herz-jesus case, 3.6% -> 1.5%, but lost park1 pair 4's final answer)
     target_near_k: int = 3  # a target located in a photo needs this many of its matches near it (0: no check) ...
     target_near_share: float = 0.06  # ... within this share of that photo's diagonal (farther: another depth)
-    early_final_sigma: float = 0.0  # > 0: stop linking the target's photos once 3 lines give sigma <= this x width
+    early_final_sigma: float = 0.03  # stop linking the target's photos once 3 lines give sigma <= this x width
+    #   (0: link them all). Table 1 with it: 12, 12, 12, 9, 9, 8 of 12 (without: 12, 12, 12, 9, 8, 8), ~10% less CPU
     seed: int = 0  # RANSAC / MAGSAC seed
     coarse_match: bool = True  # view<->photo matching only within shared top vocabulary-tree nodes (~5x faster)
     coarse_view_nodes: int = 6  # top nodes each view feature is searched in (6: F as accurate as exact; 3: a bit less)

@@ -61,7 +61,7 @@ def main(rounds: int = 3) -> None:
         "ours": cfg,
         "previous": dataclasses.replace(cfg, coarse_match=False),
         "older": dataclasses.replace(cfg, coarse_match=False, words_first=False, max_f_candidates=10),
-        "early": dataclasses.replace(cfg, early_final_sigma=0.03),
+        "late": dataclasses.replace(cfg, early_final_sigma=0.0),
     }
     sessions, setup = {}, {}
     for name, c in settings.items():
@@ -106,7 +106,7 @@ def main(rounds: int = 3) -> None:
           f"{cn:.3f} s CPU; ratio baseline/ours {mn / mo:.2f} wall, {cn / co:.2f} CPU")
     for name, label in (("previous", "previous settings (coarse_match off: exact matching)"),
                         ("older", "older settings (exact matching, words_first off, max_f_candidates=10)"),
-                        ("early", "early stop (early_final_sigma=0.03: linking stops once 3 lines pin the target)")):
+                        ("late", "no early stop (early_final_sigma=0: every target photo linked)")):
         mp, cp = med[name]
         d = np.linalg.norm(np.array(points[name]) - np.array(points["ours"]), axis=1)
         print(f"{label}: median {mp:.3f} s wall, {cp:.3f} s CPU, {finals[name]}/{n} final, setup "
