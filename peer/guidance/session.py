@@ -90,14 +90,10 @@ class GuidanceSession:
                              config.target_propagate_photos)
         ids = head + [p for p in grown if p not in head][: max(0, config.target_propagate_photos - len(head))]
         photos = {p: planner.features(p) for p in ids}
-        words = {p: np.unique(planner.words_of(p)[planner.words_of(p) >= 0]) for p in ids}
-        shared: dict[tuple[str, str], float] = {}
+        where = {p: i for i, p in enumerate(gids)}
 
         def affinity(a: str, b: str) -> float:  # photos sharing more SOFA words see more alike
-            key = (a, b) if a < b else (b, a)
-            if key not in shared:
-                shared[key] = float(len(np.intersect1d(words[a], words[b], assume_unique=True)))
-            return shared[key]
+            return float(S[where[a], where[b]])
 
         check = self._photo_check(planner, photos) if config.target_check_px > 0 else None
         planner.target_points = locate_targets(dest, tgt, photos, ids, dest_photo_id=dest_id, config=config,
@@ -105,11 +101,10 @@ class GuidanceSession:
                                                check=check)
         planner.target_ranks = self._target_ranks(dest, dw, tgt, dest_id)
         if config.graph_min_shared > 0 and planner.target_points:
-            from peer.guidance.graph import photo_hops, shared_words, word_hops
+            from peer.guidance.graph import photo_hops, word_hops
 
             every = {p: planner.words_of(p) for p in store.photo_ids()}
-            gids, shared = shared_words(every)
-            hops = photo_hops(gids, shared, planner.target_points, config.graph_min_shared)
+            hops = photo_hops(gids, S, planner.target_points, config.graph_min_shared)
             planner.word_hops = word_hops(every, hops)
         self.planner = planner
         self.setup_s = time.perf_counter() - t0
