@@ -41,6 +41,7 @@ class GuidanceConfig:
     min_final_conditioning: float = 0.2  # ... a 2-line intermediate point is taken when its conditioning reaches this
     max_final_sigma: float = 0.03  # a final answer's std along its weakest direction, share of the view width ...
     max_final_sigma_rel: float = 0.15  # ... or share of its distance from the view centre (far outside the view)
+    final_min_side_vote: float = 0.5  # ... and its supports' vote on in front / behind at least this one-sided
     inter_sigma: float = 0.05  # an intermediate point's std along its weakest direction, share of the width ...
     inter_sigma_rel: float = 0.25  # ... or share of its distance from the view centre
     max_link_photos: int = 24  # photos linked at most in a step that finds no intermediate point among the first
@@ -62,6 +63,9 @@ class GuidanceConfig:
     target_propagate_photos: int = 48  # photos that may receive the target: I_d's best-overlapping photos, then
     #   grown from them along shared words. All of them (256) reached the photos near Bob's seat on park1 pair 8,
     #   but carried look-alikes too: urban2 pairs 1 and 3 then claimed success off target, 3x the setup time
+    target_rank_photos: int = 5  # I_d with no ranked word near the target: its rank from this many photos holding it
+    target_pin_deg: float = 3.0  # a target from a few matches' similarities needs a second epipolar line
+    # crossing its first at this angle or more (0: any agreeing line; see peer.guidance.target._checked)
     target_check_px: float = 8.0  # a target carried photo to photo must lie this near its epipolar line (0: no check)
     line_inlier_px: float = 6.0  # EPT inlier band near the view, pixels
     line_inlier_rel: float = 0.02  # ... widened by this share of the point's distance from the view centre

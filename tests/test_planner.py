@@ -184,3 +184,20 @@ def test_side_fallback_when_the_rank_box_holds_no_usable_word(world):
     off = StepPlanner(store, {}, ranks, replace(empty_box, side_fallback=False)).step(view)
     assert off.status == NO_SUPPORT
 
+
+
+def test_target_ranks_from_the_photos_holding_it_when_id_has_no_ranked_word(world):
+    """I_d that shares no word with the crowd has no SOFA rank of its own (park2 pairs 1 and 6):
+    the target's ranks then come from the words nearest it in the photos where it was located,
+    and agree with those I_d's own words give when it has them."""
+    from peer.guidance.session import target_ranks
+
+    store = world["store"]
+    dest, pts = _targets(world)
+    t = np.array(world["case"]["target"])
+    own = target_ranks(store, dest, store.quantize(dest), t, None, pts)
+    assert own is not None and np.allclose(own, _target_ranks(world))
+    unranked = np.full(len(dest.keypoints), -1, np.int64)  # no word of I_d known to the store
+    got = target_ranks(store, dest, unranked, t, None, pts)
+    assert got is not None and abs(got[0] - own[0]) < 0.05 and abs(got[1] - own[1]) < 0.08
+    assert target_ranks(store, dest, unranked, t, None, {}) is None

@@ -52,3 +52,23 @@ def test_near_the_target_its_loose_transfer_beats_a_word_on_its_side(tmp_path):
         assert f.final and np.linalg.norm(f.point - truth) < 0.03 * w
     finally:
         store.close()
+
+
+def test_a_split_side_vote_is_not_a_final_answer():
+    """Supports that disagree on in front / behind give no final answer (far to the side the two are
+    opposite turns); a one-sided vote, or none at all (0: nothing could tell), does not block it."""
+    from peer.geometry.ept import transfer_point
+    from peer.guidance.planner import _split_side
+    from peer.guidance.support import SupportedPoint
+
+    lines = np.array([[1.0, 0.0, -100.0], [0.0, 1.0, -50.0], [0.7071, 0.7071, -106.07]])
+    t = transfer_point(lines)
+    cfg = GuidanceConfig()
+
+    def sp(vote):
+        return SupportedPoint(t, ["a", "b", "c"], lines, np.zeros((0, 3)), ["a", "b", "c"], behind=vote < 0,
+                              side_vote=vote)
+
+    assert _split_side(sp(-0.09), cfg) and _split_side(sp(0.3), cfg)
+    assert not _split_side(sp(0.95), cfg) and not _split_side(sp(-0.8), cfg) and not _split_side(sp(0.0), cfg)
+    assert not _split_side(sp(-0.09), replace(cfg, final_min_side_vote=0.0))

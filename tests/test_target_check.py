@@ -87,6 +87,14 @@ def _checker(pairs: dict[tuple[str, str], TwoView]):
     return check
 
 
+def _liner(pairs: dict[tuple[str, str], TwoView]):
+    def line(a, b, p):
+        tv = pairs.get((a, b))
+        return None if tv is None else epipolar_lines(tv.F, np.asarray(p, float)[None])[0]
+
+    return line
+
+
 def test_second_line_from_another_photo_when_the_root_has_no_geometry():
     """I_d (the root) seen from too far to share an F with the photo receiving the target: the
     second epipolar line comes from another photo already holding it, so the target still gets
@@ -117,3 +125,71 @@ def test_second_line_from_another_photo_when_the_root_has_no_geometry():
     assert _checked(loc(px["dst"]), check, "src", "dst", px["src"], root, [("src", px["src"])]) is None
     assert _checked(loc(px["dst"]), check, "src", "dst", px["src"], root) is None
 
+
+
+def test_a_few_matches_location_needs_a_line_at_an_angle():
+    """A target from a few matches' similarities lies on its source's line but anywhere along it.
+    A second photo behind the source, on nearly the same ray, gives nearly the same line and so
+    cannot pin the point: with ``pin_deg`` it does not count, and a point 200 px along the line
+    is refused unless a line at an angle agrees (one from a photo off to the side refuses it)."""
+    from peer.guidance.target import _checked, _crossing_deg
+
+    X = np.array([[1.0, 0.5, 11.0]])
+    src_c = np.array([3.0, 0.0, 1.0])
+    cams = {"src": _look(src_c, [0, 0, 12]), "behind": _look(X[0] + 1.4 * (src_c - X[0]) + [0, 0.08, 0], [0, 0, 12]),
+            "side": _look([-1, -4, 2], [0, 0, 12]), "dst": _look([6, 0, 3], [0, 0, 12])}
+    px = {k: c.project(X)[0][0] for k, c in cams.items()}
+    pairs = {(a, "dst"): _pair(cams[a], cams["dst"]) for a in ("src", "behind", "side")}
+    check = _checker(pairs)
+    check.line = _liner(pairs)
+    first, behind = check.line("src", "dst", px["src"]), check.line("behind", "dst", px["behind"])
+    assert _crossing_deg(first, behind) < 1.0 and _crossing_deg(first, check.line("side", "dst", px["side"])) > 10.0
+    along = np.array([-first[1], first[0]])
+
+    def loc(p, similar=True):
+        return Located(np.asarray(p, float), 3, 0.0, 0.0, 0.0, similar=similar)
+
+    slid = px["dst"] + 200.0 * along
+    only_behind = [("behind", px["behind"])]
+    # without the angle rule the line from behind vouches for the slid point
+    assert _checked(loc(slid), check, "src", "dst", px["src"], None, only_behind) is not None
+    assert _checked(loc(slid), check, "src", "dst", px["src"], ("root", px["src"]), only_behind) is not None
+    # with it: no line at an angle -> refused; a side line at an angle -> refused (it disagrees)
+    assert _checked(loc(slid), check, "src", "dst", px["src"], ("root", px["src"]), only_behind, pin_deg=3.0) is None
+    both = only_behind + [("side", px["side"])]
+    assert _checked(loc(slid), check, "src", "dst", px["src"], ("root", px["src"]), both, pin_deg=3.0) is None
+    true = _checked(loc(px["dst"] + [1.0, 0.0]), check, "src", "dst", px["src"], ("root", px["src"]), both, pin_deg=3.0)
+    assert true is not None and np.linalg.norm(true.point - px["dst"]) < 3.0
+    # a location from an affine fit of many matches is trusted along the line as before
+    assert _checked(loc(slid, similar=False), check, "src", "dst", px["src"], ("root", px["src"]), only_behind,
+                    pin_deg=3.0) is not None
+
+
+def test_direct_location_from_few_matches_needs_a_second_direct_photo():
+    """Photos matched to I_d directly: one located by a few matches' similarities is only on I_d's
+    line; another direct photo with a geometry to it at an angle keeps the true point and drops
+    one slid 200 px along the line; with no such photo it is dropped; affine ones are kept."""
+    from peer.guidance.target import pinned_direct
+
+    X = np.array([[1.0, 0.5, 11.0]])
+    cams = {"id": _look([3, 0, 1], [0, 0, 12]), "side": _look([-1, -4, 2], [0, 0, 12]),
+            "dst": _look([6, 0, 3], [0, 0, 12])}
+    px = {k: c.project(X)[0][0] for k, c in cams.items()}
+    pairs = {(a, "dst"): _pair(cams[a], cams["dst"]) for a in ("id", "side")}
+    check = _checker(pairs)
+    check.line = _liner(pairs)
+    line = check.line("id", "dst", px["id"])
+    along = np.array([-line[1], line[0]])
+
+    def direct(p_dst, side=True):
+        d = {"id": Located(px["id"], 10**6, 0.0, 0.0, 0.0),
+             "dst": Located(np.asarray(p_dst, float), 3, 0.0, 0.0, 0.0, similar=True, line=line)}
+        if side:
+            d["side"] = Located(px["side"], 20, 0.0, 0.0, 0.0)
+        return d
+
+    kept = pinned_direct(direct(px["dst"]), check, "id", 3.0)
+    assert set(kept) == {"id", "dst", "side"} and np.linalg.norm(kept["dst"].point - px["dst"]) < 3.0
+    assert set(pinned_direct(direct(px["dst"] + 200.0 * along), check, "id", 3.0)) == {"id", "side"}
+    assert set(pinned_direct(direct(px["dst"], side=False), check, "id", 3.0)) == {"id"}
+    assert set(pinned_direct(direct(px["dst"] + 200.0 * along), check, "id", 0.0)) == {"id", "dst", "side"}

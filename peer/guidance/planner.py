@@ -252,7 +252,7 @@ class StepPlanner:
             if direct is not None and not sp.behind and np.linalg.norm(direct - sp.point) < 0.1 * size[0]:
                 sp = _replace_point(sp, direct)
                 return _result(sp, size, K, final=True, word=None, config=cfg, extra=extra)
-            if _well_determined(sp, size, cfg):
+            if _well_determined(sp, size, cfg) and not _split_side(sp, cfg):
                 return _result(sp, size, K, final=True, word=None, config=cfg, extra=extra)
             # nearly parallel lines pin the target down across them only: along them it may be
             # far off (repeated arches). Lead Bob towards it as an intermediate point instead
@@ -647,6 +647,15 @@ def _well_determined(sp: SupportedPoint, size: tuple[int, int], cfg: GuidanceCon
     sig = cfg.max_final_sigma if sigma is None else sigma
     rel = cfg.max_final_sigma_rel if sigma_rel is None else sigma_rel
     return bool(t.sigma_px <= max(sig * w, rel * dist))
+
+
+def _split_side(sp: SupportedPoint, cfg: GuidanceConfig) -> bool:
+    """Whether the supporting photos disagree on whether the point is in front of the view or behind
+    it (|side vote| below ``cfg.final_min_side_vote``; 0 exactly: nothing could tell). Far off to
+    the side the two are a turn of the other way: on park2 a vote of -0.09 said "behind, 99 deg
+    left" of a target 66 deg to the right."""
+    v = float(sp.side_vote)
+    return v != 0.0 and abs(v) < cfg.final_min_side_vote
 
 
 def _replace_point(sp: SupportedPoint, p: np.ndarray) -> SupportedPoint:

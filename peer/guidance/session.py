@@ -47,6 +47,36 @@ def _centred(point: np.ndarray | None, w: int, h: int) -> bool:
 _DEFAULT = GuidanceConfig()
 
 
+def target_ranks(store, dest: Features, dw: np.ndarray, t: np.ndarray, dest_id: str | None,
+                 located: dict[str, tuple[np.ndarray, float]], n_photos: int = 5) -> tuple[float, float] | None:
+    """(x rank, y rank) in [0, 1] of the target in SOFA: the median rank of the 10 words nearest
+    it (t (2,) px) in I_d (``dest_id`` in the store, or its features ``dest`` and words ``dw``).
+    When I_d holds no ranked word (a photo that shares no word with the crowd: park2 pairs 1
+    and 6), the words nearest the target in the photos where it was located instead, the most
+    reliable first (``located``: photo id -> (target pixel (2,), weight); ``n_photos`` of them):
+    without ranks there is no rank box and no intermediate view at all."""
+    try:
+        if dest_id is not None:
+            words = store.words_near(dest_id, t, k=10)
+        else:
+            ok = np.flatnonzero(dw >= 0)
+            d = np.linalg.norm(dest.keypoints[ok] - t, axis=1)
+            words = dw[ok[np.argsort(d)[:10]]]
+        rx, ry = store.rank_of(words)
+        fin = np.isfinite(rx) & np.isfinite(ry)
+        if not fin.any():
+            best = sorted(located, key=lambda p: (-located[p][1], p))[:n_photos]
+            words = np.concatenate([store.words_near(p, located[p][0], k=10) for p in best]
+                                   or [np.zeros(0, np.int64)])
+            rx, ry = store.rank_of(words)
+    except Exception:
+        return None
+    fin = np.isfinite(rx) & np.isfinite(ry)
+    if not fin.any():
+        return None
+    return float(np.median(rx[fin])), float(np.median(ry[fin]))
+
+
 class GuidanceSession:
     """One guidance from a first captured view to the destination's target (see module doc)."""
 
@@ -99,7 +129,8 @@ class GuidanceSession:
         planner.target_points = locate_targets(dest, tgt, photos, ids, dest_photo_id=dest_id, config=config,
                                                affinity=affinity, word_pairs=self._word_pairs(dest, dw, tgt),
                                                check=check)
-        planner.target_ranks = self._target_ranks(dest, dw, tgt, dest_id)
+        planner.target_ranks = target_ranks(store, dest, dw, tgt, dest_id, planner.target_points,
+                                            config.target_rank_photos)
         if config.graph_min_shared > 0 and planner.target_points:
             from peer.guidance.graph import photo_hops, word_hops
 
@@ -127,6 +158,7 @@ class GuidanceSession:
         must obey the two photos' epipolar geometry (a robust F from their descriptor matches and
         shared words, cached by the planner; the t_k = 0.9 dictionary alone shares too few words
         between two photos). ``check.has_geometry(a, b)``: whether a and b have such an F."""
+        from peer.geometry.fundamental import epipolar_lines
         from peer.guidance.target import epipolar_check
 
         cfg = self.config
@@ -139,7 +171,12 @@ class GuidanceSession:
             tv = pair(a, b)
             return None if tv is None else epipolar_check(tv, p_a, p_b, cfg.target_check_px)
 
+        def line(a: str, b: str, p_a: np.ndarray) -> np.ndarray | None:
+            tv = pair(a, b) if a in photos and b in photos else None
+            return None if tv is None else epipolar_lines(tv.F, np.asarray(p_a, np.float64).reshape(1, 2))[0]
+
         check.has_geometry = lambda a, b: a in photos and b in photos and pair(a, b) is not None
+        check.line = line
         return check
 
     def _word_pairs(self, dest: Features, dw: np.ndarray, t: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -161,23 +198,6 @@ class GuidanceSession:
                 a.append(dest.keypoints[i])
                 b.append(xy)
         return {p: (np.asarray(a, float), np.asarray(b, float)) for p, (a, b) in pairs.items()}
-
-    def _target_ranks(self, dest: Features, dw: np.ndarray, t: np.ndarray,
-                      dest_id: str | None) -> tuple[float, float] | None:
-        try:
-            if dest_id is not None:
-                words = self.store.words_near(dest_id, t, k=10)
-            else:
-                ok = np.flatnonzero(dw >= 0)
-                d = np.linalg.norm(dest.keypoints[ok] - t, axis=1)
-                words = dw[ok[np.argsort(d)[:10]]]
-            rx, ry = self.store.rank_of(words)
-        except Exception:
-            return None
-        fin = np.isfinite(rx) & np.isfinite(ry)
-        if not fin.any():
-            return None
-        return float(np.median(rx[fin])), float(np.median(ry[fin]))
 
     def capture(self, frame: np.ndarray, K: np.ndarray | None = None) -> StepResult:
         """Take the next guidance step from a newly captured view (H, W[, 3]) uint8."""

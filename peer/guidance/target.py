@@ -32,6 +32,8 @@ class Located:
     radius_px: float  # distance in I_d from the target to the farthest correspondence used
     residual_px: float  # median residual of the local affine fit, pixels in the photo
     snapped_px: float  # how far the epipolar snap moved the point, pixels
+    similar: bool = False  # from a few matches' similarities (similar_consensus), not an affine fit
+    line: np.ndarray | None = None  # (3,) the epipolar line in the photo it was snapped onto, if any
 
 
 def locate_in_photo(
@@ -90,7 +92,8 @@ def locate_in_photo(
         q = p - dist * line[:2]
         if not supported_near(q, pair.pts_b[near], near_px, near_k):
             return None
-        return Located(point=q, n_local=n, radius_px=r, residual_px=0.0, snapped_px=abs(dist))
+        return Located(point=q, n_local=n, radius_px=r, residual_px=0.0, snapped_px=abs(dist), similar=True,
+                       line=line)
     src = pair.pts_a[near].astype(np.float32)
     dst = pair.pts_b[near].astype(np.float32)
     m = mask.ravel().astype(bool)
@@ -230,7 +233,7 @@ def locate_local(
         q, n, r = got
         if not supported_near(q, dst[:k_near], near_px, near_k):
             return None
-        return Located(point=q, n_local=n, radius_px=r, residual_px=0.0, snapped_px=0.0)
+        return Located(point=q, n_local=n, radius_px=r, residual_px=0.0, snapped_px=0.0, similar=True)
     A, idx, n_inliers, res = fit
     q = A[:, :2] @ p + A[:, 2]
     if not supported_near(q, dst[idx], near_px, near_k):
@@ -320,9 +323,17 @@ def epipolar_check(pair: TwoView, p_a: np.ndarray, p_b: np.ndarray, tol_px: floa
     return pb - dist * line[:2]
 
 
+def _crossing_deg(l1: np.ndarray | None, l2: np.ndarray | None) -> float:
+    """Angle in degrees (0-90) between two image lines (3,) in distance form; 90 when one is unknown."""
+    if l1 is None or l2 is None:
+        return 90.0
+    return float(np.degrees(np.arcsin(min(1.0, abs(l1[0] * l2[1] - l1[1] * l2[0])))))
+
+
 def _checked(loc: Located | None, check: Check | None, src: str, dst: str, p_src: np.ndarray,
              root: tuple[str, np.ndarray] | None = None,
-             others: list[tuple[str, np.ndarray]] | None = None, max_refs: int = 4) -> Located | None:
+             others: list[tuple[str, np.ndarray]] | None = None, max_refs: int = 4,
+             pin_deg: float = 0.0) -> Located | None:
     """loc checked against the photo it came from and, when given, against the root photo (the
     target's most reliable observation): one epipolar line leaves the point free along it, and
     hop after hop the error along the lines would add up; two lines at an angle pin it down.
@@ -332,28 +343,88 @@ def _checked(loc: Located | None, check: Check | None, src: str, dst: str, p_src
     holding the target, most reliable first): of the first ``max_refs`` with a geometry to ``dst``,
     at least one and at least as many must agree as disagree. Not the first alone: two photos
     matched to I_d on the same look-alike texture agree with each other; not all: one wrong
-    reference would then refuse every right location after it."""
+    reference would then refuse every right location after it.
+
+    ``pin_deg`` > 0 and a location from a few matches' similarities (``loc.similar``): the second
+    line must also cross the first at ``pin_deg`` or more (``check.line(a, b, p_a)`` gives the
+    lines). Photos along a path towards the target see nearly the same epipolar line from every
+    other photo: on park3 a 3-match hop 876 px off (the target not even in that photo) lay within
+    8 px of three lines crossing at 0.7-2.4 degrees, and 10 more photos were carried from it."""
     if loc is None or check is None:
         return loc
     q = check(src, dst, np.asarray(p_src, np.float64), loc.point)
     if q is None:
         return None
+    line = getattr(check, "line", None)
+    need_pin = pin_deg > 0 and loc.similar and line is not None
+    first = line(src, dst, np.asarray(p_src, np.float64)) if need_pin else None
+
+    def pins(ref: tuple[str, np.ndarray]) -> bool:
+        return not need_pin or _crossing_deg(first, line(ref[0], dst, np.asarray(ref[1], np.float64))) >= pin_deg
+
+    geom = getattr(check, "has_geometry", None)
+    pinned = not need_pin
     if root is not None and root[0] not in (src, dst):
-        geom = getattr(check, "has_geometry", None)
         if geom is None or geom(root[0], dst):
             q2 = check(root[0], dst, np.asarray(root[1], np.float64), q)
             if q2 is None:
                 return None
             q = q2  # on the root's line (the exact observation)
-        else:
-            refs = [r for r in (others or []) if r[0] not in (src, dst, root[0]) and geom(r[0], dst)][:max_refs]
-            votes = [check(r[0], dst, np.asarray(r[1], np.float64), q) for r in refs]
-            agree = [v for v in votes if v is not None]
-            if not agree or len(agree) < len(votes) - len(agree):
-                return None  # no second line (the point is free along the first), or outvoted
-            q = agree[0]
+            pinned = pinned or pins(root)
+            if geom is None and not pinned:
+                return None
+        elif geom is not None:
+            pinned = False  # the second line must come from the others
+    if not pinned and geom is not None:
+        skip = {src, dst} | ({root[0]} if root is not None else set())
+        refs = [r for r in (others or []) if r[0] not in skip and geom(r[0], dst) and pins(r)][:max_refs]
+        q = _voted(check, refs, dst, q)
+        if q is None:
+            return None  # no second line (the point is free along the first), or outvoted
+    elif not pinned:
+        return None
     return Located(point=np.asarray(q, np.float64), n_local=loc.n_local, radius_px=loc.radius_px,
-                   residual_px=loc.residual_px, snapped_px=float(np.linalg.norm(q - loc.point)))
+                   residual_px=loc.residual_px, snapped_px=float(np.linalg.norm(q - loc.point)),
+                   similar=loc.similar)
+
+
+def _voted(check: Check, refs: list[tuple[str, np.ndarray]], dst: str, q: np.ndarray) -> np.ndarray | None:
+    """q (2,) in photo dst checked by the lines of refs ((photo, target pixel), each with a
+    geometry to dst): at least one and at least as many must agree as disagree. Returns q on the
+    first agreeing line, or None."""
+    votes = [check(r[0], dst, np.asarray(r[1], np.float64), q) for r in refs]
+    agree = [v for v in votes if v is not None]
+    if not agree or len(agree) < len(votes) - len(agree):
+        return None
+    return agree[0]
+
+
+def pinned_direct(direct: dict[str, Located], check: Check, root: str, pin_deg: float,
+                  max_refs: int = 4) -> dict[str, Located]:
+    """The photos matched to I_d (``root``) directly, without those located by a few matches'
+    similarities that no second line pins down. Such a point was only snapped onto I_d's line
+    (``Located.line``) and is free along it: on park2 an occluded target 3-6 matches placed 136 px
+    along the line was the seed of 19 wrong locations. Its second lines come from the other
+    direct photos (affine fits first) with a geometry to it crossing I_d's line at ``pin_deg`` or
+    more; the vote of ``_voted``."""
+    geom, line = getattr(check, "has_geometry", None), getattr(check, "line", None)
+    if geom is None or line is None or pin_deg <= 0:
+        return direct
+    order = sorted(direct.items(), key=lambda kv: (kv[1].similar, -kv[1].n_local, kv[0]))
+    out = dict(direct)
+    for pid, loc in order:
+        if not loc.similar or pid == root or loc.line is None:
+            continue
+        refs = [(r, rl.point) for r, rl in order if r not in (pid, root) and r in out and geom(r, pid)
+                and _crossing_deg(loc.line, line(r, pid, rl.point)) >= pin_deg][:max_refs]
+        q = _voted(check, refs, pid, loc.point)
+        if q is None:
+            del out[pid]
+        else:
+            out[pid] = Located(point=q, n_local=loc.n_local, radius_px=loc.radius_px, residual_px=loc.residual_px,
+                               snapped_px=loc.snapped_px + float(np.linalg.norm(q - loc.point)), similar=True,
+                               line=loc.line)
+    return out
 
 
 def propagate(
@@ -373,6 +444,7 @@ def propagate(
     near_k: int = 0,
     min_scale_gap: float = 1.0,
     match: Callable[[str, str, np.ndarray], tuple[np.ndarray, np.ndarray] | None] | None = None,
+    pin_deg: float = 0.0,
 ) -> dict[str, tuple[Located, int]]:
     """Carry the target from the photos where it was found to the other photos, edge by edge.
 
@@ -384,8 +456,9 @@ def propagate(
     of a repeated facade. Without ``affinity`` the local match count decides. ``check(j, k, p_j,
     p_k)`` (e.g. ``epipolar_check`` with the two photos' F) accepts a hop from j to k or rejects it
     (None); it returns the point to keep. ``match(j, k, rows)``: the ``match_sel`` of
-    ``locate_local`` for a hop from j to k. Returns photo id -> (Located, hops). Like a visual word
-    tracked across the store, this reaches photos that share no view with I_d.
+    ``locate_local`` for a hop from j to k. ``pin_deg``: see ``_checked``. Returns photo id ->
+    (Located, hops). Like a visual word tracked across the store, this reaches photos that share
+    no view with I_d.
     """
     out: dict[str, tuple[Located, int]] = {k: (v, 0) for k, v in located.items()}
     root = None
@@ -419,7 +492,7 @@ def propagate(
         kb, db = features[k][:2]
         got = locate_local(src.point, ka, da, kb, db, radius_px=radius_px, min_local=min_local, seed=seed,
                            shape_a=shape[j], shape_b=shape[k], match_sel=_sel(match, j, k), **sim)
-        got = _checked(got, check, j, k, src.point, root, _refs(out))
+        got = _checked(got, check, j, k, src.point, root, _refs(out), pin_deg=pin_deg)
         if got is not None:
             out[k] = (got, hop + 1)
             todo.remove(k)
@@ -434,7 +507,7 @@ def propagate(
             got = locate_local(src.point, *features[j][:2], *features[k][:2], radius_px=radius_px,
                                min_local=min_local, seed=seed, shape_a=shape[j], shape_b=shape[k],
                                match_sel=_sel(match, j, k), **sim)
-            got = _checked(got, check, j, k, src.point, root, _refs(out))
+            got = _checked(got, check, j, k, src.point, root, _refs(out), pin_deg=pin_deg)
             if got is not None and (best_loc is None or got.n_local > best_loc[0].n_local):
                 best_loc = (got, hop + 1)
         if best_loc is not None:
@@ -537,6 +610,8 @@ def locate_targets(
             loc = _checked(loc, check, dest_photo_id, pid, t)
         if loc is not None:
             direct[pid] = loc
+    if check is not None and dest_photo_id is not None:
+        direct = pinned_direct(direct, check, dest_photo_id, cfg.target_pin_deg)
     feats = {pid: (photos[pid].keypoints.astype(np.float64), photos[pid].descriptors_float(),
                    photos[pid].scales, photos[pid].angles) for pid in ids}
     diags = [np.hypot(photos[p].width, photos[p].height) for p in ids]
@@ -548,7 +623,8 @@ def locate_targets(
                        match=_coarse_matcher(photos, cfg),
                        min_similar=sim, similar_tol_px=0.012 * float(np.median(diags)) if ids else 12.0,
                        near_k=cfg.target_near_k, min_scale_gap=cfg.target_similar_scale_gap,
-                       near_px=cfg.target_near_share * float(np.median(diags)) if ids else float("inf"))
+                       near_px=cfg.target_near_share * float(np.median(diags)) if ids else float("inf"),
+                       pin_deg=cfg.target_pin_deg)
     out: dict[str, tuple[np.ndarray, float]] = {}
     for pid, (loc, hop) in allloc.items():
         agree = min(1.0, loc.n_local / 16.0)
