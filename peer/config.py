@@ -64,8 +64,10 @@ class GuidanceConfig:
     #   grown from them along shared words. All of them (256) reached the photos near Bob's seat on park1 pair 8,
     #   but carried look-alikes too: urban2 pairs 1 and 3 then claimed success off target, 3x the setup time
     target_rank_photos: int = 5  # I_d with no ranked word near the target: its rank from this many photos holding it
-    target_pin_deg: float = 3.0  # a target from a few matches' similarities needs a second epipolar line
-    # crossing its first at this angle or more (0: any agreeing line; see peer.guidance.target._checked)
+    target_pin_deg: float = 6.0  # a target from a few matches' similarities needs a second epipolar line
+    #   crossing its first at this angle or more (0: any agreeing line; see peer.guidance.target._checked):
+    #   within target_check_px of both lines it may still slide 8 px / sin(6 deg) = 77 px, 5% of a diagonal.
+    #   Measured against 3 deg on the park scenes: the same successes, one false success claim fewer
     target_check_px: float = 8.0  # a target carried photo to photo must lie this near its epipolar line (0: no check)
     line_inlier_px: float = 6.0  # EPT inlier band near the view, pixels
     line_inlier_rel: float = 0.02  # ... widened by this share of the point's distance from the view centre
