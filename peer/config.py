@@ -62,10 +62,12 @@ class GuidanceConfig:
     propagate_rounds: int = 8  # hops the target is carried photo-to-photo beyond those matched to I_d
     target_propagate_photos: int = 48  # photos that may receive the target: I_d's best-overlapping photos, then
     #   grown from them along shared words. All of them (256) reached the photos near Bob's seat on park1 pair 8,
-    #   but carried look-alikes too: urban2 pairs 1 and 3 then claimed success off target, 3x the setup time
+    #   but carried look-alikes too: urban2 pairs 1 and 3 then claimed success off target, 3x the setup time.
+    #   96 (with the pin rule): park1 pairs 4 and 8 succeed but 1 and 5 fail, park3 the same, 2x the time
     target_rank_photos: int = 5  # I_d with no ranked word near the target: its rank from this many photos holding it
-    target_pin_deg: float = 6.0  # a target from a few matches' similarities needs a second epipolar line
-    #   crossing its first at this angle or more (0: any agreeing line; see peer.guidance.target._checked):
+    target_pin_deg: float = 6.0  # a target carried photo to photo (or found from I_d by a few matches'
+    #   similarities) needs a second epipolar line crossing its first at this angle or more (0: any agreeing
+    #   line; see peer.guidance.target._checked and pinned_direct):
     #   within target_check_px of both lines it may still slide 8 px / sin(6 deg) = 77 px, 5% of a diagonal.
     #   Measured against 3 deg on the park scenes: the same successes, one false success claim fewer
     target_check_px: float = 8.0  # a target carried photo to photo must lie this near its epipolar line (0: no check)

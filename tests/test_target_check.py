@@ -127,8 +127,8 @@ def test_second_line_from_another_photo_when_the_root_has_no_geometry():
 
 
 
-def test_a_few_matches_location_needs_a_line_at_an_angle():
-    """A target from a few matches' similarities lies on its source's line but anywhere along it.
+def test_a_carried_location_needs_a_line_at_an_angle():
+    """A target carried to a photo lies on its source's line but may be anywhere along it.
     A second photo behind the source, on nearly the same ray, gives nearly the same line and so
     cannot pin the point: with ``pin_deg`` it does not count, and a point 200 px along the line
     is refused unless a line at an angle agrees (one from a photo off to the side refuses it)."""
@@ -160,9 +160,11 @@ def test_a_few_matches_location_needs_a_line_at_an_angle():
     assert _checked(loc(slid), check, "src", "dst", px["src"], ("root", px["src"]), both, pin_deg=3.0) is None
     true = _checked(loc(px["dst"] + [1.0, 0.0]), check, "src", "dst", px["src"], ("root", px["src"]), both, pin_deg=3.0)
     assert true is not None and np.linalg.norm(true.point - px["dst"]) < 3.0
-    # a location from an affine fit of many matches is trusted along the line as before
+    # a location from an affine fit of many matches needs the same: it too slides along the lines
     assert _checked(loc(slid, similar=False), check, "src", "dst", px["src"], ("root", px["src"]), only_behind,
-                    pin_deg=3.0) is not None
+                    pin_deg=3.0) is None
+    assert _checked(loc(slid, similar=False), check, "src", "dst", px["src"], ("root", px["src"]), only_behind,
+                    pin_deg=0.0) is not None
 
 
 def test_direct_location_from_few_matches_needs_a_second_direct_photo():

@@ -345,18 +345,19 @@ def _checked(loc: Located | None, check: Check | None, src: str, dst: str, p_src
     matched to I_d on the same look-alike texture agree with each other; not all: one wrong
     reference would then refuse every right location after it.
 
-    ``pin_deg`` > 0 and a location from a few matches' similarities (``loc.similar``): the second
-    line must also cross the first at ``pin_deg`` or more (``check.line(a, b, p_a)`` gives the
-    lines). Photos along a path towards the target see nearly the same epipolar line from every
-    other photo: on park3 a 3-match hop 876 px off (the target not even in that photo) lay within
-    8 px of three lines crossing at 0.7-2.4 degrees, and 10 more photos were carried from it."""
+    ``pin_deg`` > 0: the second line must also cross the first at ``pin_deg`` or more
+    (``check.line(a, b, p_a)`` gives the lines). Photos along a path towards the target see nearly
+    the same epipolar line from every other photo: on park3 a 3-match hop 876 px off (the target
+    not even in that photo) lay within 8 px of three lines crossing at 0.7-2.4 degrees, and 10 more
+    photos were carried from it; on park2 an affine hop of 15 matches slid 81 px along its two
+    lines, and 8 more photos followed it."""
     if loc is None or check is None:
         return loc
     q = check(src, dst, np.asarray(p_src, np.float64), loc.point)
     if q is None:
         return None
     line = getattr(check, "line", None)
-    need_pin = pin_deg > 0 and loc.similar and line is not None
+    need_pin = pin_deg > 0 and line is not None
     first = line(src, dst, np.asarray(p_src, np.float64)) if need_pin else None
 
     def pins(ref: tuple[str, np.ndarray]) -> bool:
