@@ -67,7 +67,8 @@ class GuidanceConfig:
     target_rank_photos: int = 5  # I_d with no ranked word near the target: its rank from this many photos holding it
     target_pin_deg: float = 6.0  # a target carried photo to photo (or found from I_d by a few matches'
     #   similarities) needs a second epipolar line crossing its first at this angle or more (0: any agreeing
-    #   line; see peer.guidance.target._checked and pinned_direct):
+    #   line; affine fits that no line at an angle can pin are kept as leaves; see
+    #   peer.guidance.target._checked and pinned_direct):
     #   within target_check_px of both lines it may still slide 8 px / sin(6 deg) = 77 px, 5% of a diagonal.
     #   Measured against 3 deg on the park scenes: the same successes, one false success claim fewer
     target_check_px: float = 8.0  # a target carried photo to photo must lie this near its epipolar line (0: no check)

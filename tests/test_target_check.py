@@ -129,6 +129,7 @@ def test_second_line_from_another_photo_when_the_root_has_no_geometry():
 
 def test_a_carried_location_needs_a_line_at_an_angle():
     """A target carried to a photo lies on its source's line but may be anywhere along it.
+    (Those from an affine fit that no line can pin are kept as leaves, see the end.)
     A second photo behind the source, on nearly the same ray, gives nearly the same line and so
     cannot pin the point: with ``pin_deg`` it does not count, and a point 200 px along the line
     is refused unless a line at an angle agrees (one from a photo off to the side refuses it)."""
@@ -160,11 +161,16 @@ def test_a_carried_location_needs_a_line_at_an_angle():
     assert _checked(loc(slid), check, "src", "dst", px["src"], ("root", px["src"]), both, pin_deg=3.0) is None
     true = _checked(loc(px["dst"] + [1.0, 0.0]), check, "src", "dst", px["src"], ("root", px["src"]), both, pin_deg=3.0)
     assert true is not None and np.linalg.norm(true.point - px["dst"]) < 3.0
-    # a location from an affine fit of many matches needs the same: it too slides along the lines
-    assert _checked(loc(slid, similar=False), check, "src", "dst", px["src"], ("root", px["src"]), only_behind,
+    # a location from an affine fit of many matches: refused when a line at an angle disagrees; when
+    # nothing can pin it, kept by the lines it has but as a leaf (the target goes no further from it)
+    assert _checked(loc(slid, similar=False), check, "src", "dst", px["src"], ("root", px["src"]), both,
                     pin_deg=3.0) is None
-    assert _checked(loc(slid, similar=False), check, "src", "dst", px["src"], ("root", px["src"]), only_behind,
-                    pin_deg=0.0) is not None
+    leaf = _checked(loc(slid, similar=False), check, "src", "dst", px["src"], ("root", px["src"]), only_behind,
+                    pin_deg=3.0)
+    assert leaf is not None and leaf.leaf
+    kept = _checked(loc(px["dst"], similar=False), check, "src", "dst", px["src"], ("root", px["src"]), both,
+                    pin_deg=3.0)
+    assert kept is not None and not kept.leaf
 
 
 def test_direct_location_from_few_matches_needs_a_second_direct_photo():
@@ -195,3 +201,28 @@ def test_direct_location_from_few_matches_needs_a_second_direct_photo():
     assert set(pinned_direct(direct(px["dst"] + 200.0 * along), check, "id", 3.0)) == {"id", "side"}
     assert set(pinned_direct(direct(px["dst"], side=False), check, "id", 3.0)) == {"id"}
     assert set(pinned_direct(direct(px["dst"] + 200.0 * along), check, "id", 0.0)) == {"id", "dst", "side"}
+
+
+def test_the_target_is_not_carried_on_from_a_leaf():
+    """A photo whose location no second line could pin is a leaf: the target is not carried from it
+    to further photos, nor is it a reference for their checks."""
+    from peer.guidance.target import _refs
+
+    rng = np.random.default_rng(2)
+    kp = rng.uniform(0, 600, (80, 2))
+
+    def unit(n):
+        d = rng.normal(size=(n, 16)).astype(np.float32)
+        return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+    desc_bc = unit(80)  # c matches b only; a looks like neither
+    feats = {"a": (kp, unit(80)), "b": (kp + [40.0, 0.0], desc_bc), "c": (kp + [80.0, 0.0], desc_bc)}
+    a = Located(np.array([300.0, 300.0]), 30, 0.0, 0.0, 0.0)
+
+    def b(leaf):
+        return Located(np.array([340.0, 300.0]), 20, 0.0, 0.0, 0.0, leaf=leaf)
+
+    got = propagate({"a": a, "b": b(False)}, feats, radius_px=200, min_local=8)
+    assert np.allclose(got["c"][0].point, [380.0, 300.0], atol=1.0)
+    assert "c" not in propagate({"a": a, "b": b(True)}, feats, radius_px=200, min_local=8)
+    assert [r[0] for r in _refs({"a": (a, 0), "b": (b(True), 1)})] == ["a"]

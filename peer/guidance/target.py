@@ -10,7 +10,7 @@ target in j (the affine map is approximate, the epipolar constraint is exact). P
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import cv2
@@ -34,6 +34,7 @@ class Located:
     snapped_px: float  # how far the epipolar snap moved the point, pixels
     similar: bool = False  # from a few matches' similarities (similar_consensus), not an affine fit
     line: np.ndarray | None = None  # (3,) the epipolar line in the photo it was snapped onto, if any
+    leaf: bool = False  # no second line at an angle could pin it: kept, but the target goes no further from it
 
 
 def locate_in_photo(
@@ -350,7 +351,9 @@ def _checked(loc: Located | None, check: Check | None, src: str, dst: str, p_src
     the same epipolar line from every other photo: on park3 a 3-match hop 876 px off (the target
     not even in that photo) lay within 8 px of three lines crossing at 0.7-2.4 degrees, and 10 more
     photos were carried from it; on park2 an affine hop of 15 matches slid 81 px along its two
-    lines, and 8 more photos followed it."""
+    lines, and 8 more photos followed it. An affine fit that no reference at such an angle can pin
+    is kept by the lines it has, as a ``leaf``: it may support a transfer, but the target goes no
+    further from it (refusing those left park3 pair 0's first final answer without supports)."""
     if loc is None or check is None:
         return loc
     q = check(src, dst, np.asarray(p_src, np.float64), loc.point)
@@ -379,6 +382,10 @@ def _checked(loc: Located | None, check: Check | None, src: str, dst: str, p_src
     if not pinned and geom is not None:
         skip = {src, dst} | ({root[0]} if root is not None else set())
         refs = [r for r in (others or []) if r[0] not in skip and geom(r[0], dst) and pins(r)][:max_refs]
+        if not refs and need_pin and not loc.similar:
+            # an affine fit that nothing can pin: kept as by the lines it has, but as a leaf
+            got = _checked(loc, check, src, dst, p_src, root, others, max_refs, 0.0)
+            return None if got is None else replace(got, leaf=True)
         q = _voted(check, refs, dst, q)
         if q is None:
             return None  # no second line (the point is free along the first), or outvoted
@@ -478,7 +485,7 @@ def propagate(
         best = None
         for k in todo:
             for j, (_loc, hop) in out.items():
-                if hop >= max_hops or (k, j) in tried or j not in features:
+                if hop >= max_hops or (k, j) in tried or j not in features or _loc.leaf:
                     continue
                 key = (aff(k, j), -hop, j, k)
                 if best is None or key > best[0]:
@@ -499,7 +506,8 @@ def propagate(
             todo.remove(k)
     # What the short steps did not reach: one direct jump from the best-found photos (fewest hops,
     # most local agreement), for photos seen from far off the chain.
-    sources = sorted(out.items(), key=lambda kv: (kv[1][1], -kv[1][0].n_local))[:3]
+    roots = [(k, v) for k, v in out.items() if not v[0].leaf]  # not from leaves: nothing pinned them
+    sources = sorted(roots, key=lambda kv: (kv[1][1], -kv[1][0].n_local))[:3]
     for k in list(todo):
         best_loc: tuple[Located, int] | None = None
         for j, (src, hop) in sources:
@@ -545,7 +553,8 @@ def _sel(match, j: str, k: str):
 def _refs(out: dict[str, tuple[Located, int]]) -> list[tuple[str, np.ndarray]]:
     """(photo id, target pixel) of the photos holding the target, fewest hops and most local
     agreement first: the references a carried target is checked against."""
-    return [(k, v[0].point) for k, v in sorted(out.items(), key=lambda kv: (kv[1][1], -kv[1][0].n_local, kv[0]))]
+    return [(k, v[0].point) for k, v in sorted(out.items(), key=lambda kv: (kv[1][1], -kv[1][0].n_local, kv[0]))
+            if not v[0].leaf]
 
 
 def locate_targets(
