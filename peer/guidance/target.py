@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from itertools import islice
 from typing import TYPE_CHECKING
 
 import cv2
@@ -381,7 +382,8 @@ def _checked(loc: Located | None, check: Check | None, src: str, dst: str, p_src
             pinned = False  # the second line must come from the others
     if not pinned and geom is not None:
         skip = {src, dst} | ({root[0]} if root is not None else set())
-        refs = [r for r in (others or []) if r[0] not in skip and geom(r[0], dst) and pins(r)][:max_refs]
+        # lazily: each candidate reference may cost a photo-photo F
+        refs = list(islice((r for r in (others or []) if r[0] not in skip and geom(r[0], dst) and pins(r)), max_refs))
         if not refs and need_pin and not loc.similar:
             # an affine fit that nothing can pin: kept as by the lines it has, but as a leaf
             got = _checked(loc, check, src, dst, p_src, root, others, max_refs, 0.0)
@@ -391,9 +393,7 @@ def _checked(loc: Located | None, check: Check | None, src: str, dst: str, p_src
             return None  # no second line (the point is free along the first), or outvoted
     elif not pinned:
         return None
-    return Located(point=np.asarray(q, np.float64), n_local=loc.n_local, radius_px=loc.radius_px,
-                   residual_px=loc.residual_px, snapped_px=float(np.linalg.norm(q - loc.point)),
-                   similar=loc.similar)
+    return replace(loc, point=np.asarray(q, np.float64), snapped_px=float(np.linalg.norm(q - loc.point)))
 
 
 def _voted(check: Check, refs: list[tuple[str, np.ndarray]], dst: str, q: np.ndarray) -> np.ndarray | None:
@@ -423,15 +423,13 @@ def pinned_direct(direct: dict[str, Located], check: Check, root: str, pin_deg: 
     for pid, loc in order:
         if not loc.similar or pid == root or loc.line is None:
             continue
-        refs = [(r, rl.point) for r, rl in order if r not in (pid, root) and r in out and geom(r, pid)
-                and _crossing_deg(loc.line, line(r, pid, rl.point)) >= pin_deg][:max_refs]
+        refs = list(islice(((r, rl.point) for r, rl in order if r not in (pid, root) and r in out and geom(r, pid)
+                            and _crossing_deg(loc.line, line(r, pid, rl.point)) >= pin_deg), max_refs))
         q = _voted(check, refs, pid, loc.point)
         if q is None:
             del out[pid]
         else:
-            out[pid] = Located(point=q, n_local=loc.n_local, radius_px=loc.radius_px, residual_px=loc.residual_px,
-                               snapped_px=loc.snapped_px + float(np.linalg.norm(q - loc.point)), similar=True,
-                               line=loc.line)
+            out[pid] = replace(loc, point=q, snapped_px=loc.snapped_px + float(np.linalg.norm(q - loc.point)))
     return out
 
 
