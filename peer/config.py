@@ -64,6 +64,11 @@ class GuidanceConfig:
     #   grown from them along shared words. All of them (256) reached the photos near Bob's seat on park1 pair 8,
     #   but carried look-alikes too: urban2 pairs 1 and 3 then claimed success off target, 3x the setup time.
     #   96 (with the pin rule): park1 pairs 4 and 8 succeed but 1 and 5 fail, park3 the same, 2x the time
+    carry_on_photos: int = 12  # a step without a final answer: carry the target on to this many more photos
+    #   (those the view overlaps that do not hold it, and the photos on the way to them; session._carry_on).
+    #   park1 pairs 4 and 8 (Bob next to the target, no final answer) then succeed: 11/12 from 9/12
+    carry_on_max_hops: int = 2  # ... at most this many hops from the photos found from I_d: with 8, park2
+    #   pairs 1 and 2 claimed success off target (locations 6-8 hops out, 130-170 px off)
     target_rank_photos: int = 5  # I_d with no ranked word near the target: its rank from this many photos holding it
     target_pin_deg: float = 6.0  # a target carried photo to photo (or found from I_d by a few matches'
     #   similarities) needs a second epipolar line crossing its first at this angle or more (0: any agreeing

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from peer.guidance.graph import lookup, photo_hops, shared_words, spread_order, word_hops
+from peer.guidance.graph import lookup, photo_hops, shared_words, spread_order, widest_paths, word_hops
 
 
 def _chain():
@@ -50,3 +50,17 @@ def test_spread_order_follows_chains_of_overlap():
     assert spread_order(ids, S, seeds, 4) == ["a", "b", "c", "d"]
     assert spread_order(ids, S, seeds, 6)[:4] == ["a", "b", "c", "d"]
     assert spread_order(ids, S, {}, 2) == ["a", "b"]  # no seeds: id order, then the strongest tie
+
+
+def test_widest_paths_take_the_best_overlapping_way():
+    """The target is carried on to a photo along the path whose weakest overlap is strongest: a-b-c-d
+    (weakest 20 shared words) beats the direct a-d (4 chance words); a photo no edge reaches is left
+    out, as are the sources."""
+    ids = ["a", "b", "c", "d", "e"]
+    S = np.zeros((5, 5), int)
+    for i, j, n in [(0, 1, 30), (1, 2, 25), (2, 3, 20), (0, 3, 4), (1, 3, 12)]:
+        S[i, j] = S[j, i] = n
+    got = widest_paths(ids, S, ["a"], ["d", "e", "a"])
+    assert got == {"d": ["b", "c", "d"]}
+    assert widest_paths(ids, S, ["a"], ["d"], min_shared=21) == {}  # no path of edges with >= 21 words
+    assert widest_paths(ids, S, ["a", "c"], ["d"]) == {"d": ["d"]}  # from the nearest source

@@ -201,3 +201,31 @@ def test_target_ranks_from_the_photos_holding_it_when_id_has_no_ranked_word(worl
     got = target_ranks(store, dest, unranked, t, None, pts)
     assert got is not None and abs(got[0] - own[0]) < 0.05 and abs(got[1] - own[1]) < 0.08
     assert target_ranks(store, dest, unranked, t, None, {}) is None
+
+
+def test_target_carried_on_to_the_photos_a_view_overlaps(world):
+    """At setup only I_d (0012) and its best-overlapping photo get the target; a view that gives no
+    final answer gets it carried on to the photos it overlaps (session._carry_on), where the true
+    P_T projects. They are not chained to."""
+    from dataclasses import replace
+
+    from peer.guidance.session import GuidanceSession
+
+    cfg = replace(GuidanceConfig(), target_max_photos=2, target_propagate_photos=2)
+    tgt = np.array(world["case"]["target"]) + DEST_OFFSET
+
+    def session(**kw):
+        return GuidanceSession(world["store"], world["view"], None, "0012.jpg", tgt, config=replace(cfg, **kw))
+
+    off = session(carry_on_photos=0)
+    setup = set(off._carrier.located)
+    assert len(setup) <= 2 and set(off.planner.last_links) - setup  # the view overlaps photos without it
+    s = session()
+    got = set(s._carrier.located) - setup
+    assert got and got <= s.planner.carried_on
+    X = _truth_point(world)
+    for pid in got:
+        q, _z = world["cams"][pid].project(X[None])
+        assert np.linalg.norm(s._carrier.located[pid][0].point - q[0]) < 10.0, pid
+    assert got <= set(s.planner.target_points)
+    assert s._carry_on() == []  # each photo is tried once

@@ -226,3 +226,24 @@ def test_the_target_is_not_carried_on_from_a_leaf():
     assert np.allclose(got["c"][0].point, [380.0, 300.0], atol=1.0)
     assert "c" not in propagate({"a": a, "b": b(True)}, feats, radius_px=200, min_local=8)
     assert [r[0] for r in _refs({"a": (a, 0), "b": (b(True), 1)})] == ["a"]
+
+
+def test_the_target_is_carried_on_later_from_photos_that_hold_it():
+    """propagate(start=...) carries on from photos an earlier call reached (hops counted on), as the
+    session does for the photos a new view overlaps: c gets the target from b (carried earlier),
+    exactly where a chain a -> b -> c puts it."""
+    rng = np.random.default_rng(3)
+    kp = rng.uniform(0, 600, (80, 2))
+    desc = rng.normal(size=(80, 16)).astype(np.float32)
+    desc /= np.linalg.norm(desc, axis=1, keepdims=True)
+    other = rng.normal(size=(80, 16)).astype(np.float32)
+    other /= np.linalg.norm(other, axis=1, keepdims=True)
+    a = {"a": Located(np.array([300.0, 300.0]), 30, 0.0, 0.0, 0.0)}
+    first = propagate(a, {"a": (kp, other), "b": (kp + [40.0, 0.0], desc)}, radius_px=200, min_local=8)
+    assert "b" not in first  # a looks like nothing else
+    b = Located(np.array([340.0, 300.0]), 20, 0.0, 0.0, 0.0)
+    feats = {"a": (kp, other), "b": (kp + [40.0, 0.0], desc), "c": (kp + [70.0, 10.0], desc)}
+    got = propagate(a, feats, radius_px=200, min_local=8, start={"b": (b, 2)})
+    assert np.allclose(got["c"][0].point, [370.0, 310.0], atol=1.0) and got["c"][1] == 3
+    assert got["b"] == (b, 2) and got["a"][1] == 0
+    assert "c" not in propagate(a, {k: feats[k] for k in "ac"}, radius_px=200, min_local=8)  # not from a

@@ -104,3 +104,40 @@ def lookup(table: tuple[np.ndarray, np.ndarray], word_ids: np.ndarray) -> np.nda
     hit = w[i] == q
     out[hit] = h[i[hit]]
     return out
+
+
+def widest_paths(ids: list[str], shared: np.ndarray, sources: Iterable[str], targets: Iterable[str],
+                 min_shared: int = 1) -> dict[str, list[str]]:
+    """Target photo id -> the photos from the nearest source to it (source left out, target last)
+    along the path whose weakest edge shares the most words (a maximin path: the target is carried
+    along it in short, well-matched hops). Targets no path of edges sharing >= min_shared words
+    reaches, and sources themselves, are left out. ``shared``: (P, P) counts of ``ids``."""
+    index = {p: i for i, p in enumerate(ids)}
+    n = len(ids)
+    width = np.full(n, -1.0)
+    parent = np.full(n, -1)
+    src = [index[s] for s in sources if s in index]
+    width[src] = np.inf
+    done = np.zeros(n, bool)
+    want = {index[t] for t in targets if t in index} - set(src)
+    w = shared.astype(float)
+    w[w < min_shared] = -1.0
+    while want - set(np.flatnonzero(done)):
+        cand = np.where(done, -2.0, width)
+        i = int(np.argmax(cand))  # ties: the smallest index (deterministic)
+        if cand[i] < 0:
+            break
+        done[i] = True
+        better = (~done) & (np.minimum(width[i], w[i]) > width)
+        width[better] = np.minimum(width[i], w[i][better])
+        parent[better] = i
+    out: dict[str, list[str]] = {}
+    for t in sorted(want):
+        if not done[t]:
+            continue
+        path, i = [], t
+        while parent[i] >= 0:
+            path.append(ids[i])
+            i = int(parent[i])
+        out[ids[t]] = path[::-1]
+    return out

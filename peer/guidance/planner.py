@@ -130,6 +130,8 @@ class StepPlanner:
         self.store = store
         self.config = config
         self.target_points = dict(target_points)
+        self.last_links: dict[str, TwoView] = {}
+        self.carried_on: set[str] = set()  # photos given the target during guidance (not chained to)
         self.target_ranks = target_ranks
         self.dest = dest
         # (word ids, hops) of the photo-overlap graph from the target's photos (peer.guidance.graph);
@@ -240,6 +242,7 @@ class StepPlanner:
                     break
         else:
             links = link_view(view, photos, tgt, cfg, wp, cache)
+        self.last_links = links  # the photos this step overlaps (filled in below as more are linked)
         extra.update(linked=len(links), shared_word_photos=sum(1 for _, s in order if s > 0))
         sp = transfer_supported(links, self.target_points, size, cfg)
         direct = self._direct(view)
@@ -557,7 +560,11 @@ class StepPlanner:
             return None
         if len(self.store.photo_ids()) > cfg.chain_max_photos:  # the word graph is a dense (P, P) matrix
             return None
-        cd = self.chains().direction(links, np.asarray(K, float), self.target_points)
+        # not to photos the target was carried on to during guidance (session._carry_on): those
+        # are near Bob's seat, where rotations that ignore translation are the most wrong
+        # (park1 pair 5: -11 deg against a true -43 deg, where the setup's photos gave -41 deg)
+        chain_to = {p: v for p, v in self.target_points.items() if p not in self.carried_on}
+        cd = self.chains().direction(links, np.asarray(K, float), chain_to)
         self._step_chain = cd  # for _chain_point in this step
         if cd is None:
             return None

@@ -10,6 +10,12 @@ feed preview frames to move the answer with the live tracker, capture to take th
 The session ends with success when a captured view has the transferred target in its centre
 region, with a failure reason when a step fails, and with "too many steps" after
 ``config.max_steps`` captures (it never loops forever).
+
+At setup the target is located in I_d's best-overlapping photos and carried on from them (at most
+``target_propagate_photos``). A captured view with no final answer overlaps photos taken near
+Bob, which that set may miss: the target is then carried on to them too (``_carry_on``, at most
+``carry_on_photos`` per step and ``carry_on_max_hops`` from I_d's photos) and the step is taken
+again.
 """
 
 from __future__ import annotations
@@ -21,7 +27,7 @@ import numpy as np
 
 from peer.config import GuidanceConfig
 from peer.guidance.planner import StepPlanner, StepResult
-from peer.guidance.target import locate_targets
+from peer.guidance.target import carry_targets
 from sofa_store.features import Features
 
 TOO_MANY_STEPS = "too many steps"
@@ -126,9 +132,10 @@ class GuidanceSession:
             return float(S[where[a], where[b]])
 
         check = self._photo_check(planner, photos) if config.target_check_px > 0 else None
-        planner.target_points = locate_targets(dest, tgt, photos, ids, dest_photo_id=dest_id, config=config,
-                                               affinity=affinity, word_pairs=self._word_pairs(dest, dw, tgt),
-                                               check=check)
+        self._carrier = carry_targets(dest, tgt, photos, ids, dest_photo_id=dest_id, config=config,
+                                      affinity=affinity, word_pairs=self._word_pairs(dest, dw, tgt), check=check)
+        self._graph = (gids, S)
+        planner.target_points = self._carrier.points()
         planner.target_ranks = target_ranks(store, dest, dw, tgt, dest_id, planner.target_points,
                                             config.target_rank_photos)
         if config.graph_min_shared > 0 and planner.target_points:
@@ -209,6 +216,10 @@ class GuidanceSession:
         carried = self._carried(frame, K) if self.config.carry_final else None
         view = _features(frame)
         res = self.planner.step(view, K)
+        if not res.final and res.point is not None and self._carry_on():
+            again = self.planner.step(view, K)  # the photos this view overlaps may now hold the target
+            if again.final:  # they serve final answers; the way on stays as it was
+                res = again
         if carried is not None and not res.final:
             # the new view gave no precise transfer of the target (parallel or too few lines, or no
             # overlap at all), but the previous view's precise one, moved into this view by the
@@ -227,6 +238,39 @@ class GuidanceSession:
         self._frame = frame
         self._tracker = None
         return res
+
+    def _carry_on(self) -> list[str]:
+        """Carry the target on to the store photos the last step linked that do not hold it yet,
+        each along the path of best-overlapping photos from those holding it (graph.widest_paths);
+        up to ``carry_on_photos`` new photos per step. At setup only the photos nearest I_d in
+        the overlap graph get the target; near the target, Bob's view overlaps photos taken from
+        his own seat, far from I_d's (park1 pair 8: 8 such photos see the target, none held
+        it). Returns the linked photos that now hold it."""
+        n = self.config.carry_on_photos
+        if n <= 0 or self._carrier.check is None:
+            return []
+        c = self._carrier
+        want = [p for p in sorted(self.planner.last_links) if p not in c.tried]
+        if not want:
+            return []
+        from peer.guidance.graph import widest_paths
+
+        sources = [p for p, (loc, _h) in c.located.items() if not loc.leaf]
+        gids, S = self._graph
+        paths = widest_paths(gids, S, sources, want)
+        new: list[str] = []
+        for w in want:
+            for p in paths.get(w, [w]):
+                if p not in c.tried and p not in new and len(new) < n:
+                    new.append(p)
+        for p in new:
+            if p not in c.photos:
+                c.photos[p] = self.planner.features(p)
+        got = c.extend(new, max_hops=self.config.carry_on_max_hops)
+        if got:
+            self.planner.target_points = c.points()
+            self.planner.carried_on.update(got)
+        return [p for p in got if p in self.planner.last_links]
 
     def _carried(self, frame: np.ndarray, K: np.ndarray | None) -> StepResult | None:
         """The previous captured view's final answer moved into this newly captured frame by the

@@ -451,6 +451,7 @@ def propagate(
     min_scale_gap: float = 1.0,
     match: Callable[[str, str, np.ndarray], tuple[np.ndarray, np.ndarray] | None] | None = None,
     pin_deg: float = 0.0,
+    start: dict[str, tuple[Located, int]] | None = None,
 ) -> dict[str, tuple[Located, int]]:
     """Carry the target from the photos where it was found to the other photos, edge by edge.
 
@@ -462,11 +463,13 @@ def propagate(
     of a repeated facade. Without ``affinity`` the local match count decides. ``check(j, k, p_j,
     p_k)`` (e.g. ``epipolar_check`` with the two photos' F) accepts a hop from j to k or rejects it
     (None); it returns the point to keep. ``match(j, k, rows)``: the ``match_sel`` of
-    ``locate_local`` for a hop from j to k. ``pin_deg``: see ``_checked``. Returns photo id ->
-    (Located, hops). Like a visual word tracked across the store, this reaches photos that share
+    ``locate_local`` for a hop from j to k. ``pin_deg``: see ``_checked``. ``start``: photo id ->
+    (Located, hops) already carried (a later call carries on from them; ``located`` stays the
+    root). Returns photo id -> (Located, hops). Like a visual word tracked across the store, this reaches photos that share
     no view with I_d.
     """
     out: dict[str, tuple[Located, int]] = {k: (v, 0) for k, v in located.items()}
+    out.update({k: v for k, v in (start or {}).items() if k not in out})
     root = None
     if located:
         r = max(sorted(located), key=lambda k: located[k].n_local)  # I_d itself when it is a store photo
@@ -555,7 +558,14 @@ def _refs(out: dict[str, tuple[Located, int]]) -> list[tuple[str, np.ndarray]]:
             if not v[0].leaf]
 
 
-def locate_targets(
+def locate_targets(dest: Features, target: np.ndarray, photos: dict[str, Features], ids: list[str],
+                   **kw) -> dict[str, tuple[np.ndarray, float]]:
+    """Where the target lies in each store photo: photo id -> (pixel (2,), weight in (0, 1]);
+    see ``carry_targets`` (same arguments)."""
+    return carry_targets(dest, target, photos, ids, **kw).points()
+
+
+def carry_targets(
     dest: Features,
     target: np.ndarray,
     photos: dict[str, Features],
@@ -566,8 +576,9 @@ def locate_targets(
     affinity: Callable[[str, str], float] | None = None,
     word_pairs: dict[str, tuple[np.ndarray, np.ndarray]] | None = None,
     check: Check | None = None,
-) -> dict[str, tuple[np.ndarray, float]]:
-    """Where the target lies in each store photo: photo id -> (pixel (2,), weight in (0, 1]).
+) -> TargetCarrier:
+    """Where the target lies in each store photo (``TargetCarrier.points``: photo id -> (pixel
+    (2,), weight in (0, 1])).
 
     dest: features of I_d; target: (2,) pixels in I_d; photos: features of the candidate photos
     ``ids`` (best overlap with I_d first). When I_d is itself a store photo (``dest_photo_id``) the
@@ -620,21 +631,57 @@ def locate_targets(
             direct[pid] = loc
     if check is not None and dest_photo_id is not None:
         direct = pinned_direct(direct, check, dest_photo_id, cfg.target_pin_deg)
-    feats = {pid: (photos[pid].keypoints.astype(np.float64), photos[pid].descriptors_float(),
-                   photos[pid].scales, photos[pid].angles) for pid in ids}
-    diags = [np.hypot(photos[p].width, photos[p].height) for p in ids]
-    radius = cfg.target_radius * float(np.median(diags)) if ids else 250.0
-    # a hop by few matches' similarities only when it can be checked (two epipolar lines)
-    sim = cfg.target_min_similar if check is not None else 0
-    allloc = propagate(direct, feats, affinity=affinity, min_local=max(cfg.target_min_local, 10),
-                       radius_px=radius, max_hops=cfg.propagate_rounds, seed=cfg.seed, check=check,
-                       match=_coarse_matcher(photos, cfg),
-                       min_similar=sim, similar_tol_px=0.012 * float(np.median(diags)) if ids else 12.0,
-                       near_k=cfg.target_near_k, min_scale_gap=cfg.target_similar_scale_gap,
-                       near_px=cfg.target_near_share * float(np.median(diags)) if ids else float("inf"),
-                       pin_deg=cfg.target_pin_deg)
-    out: dict[str, tuple[np.ndarray, float]] = {}
-    for pid, (loc, hop) in allloc.items():
-        agree = min(1.0, loc.n_local / 16.0)
-        out[pid] = (loc.point, agree / (1.0 + 0.5 * hop))
-    return out
+    carrier = TargetCarrier(direct, {}, photos, cfg, affinity, check)
+    carrier.extend(ids)
+    return carrier
+
+
+class TargetCarrier:
+    """The target carried from the photos where it was found from I_d (``direct``, hop 0) to other
+    store photos (``located``: photo id -> (Located, hops)); ``extend`` carries it on to more
+    photos later (the session does so for the photos a new view overlaps). ``photos``: Features of
+    every photo tried so far (shared with ``check``, which looks photos up in it)."""
+
+    def __init__(self, direct: dict[str, Located], located: dict[str, tuple[Located, int]],
+                 photos: dict[str, Features], cfg: GuidanceConfig,
+                 affinity: Callable[[str, str], float] | None, check: Check | None) -> None:
+        self.direct, self.located, self.photos, self.cfg = direct, dict(located), photos, cfg
+        self.affinity, self.check = affinity, check
+        self.tried: set[str] = set(direct) | set(located)
+        self._feats: dict[str, tuple] = {}
+
+    def extend(self, ids: list[str], max_hops: int | None = None) -> list[str]:
+        """Carry the target on to the photos ``ids`` (their Features in ``self.photos``), from every
+        photo holding it; returns the ids newly holding it."""
+        cfg = self.cfg
+        new = [p for p in ids if p not in self.tried or p in self.direct and p not in self._feats]
+        self.tried.update(new)
+        for pid in new:
+            f = self.photos[pid]
+            self._feats[pid] = (f.keypoints.astype(np.float64), f.descriptors_float(), f.scales, f.angles)
+        keep = set(self.located) | set(self.direct) | set(new)
+        feats = {p: self._feats[p] for p in keep if p in self._feats}
+        diags = [np.hypot(self.photos[p].width, self.photos[p].height) for p in feats]
+        d = float(np.median(diags)) if diags else 0.0
+        # a hop by few matches' similarities only when it can be checked (two epipolar lines)
+        sim = cfg.target_min_similar if self.check is not None else 0
+        before = set(self.located)
+        self.located = propagate(
+            self.direct, feats, affinity=self.affinity, min_local=max(cfg.target_min_local, 10),
+            radius_px=cfg.target_radius * d if diags else 250.0,
+            max_hops=cfg.propagate_rounds if max_hops is None else max_hops, seed=cfg.seed,
+            check=self.check, match=_coarse_matcher(self.photos, cfg), min_similar=sim,
+            similar_tol_px=0.012 * d if diags else 12.0, near_k=cfg.target_near_k,
+            min_scale_gap=cfg.target_similar_scale_gap,
+            near_px=cfg.target_near_share * d if diags else float("inf"), pin_deg=cfg.target_pin_deg,
+            start=self.located)
+        return sorted(set(self.located) - before)
+
+    def points(self) -> dict[str, tuple[np.ndarray, float]]:
+        """Photo id -> (pixel (2,), weight in (0, 1]): weight falls with hops and rises with local
+        agreement."""
+        out: dict[str, tuple[np.ndarray, float]] = {}
+        for pid, (loc, hop) in self.located.items():
+            agree = min(1.0, loc.n_local / 16.0)
+            out[pid] = (loc.point, agree / (1.0 + 0.5 * hop))
+        return out
