@@ -465,8 +465,8 @@ def propagate(
     (None); it returns the point to keep. ``match(j, k, rows)``: the ``match_sel`` of
     ``locate_local`` for a hop from j to k. ``pin_deg``: see ``_checked``. ``start``: photo id ->
     (Located, hops) already carried (a later call carries on from them; ``located`` stays the
-    root). Returns photo id -> (Located, hops). Like a visual word tracked across the store, this reaches photos that share
-    no view with I_d.
+    root). Returns photo id -> (Located, hops). Like a visual word tracked across the store, this
+    reaches photos that share no view with I_d.
     """
     out: dict[str, tuple[Located, int]] = {k: (v, 0) for k, v in located.items()}
     out.update({k: v for k, v in (start or {}).items() if k not in out})
@@ -631,7 +631,7 @@ def carry_targets(
             direct[pid] = loc
     if check is not None and dest_photo_id is not None:
         direct = pinned_direct(direct, check, dest_photo_id, cfg.target_pin_deg)
-    carrier = TargetCarrier(direct, {}, photos, cfg, affinity, check)
+    carrier = TargetCarrier(direct, photos, cfg, affinity, check)
     carrier.extend(ids)
     return carrier
 
@@ -642,19 +642,19 @@ class TargetCarrier:
     photos later (the session does so for the photos a new view overlaps). ``photos``: Features of
     every photo tried so far (shared with ``check``, which looks photos up in it)."""
 
-    def __init__(self, direct: dict[str, Located], located: dict[str, tuple[Located, int]],
-                 photos: dict[str, Features], cfg: GuidanceConfig,
+    def __init__(self, direct: dict[str, Located], photos: dict[str, Features], cfg: GuidanceConfig,
                  affinity: Callable[[str, str], float] | None, check: Check | None) -> None:
-        self.direct, self.located, self.photos, self.cfg = direct, dict(located), photos, cfg
+        self.direct, self.photos, self.cfg = direct, photos, cfg
         self.affinity, self.check = affinity, check
-        self.tried: set[str] = set(direct) | set(located)
+        self.located: dict[str, tuple[Located, int]] = {}
+        self.tried: set[str] = set()  # photos the target was carried (or tried to be carried) to
         self._feats: dict[str, tuple] = {}
 
     def extend(self, ids: list[str], max_hops: int | None = None) -> list[str]:
         """Carry the target on to the photos ``ids`` (their Features in ``self.photos``), from every
         photo holding it; returns the ids newly holding it."""
         cfg = self.cfg
-        new = [p for p in ids if p not in self.tried or p in self.direct and p not in self._feats]
+        new = [p for p in ids if p not in self.tried]
         self.tried.update(new)
         for pid in new:
             f = self.photos[pid]
