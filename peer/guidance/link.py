@@ -179,17 +179,23 @@ def link_view(
     config: GuidanceConfig = _DEFAULT,
     word_pairs: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None,
     cache: dict[str, TwoView | None] | None = None,
+    memo: dict[str, TwoView | None] | None = None,
 ) -> dict[str, TwoView]:
     """Robust F from each photo in ``ids`` to the view (a = photo, b = view); only reliable ones.
 
     ``word_pairs``: photo id -> (photo feature idx, view feature idx) of shared words, merged into
     the descriptor matches. ``cache`` (photo id -> TwoView or None) avoids re-estimating within a
-    step. A photo is kept when F has at least ``config.min_f_inliers`` inliers.
+    step. ``memo``: the same for the same view across steps taken again (it does not count as
+    tried in ``cache``). A photo is kept when F has at least ``config.min_f_inliers`` inliers.
     """
     out: dict[str, TwoView] = {}
     for pid in ids:
         if cache is not None and pid in cache:
             tv = cache[pid]
+        elif memo is not None and pid in memo:
+            tv = memo[pid]
+            if cache is not None:
+                cache[pid] = tv
         else:
             f = photos[pid]
             seeds = None if word_pairs is None else word_pairs.get(pid)
@@ -201,6 +207,8 @@ def link_view(
                 tv = match_pair(f, view, config, seeds)
             if cache is not None:
                 cache[pid] = tv
+            if memo is not None:
+                memo[pid] = tv
         if tv is not None and tv.n_inliers >= config.min_f_inliers:
             out[pid] = tv
     return out

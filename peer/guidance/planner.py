@@ -227,12 +227,16 @@ class StepPlanner:
         photos = {p: self.features(p) for p in ranked}
         wp = {p: self.word_pairs(p, vw) for p in ranked} if have_words else None
         cache: dict[str, TwoView | None] = {}
+        # the F's of this view, kept for a step taken again on it (session._carry_on)
+        last = self.__dict__.get("_view_memo")
+        memo = last[1] if last is not None and last[0] is view else {}
+        self._view_memo = (view, memo)
         extra: dict = {}
         if cfg.early_final_sigma > 0:
             # photo by photo: stop once the target's lines already pin it down (~20 ms CPU per photo not linked)
             links = {}
             for i, pid in enumerate(tgt):
-                links.update(link_view(view, photos, [pid], cfg, wp, cache))
+                links.update(link_view(view, photos, [pid], cfg, wp, cache, memo))
                 if len(links) < max(cfg.min_final_support, cfg.min_support) or i + 1 == len(tgt):
                     continue
                 sp0 = transfer_supported(links, self.target_points, size, cfg)
@@ -241,7 +245,7 @@ class StepPlanner:
                     extra["early_stop"] = i + 1
                     break
         else:
-            links = link_view(view, photos, tgt, cfg, wp, cache)
+            links = link_view(view, photos, tgt, cfg, wp, cache, memo)
         self.last_links = links  # the photos this step overlaps (filled in below as more are linked)
         extra.update(linked=len(links), shared_word_photos=sum(1 for _, s in order if s > 0))
         sp = transfer_supported(links, self.target_points, size, cfg)
@@ -270,14 +274,14 @@ class StepPlanner:
                            final=True, word=None, config=cfg, extra=extra)
         # Intermediate point: link the other overlapping photos as well.
         others = [p for p in ranked if p not in cache][: max(0, cfg.max_f_candidates * 2 - len(cache))]
-        links.update(link_view(view, photos, others, cfg, wp, cache))
+        links.update(link_view(view, photos, others, cfg, wp, cache, memo))
         extra["linked"] = len(links)
         if not links:
             return failure(NO_OVERLAP, extra)
         inter = self._intermediate(view, vw, links, size, K, extra, weak)
         more = [p for p in ranked if p not in cache][: max(0, cfg.max_link_photos - len(cache))]
         if inter is None and more:  # no candidate among the best-overlapping photos: link more of them
-            links.update(link_view(view, photos, more, cfg, wp, cache))
+            links.update(link_view(view, photos, more, cfg, wp, cache, memo))
             extra["linked"] = len(links)
             inter = self._intermediate(view, vw, links, size, K, extra, weak)
         if inter is not None:

@@ -129,12 +129,12 @@ class GuidanceSession:
         where = {p: i for i, p in enumerate(gids)}
 
         def affinity(a: str, b: str) -> float:  # photos sharing more SOFA words see more alike
-            return float(S[where[a], where[b]])
+            i, j = where.get(a), where.get(b)  # a photo that came after setup: no words known here
+            return 0.0 if i is None or j is None else float(S[i, j])
 
         check = self._photo_check(planner, photos) if config.target_check_px > 0 else None
         self._carrier = carry_targets(dest, tgt, photos, ids, dest_photo_id=dest_id, config=config,
                                       affinity=affinity, word_pairs=self._word_pairs(dest, dw, tgt), check=check)
-        self._graph = (gids, S)
         planner.target_points = self._carrier.points()
         planner.target_ranks = target_ranks(store, dest, dw, tgt, dest_id, planner.target_points,
                                             config.target_rank_photos)
@@ -256,7 +256,7 @@ class GuidanceSession:
         from peer.guidance.graph import widest_paths
 
         sources = [p for p, (loc, _h) in c.located.items() if not loc.leaf]
-        gids, S = self._graph
+        gids, S = self.planner.shared_graph()
         paths = widest_paths(gids, S, sources, want)
         new: list[str] = []
         for w in want:
