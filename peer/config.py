@@ -90,6 +90,9 @@ class GuidanceConfig:
     target_near_share: float = 0.06  # ... within this share of that photo's diagonal (farther: another depth)
     early_final_sigma: float = 0.03  # stop linking the target's photos once 3 lines give sigma <= this x width
     #   (0: link them all). Table 1 with it: 12, 12, 12, 9, 9, 8 of 12 (without: 12, 12, 12, 9, 8, 8), ~10% less CPU
+    early_final_pin_deg: float = 6.0  # ... and two of those lines cross at this angle or more: lines 2-3 deg
+    #   apart may agree by chance to a few px and say sigma 8 px while the point lies 70 px along them
+    #   (herz-jesus case 02, re-aimed: the steep line of a farther photo, not yet linked, fixes it)
     seed: int = 0  # RANSAC / MAGSAC seed
     coarse_match: bool = True  # view<->photo matching only within shared top vocabulary-tree nodes (~5x faster)
     coarse_view_nodes: int = 6  # top nodes each view feature is searched in (6: F as accurate as exact; 3: a bit less)

@@ -45,3 +45,44 @@ def test_early_stop_links_fewer_photos_same_answer(shared_data):
         assert np.linalg.norm(out[0.03].point - out[0.0].point) < 0.03 * W
     finally:
         store.close()
+
+
+def test_early_stop_waits_for_crossing_lines(shared_data):
+    """herz-jesus case 02 with Bob's view re-aimed at the truth in photo 0010 (all other photos
+    stored), as guide_cases.py re-aims it, and shifted by a few px. The first three lines (0008,
+    0009, 0011) cross at 2-3 degrees and agree to a few px: their sigma says 8 px while the point
+    lies 70 px along them (11-12% of the width). With early_final_pin_deg linking goes on until two
+    lines cross at that angle: no answer is farther from the true projection, and their median
+    is within 10% of the width (where centring it puts P_T in the centre region)."""
+    import cv2
+
+    from sofa_store import Store, StoreConfig
+
+    hj = shared_data / "herz-jesus-p25"
+    case = json.loads((hj / "guide-cases" / "case_02" / "case.json").read_text())
+    names = sorted(p.name for p in (hj / "images").glob("*.jpg") if p.name != case["initial_photo"])
+    full = read_image(hj / "images" / case["initial_photo"])
+    initial = read_image(hj / "guide-cases" / "case_02" / "initial.jpg")
+    off = np.array(cv2.minMaxLoc(cv2.matchTemplate(full, initial, cv2.TM_SQDIFF))[2], float)
+    w, h = case["initial_size"]
+    truth = np.array(case["truth"]) + off  # in the full photo
+    dest = read_image(hj / "guide-cases" / "case_02" / "destination.jpg")
+    store = Store(":memory:", StoreConfig(min_photos_to_build=len(names)))
+    pin = GuidanceConfig().early_final_pin_deg
+    err: dict[float, list[float]] = {0.0: [], pin: []}
+    try:
+        for name in names:
+            store.add_photo(name, extract_features(read_image(hj / "images" / name)))
+        for dx in (-8, -4, 0, 1, 4, 8):
+            o = np.array([int(np.clip(truth[0] - w / 2, 0, full.shape[1] - w)) + dx,
+                          int(np.clip(truth[1] - h / 2, 0, full.shape[0] - h))])
+            view = np.ascontiguousarray(full[o[1]:o[1] + h, o[0]:o[0] + w])
+            for p in err:
+                cfg = dataclasses.replace(GuidanceConfig(), early_final_pin_deg=p)
+                r = GuidanceSession(store, view, None, dest, tuple(case["target"]), config=cfg).step_result
+                assert r.final
+                err[p].append(float(np.linalg.norm(r.point - (truth - o))))
+    finally:
+        store.close()
+    assert all(a <= b + 0.5 for a, b in zip(err[pin], err[0.0], strict=True)), err
+    assert np.median(err[pin]) <= 0.1 * w < np.median(err[0.0]), err
