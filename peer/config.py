@@ -64,6 +64,11 @@ class GuidanceConfig:
     #   grown from them along shared words. All of them (256) reached the photos near Bob's seat on park1 pair 8,
     #   but carried look-alikes too: urban2 pairs 1 and 3 then claimed success off target, 3x the setup time.
     #   96 (with the pin rule): park1 pairs 4 and 8 succeed but 1 and 5 fail, park3 the same, 2x the time
+    target_sparse_below: int = 8  # fewer photos than this hold the target after setup (leaves not counted):
+    #   carry it on through the rest of the store before the first step (0: never). park3 pair 9: 4 of the 48
+    #   held it; through all 206 it reached 14, up to 7 hops on and 4-24 px from the truth, the photos near
+    #   Bob's seat among them; park3 10/12 -> 11/12, the other scenes the same; such a setup takes 2x longer
+    target_sparse_photos: int = 256  # ... at most this many photos (grown from those holding it)
     carry_on_photos: int = 12  # a step without a final answer: carry the target on to this many more photos
     #   (those the view overlaps that do not hold it, and the photos on the way to them; session._carry_on).
     #   park1 pairs 4 and 8 (Bob next to the target, no final answer) then succeed: 11/12 from 9/12

@@ -211,7 +211,8 @@ def test_target_carried_on_to_the_photos_a_view_overlaps(world):
 
     from peer.guidance.session import GuidanceSession
 
-    cfg = replace(GuidanceConfig(), target_max_photos=2, target_propagate_photos=2)
+    cfg = replace(GuidanceConfig(), target_max_photos=2, target_propagate_photos=2,
+                  target_sparse_below=0)  # not carried through the store before the first step
     tgt = np.array(world["case"]["target"]) + DEST_OFFSET
 
     def session(**kw):
@@ -229,3 +230,29 @@ def test_target_carried_on_to_the_photos_a_view_overlaps(world):
         assert np.linalg.norm(s._carrier.located[pid][0].point - q[0]) < 10.0, pid
     assert got <= set(s.planner.target_points)
     assert s._carry_on() == []  # each photo is tried once
+
+
+def test_target_carried_through_the_store_when_few_photos_hold_it(world):
+    """When the setup's candidates leave the target in fewer than ``target_sparse_below`` photos, it
+    is carried on through the rest of the store before the first step: the photos it reaches hold
+    it where the true P_T projects, and they are not chained to (like those reached in guidance)."""
+    from dataclasses import replace
+
+    from peer.guidance.session import GuidanceSession
+
+    cfg = replace(GuidanceConfig(), target_max_photos=2, target_propagate_photos=2, carry_on_photos=0)
+    tgt = np.array(world["case"]["target"]) + DEST_OFFSET
+
+    def session(**kw):
+        return GuidanceSession(world["store"], world["view"], None, "0012.jpg", tgt, config=replace(cfg, **kw))
+
+    setup = set(session(target_sparse_below=0)._carrier.located)
+    assert len(setup) <= 2
+    s = session(target_sparse_below=3)
+    got = set(s._carrier.located) - setup
+    assert got and got <= s.planner.carried_on and got <= set(s.planner.target_points)
+    X = _truth_point(world)
+    for pid in got:
+        q, _z = world["cams"][pid].project(X[None])
+        assert np.linalg.norm(s._carrier.located[pid][0].point - q[0]) < 10.0, pid
+    assert set(session(target_sparse_below=len(setup))._carrier.located) == setup  # enough: nothing more

@@ -12,7 +12,8 @@ region, with a failure reason when a step fails, and with "too many steps" after
 ``config.max_steps`` captures (it never loops forever).
 
 At setup the target is located in I_d's best-overlapping photos and carried on from them (at most
-``target_propagate_photos``). A captured view with no final answer overlaps photos taken near
+``target_propagate_photos``; through the rest of the store when fewer than ``target_sparse_below``
+hold it). A captured view with no final answer overlaps photos taken near
 Bob, which that set may miss: the target is then carried on to them too (``_carry_on``, at most
 ``carry_on_photos`` per step and ``carry_on_max_hops`` from I_d's photos) and the step is taken
 again.
@@ -135,6 +136,17 @@ class GuidanceSession:
         check = self._photo_check(planner, photos) if config.target_check_px > 0 else None
         self._carrier = carry_targets(dest, tgt, photos, ids, dest_photo_id=dest_id, config=config,
                                       affinity=affinity, word_pairs=self._word_pairs(dest, dw, tgt), check=check)
+        few = config.target_sparse_below
+        if few > 0 and sum(1 for loc, _h in self._carrier.located.values() if not loc.leaf) < few:
+            # too few photos hold it: on to the rest of the store (a slower setup, only when needed).
+            # The photos near Bob's seat are often among those only far-out hops reach (park3 pair 9)
+            seeds = {p: 1.0 for p in self._carrier.located}
+            grow = spread_order(gids, S, seeds, config.target_sparse_photos)
+            more = [p for p in grow if p not in self._carrier.tried]
+            photos.update({p: planner.features(p) for p in more})
+            # like the photos reached during guidance, these are not chained to (see _carry_on)
+            planner.carried_on.update(self._carrier.extend(more))
+        self.setup_photos = len(self._carrier.tried)  # photos the target was tried in at setup
         planner.target_points = self._carrier.points()
         planner.target_ranks = target_ranks(store, dest, dw, tgt, dest_id, planner.target_points,
                                             config.target_rank_photos)
@@ -227,6 +239,8 @@ class GuidanceSession:
             res = replace(carried, extra=dict(res.extra, carried=True, carried_from=res.status))
         res.extra["step_s"] = time.perf_counter() - t0
         res.extra["step"] = len(self.steps)
+        if not self.steps:
+            res.extra.update(setup_s=self.setup_s, setup_photos=self.setup_photos)
         self.steps.append(res)
         h, w = frame.shape[:2]
         if res.point is None:
