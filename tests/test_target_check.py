@@ -133,7 +133,8 @@ def test_a_carried_location_needs_a_line_at_an_angle():
     A second photo behind the source, on nearly the same ray, gives nearly the same line and so
     cannot pin the point: with ``pin_deg`` it does not count, and a point 200 px along the line
     is refused unless a line at an angle agrees (one from a photo off to the side refuses it)."""
-    from peer.guidance.target import _checked, _crossing_deg
+    from peer.geometry.ept import crossing_deg as _crossing_deg
+    from peer.guidance.target import _checked
 
     X = np.array([[1.0, 0.5, 11.0]])
     src_c = np.array([3.0, 0.0, 1.0])

@@ -13,6 +13,7 @@ Pure numpy.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import combinations
 
 import numpy as np
 
@@ -42,6 +43,20 @@ def intersect(l1: np.ndarray, l2: np.ndarray) -> np.ndarray | None:
     if abs(x[2]) < 1e-12 * max(1.0, float(np.abs(x[:2]).max())):
         return None
     return x[:2] / x[2]
+
+
+def crossing_deg(l1: np.ndarray | None, l2: np.ndarray | None) -> float:
+    """Angle in degrees (0-90) between two image lines (3,) in distance form (unit normals); 90 when
+    one is unknown."""
+    if l1 is None or l2 is None:
+        return 90.0
+    return float(np.degrees(np.arcsin(min(1.0, abs(l1[0] * l2[1] - l1[1] * l2[0])))))
+
+
+def widest_crossing_deg(lines: np.ndarray) -> float:
+    """The largest angle in degrees (0-90) at which two of ``lines`` (K, 3), unit normals, cross (0
+    for fewer than 2)."""
+    return max((crossing_deg(a, b) for a, b in combinations(np.asarray(lines, float), 2)), default=0.0)
 
 
 def line_residuals(lines: np.ndarray, p: np.ndarray) -> np.ndarray:

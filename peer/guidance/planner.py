@@ -23,15 +23,15 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from itertools import combinations
 
 import numpy as np
 
 from peer.config import GuidanceConfig
+from peer.geometry.ept import widest_crossing_deg
 from peer.geometry.fundamental import TwoView, two_view
 from peer.guidance.link import link_view
 from peer.guidance.support import SupportedPoint, transfer_supported
-from peer.guidance.target import _crossing_deg, locate_in_photo
+from peer.guidance.target import locate_in_photo
 from sofa_store.features import Features
 
 NO_OVERLAP = "no overlapping photo"
@@ -243,7 +243,7 @@ class StepPlanner:
                 sp0 = transfer_supported(links, self.target_points, size, cfg)
                 if (sp0.point is not None and not sp0.behind and len(sp0.support) >= cfg.min_final_support
                         and sp0.transfer.sigma_px <= cfg.early_final_sigma * size[0]
-                        and _widest_crossing_deg(sp0.inlier_lines) >= cfg.early_final_pin_deg):
+                        and widest_crossing_deg(sp0.inlier_lines) >= cfg.early_final_pin_deg):
                     extra["early_stop"] = i + 1
                     break
         else:
@@ -660,12 +660,6 @@ def _well_determined(sp: SupportedPoint, size: tuple[int, int], cfg: GuidanceCon
     sig = cfg.max_final_sigma if sigma is None else sigma
     rel = cfg.max_final_sigma_rel if sigma_rel is None else sigma_rel
     return bool(t.sigma_px <= max(sig * w, rel * dist))
-
-
-def _widest_crossing_deg(lines: np.ndarray) -> float:
-    """The largest angle in degrees (0-90) at which two of ``lines`` (K, 3), unit normals, cross (0 for
-    fewer than 2)."""
-    return max((_crossing_deg(a, b) for a, b in combinations(np.asarray(lines, float), 2)), default=0.0)
 
 
 def _split_side(sp: SupportedPoint, cfg: GuidanceConfig) -> bool:

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 
+from peer.geometry.ept import crossing_deg
 from peer.geometry.fundamental import TwoView, epipolar_lines
 
 if TYPE_CHECKING:
@@ -325,13 +326,6 @@ def epipolar_check(pair: TwoView, p_a: np.ndarray, p_b: np.ndarray, tol_px: floa
     return pb - dist * line[:2]
 
 
-def _crossing_deg(l1: np.ndarray | None, l2: np.ndarray | None) -> float:
-    """Angle in degrees (0-90) between two image lines (3,) in distance form; 90 when one is unknown."""
-    if l1 is None or l2 is None:
-        return 90.0
-    return float(np.degrees(np.arcsin(min(1.0, abs(l1[0] * l2[1] - l1[1] * l2[0])))))
-
-
 def _checked(loc: Located | None, check: Check | None, src: str, dst: str, p_src: np.ndarray,
              root: tuple[str, np.ndarray] | None = None,
              others: list[tuple[str, np.ndarray]] | None = None, max_refs: int = 4,
@@ -365,7 +359,7 @@ def _checked(loc: Located | None, check: Check | None, src: str, dst: str, p_src
     first = line(src, dst, np.asarray(p_src, np.float64)) if need_pin else None
 
     def pins(ref: tuple[str, np.ndarray]) -> bool:
-        return not need_pin or _crossing_deg(first, line(ref[0], dst, np.asarray(ref[1], np.float64))) >= pin_deg
+        return not need_pin or crossing_deg(first, line(ref[0], dst, np.asarray(ref[1], np.float64))) >= pin_deg
 
     geom = getattr(check, "has_geometry", None)
     pinned = not need_pin
@@ -424,7 +418,7 @@ def pinned_direct(direct: dict[str, Located], check: Check, root: str, pin_deg: 
         if not loc.similar or pid == root or loc.line is None:
             continue
         refs = list(islice(((r, rl.point) for r, rl in order if r not in (pid, root) and r in out and geom(r, pid)
-                            and _crossing_deg(loc.line, line(r, pid, rl.point)) >= pin_deg), max_refs))
+                            and crossing_deg(loc.line, line(r, pid, rl.point)) >= pin_deg), max_refs))
         q = _voted(check, refs, pid, loc.point)
         if q is None:
             del out[pid]
