@@ -136,16 +136,12 @@ class GuidanceSession:
         check = self._photo_check(planner, photos) if config.target_check_px > 0 else None
         self._carrier = carry_targets(dest, tgt, photos, ids, dest_photo_id=dest_id, config=config,
                                       affinity=affinity, word_pairs=self._word_pairs(dest, dw, tgt), check=check)
-        few = config.target_sparse_below
-        if few > 0 and sum(1 for loc, _h in self._carrier.located.values() if not loc.leaf) < few:
+        self.planner = planner
+        if 0 < len(self._carrier.sources()) < config.target_sparse_below:
             # too few photos hold it: on to the rest of the store (a slower setup, only when needed).
             # The photos near Bob's seat are often among those only far-out hops reach (park3 pair 9)
-            seeds = {p: 1.0 for p in self._carrier.located}
-            grow = spread_order(gids, S, seeds, config.target_sparse_photos)
-            more = [p for p in grow if p not in self._carrier.tried]
-            photos.update({p: planner.features(p) for p in more})
-            # like the photos reached during guidance, these are not chained to (see _carry_on)
-            planner.carried_on.update(self._carrier.extend(more))
+            grow = spread_order(gids, S, {p: 1.0 for p in self._carrier.located}, config.target_sparse_photos)
+            self._carry_to([p for p in grow if p not in self._carrier.tried])
         self.setup_photos = len(self._carrier.tried)  # photos the target was tried in at setup
         planner.target_points = self._carrier.points()
         planner.target_ranks = target_ranks(store, dest, dw, tgt, dest_id, planner.target_points,
@@ -156,7 +152,6 @@ class GuidanceSession:
             every = {p: planner.words_of(p) for p in store.photo_ids()}
             hops = photo_hops(gids, S, planner.target_points, config.graph_min_shared)
             planner.word_hops = word_hops(every, hops)
-        self.planner = planner
         self.setup_s = time.perf_counter() - t0
         self.steps: list[StepResult] = []
         self.outcome: str | None = None
@@ -269,22 +264,29 @@ class GuidanceSession:
             return []
         from peer.guidance.graph import widest_paths
 
-        sources = [p for p, (loc, _h) in c.located.items() if not loc.leaf]
         gids, S = self.planner.shared_graph()
-        paths = widest_paths(gids, S, sources, want)
+        paths = widest_paths(gids, S, c.sources(), want)
         new: list[str] = []
         for w in want:
             for p in paths.get(w, [w]):
                 if p not in c.tried and p not in new and len(new) < n:
                     new.append(p)
-        for p in new:
-            if p not in c.photos:
+        got = self._carry_to(new, max_hops=self.config.carry_on_max_hops)
+        return [p for p in got if p in self.planner.last_links]
+
+    def _carry_to(self, ids: list[str], max_hops: int | None = None) -> list[str]:
+        """Carry the target on to the store photos ``ids`` (TargetCarrier.extend) after setup's first
+        pass; returns those now holding it. They are not chained to (planner.carried_on): photos
+        reached this late lie near Bob's seat, where rotations that ignore translation err most."""
+        c = self._carrier
+        for p in ids:
+            if p not in c.photos:  # the same dict the epipolar check looks photos up in
                 c.photos[p] = self.planner.features(p)
-        got = c.extend(new, max_hops=self.config.carry_on_max_hops)
+        got = c.extend(ids, max_hops=max_hops)
         if got:
             self.planner.target_points = c.points()
             self.planner.carried_on.update(got)
-        return [p for p in got if p in self.planner.last_links]
+        return got
 
     def _carried(self, frame: np.ndarray, K: np.ndarray | None) -> StepResult | None:
         """The previous captured view's final answer moved into this newly captured frame by the

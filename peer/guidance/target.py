@@ -671,6 +671,10 @@ class TargetCarrier:
             start=self.located)
         return sorted(set(self.located) - before)
 
+    def sources(self) -> list[str]:
+        """The photos holding the target that it may be carried on from (not leaves)."""
+        return [p for p, (loc, _h) in self.located.items() if not loc.leaf]
+
     def points(self) -> dict[str, tuple[np.ndarray, float]]:
         """Photo id -> (pixel (2,), weight in (0, 1]): weight falls with hops and rises with local
         agreement."""
