@@ -1,4 +1,4 @@
-"""Helpers shared by the network integration tests (tests/test_net_*.py): real photos for the peers'
+"""Helpers shared by the network integration tests (tests/peer/net/): real photos for the peers'
 folders, features messages built like a peer builds them, a raw Zenoh session to inject messages."""
 
 from __future__ import annotations

@@ -18,7 +18,7 @@ from simulations.store_synth import make_scene
 from sofa_store import Store, StoreConfig
 from sofa_store.db import SCHEMA_VERSION
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 CHILD = textwrap.dedent(
     """
