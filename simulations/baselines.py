@@ -28,13 +28,23 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from peer.geometry.camera import Camera
-from simulations.evaluate import (
-    EvalConfig,
-    photo_id,
-    target_centred,
-)
+from peer.features import extract_features
+from simulations import sfm_table
+from simulations.evaluate import EvalConfig
+from simulations.ground_truth import judge_transfer
 from simulations.pairs import Pair, PairConfig, choose_pairs
+from simulations.photo_cache import photo_id, world_code_tag
+from simulations.sfm_table import (
+    SfmTableConfig,
+    best_model_for,
+    direction_in_initial,
+    have_pycolmap,
+    model_K,
+    reconstruct,
+    target_from_model,
+)
+from simulations.world import make_world
+from sofa_store import Store
 
 
 @dataclass(frozen=True)
@@ -58,40 +68,12 @@ class BaselineResult:
     note: str = ""
 
 
-# --- pure geometry ---------------------------------------------------------------------------
-
-
-def ray_of_homogeneous(camera: Camera, p_h: np.ndarray) -> np.ndarray:
-    """World unit ray (3,) of homogeneous pixel p_h (3,) (w < 0: the point lies behind the camera)."""
-    d_cam = np.linalg.solve(np.asarray(camera.K, float), np.asarray(p_h, float).reshape(3))
-    d = np.asarray(camera.R, float).T @ d_cam
-    return d / np.linalg.norm(d)
-
-
-def judge_transfer(camera: Camera, p_h: np.ndarray | None, X: np.ndarray) -> tuple[bool, float]:
-    """(success, angle error in degrees) of a transferred homogeneous point p_h (3,) in camera's image.
-
-    Success: turning the camera to centre the transferred direction (perfect user) puts the true
-    P_T in the centre region.
-    """
-    if p_h is None or not np.all(np.isfinite(p_h)):
-        return False, float("inf")
-    from simulations.pairs import face_point
-
-    d = ray_of_homogeneous(camera, p_h)
-    true = np.asarray(X, float) - camera.center
-    true /= np.linalg.norm(true)
-    err = float(np.degrees(np.arccos(np.clip(d @ true, -1, 1))))
-    faced = face_point(camera, camera.center + d)
-    return target_centred(faced, X), err
+# --- homography chains -----------------------------------------------------------------------
 
 
 def _unit_det(H: np.ndarray) -> np.ndarray:
     d = np.linalg.det(H)
     return H / np.cbrt(d) if abs(d) > 1e-300 else H
-
-
-# --- homography chains -----------------------------------------------------------------------
 
 
 class HomographyTransfer:
@@ -206,14 +188,6 @@ class HomographyTransfer:
 # --- SfM through pycolmap ----------------------------------------------------------------------
 
 
-def have_pycolmap() -> bool:
-    try:
-        import pycolmap  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
 def sfm_transfer(images: dict[str, np.ndarray], initial_name: str, dest_name: str, workdir: Path,
                  target_d: np.ndarray, intrinsics: dict[str, np.ndarray] | None = None
                  ) -> tuple[np.ndarray | None, dict]:
@@ -228,15 +202,6 @@ def sfm_transfer(images: dict[str, np.ndarray], initial_name: str, dest_name: st
     that pixel is the rotation SfM asks for. Returns (p_T^0 (3,) or None, info with 'seconds',
     'registered', 'images', 'note'). One thread (simulations.sfm_table.SfmTableConfig.threads).
     """
-    from simulations.sfm_table import (
-        SfmTableConfig,
-        best_model_for,
-        direction_in_initial,
-        model_K,
-        reconstruct,
-        target_from_model,
-    )
-
     cfg = SfmTableConfig()
     workdir = Path(workdir)
     shutil.rmtree(workdir, ignore_errors=True)
@@ -270,8 +235,6 @@ def sfm_transfer(images: dict[str, np.ndarray], initial_name: str, dest_name: st
 
 def check_world_tag(scene_dir: Path) -> None:
     """Refuse to reuse a store/pairs made with other world code (the photos would not match)."""
-    from simulations.evaluate import world_code_tag
-
     p = Path(scene_dir) / "world_tag.txt"
     if p.is_file() and p.read_text().strip() != world_code_tag():
         raise ValueError(f"{scene_dir} was made with world code {p.read_text().strip()}, now "
@@ -280,10 +243,6 @@ def check_world_tag(scene_dir: Path) -> None:
 
 def homography_baseline(scene: str, out: Path, config: EvalConfig, progress=None) -> list[BaselineResult]:
     """The homography transfer on the scene's pairs (same store and pairs as Experiment 1)."""
-    from peer.features import extract_features
-    from simulations.world import make_world
-    from sofa_store import Store
-
     say = progress or (lambda m: None)
     out = Path(out)
     world = make_world(scene, seed=config.seed)
@@ -330,8 +289,6 @@ def sfm_baseline(scene: str, out: Path, config: EvalConfig, sizes: list[int], pr
 
     Returns the table rows of simulations.sfm_table.summarize (SfM and our wall/CPU time, registered
     cameras, successes, speed ratios), or one {"skipped": ...} row without pycolmap."""
-    from simulations import sfm_table
-
     say = progress or (lambda m: None)
     if not have_pycolmap():
         say("sfm baseline skipped: pycolmap is not installed (pip install '.[sfm]')")
@@ -344,7 +301,7 @@ def sfm_baseline(scene: str, out: Path, config: EvalConfig, sizes: list[int], pr
     say("sfm baseline: python -m simulations.sfm_table " + " ".join(argv))
     sfm_table.main(argv)
     szs = sorted({int(v) for v in sizes})
-    table = sfm_table.summarize(sfm_table._load_rows(out, "sfm", szs), sfm_table._load_rows(out, "ours", szs),
+    table = sfm_table.summarize(sfm_table.load_rows(out, "sfm", szs), sfm_table.load_rows(out, "ours", szs),
                                 pairs_per_size)
     return [dict(r, scene=scene, report=str(out / "report.md")) for r in table]
 
@@ -397,15 +354,13 @@ def append_report(report: Path, baselines: dict | None, real: dict | None) -> No
                     f"| {o.get('guidance_seconds_mean', float('nan')):.2f} |"
                 )
         if "sfm" in baselines:
-            from simulations.sfm_table import table_lines
-
             rows = [r for r in baselines["sfm"] if "size" in r]
             scene = baselines.get("sfm_scene")
             lines += ["", f"## Baseline: guidance through SfM (pycolmap), scene {scene} (paper Table 2)", ""]
             if not rows:
                 lines.append("Skipped: pycolmap is not installed (`pip install '.[sfm]'`).")
             else:
-                lines += table_lines(rows, int(rows[0]["pairs"]))
+                lines += sfm_table.table_lines(rows, int(rows[0]["pairs"]))
                 lines += ["", f"Details: {rows[0]['report']}"]
     if real:
         lines += ["", "## Real photos (herz-jesus-p25), single step", ""]

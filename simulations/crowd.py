@@ -10,12 +10,19 @@ guidance step, median and worst; answers and successes; peak memory per peer. Us
 
 from __future__ import annotations
 
+import json
 import statistics
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 import cv2
+
+from peer.net.launch import wait_until
+from simulations.ground_truth import look_target, score_final_view
+from simulations.mesh import join_mesh, running_mesh
+from simulations.sources import seat_arguments, seat_indices
+from simulations.world import make_world
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 SESSION = "crowd"
@@ -49,16 +56,13 @@ def crowd_sources(
 ) -> tuple[list[list[str]], list[list[str]]]:
     """`havealook peer` source arguments for each peer, and the ids of the photos each will share."""
     if scene is not None:
-        from simulations.world import make_world
-
         n_world = make_world(scene, seed=seed).n_photos
         srcs, ids = [], []
         for i in range(n_peers):
-            idx = [j for j in range(n_world) if j % n_peers == i][:per_peer]
+            idx = seat_indices(n_world, i, n_peers, per_peer)
             if not idx:
                 raise ValueError(f"scene {scene} has {n_world} photos: too few for {n_peers} peers")
-            srcs.append(["--world", scene, "--seat", str(i), "--seats", str(n_peers),
-                         "--photos-per-peer", str(per_peer), "--seed", str(seed)])
+            srcs.append(seat_arguments(scene, i, n_peers, seed, per_peer))
             ids.append([f"c{j:03d}" for j in idx])
         return srcs, ids
     photos = crowd_photos(n_peers * per_peer)
@@ -76,32 +80,19 @@ def crowd_sources(
 def _world_target(world, own: list[str], start: int):
     """(photo id, P_T) for a look at a world peer's photo: from ``start`` on, its first photo whose
     centre sees one static surface (as the demo chooses Alice's photo), P_T the 3D point behind it."""
-    import numpy as np
-
-    from simulations.demo import _static_centre
-
     order = own[start:] + own[:start]
-    pid = order[0]
-    for c in order:
-        j = int(c[1:])
-        if _static_centre(world, world.crowd_cameras()[j], j):
-            pid = c
-            break
-    cam = world.crowd_cameras()[int(pid[1:])]
-    return pid, world.point_at(cam, np.array([cam.width / 2, cam.height / 2]))
+    indices = [int(c[1:]) for c in order]
+    j, target_X = look_target(world, indices)
+    return order[indices.index(j)], target_X
 
 
-def _world_success(world, target_X, detail: str) -> bool:
+def _world_success(target_X, detail: str) -> bool:
     """Ground truth for a world responder's final report (its final camera), as the demo scores it."""
-    import json
-
-    from simulations.demo import _score
-
     try:
         report = json.loads(detail) if detail else {}
     except ValueError:
         return False
-    return bool(_score(world, target_X, report)[0]) if isinstance(report, dict) else False
+    return bool(score_final_view(target_X, report)[0]) if isinstance(report, dict) else False
 
 
 def run_crowd(
@@ -120,20 +111,14 @@ def run_crowd(
     scene None: folder peers with crops of the real photo sets (fixed views, one guidance step);
     scene given: world seats of that synthetic scene (simulated users turn their cameras).
     """
-    from peer.net.launch import start_mesh, stop_all, wait_until
-    from peer.net.node import Peer
-    from peer.net.zenoh_config import make_config
-
     say = say or (lambda _m: None)
     sources, photo_ids = crowd_sources(n_peers, per_peer, wd, scene, seed)
     ids = [f"peer{i:02d}" for i in range(n_peers)]
     total = n_peers * per_peer
     t_start = time.time()
-    procs = start_mesh(
-        SESSION, SECRET, wd / "peers", sources, ids=ids, extra_args=["--no-jpegs", "--max-features", str(max_features)]
-    )
     result: dict = {"peers": n_peers, "photos_per_peer": per_peer, "max_features": max_features}
-    try:
+    with running_mesh(SESSION, SECRET, wd / "peers", sources, ids,
+                      extra_args=["--no-jpegs", "--max-features", str(max_features)]) as procs:
         say(f"{n_peers} peers started; waiting for every replica to hold all {total} photos ...")
         ok = wait_until(lambda: all(p.status() and p.status()["n_photos"] == total for p in procs), timeout, 0.5)
         say("replicas complete" if ok else "replicas NOT complete within the timeout")
@@ -185,14 +170,9 @@ def run_crowd(
         result["ingest_errors"] = sum(s.get("counters", {}).get("ingest_errors", 0) for s in sts)
         # Look requests from a bystander (no replica), one at a time.
         acc, step, answers, successes, expected = [], [], 0, 0, 0
-        world = None
-        if scene is not None:
-            from simulations.world import make_world
-
-            world = make_world(scene, seed=seed)
+        world = None if scene is None else make_world(scene, seed=seed)
         truth = 0  # world peers: guided to success by ground truth (P_T in the final view's centre region)
-        conf = make_config("peer", ["tcp/127.0.0.1:0"], [procs[0].endpoint])
-        with Peer(SESSION, SECRET, "asker", zconf=conf, replica=False) as me:
+        with join_mesh(procs, SESSION, SECRET, "asker", replica=False) as me:
             wait_until(lambda: len(me.present()) >= n_peers, 30)
             for k in range(looks):
                 i = (k * 7) % n_peers
@@ -213,7 +193,7 @@ def run_crowd(
                 answers += len(h.done)
                 successes += sum(d.success for d in h.done.values())
                 if target_X is not None:
-                    truth += sum(_world_success(world, target_X, d.detail) for d in h.done.values())
+                    truth += sum(_world_success(target_X, d.detail) for d in h.done.values())
                 h.close()
         result["looks"] = looks
         result["answers"] = f"{answers}/{expected}"
@@ -234,7 +214,5 @@ def run_crowd(
         pss = [s.get("pss_mb") or 0.0 for s in sts]
         result["pss_mb_end_median"] = statistics.median(pss)
         result["pss_mb_end_sum"] = sum(pss)
-    finally:
-        stop_all(procs)
     result["exit_codes"] = sorted({p.proc.returncode for p in procs})
     return result

@@ -18,15 +18,20 @@ import json
 import secrets
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
 
+from peer.config import FeatureConfig
 from peer.geometry.camera import Camera
-from peer.live.overlay import in_centre_region
+from peer.net.launch import wait_until
+from simulations.ground_truth import look_target, score_final_view
+from simulations.mesh import join_mesh, running_mesh
+from simulations.sources import WorldSource, seat_arguments, seat_indices
+from simulations.world import make_world
 
 
 @dataclass(frozen=True)
@@ -69,35 +74,8 @@ def _tile(images: list[np.ndarray | None], labels: list[str], height: int = 240)
     return out
 
 
-def _static_centre(world: Any, cam: Camera, people_index: int, share: float = 0.05,
-                   depth_jump: float = 0.15) -> bool:
-    """I_d's centre sees one static surface (simulations.pairs.static_centre: the same rule as the
-    evaluation's pairs)."""
-    from simulations.pairs import static_centre
-
-    return static_centre(world, cam, people_index, share, depth_jump)
-
-
-def _score(world: Any, target_X: np.ndarray, report: dict[str, Any]) -> tuple[bool, float | None]:
-    """Ground truth: is P_T in the centre region of the final view? (and its offset / width)."""
-    if not report or "K" not in report:
-        return False, None
-    cam = Camera.from_json(report)
-    px, z = cam.project(target_X[None])
-    if not np.isfinite(px).all() or z[0] <= 0:
-        return False, None
-    off = float(np.hypot(px[0, 0] - cam.width / 2, px[0, 1] - cam.height / 2) / cam.width)
-    return bool(in_centre_region(px[0], cam.width, cam.height)), off
-
-
 def run_demo(cfg: DemoConfig = DemoConfig(), say: Callable[[str], None] = print) -> dict[str, Any]:
     """Run the whole demo; returns the summary (also written to OUT/summary.json)."""
-    from peer.net.launch import start_mesh, stop_all, wait_until
-    from peer.net.node import Peer
-    from peer.net.zenoh_config import make_config
-    from simulations.sources import WorldSource
-    from simulations.world import make_world
-
     t_start = time.monotonic()
     out = Path(cfg.out)
     for sub in ("peers", "overlays", "strips"):
@@ -106,45 +84,23 @@ def run_demo(cfg: DemoConfig = DemoConfig(), say: Callable[[str], None] = print)
     seats = cfg.peers + 1
     world = make_world(cfg.scene, seed=cfg.seed)
     # seat s shares crowd photos i with i % seats == s (WorldSource), at most photos_per_peer of them
-    per_seat = [len([i for i in range(world.n_photos) if i % seats == s]) for s in range(seats)]
-    if cfg.photos_per_peer is not None:
-        per_seat = [min(n, int(cfg.photos_per_peer)) for n in per_seat]
-    n_total = sum(per_seat)
+    n_total = sum(len(seat_indices(world.n_photos, s, seats, cfg.photos_per_peer)) for s in range(seats))
     say(f"demo: scene {cfg.scene} ({n_total} crowd photos), Alice + {cfg.peers} peers, output in {out}/")
 
-    extra = []
-    if cfg.photos_per_peer is not None:
-        extra += ["--photos-per-peer", str(cfg.photos_per_peer)]
-    if cfg.max_features is not None:
-        extra += ["--max-features", str(cfg.max_features)]
-    sources = [
-        ["--world", cfg.scene, "--seat", str(i), "--seats", str(seats), "--seed", str(cfg.seed)] + extra
-        for i in range(cfg.peers)
-    ]
+    features = [] if cfg.max_features is None else ["--max-features", str(cfg.max_features)]
+    sources = [seat_arguments(cfg.scene, i, seats, cfg.seed, cfg.photos_per_peer) + features
+               for i in range(cfg.peers)]
     ids = [f"bob{i + 1}" for i in range(cfg.peers)]
-    procs = start_mesh(cfg.session, secret, out / "peers", sources, ids=ids)
     summary: dict[str, Any] = {"config": asdict(cfg)}
-    try:
+    with running_mesh(cfg.session, secret, out / "peers", sources, ids) as procs:
         alice_src = WorldSource(
             cfg.scene, seat=cfg.peers, seats=seats, seed=cfg.seed, photos_per_seat=cfg.photos_per_peer
         )
-        zconf = make_config("peer", ["tcp/127.0.0.1:0"], [procs[0].endpoint])
         fconf = None
         if cfg.max_features is not None:
-            from dataclasses import replace
-
-            from peer.config import FeatureConfig
-
             fconf = replace(FeatureConfig(), max_features=int(cfg.max_features))
-        with Peer(
-            cfg.session,
-            secret,
-            "alice",
-            db=str(out / "peers" / "alice.sqlite"),
-            source=alice_src,
-            zconf=zconf,
-            feature_config=fconf,
-        ) as alice:
+        with join_mesh(procs, cfg.session, secret, "alice", db=str(out / "peers" / "alice.sqlite"),
+                       source=alice_src, feature_config=fconf) as alice:
             say("alice: photographing her seat's share of the scene and publishing it ...")
             alice.publish_source_photos()
             t_pub = time.monotonic()
@@ -169,17 +125,10 @@ def run_demo(cfg: DemoConfig = DemoConfig(), say: Callable[[str], None] = print)
             t_conv = time.monotonic()
             say(f"every replica holds all {n_total} photos ({t_conv - t_pub:.1f} s after Alice published)")
 
-            # Alice asks about her first photo; P_T is the 3D point behind its centre.
-            # (her first photo whose centre sees one static surface: not the sky, no passer-by in
-            # front of it, no depth edge; P_T and its neighbourhood must be there for the others too)
-            for i_d in alice_src.indices:
-                cam_d = world.crowd_cameras()[i_d]
-                if _static_centre(world, cam_d, i_d):
-                    break
-            else:
-                i_d = alice_src.indices[0]
-            img_d, cam_d = world.photo(i_d)
-            target_X = world.point_at(cam_d, np.array([cam_d.width / 2, cam_d.height / 2]))
+            # Alice asks about her first photo whose centre sees one static surface; P_T is the 3D
+            # point behind its centre.
+            i_d, target_X = look_target(world, alice_src.indices)
+            img_d, _ = world.photo(i_d)
             photo_id = f"alice.c{i_d:03d}"
             cv2.imwrite(str(out / "destination.jpg"), img_d)
             say(f"alice: \"have a look at what I see\" ({photo_id})")
@@ -216,7 +165,7 @@ def run_demo(cfg: DemoConfig = DemoConfig(), say: Callable[[str], None] = print)
                         report = json.loads(d.detail)
                     except json.JSONDecodeError:
                         report = {}
-                ok, off = _score(world, target_X, report)
+                ok, off = score_final_view(target_X, report)
                 answers.append({
                     "peer": who,
                     # an answer is a final result; updates alone (then silence) are a timeout
@@ -257,8 +206,6 @@ def run_demo(cfg: DemoConfig = DemoConfig(), say: Callable[[str], None] = print)
             "per_peer": answers,
             "centre_region": "central 20% of width and height (peer.live.overlay.in_centre_region)",
         })
-    finally:
-        stop_all(procs)
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
     _write_markdown(out, summary)
     return summary

@@ -11,24 +11,36 @@ itself ended with success. Writes a Markdown report with a Table 1 and Figure-1 
 
 from __future__ import annotations
 
-import hashlib
 import json
+import logging
 import shutil
+import sqlite3
 import sys
 import time
-import zlib
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from peer.config import OverlayConfig
-from peer.geometry.camera import Camera
-from simulations.pairs import Pair, PairConfig, choose_pairs
-from simulations.user import SimulatedUser, UserConfig, UserRun
+from peer.guidance import GuidanceConfig, GuidanceSession
+from peer.live.overlay import draw_overlay
+from simulations.ground_truth import target_centred, target_offset
+from simulations.pairs import Pair, PairConfig, choose_pairs, rotation_to_face
+from simulations.photo_cache import PhotoCache, build_store, photo_id, reused_store, store_code_tag, world_code_tag
+from simulations.rotating import RotatingCamera
+from simulations.user import SimulatedUser, StepRecord, UserConfig, UserRun
+from simulations.world import SCENES, make_world
+
+log = logging.getLogger(__name__)
 
 CENTRE_FRACTION = OverlayConfig().centre_fraction
+
+# What a guidance run may raise on a pair the world makes hard (degenerate geometry, too few
+# features, a store query on an odd view): the pair fails with the error's name, the others go on.
+# Anything else is a bug of the runner and stops the evaluation.
+GUIDANCE_ERRORS = (ValueError, ArithmeticError, LookupError, RuntimeError, TypeError, cv2.error, sqlite3.Error)
 
 
 @dataclass(frozen=True)
@@ -43,32 +55,6 @@ class EvalConfig:
     cache_dir: str | None = None  # rendered photos + features cache (None: OUT/cache); shareable between runs
     only_pairs: tuple[int, ...] | None = None  # run only these pair indices (quick runs on chosen pairs)
     reuse_store: bool = False  # keep OUT/<scene>/store.sqlite from an earlier run of the same world code
-
-
-# --- the success criterion (pure geometry) ---------------------------------------------------
-
-
-def target_centred(camera: Camera, X: np.ndarray) -> bool:
-    """Whether world point X (3,) projects, in front of the camera, into the centre region of its view.
-
-    The region is the project's one definition (peer.live.overlay.in_centre_region, from
-    peer.config.OverlayConfig.centre_fraction): the central 20% of width and height by default.
-    """
-    from peer.live.overlay import in_centre_region
-
-    px, z = camera.project(np.asarray(X, float).reshape(1, 3))
-    if not z[0] > 0:
-        return False
-    return in_centre_region(px[0], camera.width, camera.height)
-
-
-def target_offset(camera: Camera, X: np.ndarray) -> float:
-    """Distance of P_T's true projection from the image centre, as a share of the width (inf if behind)."""
-    px, z = camera.project(np.asarray(X, float).reshape(1, 3))
-    if not z[0] > 0:
-        return float("inf")
-    c = np.array([camera.width / 2.0, camera.height / 2.0])
-    return float(np.linalg.norm(px[0] - c) / camera.width)
 
 
 # --- results ---------------------------------------------------------------------------------
@@ -149,170 +135,14 @@ def _count(xs: list[str]) -> dict:
     return out
 
 
-def photo_id(scene: str, i: int) -> str:
-    return f"{scene}-{i:04d}"
-
-
-# --- cached photos and features ----------------------------------------------------------------
-
-
-def _features_to_npz(path: Path, f) -> None:
-    np.savez(path, keypoints=f.keypoints, descriptors=f.descriptors, scales=f.scales, angles=f.angles,
-             size=np.array([f.width, f.height]))
-
-
-def _features_from_npz(path: Path):
-    from sofa_store import Features
-
-    with np.load(path) as z:
-        w, h = (int(v) for v in z["size"])
-        return Features(z["keypoints"], z["descriptors"], z["scales"], z["angles"], w, h)
-
-
-def feature_tag(cfg) -> str:
-    """Short hash of the feature settings: a change of FeatureConfig never reuses cached features."""
-    return f"{zlib.crc32(repr(cfg).encode()) & 0xFFFF:04x}"
-
-
-def world_code_tag() -> str:
-    """Short hash of the world code (world, scenes, textures, renderer) for cache keys."""
-    h = hashlib.sha1()
-    here = Path(__file__).resolve().parent
-    for f in ("world.py", "scenes.py", "textures.py", "render.py"):
-        p = here / f
-        if p.is_file():
-            h.update(p.read_bytes())
-    return h.hexdigest()[:10]
-
-
-def store_code_tag() -> str:
-    """Short hash of the store code (sofa_store/*.py): a store built by other code is never reused."""
-    import sofa_store
-
-    h = hashlib.sha1()
-    for p in sorted(Path(sofa_store.__file__).resolve().parent.glob("*.py")):
-        h.update(p.name.encode() + p.read_bytes())
-    return h.hexdigest()[:10]
-
-
-class PhotoCache:
-    """Crowd photos (JPEG as the world writes them) and their features, on disk per scene/seed."""
-
-    def __init__(self, root: Path, world, scene: str, seed: int) -> None:
-        # Keyed by the code that decides the photos (scene, textures, renderer, cameras): a change
-        # of the world never reuses photos of an older one.
-        self.dir = Path(root) / f"{scene}-s{seed}-{world_code_tag()}"
-        self.dir.mkdir(parents=True, exist_ok=True)
-        self.world = world
-        self.render_seconds = 0.0
-        self.feature_seconds = 0.0
-
-    def image(self, i: int) -> tuple[np.ndarray, Camera]:
-        img_p, cam_p = self.dir / f"{i:04d}.png", self.dir / f"{i:04d}.json"
-        if img_p.is_file() and cam_p.is_file():
-            img = cv2.imread(str(img_p), cv2.IMREAD_COLOR)
-            if img is not None:
-                return img, Camera.from_json(json.loads(cam_p.read_text()))
-        t0 = time.perf_counter()
-        img, cam = self.world.photo(i)
-        self.render_seconds += time.perf_counter() - t0
-        cv2.imwrite(str(img_p), img)  # PNG: lossless copy of the world's (already JPEG'd) photo
-        cam_p.write_text(json.dumps(cam.to_json()))
-        return img, cam
-
-    def features(self, i: int):
-        from peer.config import FeatureConfig
-        from peer.features import extract_features
-
-        cfg = FeatureConfig()
-        p = self.dir / f"{i:04d}.features-{feature_tag(cfg)}.npz"
-        if p.is_file():
-            return _features_from_npz(p)
-        img, _ = self.image(i)
-        t0 = time.perf_counter()
-        f = extract_features(img, cfg)
-        self.feature_seconds += time.perf_counter() - t0
-        _features_to_npz(p, f)
-        return f
-
-
-def build_store(cache: PhotoCache, scene: str, n: int, db_path: Path, progress=None):
-    """A fresh SOFA store of the first n crowd photos; returns (store, build seconds)."""
-    from sofa_store import Store
-
-    for suffix in ("", "-wal", "-shm"):
-        Path(str(db_path) + suffix).unlink(missing_ok=True)
-    feats, Ks = [], []
-    for i in range(n):
-        feats.append(cache.features(i))
-        Ks.append(cache.image(i)[1].K)
-        if progress and (i + 1) % 20 == 0:
-            progress(f"{scene}: features {i + 1}/{n}")
-    from dataclasses import replace
-
-    from sofa_store import StoreConfig
-
-    # Bulk build (the paper's offline dictionary): add every photo, then one rebuild; no
-    # incremental dictionary/rank updates on the way.
-    store = Store(str(db_path), config=replace(StoreConfig(), min_photos_to_build=n + 1))
-    t0 = time.perf_counter()
-    for i in range(n):
-        store.add_photo(photo_id(scene, i), feats[i], K=Ks[i])
-    store.rebuild()
-    return store, time.perf_counter() - t0
-
-
-def reused_store(scene_dir: Path, n: int):
-    """The store an earlier run left in scene_dir when it belongs to this world code and this store
-    code and holds n photos, else None (the caller builds a fresh one)."""
-    from sofa_store import Store
-
-    db, tag, stag = scene_dir / "store.sqlite", scene_dir / "world_tag.txt", scene_dir / "store_tag.txt"
-    if not db.exists() or not tag.exists() or tag.read_text().strip() != world_code_tag():
-        return None
-    if not stag.exists() or stag.read_text().strip() != store_code_tag():
-        return None  # built by other store code (or by a run that did not record it)
-    store = Store(str(db))
-    if len(store.photo_ids()) != n:
-        store.close()
-        return None
-    return store
-
-
 # --- one pair in closed loop -------------------------------------------------------------------
-
-
-class _RenderedBob:
-    """Bob's phone when simulations.rotating is absent: fixed centre, turns, renders each frame."""
-
-    def __init__(self, world, camera: Camera, seed: int = 0) -> None:
-        self.world, self.camera, self.index = world, camera, 10_000 + int(seed)
-
-    def rotate(self, R_delta: np.ndarray) -> None:
-        self.camera = self.camera.rotated(np.asarray(R_delta, float))
-
-    def frame(self) -> np.ndarray:
-        return self.world.render(self.camera, index=self.index).image
-
-    def capture(self) -> np.ndarray:
-        return self.frame()
-
-
-def _bob_camera(world, camera: Camera, seed: int):
-    try:
-        from simulations.rotating import RotatingCamera
-    except ImportError:
-        return _RenderedBob(world, camera, seed)
-    return RotatingCamera(world, camera, seed=seed)
 
 
 def run_pair(world, store, pair: Pair, dest_image: np.ndarray, config: EvalConfig,
              guidance_config=None) -> tuple[PairResult, UserRun]:
     """Pair in closed loop with the simulated user; the result is judged on ground truth."""
-    from peer.guidance import GuidanceConfig, GuidanceSession
-
     gcfg = guidance_config if guidance_config is not None else GuidanceConfig()
-    bob = _bob_camera(world, pair.initial, seed=config.seed * 1000 + pair.index)
+    bob = RotatingCamera(world, pair.initial, seed=config.seed * 1000 + pair.index)
     dest = dest_image if config.destination_as_image else photo_id(pair.scene, pair.destination)
 
     cpu = [0.0]
@@ -326,10 +156,9 @@ def run_pair(world, store, pair: Pair, dest_image: np.ndarray, config: EvalConfi
     user = SimulatedUser(bob, config.user, seed=config.seed * 7919 + pair.index)
     try:
         run = user.run(make_session)
-    except Exception as exc:  # an exception in guidance is a failure of this pair, reported by name
+    except GUIDANCE_ERRORS as exc:  # a failure of this pair, reported by name
+        log.warning("%s pair %d: guidance raised %r", pair.scene, pair.index, exc)
         run = UserRun(outcome=f"error:{type(exc).__name__}: {exc}")
-        from simulations.user import StepRecord
-
         run.steps.append(StepRecord(bob.camera, run.outcome, False, None, 0.0, 0))
     final = run.final_camera
     X = pair.target_array
@@ -379,8 +208,6 @@ def step_truth(step, X: np.ndarray) -> dict:
     view centre (degrees) and the guidance point's error in pixels (None unless both are in front)."""
     cam = step.camera
     px, z = cam.project(np.asarray(X, float).reshape(1, 3))
-    from simulations.pairs import rotation_to_face
-
     d = dict(getattr(step, "detail", {}) or {})
     d["true_px"] = [float(v) for v in px[0]] if np.all(np.isfinite(px[0])) else None
     d["true_behind"] = bool(z[0] <= 0)
@@ -408,8 +235,6 @@ def _panel(img: np.ndarray | None, label: str, width: int) -> np.ndarray:
 
 def figure_strip(run: UserRun, dest_image: np.ndarray, width: int = 320) -> np.ndarray:
     """Figure 1 of the paper: I^0, I^0 + interface, I^1 + interface, I^m, I_d side by side."""
-    from peer.live.overlay import draw_overlay
-
     def drawn(pair):
         if pair is None:
             return None
@@ -438,8 +263,6 @@ def figure_strip(run: UserRun, dest_image: np.ndarray, width: int = 320) -> np.n
 
 def evaluate_scene(scene: str, out: Path, config: EvalConfig = EvalConfig(), progress=None,
                    guidance_config=None) -> SceneResult:
-    from simulations.world import SCENES, make_world
-
     if scene not in SCENES:
         raise ValueError(f"unknown scene {scene!r}; known: {', '.join(SCENES)}")
     say = progress or (lambda msg: None)
@@ -458,7 +281,7 @@ def evaluate_scene(scene: str, out: Path, config: EvalConfig = EvalConfig(), pro
     else:
         dict_s = float("nan")  # not measured: the dictionary of an earlier run
         say(f"{scene}: reusing the store of an earlier run in {scene_dir}")
-    pcfg = _with(config.pairs, n_pairs=config.n_pairs)
+    pcfg = replace(config.pairs, n_pairs=config.n_pairs)
     pairs = choose_pairs(world, scene, seed=config.seed, config=pcfg, n_photos=n)
     (scene_dir / "pairs.json").write_text(json.dumps([p.to_json() for p in pairs], indent=1))
     # The world code these pairs and this store belong to: later runs (baselines) must match it.
@@ -484,17 +307,12 @@ def evaluate_scene(scene: str, out: Path, config: EvalConfig = EvalConfig(), pro
                 try:
                     strip = figure_strip(run, dest_img)
                     cv2.imwrite(str(scene_dir / f"strip_{pair.index:02d}.png"), strip)
-                except Exception as exc:  # the figure must not lose the measured row
+                except (cv2.error, ValueError, LookupError, OSError) as exc:  # the figure must not lose the row
+                    log.warning("%s pair %d: strip failed: %r", scene, pair.index, exc)
                     say(f"{scene} pair {pair.index}: strip failed: {exc}")
     finally:
         store.close()
     return SceneResult(scene, n, results, dict_s, cache.feature_seconds, cache.render_seconds)
-
-
-def _with(cfg, **kw):
-    from dataclasses import replace
-
-    return replace(cfg, **kw)
 
 
 def _fmt(v: float, nd: int = 2) -> str:

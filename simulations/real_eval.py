@@ -14,6 +14,7 @@ pixels (and share of the view width) of those, and the share with the right rota
 from __future__ import annotations
 
 import json
+import logging
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -21,7 +22,15 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from peer.config import FeatureConfig
+from peer.features import extract_features, read_image
 from peer.geometry.camera import Camera, fundamental_from_cameras
+from peer.guidance import GuidanceConfig, GuidanceSession
+from simulations.evaluate import GUIDANCE_ERRORS
+from simulations.photo_cache import feature_tag, load_features, save_features
+from sofa_store import Store
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -177,10 +186,6 @@ def right_direction(p: np.ndarray | None, truth: np.ndarray, w: int, h: int) -> 
 def evaluate_real(folder: Path | None = None, out: Path | None = None, config: RealConfig = RealConfig(),
                   progress=None, guidance_config=None) -> dict:
     """Run the cases; returns the figures (and writes real.json in out)."""
-    from peer.features import extract_features, read_image
-    from peer.guidance import GuidanceConfig, GuidanceSession
-    from sofa_store import Store
-
     say = progress or (lambda m: None)
     default = Path(__file__).resolve().parents[2] / "shared" / "data" / "herz-jesus-p25"
     folder = Path(folder) if folder else default
@@ -188,21 +193,14 @@ def evaluate_real(folder: Path | None = None, out: Path | None = None, config: R
     out.mkdir(parents=True, exist_ok=True)
     cams, img_dir = load_cameras(folder)
     images = {n: read_image(img_dir / n) for n in sorted(cams)}
-    from peer.config import FeatureConfig
-    from simulations.evaluate import feature_tag
-
     feats = {}
     for n, img in images.items():
         cache = out / f"{Path(n).stem}.features-{feature_tag(FeatureConfig())}.npz"
         if cache.is_file():
-            from simulations.evaluate import _features_from_npz
-
-            feats[n] = _features_from_npz(cache)
+            feats[n] = load_features(cache)
         else:
-            from simulations.evaluate import _features_to_npz
-
             feats[n] = extract_features(img)
-            _features_to_npz(cache, feats[n])
+            save_features(cache, feats[n])
     cases = make_cases(folder, feats, config)
     say(f"real: {len(cases)} cases on {folder.name}")
     gcfg = guidance_config if guidance_config is not None else GuidanceConfig()
@@ -232,7 +230,8 @@ def evaluate_real(folder: Path | None = None, out: Path | None = None, config: R
                     r = s.step_result
                     status, final = str(r.status), bool(getattr(r, "final", False))
                     p = None if r.point is None else np.asarray(r.point, float).reshape(2)
-                except Exception as exc:  # a crash is a failed case with its reason
+                except GUIDANCE_ERRORS as exc:  # a failed case with its reason; the others go on
+                    log.warning("real case %d: guidance raised %r", i, exc)
                     status, final, p = f"error:{type(exc).__name__}: {exc}", False, None
                 dt = time.perf_counter() - t0
                 truth = np.asarray(case.truth)

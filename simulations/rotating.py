@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from peer.geometry.camera import Camera
+from simulations.world import jpeg_round_trip
 
 
 def axis_angle_matrix(axis: np.ndarray, angle_rad: float) -> np.ndarray:
@@ -134,8 +135,6 @@ class RotatingCamera:
 
     def capture_photo(self) -> tuple[np.ndarray, Camera]:
         """Take a photo: (image after a JPEG round trip, its camera)."""
-        from simulations.world import jpeg_round_trip
-
         self.captures += 1
         cam = self.camera
         img = self._render(cam)

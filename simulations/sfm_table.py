@@ -32,6 +32,7 @@ Our SIFT time is counted the same way (per photo, once).
 from __future__ import annotations
 
 import argparse
+import concurrent.futures as cf
 import json
 import os
 import shutil
@@ -39,12 +40,25 @@ import signal
 import subprocess
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
+import cv2
 import numpy as np
+from scipy.spatial.transform import Rotation
 
+from peer.features import extract_features
 from peer.geometry.camera import Camera
+from simulations.evaluate import EvalConfig, run_pair
+from simulations.ground_truth import judge_direction
+from simulations.pairs import Pair, PairConfig, choose_pairs, face_point
+from simulations.photo_cache import PhotoCache, photo_id
+from simulations.rotating import RotatingCamera
+from simulations.world import SCENES, make_world
+from sofa_store import Store, StoreConfig
+
+# pycolmap (the optional `sfm` extra) is imported inside the functions that drive it, so that the
+# subset choice, the table and our side run without it (have_pycolmap says whether it is there).
 
 ONE_THREAD_ENV = {
     "OMP_NUM_THREADS": "1",
@@ -81,10 +95,6 @@ class SfmTableConfig:
 
 def path_cameras(initial: Camera, X: np.ndarray, k: int) -> list[Camera]:
     """k views of Bob's seat turning from `initial` to face world point X (3,): I^0 first, facing P_T last."""
-    from scipy.spatial.transform import Rotation
-
-    from simulations.pairs import face_point
-
     faced = face_point(initial, X)
     R_delta = np.asarray(faced.R) @ np.asarray(initial.R).T
     v = Rotation.from_matrix(R_delta).as_rotvec()
@@ -155,8 +165,6 @@ def model_K(rec, image) -> np.ndarray:
 
 
 def _grey(path: Path) -> np.ndarray | None:
-    import cv2
-
     img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
     return None if img is None else img.astype(np.float32)
 
@@ -177,8 +185,6 @@ def sweep_depth(rec, im_d, target_px, depths_near: np.ndarray, point_ids: list[i
     inverse-uniformly over [min/2, 2 max] of the nearby sparse depths; the score is the mean NCC of the
     better half of the photos. A one-pixel plane sweep (what an SfM pipeline's dense step would give).
     """
-    import cv2
-
     h = int(config.sweep_patch)
     Kd = model_K(rec, im_d)
     Rd, td = _pose(im_d)
@@ -294,15 +300,6 @@ def direction_in_initial(rec, initial_name: str, P: np.ndarray) -> np.ndarray | 
     return d / np.linalg.norm(d)
 
 
-def judge_direction(initial: Camera, d_cam: np.ndarray | None, X: np.ndarray) -> tuple[bool, float]:
-    """(success, angle error deg) when Bob (true camera `initial`) turns to centre camera-frame direction d_cam."""
-    from simulations.baselines import judge_transfer
-
-    if d_cam is None:
-        return False, float("inf")
-    return judge_transfer(initial, np.asarray(initial.K, float) @ np.asarray(d_cam, float), X)
-
-
 def best_model_for(models: list, names: tuple[str, str]):
     """The reconstruction holding both images with the most registered images, or None."""
     best = None
@@ -315,6 +312,15 @@ def best_model_for(models: list, names: tuple[str, str]):
 
 
 # --- pycolmap reconstruction -----------------------------------------------------------------------
+
+
+def have_pycolmap() -> bool:
+    """Whether the optional pycolmap (the `sfm` extra) can be imported."""
+    try:
+        import pycolmap  # noqa: F401  (optional dependency: only probed here)
+    except ImportError:
+        return False
+    return True
 
 
 def reconstruct(workdir: Path, images: dict[str, str], intrinsics: dict[str, np.ndarray] | None,
@@ -417,9 +423,6 @@ def relative_rotation_errors(models: list, cameras: dict[str, Camera]) -> list[f
 
 
 def _world_and_pairs(config: SfmTableConfig, out: Path):
-    from simulations.pairs import Pair, PairConfig, choose_pairs
-    from simulations.world import make_world
-
     world = make_world(config.scene, seed=config.seed)
     n_all = len(world.crowd_cameras())
     p = out / "pairs.json"
@@ -434,17 +437,11 @@ def _world_and_pairs(config: SfmTableConfig, out: Path):
 
 def initial_image(world, pair, seed: int) -> np.ndarray:
     """Bob's I^0 exactly as our closed loop captures it (RotatingCamera, same moment, JPEG)."""
-    from simulations.rotating import RotatingCamera
-
     return RotatingCamera(world, pair.initial, seed=seed * 1000 + pair.index).capture()
 
 
 def sfm_worker(config: SfmTableConfig, out: Path, size: int) -> dict:
     """One size: extend the SfM database, map, judge every pair. Writes out/sfm/size-N.json."""
-    import cv2
-
-    from simulations.evaluate import PhotoCache
-
     cv2.setNumThreads(1)
     world, pairs, n_all = _world_and_pairs(config, out)
     order = json.loads((out / "subset_order.json").read_text())
@@ -548,14 +545,6 @@ def _cache_root(config: SfmTableConfig, out: Path) -> Path:
 
 def ours_worker(config: SfmTableConfig, out: Path, size: int) -> dict:
     """One size: our SIFT (per photo, once over all sizes), store build, closed-loop guidance per pair."""
-    from dataclasses import replace
-
-    import cv2
-
-    from peer.features import extract_features
-    from simulations.evaluate import EvalConfig, PhotoCache, photo_id, run_pair
-    from sofa_store import Store, StoreConfig
-
     cv2.setNumThreads(1)
     world, pairs, n_all = _world_and_pairs(config, out)
     order = json.loads((out / "subset_order.json").read_text())[:size]
@@ -789,12 +778,11 @@ def _json_default(o):
 
 
 def _pycolmap_version() -> str:
-    try:
-        import pycolmap
-
-        return str(pycolmap.__version__)
-    except ImportError:
+    if not have_pycolmap():
         return "(not installed)"
+    import pycolmap  # optional dependency, present (have_pycolmap)
+
+    return str(pycolmap.__version__)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -832,8 +820,6 @@ def main(argv: list[str] | None = None) -> int:
         sizes = tuple(sorted({int(s) for s in a.sizes.split(",") if s.strip()}))
     except ValueError as exc:
         raise SystemExit(f"--sizes must be comma-separated integers: {exc}") from exc
-    from simulations.world import SCENES
-
     if a.scene not in SCENES:
         raise SystemExit(f"unknown scene {a.scene!r}; known: {', '.join(SCENES)}")
     if not sizes or sizes[0] < 2 or sizes[-1] > SCENES[a.scene]:
@@ -841,8 +827,6 @@ def main(argv: list[str] | None = None) -> int:
     cfg = SfmTableConfig(scene=a.scene, sizes=sizes, pairs=a.pairs, seed=a.seed, max_features=a.max_features,
                          time_limit_s=a.time_limit, cache_root=a.cache, known_intrinsics=not a.estimate_intrinsics)
     if a.only in ("sfm", "both"):
-        from simulations.baselines import have_pycolmap
-
         if not have_pycolmap():
             print("pycolmap is not installed (pip install '.[sfm]'): SfM side skipped", file=sys.stderr)
             a.only = "ours" if a.only == "both" else None
@@ -874,7 +858,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{cfg.scene} sfm {size} judged again: " + _one_line("sfm", json.loads(res_p.read_text())),
                   file=sys.stderr, flush=True)
         a.only = "none"
-    sfm_rows, ours_rows = _load_rows(out, "sfm", sizes), _load_rows(out, "ours", sizes)
+    sfm_rows, ours_rows = load_rows(out, "sfm", sizes), load_rows(out, "ours", sizes)
     sfm_dead = ours_dead = False
     for size in sizes:
         procs = []
@@ -882,8 +866,6 @@ def main(argv: list[str] | None = None) -> int:
             procs.append("sfm")
         if a.only in ("ours", "both") and not ours_dead and not _done(ours_rows, size):
             procs.append("ours")
-        import concurrent.futures as cf
-
         with cf.ThreadPoolExecutor(max_workers=2) as ex:
             futs = {k: ex.submit(run_worker, k, cfg, out, size, cfg.time_limit_s) for k in procs}
             for k, fut in futs.items():
@@ -908,7 +890,7 @@ def _done(rows: list[dict], size: int) -> bool:
     return any(r["size"] == size and "pairs" in r for r in rows)
 
 
-def _load_rows(out: Path, kind: str, sizes) -> list[dict]:
+def load_rows(out: Path, kind: str, sizes) -> list[dict]:
     """Results of sizes finished by an earlier run of the same command (a rerun continues)."""
     rows = []
     for s in sizes:

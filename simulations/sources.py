@@ -9,12 +9,28 @@ report() gives the ground truth of the final view so a demo can score success.
 from __future__ import annotations
 
 from collections.abc import Iterator
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
 from peer.geometry.camera import Camera
 from peer.sources.base import ImageSource, SourcePhoto
+from simulations.rotating import RotatingCamera
+from simulations.user import SimulatedUser, UserConfig
+from simulations.world import SCENES, make_world
+
+
+def seat_indices(n_photos: int, seat: int, seats: int, per_seat: int | None = None) -> list[int]:
+    """Crowd photo indices seat `seat` of `seats` shares: i % seats == seat, the first per_seat of them."""
+    idx = [i for i in range(n_photos) if i % seats == seat]
+    return idx if per_seat is None else idx[: int(per_seat)]
+
+
+def seat_arguments(scene: str, seat: int, seats: int, seed: int, per_seat: int | None = None) -> list[str]:
+    """The `havealook peer` source arguments of a WorldSource seat (its own process)."""
+    args = ["--world", scene, "--seat", str(seat), "--seats", str(seats), "--seed", str(seed)]
+    return args if per_seat is None else args + ["--photos-per-peer", str(per_seat)]
 
 
 class _UserCamera:
@@ -53,19 +69,14 @@ class WorldSource(ImageSource):
         user_seed: int | None = None,
         look_around: int = 3,
     ) -> None:
-        from simulations.world import SCENES, make_world
-
         if scene not in SCENES:
             raise ValueError(f"unknown scene {scene!r} (known: {sorted(SCENES)})")
         if not 0 <= int(seat) < int(seats):
             raise ValueError(f"seat {seat} outside 0..{int(seats) - 1}")
         self.scene, self.seat, self.seats, self.seed = scene, int(seat), int(seats), int(seed)
         self.world = make_world(scene, seed=self.seed)
-        idx = [i for i in range(self.world.n_photos) if i % self.seats == self.seat]
-        self.indices = idx if photos_per_seat is None else idx[: int(photos_per_seat)]
+        self.indices = seat_indices(self.world.n_photos, self.seat, self.seats, photos_per_seat)
         bob = self.world.bob_cameras(self.seats, seed=self.seed)[self.seat]
-        from simulations.rotating import RotatingCamera
-
         self.camera = _UserCamera(RotatingCamera(self.world, bob, index=10_000 + self.seat))
         self.user_seed = self.seat if user_seed is None else int(user_seed)
         self.look_around = int(look_around)  # UserConfig.look_around of the simulated user in guide()
@@ -91,10 +102,6 @@ class WorldSource(ImageSource):
         self.camera.rotate(R_delta)
 
     def guide(self, make_session, max_steps: int = 8) -> str:
-        from dataclasses import replace
-
-        from simulations.user import SimulatedUser, UserConfig
-
         # A person whose view overlaps none of the crowd's photos looks around and asks again (the
         # guidance reports that failure; turning elsewhere is the user's move, not the guidance's).
         user = SimulatedUser(self.camera, replace(UserConfig(), max_captures=max_steps, look_around=self.look_around),

@@ -11,12 +11,20 @@ the session's success or failure, or when a frame/capture budget runs out: never
 
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from peer.geometry.camera import Camera
+from peer.geometry.rotation import pan_tilt_rotation
+
+log = logging.getLogger(__name__)
+
+# What building a view's overlay state or JSON diagnostics may raise on an odd step result (a
+# missing field, a non-numeric value): the run goes on without that figure or diagnostic.
+_FIGURE_ERRORS = (ValueError, TypeError, AttributeError, LookupError)
 
 
 @dataclass(frozen=True)
@@ -251,8 +259,6 @@ class SimulatedUser:
         looks = 0
         pans = _look_pans(cfg.look_around, cfg.look_step_deg)
         while run.outcome in cfg.look_reasons and looks < len(pans) and run.frames < cfg.max_frames:
-            from peer.geometry.rotation import pan_tilt_rotation
-
             self.camera.rotate(pan_tilt_rotation(pans[looks], 0.0))
             looks += 1
             again = self._run_once(make_session)
@@ -348,7 +354,8 @@ def _captured_state(session):
     f = getattr(session, "overlay_state", None)
     try:
         return f() if callable(f) else None
-    except Exception:  # the figure must not break the run
+    except _FIGURE_ERRORS as exc:  # the figure must not break the run
+        log.warning("overlay state of the captured view failed: %r", exc)
         return None
 
 
@@ -359,7 +366,8 @@ def _detail(res) -> dict:
         return {}
     try:
         d = f()
-    except Exception:  # diagnostics must not break the run
+    except _FIGURE_ERRORS as exc:  # diagnostics must not break the run
+        log.warning("step diagnostics failed: %r", exc)
         return {}
     return {k: v for k, v in d.items() if k not in ("inlier_lines", "outlier_lines")}
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from peer.geometry.camera import Camera
-from simulations.baselines import judge_transfer, ray_of_homogeneous
+from simulations.ground_truth import judge_transfer, ray_of_homogeneous
 
 
 def _cam(yaw_deg: float = 0.0, centre=(0.0, 0.0, 0.0), w: int = 640, h: int = 360) -> Camera:
