@@ -18,7 +18,7 @@ import json
 import secrets
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
@@ -28,27 +28,11 @@ import numpy as np
 from peer.config import FeatureConfig
 from peer.geometry.camera import Camera
 from peer.net.launch import wait_until
+from simulations.demo_config import DemoConfig
 from simulations.ground_truth import look_target, score_final_view
 from simulations.mesh import join_mesh, running_mesh
 from simulations.sources import WorldSource, seat_arguments, seat_indices
 from simulations.world import make_world
-
-
-@dataclass(frozen=True)
-class DemoConfig:
-    scene: str = "park1"  # built-in default world (paper's smallest scene: 90 photos)
-    peers: int = 5  # peers that answer Alice's request (Alice is one more)
-    seed: int = 0  # world, seats and simulated users
-    out: str = "out/demo"  # output folder
-    converge_timeout_s: float = 600.0  # how long to wait for every replica to hold every photo
-    look_timeout_s: float = 900.0  # how long Alice waits for every final result
-    session: str = "demo"  # Zenoh session name
-    photos_per_peer: int | None = None  # crowd photos each seat shares (None: all of its share of the world)
-    # SIFT features per shared crowd photo (None: peer.config.FeatureConfig default, 4000). 2000 halves
-    # the stores' dictionary builds and quarters the descriptor matching of the guidance sessions
-    # (seed 0, 5 peers, load ~20: 155 s instead of 326 s, same 5/5 successes and final offsets);
-    # the responders' own live views keep the default
-    max_features: int | None = 2000
 
 
 def _decode_jpeg(data: bytes | None) -> np.ndarray | None:
@@ -74,7 +58,7 @@ def _tile(images: list[np.ndarray | None], labels: list[str], height: int = 240)
     return out
 
 
-def run_demo(cfg: DemoConfig = DemoConfig(), say: Callable[[str], None] = print) -> dict[str, Any]:
+def run_demo(cfg: DemoConfig = DemoConfig(), say: Callable[[str], None] = print) -> dict[str, Any]:  # noqa: B008 (frozen)
     """Run the whole demo; returns the summary (also written to OUT/summary.json)."""
     t_start = time.monotonic()
     out = Path(cfg.out)

@@ -25,6 +25,13 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from peer.config import GuidanceConfig  # noqa: E402
+from peer.features import extract_features, read_image  # noqa: E402
+from peer.guidance import GuidanceSession  # noqa: E402
+from peer.guidance.link import link_view  # noqa: E402
+from peer.guidance.support import transfer_supported  # noqa: E402
+from sofa_store import Store, StoreConfig  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[2]
 HJ = ROOT.parent / "shared" / "data" / "herz-jesus-p25" / "images"
 STORE = ("0005.jpg", "0006.jpg", "0007.jpg", "0008.jpg", "0009.jpg", "0010.jpg", "0012.jpg", "0013.jpg",
@@ -40,13 +47,6 @@ def _timed(fn):
 
 
 def main(rounds: int = 3) -> None:
-    from peer.config import GuidanceConfig
-    from peer.features import extract_features, read_image
-    from peer.guidance import GuidanceSession
-    from peer.guidance.link import link_view
-    from peer.guidance.support import transfer_supported
-    from sofa_store import Store, StoreConfig
-
     if not HJ.is_dir():
         print(f"bench_guidance: skipped, {HJ} not found")
         return

@@ -16,24 +16,23 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
+from peer.config import FeatureConfig
+from peer.features import extract_features
+from peer.net.node import features_message, store_features
 from simulations.crowd import crowd_photos, run_crowd
+from sofa_store import Store
 
 
 def store_ingest_baseline(n: int, max_features: int, wd: Path) -> dict:
     """One Store in this process ingesting the same n photos (wire form) one by one with inline
     rebuilds (the replica before batching), and as one burst plus one rebuild (a replica now)."""
-    from dataclasses import replace
-
-    from peer.config import FeatureConfig
-    from peer.features import extract_features
-    from peer.net.node import features_message, store_features
-    from sofa_store import Store
-
     fc = replace(FeatureConfig(), max_features=max_features)
     feats = [
         store_features(features_message("p", f"x{i}", extract_features(img, fc), None, {}))
@@ -81,8 +80,6 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
-    import signal
-
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))  # run the finally blocks: stop the peers
     with tempfile.TemporaryDirectory(prefix="bench_net_") as tmp:
         base = run_crowd(args.baseline_peers, args.photos_per_peer, 1, args.max_features, Path(tmp) / "base")

@@ -7,12 +7,15 @@ many "full-frame texture passes" a render costs on this (noisy, shared) machine.
 
 from __future__ import annotations
 
+import os
 import statistics
 import sys
 import time
 
 import cv2
 import numpy as np
+
+from simulations.world import make_world
 
 TARGET_S = 0.2
 
@@ -30,16 +33,12 @@ def _median_time(fn, n: int, cpu: bool = False) -> float:
 
 def _load() -> str:
     try:
-        import os
-
         return " ".join(f"{v:.1f}" for v in os.getloadavg())
     except OSError:
         return "n/a"
 
 
 def main(argv: list[str] | None = None) -> int:
-    from simulations.world import make_world
-
     argv = list(sys.argv[1:] if argv is None else argv)
     scene = argv[0] if argv and not argv[0].startswith("bench_") else "urban1"
     whole = argv[1] if len(argv) > 1 else "park1"

@@ -36,9 +36,16 @@ import tracemalloc  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
+from scipy.sparse.csgraph import connected_components  # noqa: E402
+from scipy.spatial import cKDTree  # noqa: E402
 
+from peer.features import extract_features, read_image  # noqa: E402
+from peer.geometry.camera import Camera, fundamental_from_cameras  # noqa: E402
+from simulations.store_synth import make_scene  # noqa: E402
+from simulations.world import make_world  # noqa: E402
 from sofa_store import Features, Store, StoreConfig  # noqa: E402
 from sofa_store.kendall import discordant_share  # noqa: E402
+from sofa_store.words import shared_counts  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[2]
 HERZ = ROOT.parent / "shared" / "data" / "herz-jesus-p25"
@@ -123,8 +130,6 @@ def _build(feats: dict[str, Features], cfg: StoreConfig, K: dict | None = None) 
 
 # ------------------------------------------------------------------------- synthetic --------
 def bench_synthetic(n_photos: int = 200, extra: int = 10, seed: int = 1) -> dict:
-    from simulations.store_synth import make_scene
-
     t0 = time.perf_counter()
     sc = make_scene(n_photos + extra, n_points=26000, facade=300.0, distractors=0.4, max_features=2000, seed=seed)
     gen_s = time.perf_counter() - t0
@@ -185,8 +190,6 @@ def bench_burst(n_photos: int = 200, max_features: int = 500, batch: int = 20, s
     photo with the rebuild policy inside add_photo (the peer before batching: the baseline) and
     (b) in batches of ``batch`` (Store.add_photos, rebuild=False) then one rebuild prepared off the
     store and installed. Complete = every photo stored, quantised and ranked; settled = rebuilt."""
-    from simulations.store_synth import make_scene
-
     sc = make_scene(n_photos, n_points=9000, facade=150.0, distractors=0.4, max_features=max_features, seed=seed)
     order = np.random.default_rng(seed).permutation(n_photos)  # arrival order is interleaved
     items = [(sc.ids[i], sc.features[i], None, None) for i in order]
@@ -218,8 +221,6 @@ def bench_burst(n_photos: int = 200, max_features: int = 500, batch: int = 20, s
 
 # ----------------------------------------------------------------------------- herz ---------
 def _herz_features(cache: Path) -> dict[str, Features]:
-    from peer.features import extract_features, read_image
-
     cache.mkdir(parents=True, exist_ok=True)
     out = {}
     for p in sorted((HERZ / "images").glob("*.jpg")):
@@ -235,8 +236,6 @@ def _herz_features(cache: Path) -> dict[str, Features]:
 
 
 def herz_precision(store: Store, cams: dict) -> tuple[float, int]:
-    from peer.geometry.camera import Camera, fundamental_from_cameras
-
     C = {
         k: Camera(np.array(v["K"]), np.array(v["R"]), np.array(v["t"]), v["width"], v["height"])
         for k, v in cams.items()
@@ -260,8 +259,6 @@ def herz_true_kendall(store: Store, cams: dict, reference: str = "0012.jpg") -> 
     """Kendall distance of the global ranks vs the true order: each word triangulated (linear,
     all its observations) with the ground-truth cameras, projected into a reference photo's
     camera; words whose triangulation has a reprojection error > 2 px are left out."""
-    from peer.geometry.camera import Camera
-
     C = {
         k: Camera(np.array(v["K"]), np.array(v["R"]), np.array(v["t"]), v["width"], v["height"])
         for k, v in cams.items()
@@ -347,11 +344,6 @@ def bench_herz() -> dict:
 
 # ----------------------------------------------------------------------------- world --------
 def bench_world(scene: str = "urban1", n: int = 60, radius: float = 0.05) -> dict:
-    from scipy.spatial import cKDTree
-
-    from peer.features import extract_features
-    from simulations.world import make_world
-
     w = make_world(scene, seed=0)
     t0 = time.perf_counter()
     feats, pts3 = {}, []
@@ -414,10 +406,6 @@ def bench_world(scene: str = "urban1", n: int = 60, radius: float = 0.05) -> dic
                 kp = s.features(pid).keypoints[j[ok]]
                 fl.append((discordant_share(kp[:, 0], t[ok, 0]), discordant_share(kp[:, 1], t[ok, 1])))
         # connected components of the photo graph (photos sharing >= 10 words)
-        from scipy.sparse.csgraph import connected_components
-
-        from sofa_store.words import shared_counts
-
         _, ph, _, wd, _ = s.observations()
         S = shared_counts(ph, wd, len(ids))
         n_comp, _ = connected_components(S.multiply(S >= 10), directed=False)

@@ -36,6 +36,8 @@ from peer.config import TrackerConfig
 from peer.geometry.homography import find_homography, normalize_homography, transform_points
 from peer.geometry.rotation import axis_angle_matrix, pan_tilt_rotation
 from peer.live.tracker import FrameTracker
+from simulations.rotating import RotatingCamera, yaw_pitch
+from simulations.world import make_world
 
 DATA = Path(__file__).resolve().parents[3] / "shared" / "data" / "herz-jesus-p25" / "images"
 W, H = 1280, 720
@@ -196,13 +198,8 @@ def fps(make, frames: list, repeat: int = 2) -> tuple[float, float]:
 
 def world_sweep(seed: int = 0, scene: str = "urban1", step_deg: float = 2.0):
     """A 60-degree pan of Bob's RotatingCamera in a synthetic world (simulations.world), or None
-    when the world is not available. The reference is a CAPTURE (JPEG, the next moment's exposure
+    when its photos are not W x H. The reference is a CAPTURE (JPEG, the next moment's exposure
     and people), the rest are preview frames, as in a guidance session."""
-    try:
-        from simulations.rotating import RotatingCamera, yaw_pitch
-        from simulations.world import make_world
-    except ImportError:
-        return None
     rng = np.random.default_rng(seed)
     world = make_world(scene, seed=seed)
     bob = RotatingCamera(world, world.bob_cameras(1, seed=seed)[0], index=3)
@@ -255,7 +252,7 @@ def main(seed: int = 0) -> dict:
         sweeps = [("panorama", "1 deg/frame", frames1, Rs1, K), ("panorama", "0.5 deg/frame", frames05, Rs05, K),
                   ("panorama", "4 deg/frame", frames4, Rs4, K)]
         world = world_sweep(seed)
-        if world is not None:
+        if world is not None:  # None: the world's photos are not 1280x720
             sweeps.append(world)
         for where, name, frames, Rs, K_true in sweeps:
             for model, k in (("no K", None), ("K given", K_true)):

@@ -8,6 +8,9 @@ import sys
 import tempfile
 from pathlib import Path
 
+# `havealook` loads this module for every command: run() imports the crowd scenario (peer
+# processes, worlds) only when the command is chosen.
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(

@@ -6,10 +6,13 @@ import argparse
 import json
 import sys
 
+from simulations.demo_config import DemoConfig
+
+# `havealook` loads this module for every command: register() reads only DemoConfig (a light
+# module); run() imports the demo itself (peers, worlds) when the command is chosen.
+
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from simulations.demo import DemoConfig
-
     d = DemoConfig()
     p = sub.add_parser(
         "demo",
@@ -36,7 +39,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from simulations.demo import DemoConfig, run_demo
+    from simulations.demo import run_demo
 
     if args.peers < 1:
         raise ValueError("--peers must be at least 1")

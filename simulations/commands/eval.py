@@ -13,6 +13,9 @@ import json
 import math
 from pathlib import Path
 
+# `havealook` loads this module for every command: run() imports the evaluation (worlds, guidance,
+# stores, baselines) only when the command is chosen.
+
 ALL_SCENES = "urban1,urban2,urban3,park1,park2,park3"
 
 
@@ -36,8 +39,11 @@ def _indices(text: str | None) -> tuple[int, ...] | None:
 
 
 def run(args) -> int:
+    from simulations.baselines import append_report, run_baselines
     from simulations.evaluate import EvalConfig, evaluate, stderr_progress, write_report
+    from simulations.real_eval import evaluate_real
     from simulations.user import UserConfig
+    from simulations.world import SCENES
 
     scenes = [s.strip() for s in args.scenes.split(",") if s.strip()]
     if not scenes:
@@ -46,8 +52,6 @@ def run(args) -> int:
         raise ValueError(f"--pairs must be at least 1, got {args.pairs}")
     if args.photos is not None and args.photos < 10:
         raise ValueError(f"--photos must be at least 10, got {args.photos}")
-    from simulations.world import SCENES
-
     unknown = [s for s in scenes if s not in SCENES]
     if unknown:
         raise ValueError(f"unknown scene(s) {', '.join(unknown)}; known: {', '.join(SCENES)}")
@@ -61,13 +65,9 @@ def run(args) -> int:
     summary = {"scenes": [r.summary() for r in results], "report": str(report)}
     baselines = [b for b in (args.baselines or "").split(",") if b]
     if baselines:
-        from simulations.baselines import run_baselines
-
         summary["baselines"] = run_baselines(scenes, out, cfg, baselines, progress=stderr_progress,
                                              subset_sizes=[int(v) for v in args.sfm_sizes.split(",") if v])
     if args.real:
-        from simulations.real_eval import evaluate_real
-
         summary["real"] = evaluate_real(out=out / "real", progress=stderr_progress)
     if args.skip_table:
         out.mkdir(parents=True, exist_ok=True)
@@ -75,8 +75,6 @@ def run(args) -> int:
     else:
         write_report(results, out, cfg)
     if baselines or args.real:
-        from simulations.baselines import append_report
-
         append_report(report, summary.get("baselines"), summary.get("real"))
     for s in summary["scenes"]:
         print(

@@ -18,6 +18,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+# `havealook` loads this module for every command: the world code (scenes, textures, renderer) is
+# imported by the functions that render, only when a world command runs.
+
 CONVENTION = (
     "x_pix ~ K (R X_world + t); R,t world-to-camera; principal point in pixel coords of the stored image"
 )
