@@ -105,10 +105,15 @@ class PhotoCache:
         return f
 
 
-def build_store(cache: PhotoCache, scene: str, n: int, db_path: Path, progress=None) -> tuple[Store, float]:
-    """A fresh SOFA store of the first n crowd photos; returns (store, build seconds)."""
+def remove_store_files(db_path: Path) -> None:
+    """Delete a SQLite store and its -wal / -shm files, so that the next Store there starts empty."""
     for suffix in ("", "-wal", "-shm"):
         Path(str(db_path) + suffix).unlink(missing_ok=True)
+
+
+def build_store(cache: PhotoCache, scene: str, n: int, db_path: Path, progress=None) -> tuple[Store, float]:
+    """A fresh SOFA store of the first n crowd photos; returns (store, build seconds)."""
+    remove_store_files(db_path)
     feats, Ks = [], []
     for i in range(n):
         feats.append(cache.features(i))

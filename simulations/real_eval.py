@@ -27,7 +27,7 @@ from peer.features import extract_features, read_image
 from peer.geometry.camera import Camera, fundamental_from_cameras
 from peer.guidance import GuidanceConfig, GuidanceSession
 from simulations.evaluate import GUIDANCE_ERRORS
-from simulations.photo_cache import feature_tag, load_features, save_features
+from simulations.photo_cache import feature_tag, load_features, remove_store_files, save_features
 from sofa_store import Store
 
 log = logging.getLogger(__name__)
@@ -208,8 +208,7 @@ def evaluate_real(folder: Path | None = None, out: Path | None = None, config: R
     results: list[RealResult] = []
     for a in sorted({c.initial_photo for c in cases}):
         db = out / f"store-without-{Path(a).stem}.sqlite"
-        for suffix in ("", "-wal", "-shm"):
-            Path(str(db) + suffix).unlink(missing_ok=True)
+        remove_store_files(db)
         store = Store(str(db))
         try:
             for n in sorted(cams):

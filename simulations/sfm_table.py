@@ -52,7 +52,7 @@ from peer.geometry.camera import Camera
 from simulations.evaluate import EvalConfig, run_pair
 from simulations.ground_truth import judge_direction
 from simulations.pairs import Pair, PairConfig, choose_pairs, face_point
-from simulations.photo_cache import PhotoCache, photo_id
+from simulations.photo_cache import PhotoCache, photo_id, remove_store_files
 from simulations.rotating import RotatingCamera
 from simulations.world import SCENES, make_world
 from sofa_store import Store, StoreConfig
@@ -565,8 +565,7 @@ def ours_worker(config: SfmTableConfig, out: Path, size: int) -> dict:
         Ks.append(cam.K)
     tpath.write_text(json.dumps(sift_t))
     db = out / "ours" / f"store-{size}.sqlite"
-    for suffix in ("", "-wal", "-shm"):
-        Path(str(db) + suffix).unlink(missing_ok=True)
+    remove_store_files(db)
     store = Store(str(db), config=replace(StoreConfig(), min_photos_to_build=size + 1))
     w0, c0 = time.perf_counter(), time.process_time()
     for j, f, K in zip(order, feats, Ks, strict=True):
