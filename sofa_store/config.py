@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 
@@ -66,3 +67,8 @@ class StoreConfig:
     #                               and words are written at every ingest, ranks replayed on reopen
     # --- intervals (paper §3.3.3) ---
     interval_decile: float = 0.1  # interval = [median of first decile, median of last decile]
+
+    def word_radius_d2(self) -> float:
+        """word_radius as a squared distance in uint8 descriptor units (unit norm ~ 510); inf = no limit."""
+        r = self.word_radius
+        return float("inf") if not math.isfinite(r) or r <= 0 else float((r * 510.0) ** 2)
