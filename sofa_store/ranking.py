@@ -3,7 +3,7 @@ update for one new photo, and the normalised rank table readers look words up in
 
 ``full_ranks`` and ``update_ranks_incremental`` work on a ``Draft`` (sofa_store.state): they
 replace its rank fields (and, when cleaning, its table and the ok arrays of the photos they
-reject from) with new values, never writing into an array of the state it came from.
+reject from, Draft.reject) with new values, never writing into an array of the state it came from.
 """
 
 from __future__ import annotations
@@ -26,18 +26,6 @@ def compact(wids: np.ndarray, words: np.ndarray) -> np.ndarray:
     """(K,) compact solution index of each of ``words`` (all must be in ``wids`` (W,))."""
     order = np.argsort(wids, kind="stable")
     return order[np.searchsorted(wids[order], words)]
-
-
-def reject(d: Draft, t: ObservationTable, rows: np.ndarray) -> None:
-    """Mark the observations ``rows`` of table ``t`` rejected in ``d.ok`` (copy on write: each
-    touched photo gets a new ok array)."""
-    by_photo: dict[str, list[int]] = {}
-    for r in rows:
-        by_photo.setdefault(t.ids[int(t.photo[r])], []).append(int(t.feat[r]))
-    for pid, feats in by_photo.items():
-        ok = d.ok[pid].copy()
-        ok[feats] = False
-        d.ok[pid] = ok
 
 
 def rank_table(ranks: RankState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -111,7 +99,7 @@ def _set_words(d: Draft, t: ObservationTable) -> tuple[np.ndarray, np.ndarray]:
     return rows, cidx
 
 
-def full_ranks(d: Draft, c: StoreConfig, clean: bool = True) -> None:
+def full_ranks(d: Draft, c: StoreConfig, *, clean: bool) -> None:
     """Aggregate the ranks of all multi-view words of d.table from scratch (with rank cleaning
     unless ``clean`` is False: a burst's interim solve, cleaned at the next rebuild)."""
     t = d.table
@@ -141,7 +129,7 @@ def full_ranks(d: Draft, c: StoreConfig, clean: bool = True) -> None:
             e = sols[a].residuals(cidx, t.photo[rows], axis_u(t, rows, a))
             bad |= np.abs(e) > max(c.rank_clean_sigma * sols[a].sigma, c.rank_clean_min)
         if bad.any():
-            reject(d, t, rows[bad])
+            d.reject(t, rows[bad])
             d.table = t = build_table(t.ids, d.photos.features, d.leaf, d.ok, c.min_photos_per_word)
             old_r = [s.r for s in sols]
             old_wids = d.wids

@@ -18,7 +18,7 @@ import numpy as np
 from sofa_store.bridge import components, find_bridges
 from sofa_store.config import StoreConfig
 from sofa_store.persist import WordRows, sofa_bytes, word_rows
-from sofa_store.ranking import full_ranks, reject
+from sofa_store.ranking import full_ranks
 from sofa_store.state import Draft, PhotoSet, StoreState, empty_state
 from sofa_store.table import build_table
 from sofa_store.vocabulary import build_tree
@@ -94,7 +94,7 @@ def prepare(
     if c.geo_check:
         geometric_check(d, c)
     check_cancel()
-    full_ranks(d, c)
+    full_ranks(d, c, clean=True)
     # after the first fit (and its rank cleaning, which drops most look-alike matches between
     # photos the fit places far apart) cut the links no pair supports, join what falls off the
     # largest linked group through direct matches, and fit again
@@ -105,7 +105,7 @@ def prepare(
         changed |= add_bridges(d, c)
     if changed:
         check_cancel()
-        full_ranks(d, c)
+        full_ranks(d, c, clean=True)
     d.built_photos = len(ids)
     rows = d.table.rows
     fits = [float(d.table.mv[rows[p][0] : rows[p][1]].sum()) / max(1, len(feats[p])) for p in ids]
@@ -135,7 +135,7 @@ def geometric_check(d: Draft, c: StoreConfig) -> None:
         min_inlier_share=c.geo_min_inlier_share,
     )
     bad = rows[outl > inl]
-    reject(d, t, bad)
+    d.reject(t, bad)
     if len(bad):
         d.table = build_table(t.ids, d.photos.features, d.leaf, d.ok, c.min_photos_per_word)
 
@@ -150,7 +150,7 @@ def cut_weak_links(d: Draft, c: StoreConfig) -> bool:
     rows = np.flatnonzero(t.mv)
     keep = supported_mask(t.photo[rows], t.word[rows], len(t.ids), T)
     bad = rows[~keep]
-    reject(d, t, bad)
+    d.reject(t, bad)
     if len(bad):
         d.table = build_table(t.ids, d.photos.features, d.leaf, d.ok, c.min_photos_per_word)
     return len(bad) > 0

@@ -175,6 +175,17 @@ class Draft:
             unsaved,
         )
 
+    def reject(self, t: ObservationTable, rows: np.ndarray) -> None:
+        """Mark the observations ``rows`` (K,) of table ``t`` rejected (ok False); copy on write:
+        each photo touched gets a new ok array."""
+        by_photo: dict[str, list[int]] = {}
+        for r in rows:
+            by_photo.setdefault(t.ids[int(t.photo[r])], []).append(int(t.feat[r]))
+        for pid, feats in by_photo.items():
+            ok = self.ok[pid].copy()
+            ok[feats] = False
+            self.ok[pid] = ok
+
     def freeze(self, version: int) -> StoreState:
         """The next state (this draft must not be used afterwards: the state shares its dicts)."""
         assert not self._frozen, "a draft is frozen once"
