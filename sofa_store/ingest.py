@@ -19,7 +19,7 @@ from sofa_store.features import Features
 from sofa_store.persist import WordRows, sofa_bytes
 from sofa_store.ranking import full_ranks, update_ranks_incremental
 from sofa_store.state import Draft, StoreState
-from sofa_store.table import append_photo, build_table, word_rows
+from sofa_store.table import append_photo, build_table, word_ranges
 from sofa_store.words import geometric_votes, representatives
 
 PhotoIn = tuple  # (photo_id, Features, K or None, meta or None), see Store.add_photos
@@ -199,7 +199,7 @@ def ingest_derived(d: Draft, pid: str, c: StoreConfig) -> tuple[WordRows, dict[s
     sel = np.flatnonzero(rep >= 0)
     w_new = rep[sel]
     # other photos' rows of the same words
-    lo, hi = word_rows(t, w_new)
+    lo, hi = word_ranges(t, w_new)
     seen = hi > lo
     # geometric check of the new photo's rows against its partners
     if c.geo_check and seen.sum() >= c.geo_min_shared:

@@ -46,7 +46,7 @@ def sofa_bytes(d: Draft) -> bytes:
     return _npz(**arrays)
 
 
-def word_rows(d: Draft, ids: list[str]) -> WordRows:
+def word_rows_of(d: Draft, ids: list[str]) -> WordRows:
     """The word rows of the photos ``ids`` of a draft."""
     return {p: (d.generation, d.leaf[p], d.dist[p], d.ok[p]) for p in ids}
 

@@ -14,7 +14,7 @@ from sofa_store import aggregate_lsq as lsq
 from sofa_store.aggregate_markov import markov_order
 from sofa_store.config import StoreConfig
 from sofa_store.state import Draft, ObservationTable, RankState
-from sofa_store.table import build_table, word_rows
+from sofa_store.table import build_table, word_ranges
 
 
 def axis_u(t: ObservationTable, rows: np.ndarray, axis: int) -> np.ndarray:
@@ -63,7 +63,7 @@ def update_ranks_incremental(d: Draft, pid: str, c: StoreConfig) -> None:
     if fresh:
         d.widx.update({w: len(d.wids) + i for i, w in enumerate(fresh)})
         d.wids = np.concatenate([d.wids, np.array(fresh, np.int64)])
-    lo, hi = word_rows(t, words)
+    lo, hi = word_ranges(t, words)
     rows = np.concatenate([t.sw_rows[a:b] for a, b in zip(lo, hi, strict=True)])
     rows = rows[t.mv[rows]]
     cidx = compact(d.wids, t.word[rows])

@@ -17,7 +17,7 @@ import numpy as np
 
 from sofa_store.bridge import components, find_bridges
 from sofa_store.config import StoreConfig
-from sofa_store.persist import WordRows, sofa_bytes, word_rows
+from sofa_store.persist import WordRows, sofa_bytes, word_rows_of
 from sofa_store.ranking import full_ranks
 from sofa_store.state import Draft, PhotoSet, StoreState, empty_state
 from sofa_store.table import build_table
@@ -111,7 +111,7 @@ def prepare(
     fits = [float(d.table.mv[rows[p][0] : rows[p][1]].sum()) / max(1, len(feats[p])) for p in ids]
     d.built_fit = float(np.mean(fits))
     d.recent_fit = []
-    words = word_rows(d, ids)
+    words = word_rows_of(d, ids)
     db_state = {"tree": tree.to_bytes(), "sofa": sofa_bytes(d)}
     d.last_build_s = time.perf_counter() - t0
     return PreparedRebuild(base_generation, frozenset(feats), d.freeze(0), words, db_state, d.last_build_s)

@@ -151,7 +151,7 @@ class Draft:
     markov_finished: bool
     last_build_s: float
     unsaved: int = 0
-    _frozen: bool = field(default=False, repr=False)
+    _frozen: bool = field(default=False, init=False, repr=False)
 
     @classmethod
     def from_state(cls, st: StoreState, *, photos: PhotoSet | None = None, unsaved: int = 0) -> Draft:

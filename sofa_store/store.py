@@ -46,22 +46,13 @@ from typing import Any, TypeVar
 
 import numpy as np
 
-from sofa_store import rebuild as _rebuild
+from sofa_store import ingest, persist
+from sofa_store import rebuild as rebuilding  # the module; Store.rebuild is the method
 from sofa_store.config import StoreConfig
 from sofa_store.db import StoreDB
 from sofa_store.features import Features
-from sofa_store.ingest import (
-    PhotoIn,
-    apply,
-    derive_batch,
-    ingest_derived,
-    needs_rebuild,
-    photo_rows,
-    rebuild_due,
-    screen,
-)
+from sofa_store.ingest import PhotoIn
 from sofa_store.intervals import Interval
-from sofa_store.persist import decode_sofa, load_photos, restore, sofa_bytes
 from sofa_store.rebuild import PreparedRebuild, RebuildCancelled
 from sofa_store.state import Draft, StoreState, empty_state
 from sofa_store.view import StoreView
@@ -166,7 +157,7 @@ class Store:
         last saved SOFA state (it is saved every config.sofa_persist_every ingests and on close)
         are replayed in ingest order; out-of-date or missing state is rebuilt."""
         c = self._config
-        photos = load_photos(self.db)
+        photos = persist.load_photos(self.db)
         self._publish(empty_state(photos))
         tree_b = self.db.get_state("tree")
         sofa_b = self.db.get_state("sofa")
@@ -175,22 +166,22 @@ class Store:
                 self.rebuild()
             return
         tree = VocabTree.from_bytes(tree_b)
-        saved = decode_sofa(sofa_b)
+        saved = persist.decode_sofa(sofa_b)
         words = self.db.words()
         if any(pid not in words or words[pid][0] != saved.generation for pid in saved.ids):
             log.warning("store %s: word rows out of date, rebuilding", self.db.path)
             self._publish(empty_state(photos, generation=saved.generation))
             self.rebuild()
             return
-        d = restore(photos, tree, saved, words, c)
+        d = persist.restore(photos, tree, saved, words, c)
         known = set(saved.ids)
         for pid in [p for p in photos.features if p not in known]:
             row = words.get(pid)
             if row is not None and row[0] == d.generation:
-                apply(d, pid, row[1], row[2], row[3], c)
+                ingest.apply(d, pid, row[1], row[2], row[3], c)
                 d.unsaved += 1
             else:
-                w, st = ingest_derived(d, pid, c)
+                w, st = ingest.ingest_derived(d, pid, c)
                 self.db.update(w, st)
         self._commit(d)
 
@@ -223,10 +214,10 @@ class Store:
         """
         c = self._config
         cur = self._view.state
-        result, fresh = screen(cur.photos.digests, photos)
+        result, fresh = ingest.screen(cur.photos.digests, photos)
         if not fresh:
             return result
-        rows = photo_rows(fresh, self.db.next_seq())
+        rows = ingest.photo_rows(fresh, self.db.next_seq())
         d = Draft.from_state(cur, photos=cur.photos.with_added(fresh), unsaved=self._unsaved)
         if d.tree is None:
             self.db.ingest_many(rows, {}, {})
@@ -235,10 +226,10 @@ class Store:
                 self.rebuild()
             return result
         # a failure below publishes nothing: the store stays as it was
-        words, state = derive_batch(d, list(fresh), c)
+        words, state = ingest.derive_batch(d, list(fresh), c)
         self.db.ingest_many(rows, words, state)
         self._commit(d)
-        if (c.auto_rebuild if rebuild is None else rebuild) and needs_rebuild(self._view.state, c):
+        if (c.auto_rebuild if rebuild is None else rebuild) and ingest.needs_rebuild(self._view.state, c):
             self.rebuild()
         return result
 
@@ -256,7 +247,7 @@ class Store:
         is asked between the stages; when it says True, RebuildCancelled is raised."""
         with self._lock:
             st, c = self._view.state, self._config
-        return _rebuild.prepare(st.photos, st.generation, c, cancel)
+        return rebuilding.prepare(st.photos, st.generation, c, cancel)
 
     @_locked
     def install_rebuild(self, rb: PreparedRebuild) -> bool:
@@ -270,7 +261,7 @@ class Store:
         words, state = dict(rb.words), dict(rb.db_state)
         late = [p for p in cur.photos.features if p not in rb.ids]  # ingest order
         if late and d.tree is not None:
-            w, st = derive_batch(d, late, self._config)
+            w, st = ingest.derive_batch(d, late, self._config)
             words.update(w)
             state.update(st)
         self.db.replace_derived(words, state)
@@ -279,7 +270,7 @@ class Store:
 
     def rebuild_due(self) -> bool:
         """The rebuild policy (module docstring) asks for a rebuild now."""
-        return rebuild_due(self._view.state, self._config)
+        return ingest.rebuild_due(self._view.state, self._config)
 
     def unsettled(self) -> int:
         """Photos stored since the last rebuild (0: the store equals a from-scratch build of its
@@ -366,7 +357,7 @@ class Store:
         ingests; the photos and their words are always written at once)."""
         st = self._view.state
         if self._unsaved and st.tree is not None:
-            self.db.update({}, {"sofa": sofa_bytes(Draft.from_state(st))})
+            self.db.update({}, {"sofa": persist.sofa_bytes(Draft.from_state(st))})
             self._unsaved = 0
 
     @_locked

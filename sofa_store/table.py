@@ -91,6 +91,6 @@ def mv_rows(t: ObservationTable, pid: str) -> np.ndarray:
     return np.arange(s0, s1)[t.mv[s0:s1]]
 
 
-def word_rows(t: ObservationTable, words: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def word_ranges(t: ObservationTable, words: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(lo, hi) (K,) each: the rows of word k are t.sw_rows[lo[k]:hi[k]]."""
     return np.searchsorted(t.sw_words, words, "left"), np.searchsorted(t.sw_words, words, "right")

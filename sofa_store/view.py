@@ -22,7 +22,7 @@ from sofa_store.intervals import Interval, interval, overlap_share
 from sofa_store.kendall import mean_photo_distance
 from sofa_store.ranking import rank_table
 from sofa_store.state import StoreState
-from sofa_store.table import mv_rows, word_rows
+from sofa_store.table import mv_rows, word_ranges
 from sofa_store.vocabulary import VocabTree
 from sofa_store.words import representatives
 
@@ -119,7 +119,7 @@ class StoreView:
         mp = self.config.min_photos_per_word if min_photos is None else int(min_photos)
         leaf, dist = tree.quantize(features.descriptors)
         rep = representatives(leaf, dist, self.config.word_radius_d2())
-        lo, hi = word_rows(self.state.table, rep)
+        lo, hi = word_ranges(self.state.table, rep)
         if mp <= 1:
             good = (rep >= 0) & (hi > lo)
         else:
