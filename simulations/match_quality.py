@@ -23,10 +23,18 @@ import cv2
 import numpy as np
 
 from peer.geometry.camera import Camera, fundamental_from_cameras
+from sofa_store.matching import MatchConfig, Matcher, estimate_fundamental, match_descriptors
 
 RATIO = 0.8  # Lowe's ratio test
 THRESHOLD_PX = 2.0  # a match within this distance of its ground-truth epipolar line is correct
 N_FEATURES = 3000  # SIFT features per image (as ../shared/tools/check_world.py)
+# Plain SIFT matching as ../shared/tools/check_world.py does it (OpenCV brute force, one-way ratio
+# test, no cross check) and the MAGSAC fit whose inliers' GT distances are reported: 1 px, OpenCV's
+# default 1000 iterations, OpenCV's RNG left as it is, any inlier count (min_inliers=0).
+MATCH = MatchConfig(
+    matcher=Matcher.OPENCV_BF, ratio=RATIO, mutual=False, threshold_px=1.0, max_iters=1000, min_inliers=0, seed=None
+)
+MIN_MATCHES_F = 15  # a pair needs this many ratio-test matches to fit F for the inlier figure
 
 
 @dataclass
@@ -54,12 +62,9 @@ def sift_features(image: np.ndarray, n_features: int = N_FEATURES) -> tuple[np.n
 
 
 def ratio_matches(da: np.ndarray, db: np.ndarray, ratio: float = RATIO) -> tuple[np.ndarray, np.ndarray]:
-    """Indices (M,), (M,) of the 2-NN matches a -> b that pass the ratio test."""
-    if len(da) < 2 or len(db) < 2:
-        return np.zeros(0, int), np.zeros(0, int)
-    knn = cv2.BFMatcher(cv2.NORM_L2).knnMatch(da, db, k=2)
-    good = [m[0] for m in knn if len(m) == 2 and m[0].distance < ratio * m[1].distance]
-    return np.array([m.queryIdx for m in good], int), np.array([m.trainIdx for m in good], int)
+    """Indices (M,), (M,) int64 of the 2-NN matches a -> b of SIFT descriptors da (Na, 128), db (Nb, 128)
+    float32 that pass the ratio test (``MATCH``: OpenCV brute force, no cross check)."""
+    return match_descriptors(da, db, ratio=ratio, mutual=MATCH.mutual, matcher=MATCH.matcher)
 
 
 def epipolar_distance(F: np.ndarray, pa: np.ndarray, pb: np.ndarray) -> np.ndarray:
@@ -123,10 +128,11 @@ def match_quality(
         total += len(ia)
         good += c
         per_pair.append((len(ia), c))
-        if len(ia) >= 15:
-            _, mask = cv2.findFundamentalMat(ka[ia], kb[ib], cv2.USAC_MAGSAC, 1.0, 0.999)
-            if mask is not None:
-                inlier_d.append(d[mask.ravel() == 1])
+        if len(ia) >= MIN_MATCHES_F:
+            est = estimate_fundamental(ka[ia], kb[ib], threshold_px=MATCH.threshold_px, confidence=MATCH.confidence,
+                                       max_iters=MATCH.max_iters, min_inliers=MATCH.min_inliers, seed=MATCH.seed)
+            if est is not None:
+                inlier_d.append(d[est[1]])
     med = float(np.median(np.concatenate(inlier_d))) if inlier_d else float("nan")
     return MatchQuality(total, good, list(pairs), per_pair, med)
 

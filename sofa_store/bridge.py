@@ -6,9 +6,10 @@ between photos seen from rather different places (RootSIFT distance ~0.3): a gro
 then its ranks are set by nothing but look-alike textures. Once the weak links are cut (see
 ``words.supported_mask``), the photo graph (pairs sharing enough words) falls into connected
 components; every photo outside the largest one is matched directly (mutual nearest neighbours
-with a ratio test) against the largest component's photos: a coarse screen on each photo's
-largest-scale features picks the best partners, full matching and a robust fundamental matrix
-(OpenCV USAC MAGSAC) keep only geometrically consistent matches. Pure arrays in, arrays out.
+with a ratio test both ways, ``sofa_store.matching``) against the largest component's photos: a
+coarse screen on each photo's largest-scale features picks the best partners, full matching and
+a robust fundamental matrix (USAC MAGSAC) keep only geometrically consistent matches. Pure arrays
+in, arrays out.
 """
 
 from __future__ import annotations
@@ -17,8 +18,12 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
+from sofa_store.config import StoreConfig
 from sofa_store.features import Features
-from sofa_store.words import pair_inliers, shared_counts
+from sofa_store.matching import Matcher, fit_two_view, match_descriptors
+from sofa_store.words import shared_counts
+
+_DEFAULT = StoreConfig()
 
 
 def components(obs_photo: np.ndarray, obs_word: np.ndarray, n_photos: int, min_shared: int) -> np.ndarray:
@@ -47,44 +52,31 @@ def _coarse(f: Features, n: int) -> np.ndarray:
 
 def mutual_ratio_matches(da: np.ndarray, db: np.ndarray, ratio: float) -> tuple[np.ndarray, np.ndarray]:
     """Mutual nearest neighbours of unit-norm descriptors da (Na, 128), db (Nb, 128) passing the
-    ratio test on distances both ways. Returns index arrays (M,), (M,) sorted by the first."""
-    if len(da) < 2 or len(db) < 2:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    sim = da @ db.T
-    ab = np.argmax(sim, axis=1)
-    ba = np.argmax(sim, axis=0)
-    ia = np.flatnonzero(ba[ab] == np.arange(len(da)))
-    ib = ab[ia]
-    top2a = -np.partition(-sim[ia], 1, axis=1)[:, :2]
-    top2b = -np.partition(-sim[:, ib].T, 1, axis=1)[:, :2]
-
-    def dist(s):
-        return np.sqrt(np.maximum(0.0, 2.0 - 2.0 * s))
-
-    ok = (dist(top2a[:, 0]) < ratio * dist(top2a[:, 1])) & (dist(top2b[:, 0]) < ratio * dist(top2b[:, 1]))
-    return ia[ok].astype(np.int64), ib[ok].astype(np.int64)
+    ratio test on distances both ways. Returns index arrays (M,), (M,) int64 sorted by the first."""
+    return match_descriptors(da, db, ratio=ratio, mutual=True, ratio_both_ways=True, matcher=Matcher.UNIT_DOT)
 
 
 def find_bridges(
     feats: list[Features],
     label: np.ndarray,
     *,
-    coarse: int = 400,
-    partners: int = 3,
-    match_features: int = 1500,
-    ratio: float = 0.8,
-    min_inliers: int = 15,
-    min_inlier_share: float = 0.3,
-    threshold: float = 3.0,
-    max_iters: int = 2000,
-    confidence: float = 0.999,
-    max_photos: int = 30,
+    coarse: int = _DEFAULT.bridge_coarse,
+    partners: int = _DEFAULT.bridge_partners,
+    match_features: int = _DEFAULT.bridge_features,
+    ratio: float = _DEFAULT.bridge_ratio,
+    min_inliers: int = _DEFAULT.bridge_min_inliers,
+    min_inlier_share: float = _DEFAULT.bridge_min_inlier_share,
+    threshold: float = _DEFAULT.geo_threshold_px,
+    max_iters: int = _DEFAULT.geo_max_iters,
+    confidence: float = _DEFAULT.geo_confidence,
+    max_photos: int = _DEFAULT.bridge_max_photos,
 ) -> list[tuple[int, int, np.ndarray, np.ndarray]]:
     """Verified matches between each photo outside component 0 and its best partners in
     component 0. feats: the photos' features (P,), label: (P,) from ``components``. Returns
     (photo a, photo b, features of a (M,), features of b (M,)) per bridged pair, a outside the
     main component; at most ``max_photos`` photos are bridged (smallest components last). The
-    full matching uses each photo's ``match_features`` largest-scale features (cost bound)."""
+    full matching uses each photo's ``match_features`` largest-scale features (cost bound);
+    ``threshold`` is the F fit's, pixels."""
     main = np.flatnonzero(label == 0)
     weak = np.flatnonzero(label != 0)
     if len(main) == 0 or len(weak) == 0:
@@ -101,17 +93,9 @@ def find_bridges(
         sa = _coarse(fa, match_features)
         da = da_all[sa]
         # coarse screen: ratio-test nearest neighbours of a's coarse features among all main photos'
-        # coarse features, counted per photo
-        sim = qa @ cdesc.T
-        top = np.argpartition(-sim, 1, axis=1)[:, :2]
-        s2 = np.take_along_axis(sim, top, axis=1)
-        swap = s2[:, 1] > s2[:, 0]
-        best = np.where(swap, top[:, 1], top[:, 0])
-        s_best = np.maximum(s2[:, 0], s2[:, 1])
-        s_sec = np.minimum(s2[:, 0], s2[:, 1])
-        d1 = np.sqrt(np.maximum(0.0, 2 - 2 * s_best))
-        d2 = np.sqrt(np.maximum(0.0, 2 - 2 * s_sec))
-        votes = np.bincount(cown[best[d1 < ratio * d2]], minlength=len(main))
+        # coarse features (one way: a feature of a may pick any main photo), counted per photo
+        _, nearest = match_descriptors(qa, cdesc, ratio=ratio, mutual=False, matcher=Matcher.UNIT_DOT)
+        votes = np.bincount(cown[nearest], minlength=len(main))
         cand = np.lexsort((main, -votes))[:partners]
         for k in cand:
             if votes[k] == 0:
@@ -119,17 +103,10 @@ def find_bridges(
             b = int(main[k])
             sb = _coarse(feats[b], match_features)
             ia, ib = mutual_ratio_matches(da, feats[b].descriptors_float()[sb], ratio)
-            ia, ib = sa[ia], sb[ib]
-            if len(ia) < min_inliers:
+            # the store never seeds OpenCV's RNG (seed=None): the fits stay those of earlier builds
+            tv = fit_two_view(fa.keypoints, feats[b].keypoints, sa[ia], sb[ib], threshold_px=threshold,
+                              confidence=confidence, max_iters=max_iters, min_inliers=min_inliers, seed=None)
+            if tv is None or tv.n_inliers / tv.n_putative < min_inlier_share:
                 continue
-            mask = pair_inliers(
-                fa.keypoints[ia].astype(np.float64),
-                feats[b].keypoints[ib].astype(np.float64),
-                threshold,
-                max_iters,
-                confidence,
-            )
-            if mask is None or mask.sum() < min_inliers or mask.mean() < min_inlier_share:
-                continue
-            out.append((int(a), b, ia[mask], ib[mask]))
+            out.append((int(a), b, tv.idx_a, tv.idx_b))
     return out

@@ -4,21 +4,24 @@ A leaf of the vocabulary tree becomes a *word* (one scene point) when features o
 photos fall into it; each photo contributes at most one feature per word, the one nearest the
 leaf centroid. Raw words at the paper's t_k = 0.9 are only ~2/3 right on real photos
 (DESIGN.md), so observations are cleaned geometrically: for photo pairs sharing many words, a
-fundamental matrix is fitted robustly (OpenCV USAC MAGSAC) to their word correspondences and
-each observation collects inlier/outlier votes; an observation with more outlier than inlier
-votes is rejected. A pair sharing only a few words is too small a sample for F, and such pairs
-are as often look-alike textures as the same scene: ``supported_mask`` keeps a word only among
-photos joined by pairs sharing enough words. Pure arrays in, arrays out (cv2 only for the robust
-F fit).
+fundamental matrix is fitted robustly (USAC MAGSAC, ``sofa_store.matching``) to their word
+correspondences and each observation collects inlier/outlier votes; an observation with more
+outlier than inlier votes is rejected. A pair sharing only a few words is too small a sample for
+F, and such pairs are as often look-alike textures as the same scene: ``supported_mask`` keeps a
+word only among photos joined by pairs sharing enough words. Pure arrays in, arrays out.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 import scipy.sparse as sp
+
+from sofa_store.config import StoreConfig
+from sofa_store.matching import estimate_fundamental
+
+_DEFAULT = StoreConfig()
 
 
 def representatives(leaf: np.ndarray, dist: np.ndarray, max_dist2: float = np.inf) -> np.ndarray:
@@ -101,48 +104,25 @@ def choose_pairs(
     return sorted(pairs)
 
 
-def pair_inliers(
-    xa: np.ndarray, xb: np.ndarray, threshold: float = 3.0, max_iters: int = 2000, confidence: float = 0.999
-) -> np.ndarray | None:
-    """USAC MAGSAC fundamental matrix on correspondences xa (M,2) <-> xb (M,2) pixels.
-
-    Returns (M,) bool inlier mask, or None when no F could be fitted (too few or degenerate)."""
-    if len(xa) < 8:
-        return None
-    try:
-        F, mask = cv2.findFundamentalMat(
-            np.ascontiguousarray(xa, np.float64),
-            np.ascontiguousarray(xb, np.float64),
-            cv2.USAC_MAGSAC,
-            threshold,
-            confidence,
-            max_iters,
-        )
-    except cv2.error:  # OpenCV 5 USAC asserts on degenerate samples instead of returning None
-        return None
-    if F is None or mask is None or F.shape != (3, 3):
-        return None
-    return mask.ravel().astype(bool)
-
-
 def geometric_votes(
     obs_photo: np.ndarray,
     obs_word: np.ndarray,
     obs_xy: np.ndarray,
     n_photos: int,
     *,
-    min_shared: int = 20,
-    max_partners: int = 8,
-    threshold: float = 3.0,
-    max_iters: int = 2000,
-    confidence: float = 0.999,
-    min_inlier_share: float = 0.15,
+    min_shared: int = _DEFAULT.geo_min_shared,
+    max_partners: int = _DEFAULT.geo_max_partners,
+    threshold: float = _DEFAULT.geo_threshold_px,
+    max_iters: int = _DEFAULT.geo_max_iters,
+    confidence: float = _DEFAULT.geo_confidence,
+    min_inlier_share: float = _DEFAULT.geo_min_inlier_share,
     only: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, int]:
     """Inlier and outlier votes (M,) int64 of each observation, and the number of pairs fitted.
 
-    Observations are the rows of multi-view words (one per photo per word). With ``only`` (photo
-    indices) just the pairs of those photos are checked (incremental ingest).
+    Observations are the rows of multi-view words (one per photo per word), obs_xy (M, 2) their
+    pixel positions; a pair's word correspondences are checked by a robust F (threshold in pixels).
+    With ``only`` (photo indices) just the pairs of those photos are checked (incremental ingest).
     """
     M = len(obs_word)
     inl = np.zeros(M, np.int64)
@@ -160,9 +140,13 @@ def geometric_votes(
         if len(ia) < max(8, min_shared):
             continue
         ra, rb = ra[ia], rb[ib]
-        mask = pair_inliers(obs_xy[ra], obs_xy[rb], threshold, max_iters, confidence)
-        if mask is None or mask.mean() < min_inlier_share:
+        # any inlier count is a fit here (min_inliers=0): the share below decides; the store never
+        # seeds OpenCV's RNG (seed=None)
+        est = estimate_fundamental(obs_xy[ra], obs_xy[rb], threshold_px=threshold, confidence=confidence,
+                                   max_iters=max_iters, min_inliers=0, seed=None)
+        if est is None or est[1].mean() < min_inlier_share:
             continue
+        mask = est[1]
         fitted += 1
         np.add.at(inl, ra[mask], 1)
         np.add.at(inl, rb[mask], 1)
