@@ -7,6 +7,8 @@ import json
 import numpy as np
 import pytest
 
+import peer.geometry.fundamental as fundamental
+import sofa_store.matching as matching
 from peer.geometry.camera import Camera, fundamental_from_cameras
 from peer.geometry.fundamental import (
     epipolar_distance,
@@ -147,3 +149,10 @@ def test_real_pair_against_ground_truth(shared_data):
     ye = -(Le[:, 0] * x + Le[:, 2]) / Le[:, 1]  # near-horizontal lines: y at the match's x
     yt = -(Lt[:, 0] * x + Lt[:, 2]) / Lt[:, 1]
     assert np.median(np.abs(ye - yt)) < 1.5
+
+
+def test_matching_and_f_are_the_store_modules():
+    """One implementation: guidance's names are sofa_store.matching's, not copies."""
+    for name in ("GroupedDescriptors", "TwoView", "estimate_fundamental", "fit_two_view", "match_descriptors",
+                 "match_descriptors_grouped", "match_grouped", "two_view"):
+        assert getattr(fundamental, name) is getattr(matching, name)
