@@ -23,6 +23,8 @@ import cv2
 import numpy as np
 
 from peer.geometry.camera import Camera, fundamental_from_cameras
+from simulations.real_photos import load_photo_set
+from simulations.world import make_world
 from sofa_store.matching import MatchConfig, Matcher, estimate_fundamental, match_descriptors
 
 RATIO = 0.8  # Lowe's ratio test
@@ -141,8 +143,6 @@ def world_quality(
     name: str, seed: int = 0, n_photos: int = 40, max_pairs: int = 40, mode: str = "within", min_overlap: float = 0.0
 ) -> MatchQuality:
     """match_quality on the first n_photos crowd photos of a synthetic world (JPEG as shared)."""
-    from simulations.world import make_world
-
     w = make_world(name, seed)
     cams = w.crowd_cameras(n_photos)
     if min_overlap > 0:  # ground truth only a world has: keep pairs that see the same part of the scene
@@ -159,8 +159,6 @@ def world_quality(
 
 def real_quality(set_name: str = "herz-jesus-p25", max_pairs: int = 40, mode: str = "within") -> MatchQuality:
     """match_quality on a real photo set from ../shared/data."""
-    from simulations.real_photos import load_photo_set
-
     ps = load_photo_set(set_name)
     cams = [ps.cameras[n] for n in ps.names]
     pairs = candidate_pairs(cams, max_pairs=max_pairs, mode=mode)
