@@ -45,8 +45,9 @@ class Matcher(enum.Enum):
 
 @dataclass(frozen=True)
 class MatchConfig:
-    """Defaults of matching and of the robust F fit, one place for each; callers pass their own
-    values of the fields they set differently (the store from ``StoreConfig``, guidance from
+    """Defaults of matching and of the robust F fit, one place for each (the values guidance has
+    always used: the former keyword defaults of ``peer.geometry.fundamental``); callers pass their
+    own values of the fields they set differently (the store from ``StoreConfig``, guidance from
     ``GuidanceConfig``, ``match_quality`` from its constants)."""
 
     matcher: Matcher = Matcher.EXACT_L2  # nearest-neighbour search and ratio-test arithmetic
