@@ -32,6 +32,7 @@ def _load_registrars() -> list:
             module = importlib.import_module(name)
         except ModuleNotFoundError as exc:  # a command still being built must not break the others
             if exc.name == name:
+                logging.getLogger(__name__).debug("skipping command %s: %s", name, exc)
                 continue
             raise
         registrars.append(module.register)

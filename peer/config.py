@@ -27,80 +27,83 @@ class FeatureConfig:
 
 @dataclass(frozen=True)
 class GuidanceConfig:
-    """Two-view geometry, epipolar point transfer and the planner (paper 3.1-3.3), peer/guidance."""
+    """Two-view geometry, epipolar point transfer and the planner (paper 3.1-3.3), peer/guidance.
 
+    Every default of peer/guidance lives here; docs/guidance-notes.md says what was measured for
+    the values that came from experiments. "Width" is the view's width, "diagonal" a photo's.
+    """
+
+    # --- linking a view to stored photos (peer.guidance.link) ---
     ratio: float = 0.8  # Lowe ratio of descriptor matches (view <-> photo, I_d <-> photo)
-    f_threshold_px: float = 1.5  # MAGSAC++ threshold of F, pixels
+    f_threshold_px: float = 1.5  # MAGSAC++ threshold of F, px
     min_f_inliers: int = 25  # F inliers for a photo to overlap the view "enough for a reliable F"
-    max_f_candidates: int = 6  # photos we estimate F against per step (best SOFA/word overlap first)
-    max_support: int = 4  # photos in a supporting set (paper: < 5); chosen for crossing angles
+    max_f_candidates: int = 6  # photos holding the target linked per step (best word overlap first)
     words_first: bool = True  # F from shared words alone when they suffice (fast); else descriptor matching
-    words_first_inliers: int = 60  # inliers F from words alone must keep to be trusted
+    words_first_inliers: int = 60  # inliers an F from words alone must keep to be trusted
+    coarse_match: bool = True  # view <-> photo matching only within shared top vocabulary-tree nodes (~5x faster)
+    coarse_view_nodes: int = 6  # top nodes each view feature is searched in (6: F as accurate as exact)
+    max_link_photos: int = 24  # photos linked at most in a step that finds no intermediate point among the first
+    seed: int = 0  # RANSAC / MAGSAC seed
+    # --- supporting sets and the transfer (peer.guidance.support) ---
+    max_support: int = 4  # photos in a supporting set (paper: < 5); chosen for their crossing angles
     min_support: int = 2  # lines needed to transfer a point
-    min_final_support: int = 3  # lines an intermediate point needs, unless they cross well (next field)
-    min_final_conditioning: float = 0.2  # ... a 2-line intermediate point is taken when its conditioning reaches this
-    max_final_sigma: float = 0.03  # a final answer's std along its weakest direction, share of the view width ...
+    min_final_support: int = 3  # lines before the early stop may end the linking of the target's photos
+    line_inlier_px: float = 6.0  # EPT inlier band near the view, px
+    line_inlier_rel: float = 0.02  # ... widened by this share of the point's distance from the view centre
+    # --- when a transfer of the target is a final answer (peer.guidance.planner) ---
+    max_final_sigma: float = 0.03  # a final answer's std along its weakest direction, share of the width ...
     max_final_sigma_rel: float = 0.15  # ... or share of its distance from the view centre (far outside the view)
-    final_min_side_vote: float = 0.5  # ... and its supports' vote on in front / behind at least this one-sided
+    final_min_side_vote: float = 0.5  # ... and its supports' in front / behind vote at least this one-sided
+    early_final_sigma: float = 0.03  # stop linking the target's photos once 3 lines give std <= this x width (0: never)
+    early_final_pin_deg: float = 6.0  # ... and two of those lines cross at this many degrees or more
+    carry_final: bool = True  # a view without a precise transfer keeps the last final answer, tracked into it
+    view_min_local: int = 12  # local matches that place the target directly in the view (I_d or an exact photo)
+    # --- intermediate points (paper 3.2, 3.3.3) ---
     inter_sigma: float = 0.05  # an intermediate point's std along its weakest direction, share of the width ...
     inter_sigma_rel: float = 0.25  # ... or share of its distance from the view centre
-    max_link_photos: int = 24  # photos linked at most in a step that finds no intermediate point among the first
+    rank_margin: float = 0.05  # the B_c..B_T rank box widened by this (SOFA rank noise), rank units
+    max_candidates: int = 60  # intermediate words tried per step (sorted by d(B)) before giving up
     graph_min_shared: int = 0  # > 0: intermediate words must be nearer the target in the overlap graph; 0: paper
     side_fallback: bool = True  # no rank-box word usable: any shared word on B_T's side (planner._toward_side)
     side_candidates: int = 8  # ... of this many passing words, the one leading farthest that way
-    side_max_offset: float = 1.0  # ... offsets beyond this share of the view width count as this (less sure)
-    chain_turn: bool = True  # K known: which way to turn from rotations chained to the target's photos (chain.py)
+    side_max_offset: float = 1.0  # ... offsets beyond this share of the width count as this (less sure)
+    # --- the way to turn from chained rotations (peer.guidance.chain; needs K) ---
+    chain_turn: bool = True  # K known: which way to turn from rotations chained to the target's photos
     chain_min_shared: int = 10  # ... photos sharing at least this many SOFA words may be a hop of a chain
     chain_max_verify: int = 24  # ... new photo-photo F verified per step at most (cached for the session)
     chain_min_yaw: float = 30.0  # ... its yaw overrides the ranks' side from this many degrees (no rank side: a third)
     chain_max_photos: int = 2000  # ... stores with more photos: no chains (the word graph is a dense P x P matrix)
-    rank_margin: float = 0.05  # intermediate candidates: the B_c..B_T rank box widened by this (SOFA rank noise)
+    # --- locating the target in store photos (peer.guidance.target) ---
     target_min_f_inliers: int = 20  # I_d <-> photo F inliers to look for the target in that photo
-    target_min_local: int = 8  # local correspondences agreeing on the target's affine map
-    target_radius: float = 0.18  # neighbourhood of the target used to map it, share of the photo diagonal
+    target_min_local: int = 8  # local correspondences agreeing on the target's affine map (from I_d)
+    target_k_near: int = 16  # correspondences nearest the target an affine map is fitted to
+    target_affine_px: float = 4.0  # RANSAC threshold of that affine (F inliers or descriptor matches), px
+    target_words_affine_px: float = 6.0  # ... of the affine from the words seen near the target in I_d, px
+    target_radius: float = 0.18  # neighbourhood of the target used to map it, share of the diagonal
     target_max_photos: int = 12  # photos matched directly against I_d (most shared words first)
-    propagate_rounds: int = 8  # hops the target is carried photo-to-photo beyond those matched to I_d
-    target_propagate_photos: int = 48  # photos that may receive the target: I_d's best-overlapping photos, then
-    #   grown from them along shared words. All of them (256) reached the photos near Bob's seat on park1 pair 8,
-    #   but carried look-alikes too: urban2 pairs 1 and 3 then claimed success off target, 3x the setup time.
-    #   96 (with the pin rule): park1 pairs 4 and 8 succeed but 1 and 5 fail, park3 the same, 2x the time
-    target_sparse_below: int = 8  # fewer photos than this hold the target after setup (leaves not counted):
-    #   carry it on through the rest of the store before the first step (0: never). park3 pair 9: 4 of the 48
-    #   held it; through all 206 it reached 14, up to 7 hops on and 4-24 px from the truth, the photos near
-    #   Bob's seat among them; park3 10/12 -> 11/12, the other scenes the same; such a setup takes 2x longer
-    target_sparse_photos: int = 256  # ... at most this many photos (grown from those holding it)
-    carry_on_photos: int = 12  # a step without a final answer: carry the target on to this many more photos
-    #   (those the view overlaps that do not hold it, and the photos on the way to them; session._carry_on).
-    #   park1 pairs 4 and 8 (Bob next to the target, no final answer) then succeed: 11/12 from 9/12
-    carry_on_max_hops: int = 2  # ... at most this many hops from the photos found from I_d: with 8, park2
-    #   pairs 1 and 2 claimed success off target (locations 6-8 hops out, 130-170 px off)
-    target_rank_photos: int = 5  # I_d with no ranked word near the target: its rank from this many photos holding it
-    target_pin_deg: float = 6.0  # a target carried photo to photo (or found from I_d by a few matches'
-    #   similarities) needs a second epipolar line crossing its first at this angle or more (0: any agreeing
-    #   line; affine fits that no line at an angle can pin are kept as leaves; see
-    #   peer.guidance.target._checked and pinned_direct):
-    #   within target_check_px of both lines it may still slide 8 px / sin(6 deg) = 77 px, 5% of a diagonal.
-    #   Measured against 3 deg on the park scenes: the same successes, one false success claim fewer
-    target_check_px: float = 8.0  # a target carried photo to photo must lie this near its epipolar line (0: no check)
-    line_inlier_px: float = 6.0  # EPT inlier band near the view, pixels
-    line_inlier_rel: float = 0.02  # ... widened by this share of the point's distance from the view centre
-    max_candidates: int = 60  # intermediate words tried per step (sorted by d(B)) before giving up
-    max_steps: int = 8  # captured views in one session before it stops ("too many steps")
-    carry_final: bool = True  # a view without a precise transfer keeps the last final answer, tracked into it
-    target_min_similar: int = 3  # too few matches near the target for an affine: this many 1-match similarities agree
-    target_min_f_inliers_similar: int = 12  # I_d <-> photo F inliers for that consensus (affine: target_min_f_inliers)
-    target_similar_scale_gap: float = 1.0  # ... only between photos whose scales differ this much (1: any; 1.5 helped
-    #                                        one herz-jesus case, 3.6% -> 1.5%, but lost park1 pair 4's final answer)
-    target_near_k: int = 3  # a target located in a photo needs this many of its matches near it (0: no check) ...
+    target_min_similar: int = 3  # too few matches for an affine: this many 1-match similarities must agree
+    target_min_f_inliers_similar: int = 12  # I_d <-> photo F inliers for that consensus
+    target_similar_scale_gap: float = 1.0  # ... only between photos whose scales differ this much (1: any)
+    target_similar_tol: float = 0.012  # ... estimates within this share of the diagonal agree
+    target_similar_min_tol_px: float = 6.0  # ... but never less than this many px (matched to I_d)
+    target_near_k: int = 3  # a located target needs this many of its matches near it (0: no check) ...
     target_near_share: float = 0.06  # ... within this share of that photo's diagonal (farther: another depth)
-    early_final_sigma: float = 0.03  # stop linking the target's photos once 3 lines give sigma <= this x width
-    #   (0: link them all). Table 1 with it: 12, 12, 12, 9, 9, 8 of 12 (without: 12, 12, 12, 9, 8, 8), ~10% less CPU
-    early_final_pin_deg: float = 6.0  # ... and two of those lines cross at this angle or more: lines 2-3 deg
-    #   apart may agree by chance to a few px and say sigma 8 px while the point lies 70 px along them
-    #   (herz-jesus case 02, re-aimed: the steep line of a farther photo, not yet linked, fixes it)
-    seed: int = 0  # RANSAC / MAGSAC seed
-    coarse_match: bool = True  # view<->photo matching only within shared top vocabulary-tree nodes (~5x faster)
-    coarse_view_nodes: int = 6  # top nodes each view feature is searched in (6: F as accurate as exact; 3: a bit less)
+    target_rank_photos: int = 5  # I_d with no ranked word near the target: its rank from this many photos holding it
+    # --- carrying the target photo to photo (peer.guidance.target.propagate, TargetCarrier) ---
+    propagate_rounds: int = 8  # hops the target is carried photo to photo beyond those matched to I_d
+    propagate_min_local: int = 10  # local matches agreeing on the affine of one photo-to-photo hop
+    propagate_ratio: float = 0.85  # Lowe ratio of the descriptor matches of such a hop
+    target_propagate_photos: int = 48  # photos that may receive the target at setup (I_d's best, then grown)
+    target_sparse_below: int = 8  # fewer photos hold it after setup (leaves not counted): carry on (0: never)
+    target_sparse_photos: int = 256  # ... through at most this many photos (grown from those holding it)
+    carry_on_photos: int = 12  # a step without a final answer: carry the target on to this many more photos
+    carry_on_max_hops: int = 2  # ... at most this many hops from the photos found from I_d
+    target_pin_deg: float = 6.0  # a carried target needs a second epipolar line crossing its first at this (deg)
+    target_check_px: float = 8.0  # a carried target must lie this near its epipolar line, px (0: no check)
+    check_max_refs: int = 4  # photos holding the target a carried location is checked against, at most
+    # --- the session ---
+    max_steps: int = 8  # captured views in one session before it stops ("too many steps")
+
 
 # --- live tracker and overlay ---------------------------------------------------------------
 

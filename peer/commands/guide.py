@@ -13,11 +13,19 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
 from pathlib import Path
 
 import cv2
 import numpy as np
+
+from peer.features import read_image
+from peer.guidance import GuidanceSession
+from peer.live.overlay import draw_overlay
+from sofa_store import Store
+
+log = logging.getLogger(__name__)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -60,14 +68,10 @@ def parse_K(s: str | None) -> np.ndarray | None:
 
 
 def draw_result(frame: np.ndarray, state, result) -> np.ndarray:
-    """The overlay on a copy of the frame: peer.live's drawing when present, else a minimal one."""
-    try:
-        from peer.live.overlay import draw_overlay
-
-        if state is not None:
-            return draw_overlay(frame, state)
-    except ImportError:
-        pass
+    """The overlay on a copy of the frame: peer.live's drawing of ``state`` (OverlayState), or a
+    minimal one of ``result`` (StepResult) without a state."""
+    if state is not None:
+        return draw_overlay(frame, state)
     return draw_minimal(frame, result)
 
 
@@ -83,7 +87,8 @@ def draw_minimal(frame: np.ndarray, result) -> np.ndarray:
                 p0, p1 = (-c / a, 0), (-(c + b * h) / a, h)
             try:
                 cv2.line(out, tuple(int(round(v)) for v in p0), tuple(int(round(v)) for v in p1), colour, 2)
-            except (OverflowError, ValueError):
+            except (OverflowError, ValueError) as exc:  # a line too far out to draw
+                log.debug("line %s not drawn: %s", (a, b, c), exc)
                 continue
     if result.point is not None:
         p = result.point
@@ -97,10 +102,6 @@ def draw_minimal(frame: np.ndarray, result) -> np.ndarray:
 
 
 def run(args: argparse.Namespace) -> int:
-    from peer.features import read_image
-    from peer.guidance import GuidanceSession
-    from sofa_store import Store
-
     db = Path(args.db)
     if not db.is_file():
         raise FileNotFoundError(f"store not found: {db} (build it with `havealook store build`)")

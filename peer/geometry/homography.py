@@ -8,8 +8,12 @@ third homogeneous coordinate of H p tells whether a point is in front of the cam
 
 from __future__ import annotations
 
+import logging
+
 import cv2
 import numpy as np
+
+log = logging.getLogger(__name__)
 
 
 def normalize_homography(H: np.ndarray) -> np.ndarray:
@@ -117,13 +121,15 @@ def find_homography(
             src, dst, flags[method], ransacReprojThreshold=float(threshold), maxIters=int(max_iters),
             confidence=float(confidence),
         )
-    except cv2.error:  # OpenCV 5 USAC asserts on degenerate samples instead of returning None
+    except cv2.error as exc:  # OpenCV 5 USAC asserts on degenerate samples instead of returning None
+        log.debug("no homography (degenerate sample): %s", exc)
         return None
     if H is None or mask is None:
         return None
     try:
         H = normalize_homography(H)
-    except ValueError:
+    except ValueError as exc:  # singular H
+        log.debug("no homography: %s", exc)
         return None
     return H, mask.ravel().astype(bool)
 

@@ -20,13 +20,18 @@ the view and for the photos of the chain; without them there is no chain (the ra
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
 
 from peer.geometry.fundamental import TwoView
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -49,7 +54,8 @@ def relative_rotation(tv: TwoView, K_a: np.ndarray, K_b: np.ndarray, min_inliers
     nb = cv2.undistortPoints(tv.pts_b.reshape(-1, 1, 2).astype(np.float64), K_b, None).reshape(-1, 2)
     try:
         n, R, _t, _m = cv2.recoverPose(E, na, nb, np.eye(3))
-    except cv2.error:
+    except cv2.error as exc:  # degenerate essential matrix
+        log.debug("no relative rotation: %s", exc)
         return None
     if n < min_inliers or not np.all(np.isfinite(R)):
         return None
@@ -95,9 +101,6 @@ class RotationChains:
                   targets: Mapping[str, tuple[np.ndarray, float]]) -> ChainDirection | None:
         """The direction of P_T in the view (see module doc) by the cheapest verified chain; at most
         ``max_verify`` new hops are verified per call."""
-        from scipy.sparse import csr_matrix
-        from scipy.sparse.csgraph import dijkstra
-
         start: dict[str, np.ndarray] = {}
         for pid, tv in links.items():
             Kp = self.K(pid)

@@ -21,15 +21,20 @@ measured wrong on the park scenes; the paper's rank box and d(B) stay the first 
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from dataclasses import dataclass, field
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field, replace
+from functools import partial
 
 import numpy as np
 
 from peer.config import GuidanceConfig
-from peer.geometry.ept import widest_crossing_deg
-from peer.geometry.fundamental import TwoView, two_view
-from peer.guidance.link import link_view
+from peer.geometry.ept import Transfer, widest_crossing_deg
+from peer.geometry.fundamental import TwoView, epipolar_lines, two_view
+from peer.geometry.rotation import axis_angle_to_center
+from peer.guidance.chain import ChainDirection, RotationChains
+from peer.guidance.graph import lookup
+from peer.guidance.link import IndexedFeatures, index_features, indexed_view, link_view, match_groups
+from peer.guidance.photos import SessionPhotos
 from peer.guidance.support import SupportedPoint, transfer_supported
 from peer.guidance.target import locate_in_photo
 from sofa_store.features import Features
@@ -97,8 +102,6 @@ def _result(sp: SupportedPoint, view_size: tuple[int, int], K: np.ndarray | None
     direction = v / n if n > 1e-9 else np.zeros(2)
     rot = None
     if K is not None:
-        from peer.geometry.rotation import axis_angle_to_center
-
         ph = np.r_[p, 1.0] * (-1.0 if behind else 1.0)  # homogeneous: the sign keeps "behind"
         rot = float(axis_angle_to_center(np.asarray(K, float), ph, np.array([w / 2.0, h / 2.0]))[1])
     t = sp.transfer
@@ -117,102 +120,71 @@ _DEFAULT = GuidanceConfig()
 
 
 class StepPlanner:
-    """Reads the store for one session: photo features (cached), words, ranks.
+    """One session's guidance steps: reads the store (through ``photos``), holds what the steps
+    learn about the target and keeps what one step leaves for the next.
 
     ``target_points``: photo id -> (pixel of P_T in that photo, weight), from peer.guidance.target.
     ``target_ranks``: (gamma, gamma') SOFA ranks of B_T, or None when I_d has no ranked word.
     ``dest``: features of I_d and the target pixel, to find the target directly in a view that
-    sees it (the most precise observation once Bob looks at it).
+    sees it (the most precise observation once Bob looks at it); None when I_d is a store photo.
+    ``photos``: the session's cached reads of the store (a new SessionPhotos when None).
+    ``word_hops``: (word ids, hops) of the photo-overlap graph from the target's photos
+    (peer.guidance.graph); None: intermediate words are chosen by the SOFA ranks alone (paper 3.3.3).
+    ``carried_on``: photos given the target after setup's first pass (not chained to).
     """
 
     def __init__(self, store, target_points: Mapping[str, tuple[np.ndarray, float]],
                  target_ranks: tuple[float, float] | None, config: GuidanceConfig = _DEFAULT,
-                 dest: tuple[Features, np.ndarray] | None = None) -> None:
+                 dest: tuple[Features, np.ndarray] | None = None, *, photos: SessionPhotos | None = None,
+                 word_hops: tuple[np.ndarray, np.ndarray] | None = None, carried_on: Iterable[str] = ()) -> None:
         self.store = store
         self.config = config
+        self.photos = SessionPhotos(store, config) if photos is None else photos
         self.target_points = dict(target_points)
-        self.last_links: dict[str, TwoView] = {}
-        self.carried_on: set[str] = set()  # photos given the target during guidance (not chained to)
         self.target_ranks = target_ranks
         self.dest = dest
-        # (word ids, hops) of the photo-overlap graph from the target's photos (peer.guidance.graph);
-        # None: intermediate words are chosen by the SOFA ranks alone (paper 3.3.3)
-        self.word_hops: tuple[np.ndarray, np.ndarray] | None = None
-        self._features: dict[str, Features] = {}
-        self._words: dict[str, np.ndarray] = {}
+        self.word_hops = word_hops
+        self.carried_on: set[str] = set(carried_on)  # photos given the target during guidance (not chained to)
+        self.last_links: dict[str, TwoView] = {}  # the photos the last step linked (photo -> view F)
+        # (view, its F's by photo) of the last step, for a step taken again on the same view
+        self._view_memo: tuple[Features, dict[str, TwoView | None]] | None = None
+        self._chains: RotationChains | None = None  # built on first use
+        self._step_chain: ChainDirection | None = None  # the chain's direction found in this step
+        self._ranks_contradicted = False  # the chain has clearly contradicted the ranks in this session
+        self._chain_turn: float | None = None  # the way to turn the chain last said (-1 / +1)
+
+    def retarget(self, target_points: Mapping[str, tuple[np.ndarray, float]], carried_on: Iterable[str] = ()) -> None:
+        """The target now lies in ``target_points`` (the carrier carried it on); ``carried_on``:
+        the photos newly given it, which the rotation chains do not go to."""
+        self.target_points = dict(target_points)
+        self.carried_on.update(carried_on)
+
+    # --- the store, as this session reads it (peer.guidance.photos) ---------------------------
 
     def features(self, pid: str) -> Features:
-        f = self._features.get(pid)
-        if f is None:
-            from peer.guidance.link import coarse_nodes, index_features
-
-            # with matching caches (float descriptors, coarse tree nodes) kept for the session
-            f = self._features[pid] = index_features(self.store.features(pid),
-                                                     coarse_nodes(getattr(self.store, "tree", None)))
-        return f
+        return self.photos.features(pid)
 
     def words_of(self, pid: str) -> np.ndarray:
-        w = self._words.get(pid)
-        if w is None:
-            try:
-                w = self.store.words_of(pid)
-            except Exception:  # no dictionary yet: no words
-                w = np.full(len(self.features(pid)), -1, np.int64)
-            self._words[pid] = w
-        return w
+        return self.photos.words_of(pid)
 
     def _quantize(self, view: Features) -> np.ndarray:
-        try:
-            return np.asarray(self.store.quantize(view), np.int64)
-        except Exception:  # store without a dictionary: guidance falls back to descriptor matching
-            return np.full(len(view), -1, np.int64)
+        return self.photos.quantize(view)
 
     def overlap_order(self, view_words: np.ndarray) -> list[tuple[str, int]]:
         """Stored photos by the number of words they share with the view, best first."""
-        vw = np.unique(view_words[view_words >= 0])
-        ids = self.store.photo_ids()
-        # the worded features of every photo in one array, built once per session (and when photos
-        # come in): one table lookup per step instead of one set operation per photo
-        idx = self.__dict__.get("_overlap_index")
-        if idx is None or idx[0] != ids:
-            words = [self.words_of(pid) for pid in ids]
-            allw = np.concatenate(words) if words else np.zeros(0, np.int64)
-            owner = np.repeat(np.arange(len(ids)), [len(w) for w in words])
-            keep = allw >= 0
-            idx = self._overlap_index = (ids, allw[keep], owner[keep])
-        _, allw, owner = idx
-        counts = np.zeros(len(ids), np.int64)
-        if len(vw) and len(allw):
-            table = np.zeros(int(max(allw.max(), vw.max())) + 1, bool)
-            table[vw] = True
-            counts = np.bincount(owner[table[allw]], minlength=len(ids))
-        out = [(pid, int(c)) for pid, c in zip(ids, counts.tolist(), strict=True)]
-        out.sort(key=lambda t: (-t[1], t[0]))
-        return out
+        return self.photos.overlap_order(view_words)
 
     def word_pairs(self, pid: str, view_words: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        # (photo feature, view feature) of each shared word, the first feature of a word on each side,
-        # by shared word id (as np.intersect1d); the sorted words of each photo and of the step's view
-        # are kept, so each call is one binary search
-        cache = self.__dict__.setdefault("_pair_index", {})
-        ent = cache.get(pid)
-        if ent is None:
-            pw = self.words_of(pid)
-            valid_p = np.flatnonzero(pw >= 0)
-            up, first = np.unique(pw[valid_p], return_index=True)
-            ent = cache[pid] = (up, valid_p[first])
-        last = self.__dict__.get("_pair_view")
-        if last is None or last[0] is not view_words:
-            valid_v = np.flatnonzero(view_words >= 0)
-            uv, first = np.unique(view_words[valid_v], return_index=True)
-            last = self._pair_view = (view_words, uv, valid_v[first])
-        up, ip = ent
-        _, uv, iv = last
-        if not len(up) or not len(uv):
-            return np.zeros(0, np.int64), np.zeros(0, np.int64)
-        pos = np.minimum(np.searchsorted(up, uv), len(up) - 1)
-        hit = up[pos] == uv
-        return ip[pos[hit]].astype(np.int64), iv[hit].astype(np.int64)
+        """(photo feature, view feature) of each shared word (SessionPhotos.word_pairs)."""
+        return self.photos.word_pairs(pid, view_words)
+
+    def shared_graph(self) -> tuple[list[str], np.ndarray]:
+        """(store photo ids, shared SOFA word counts (P, P)) of the session, built once."""
+        return self.photos.shared_graph()
+
+    def photo_pair(self, a: str, b: str, min_inliers: int) -> TwoView | None:
+        """The robust F between store photos a and b, cached (SessionPhotos.photo_pair)."""
+        return self.photos.photo_pair(a, b, min_inliers)
 
     # --- one step -----------------------------------------------------------------------------
 
@@ -229,7 +201,7 @@ class StepPlanner:
         wp = {p: self.word_pairs(p, vw) for p in ranked} if have_words else None
         cache: dict[str, TwoView | None] = {}
         # the F's of this view, kept for a step taken again on it (session._carry_on)
-        last = self.__dict__.get("_view_memo")
+        last = self._view_memo
         memo = last[1] if last is not None and last[0] is view else {}
         self._view_memo = (view, memo)
         extra: dict = {}
@@ -269,8 +241,6 @@ class StepPlanner:
             weak = sp
         if direct is not None:  # the target is seen in the view: no lines needed
             z = np.zeros((0, 3))
-            from peer.geometry.ept import Transfer
-
             t = Transfer(direct, np.zeros(0, bool), np.zeros(0), 1.0, 1.0, np.array([1.0, 0.0]), "ok")
             return _result(SupportedPoint(t, [], z, sp.inlier_lines, sp.candidates), size, K,
                            final=True, word=None, config=cfg, extra=extra)
@@ -298,10 +268,8 @@ class StepPlanner:
             return None
         df, t = self.dest
         cfg = self.config
-        from peer.guidance.link import IndexedFeatures, coarse_nodes, index_features, indexed_view, match_groups
-
         if not isinstance(df, IndexedFeatures):  # I_d with matching caches, once per session
-            df = index_features(df, coarse_nodes(getattr(self.store, "tree", None)))
+            df = index_features(df, self.photos.coarse())
             self.dest = (df, t)
         view = indexed_view(view, df.coarse)  # shares the step's view caches with the linking
         pair = two_view(df.keypoints, df.descriptors_float(), view.keypoints, view.descriptors_float(),
@@ -310,75 +278,22 @@ class StepPlanner:
         if pair is None:
             return None
         diag = float(np.hypot(df.width, df.height))
-        loc = locate_in_photo(t, pair, min_local=max(12, cfg.target_min_local),
-                              max_radius_px=cfg.target_radius * diag, seed=cfg.seed, near_k=cfg.target_near_k,
+        loc = locate_in_photo(t, pair, min_local=cfg.view_min_local, max_radius_px=cfg.target_radius * diag,
+                              seed=cfg.seed, k_near=cfg.target_k_near, affine_px=cfg.target_affine_px,
+                              near_k=cfg.target_near_k,
                               near_px=cfg.target_near_share * float(np.hypot(view.width, view.height)))
         return None if loc is None else loc.point
 
-    def shared_graph(self) -> tuple[list[str], np.ndarray]:
-        """(store photo ids, shared SOFA word counts (P, P)) of the session, built once."""
-        g = self.__dict__.get("_shared_graph")
-        if g is None or g[0] != self.store.photo_ids():
-            from peer.guidance.graph import shared_words
-
-            g = self._shared_graph = shared_words({p: self.words_of(p) for p in self.store.photo_ids()})
-        return g
-
-    def photo_pair(self, a: str, b: str, min_inliers: int) -> TwoView | None:
-        """The robust F between store photos a and b (descriptor matches within shared coarse
-        nodes, plus their shared words as seeds), cached for the session; None below
-        ``min_inliers``. One cache for the rotation chains and the target's epipolar checks."""
-        cfg = self.config
-        cache = self.__dict__.setdefault("_photo_pairs", {})
-        if (a, b) not in cache:
-            from peer.geometry.fundamental import fit_two_view, match_grouped
-
-            fa, fb = self.features(a), self.features(b)
-            try:
-                seeds = self.store.correspondences(a, b)
-            except Exception:  # no dictionary: descriptor matches alone
-                seeds = None
-            least = min(cfg.min_f_inliers, cfg.target_min_f_inliers)
-            if getattr(fa, "coarse", None) is not None and cfg.coarse_match:
-                ia, ib = match_grouped(fa.layout(1), fb.layout(cfg.coarse_view_nodes, keep=False), ratio=cfg.ratio)
-                cache[(a, b)] = fit_two_view(fa.keypoints, fb.keypoints, ia, ib, seed_pairs=seeds,
-                                             threshold_px=cfg.f_threshold_px, min_inliers=least, seed=cfg.seed)
-            else:
-                cache[(a, b)] = two_view(fa.keypoints, fa.descriptors_float(), fb.keypoints, fb.descriptors_float(),
-                                         seed_pairs=seeds, ratio=cfg.ratio, threshold_px=cfg.f_threshold_px,
-                                         min_inliers=least, seed=cfg.seed)
-        tv = cache[(a, b)]
-        return tv if tv is not None and tv.n_inliers >= min_inliers else None
-
-    def chains(self):
+    def chains(self) -> RotationChains:
         """The session's RotationChains (peer.guidance.chain) over the store photos, built once."""
-        ch = self.__dict__.get("_chains")
-        if ch is None:
-            import weakref
-
-            from peer.guidance.chain import RotationChains
-
+        if self._chains is None:
             cfg = self.config
             ids, A = self.shared_graph()
-            # the chains live in this planner: a strong reference back would make a cycle that keeps
-            # the session's photo caches (hundreds of MB) until the cyclic garbage collector runs
-            me = weakref.ref(self)
-            store = self.store
-
-            def pair(a: str, b: str) -> TwoView | None:
-                p = me()
-                return None if p is None else p.photo_pair(a, b, cfg.min_f_inliers)
-
-            def K_of(pid: str) -> np.ndarray | None:
-                try:
-                    k = store.photo_K(pid)
-                except Exception:
-                    return None
-                return None if k is None else np.asarray(k, float)
-
-            ch = self._chains = RotationChains(ids, A, pair, K_of, cfg.chain_min_shared, cfg.chain_max_verify,
-                                               cfg.min_f_inliers)
-        return ch
+            # the chains' photo-photo F's come from (and stay in) the session's photo cache
+            pair = partial(self.photos.photo_pair, min_inliers=cfg.min_f_inliers)
+            self._chains = RotationChains(ids, A, pair, self.photos.photo_K, cfg.chain_min_shared,
+                                          cfg.chain_max_verify, cfg.min_f_inliers)
+        return self._chains
 
     def _direct_linked(self, view: Features, links: Mapping[str, TwoView],
                        photos: Mapping[str, Features]) -> np.ndarray | None:
@@ -394,8 +309,11 @@ class StepPlanner:
             diag = float(np.hypot(f.width, f.height))
             sim = cfg.target_min_similar + 1 if cfg.target_min_similar > 0 else 0
             loc = locate_in_photo(np.asarray(self.target_points[pid][0], float), links[pid],
-                                  min_local=max(12, cfg.target_min_local), max_radius_px=cfg.target_radius * diag,
-                                  seed=cfg.seed, frames=(f, view), min_similar=sim, near_k=cfg.target_near_k,
+                                  min_local=cfg.view_min_local, max_radius_px=cfg.target_radius * diag,
+                                  seed=cfg.seed, k_near=cfg.target_k_near, affine_px=cfg.target_affine_px,
+                                  similar_tol=cfg.target_similar_tol,
+                                  similar_min_tol_px=cfg.target_similar_min_tol_px,
+                                  frames=(f, view), min_similar=sim, near_k=cfg.target_near_k,
                                   min_scale_gap=cfg.target_similar_scale_gap,
                                   near_px=cfg.target_near_share * float(np.hypot(view.width, view.height)))
             if loc is not None:
@@ -443,8 +361,6 @@ class StepPlanner:
                 obs.setdefault(int(pw[i]), {})[pid] = kp[i].astype(np.float64)
         graph = False
         if self.word_hops is not None:
-            from peer.guidance.graph import lookup
-
             h_c = lookup(self.word_hops, vw[ok][near])
             h_c = float(np.median(h_c[np.isfinite(h_c)])) if np.isfinite(h_c).any() else np.inf
             seen = np.array([b for b, o in obs.items() if len(o) >= cfg.min_support], np.int64)
@@ -510,11 +426,9 @@ class StepPlanner:
         epipolar line from that photo (the line is drawn): Bob turns to bring it into the frame,
         and the next view links more of the target's photos. Coarse (translation ignored): only a
         way to go on, not an answer."""
-        cd = self.__dict__.get("_step_chain")
+        cd = self._step_chain
         if cd is None or K is None or cd.angle_deg < 5.0:
             return None
-        from peer.geometry.ept import Transfer
-
         ph = np.asarray(K, float) @ cd.direction
         if abs(ph[2]) < 1e-9:
             return None
@@ -522,8 +436,6 @@ class StepPlanner:
         w, h = size
         lines = np.zeros((0, 3))
         if len(cd.path) == 1 and cd.path[0] in self.target_points and cd.path[0] in links:
-            from peer.geometry.fundamental import epipolar_lines
-
             lines = epipolar_lines(links[cd.path[0]].F, np.asarray(self.target_points[cd.path[0]][0])[None])
         dist = float(np.hypot(p[0] - w / 2.0, p[1] - h / 2.0))
         t = Transfer(p, np.ones(len(lines), bool), np.zeros(len(lines)), 0.0, 0.5 * dist, np.array([1.0, 0.0]), "ok")
@@ -579,9 +491,9 @@ class StepPlanner:
         # once the chain has clearly contradicted the ranks in this session, B_T's rank is known to
         # be wrong: the chain decides from then on from a third of the yaw (the chain's yaw is coarse,
         # translation is ignored: 15 deg for a target 51 deg away beside the crowd on park1)
-        contradicted = self.__dict__.get("_ranks_contradicted", False)
+        contradicted = self._ranks_contradicted
         need = cfg.chain_min_yaw / 3.0 if side == 0.0 or contradicted else cfg.chain_min_yaw
-        last = self.__dict__.get("_chain_turn")
+        last = self._chain_turn
         if abs(cd.yaw_deg) < need and contradicted and last is not None and last != side:
             # the ranks are known wrong and a small yaw is within the chain's error (a target
             # photo near the target: large parallax): keep turning the way the chain last said
@@ -672,6 +584,4 @@ def _split_side(sp: SupportedPoint, cfg: GuidanceConfig) -> bool:
 
 
 def _replace_point(sp: SupportedPoint, p: np.ndarray) -> SupportedPoint:
-    from dataclasses import replace
-
     return replace(sp, transfer=replace(sp.transfer, point=np.asarray(p, float)))

@@ -1,5 +1,5 @@
-"""The guidance session (contracts.md): start from Bob's current frame and Alice's destination,
-feed preview frames to move the answer with the live tracker, capture to take the next step.
+"""The guidance session: start from Bob's current frame and Alice's destination, feed preview
+frames to move the answer with the live tracker, capture to take the next step.
 
     s = GuidanceSession(store, frame, K, destination, target=None)
     s.step_result            # StepResult of the current captured view
@@ -17,51 +17,51 @@ hold it). A captured view with no final answer overlaps photos taken near
 Bob, which that set may miss: the target is then carried on to them too (``_carry_on``, at most
 ``carry_on_photos`` per step and ``carry_on_max_hops`` from I_d's photos) and the step is taken
 again.
+
+Parts: the session owns one SessionPhotos (peer.guidance.photos: the store, read only through
+its query methods, cached), the TargetCarrier (peer.guidance.target) and the StepPlanner
+(peer.guidance.planner), which it constructs once setup has located the target.
 """
 
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import replace
+from functools import partial
 
 import numpy as np
 
 from peer.config import GuidanceConfig
+from peer.features import extract_features
+from peer.geometry.homography import transform_lines, transform_points_h
+from peer.geometry.rotation import axis_angle_to_center
+from peer.guidance.graph import photo_hops, spread_order, widest_paths, word_hops
+from peer.guidance.pair_check import PhotoPairCheck
+from peer.guidance.photos import SessionPhotos
 from peer.guidance.planner import StepPlanner, StepResult
-from peer.guidance.target import carry_targets
+from peer.guidance.target import TargetCarrier, carry_targets
+from peer.live.overlay import OverlayState, in_centre_region, state_in_frame, with_frame_status
+from peer.live.tracker import FrameTracker
 from sofa_store.features import Features
 
+log = logging.getLogger(__name__)
+
 TOO_MANY_STEPS = "too many steps"
-
-
-def _features(image: np.ndarray) -> Features:
-    from peer.features import extract_features
-
-    return extract_features(image)
-
-
-def _centred(point: np.ndarray | None, w: int, h: int) -> bool:
-    """The project's one centre region (peer.live.overlay; central 20% when that is absent)."""
-    try:
-        from peer.live.overlay import in_centre_region
-    except ImportError:
-        if point is None:
-            return False
-        return bool(abs(point[0] - w / 2) <= 0.1 * w and abs(point[1] - h / 2) <= 0.1 * h)
-    return in_centre_region(point, w, h)
-
 
 _DEFAULT = GuidanceConfig()
 
 
 def target_ranks(store, dest: Features, dw: np.ndarray, t: np.ndarray, dest_id: str | None,
-                 located: dict[str, tuple[np.ndarray, float]], n_photos: int = 5) -> tuple[float, float] | None:
+                 located: dict[str, tuple[np.ndarray, float]],
+                 n_photos: int = _DEFAULT.target_rank_photos) -> tuple[float, float] | None:
     """(x rank, y rank) in [0, 1] of the target in SOFA: the median rank of the 10 words nearest
     it (t (2,) px) in I_d (``dest_id`` in the store, or its features ``dest`` and words ``dw``).
     When I_d holds no ranked word (a photo that shares no word with the crowd: park2 pairs 1
     and 6), the words nearest the target in the photos where it was located instead, the most
     reliable first (``located``: photo id -> (target pixel (2,), weight); ``n_photos`` of them):
-    without ranks there is no rank box and no intermediate view at all."""
+    without ranks there is no rank box and no intermediate view at all. Reads the store's
+    ``words_near`` and ``rank_of``."""
     try:
         if dest_id is not None:
             words = store.words_near(dest_id, t, k=10)
@@ -76,7 +76,8 @@ def target_ranks(store, dest: Features, dw: np.ndarray, t: np.ndarray, dest_id: 
             words = np.concatenate([store.words_near(p, located[p][0], k=10) for p in best]
                                    or [np.zeros(0, np.int64)])
             rx, ry = store.rank_of(words)
-    except Exception:
+    except (KeyError, ValueError) as exc:  # a photo the store no longer holds: no ranks
+        log.warning("no SOFA ranks for the target: %r", exc)
         return None
     fin = np.isfinite(rx) & np.isfinite(ry)
     if not fin.any():
@@ -103,7 +104,7 @@ class GuidanceSession:
             dest_id = destination
             dest = store.features(destination)
         else:
-            dest = _features(np.asarray(destination))
+            dest = extract_features(np.asarray(destination))
         if target is None:
             tgt = np.array([dest.width / 2.0, dest.height / 2.0])
         else:
@@ -112,52 +113,61 @@ class GuidanceSession:
                 raise ValueError(f"target must be a finite pixel, got {target}")
         self.destination_id = dest_id
         self.target = tgt
-        planner = StepPlanner(store, {}, None, config, dest=None if dest_id else (dest, tgt))
-        dw = planner._quantize(dest)
-        order = planner.overlap_order(dw)
+        self._photos = SessionPhotos(store, config)
+        dw = self._photos.quantize(dest)
+        self._carrier, carried_on = self._locate_target(dest, dw, tgt, dest_id)
+        self.setup_photos = len(self._carrier.tried)  # photos the target was tried in at setup
+        points = self._carrier.points()
+        hops = None
+        if config.graph_min_shared > 0 and points:
+            gids, S = self._photos.shared_graph()
+            every = {p: self._photos.words_of(p) for p in store.photo_ids()}
+            hops = word_hops(every, photo_hops(gids, S, points, config.graph_min_shared))
+        self.planner = StepPlanner(
+            store, points, target_ranks(store, dest, dw, tgt, dest_id, points, config.target_rank_photos), config,
+            dest=None if dest_id else (dest, tgt), photos=self._photos, word_hops=hops, carried_on=carried_on)
+        self.setup_s = time.perf_counter() - t0
+        self.steps: list[StepResult] = []
+        self.outcome: str | None = None
+        self._tracker: FrameTracker | None = None
+        self._frame: np.ndarray | None = None
+        self.capture(frame, K=self.K)
+
+    def _locate_target(self, dest: Features, dw: np.ndarray, tgt: np.ndarray,
+                       dest_id: str | None) -> tuple[TargetCarrier, list[str]]:
+        """The target located in the store photos at setup: (the carrier holding it, the photos it
+        reached only by the sparse carry-on, which are not chained to)."""
+        config = self.config
+        order = self._photos.overlap_order(dw)
         # every photo may hold the target (those sharing no word with I_d get it carried photo to
         # photo): first I_d's best-overlapping photos, matched to it directly (locate_targets), then
         # the others as they grow from those along shared words
-        from peer.guidance.graph import spread_order
-
-        gids, S = planner.shared_graph()
+        gids, S = self._photos.shared_graph()
         head = ([dest_id] if dest_id is not None else []) + [p for p, c in order if c > 0 and p != dest_id]
         head = head[: config.target_max_photos]
         grown = spread_order(gids, S, {p: float(len(head) - i) for i, p in enumerate(head)},
                              config.target_propagate_photos)
         ids = head + [p for p in grown if p not in head][: max(0, config.target_propagate_photos - len(head))]
-        photos = {p: planner.features(p) for p in ids}
+        photos = {p: self._photos.features(p) for p in ids}  # grows as the target is carried on
         where = {p: i for i, p in enumerate(gids)}
 
         def affinity(a: str, b: str) -> float:  # photos sharing more SOFA words see more alike
             i, j = where.get(a), where.get(b)  # a photo that came after setup: no words known here
             return 0.0 if i is None or j is None else float(S[i, j])
 
-        check = self._photo_check(planner, photos) if config.target_check_px > 0 else None
-        self._carrier = carry_targets(dest, tgt, photos, ids, dest_photo_id=dest_id, config=config,
-                                      affinity=affinity, word_pairs=self._word_pairs(dest, dw, tgt), check=check)
-        self.planner = planner
-        if 0 < len(self._carrier.sources()) < config.target_sparse_below:
+        check = None
+        if config.target_check_px > 0:
+            pair = partial(self._photos.photo_pair, min_inliers=config.target_min_f_inliers)
+            check = PhotoPairCheck(pair, photos, config.target_check_px)
+        carrier = carry_targets(dest, tgt, photos, ids, dest_photo_id=dest_id, config=config,
+                                affinity=affinity, word_pairs=self._word_pairs(dest, dw, tgt), check=check)
+        carried_on: list[str] = []
+        if 0 < len(carrier.sources()) < config.target_sparse_below:
             # too few photos hold it: on to the rest of the store (a slower setup, only when needed).
             # The photos near Bob's seat are often among those only far-out hops reach (park3 pair 9)
-            grow = spread_order(gids, S, {p: 1.0 for p in self._carrier.located}, config.target_sparse_photos)
-            self._carry_to([p for p in grow if p not in self._carrier.tried])
-        self.setup_photos = len(self._carrier.tried)  # photos the target was tried in at setup
-        planner.target_points = self._carrier.points()
-        planner.target_ranks = target_ranks(store, dest, dw, tgt, dest_id, planner.target_points,
-                                            config.target_rank_photos)
-        if config.graph_min_shared > 0 and planner.target_points:
-            from peer.guidance.graph import photo_hops, word_hops
-
-            every = {p: planner.words_of(p) for p in store.photo_ids()}
-            hops = photo_hops(gids, S, planner.target_points, config.graph_min_shared)
-            planner.word_hops = word_hops(every, hops)
-        self.setup_s = time.perf_counter() - t0
-        self.steps: list[StepResult] = []
-        self.outcome: str | None = None
-        self._tracker = None
-        self._frame = None
-        self.capture(frame, K=self.K)
+            grow = spread_order(gids, S, {p: 1.0 for p in carrier.located}, config.target_sparse_photos)
+            carried_on = self._carry_to(carrier, [p for p in grow if p not in carrier.tried])
+        return carrier, carried_on
 
     @property
     def step_result(self) -> StepResult:
@@ -167,34 +177,9 @@ class GuidanceSession:
     def done(self) -> bool:
         return self.outcome is not None
 
-    def _photo_check(self, planner: StepPlanner, photos: dict[str, Features]):
-        """check(a, b, p_a, p_b) for peer.guidance.target: the target carried from store photo a to b
-        must obey the two photos' epipolar geometry (a robust F from their descriptor matches and
-        shared words, cached by the planner; the t_k = 0.9 dictionary alone shares too few words
-        between two photos). ``check.has_geometry(a, b)``: whether a and b have such an F."""
-        from peer.geometry.fundamental import epipolar_lines
-        from peer.guidance.target import epipolar_check
-
-        cfg = self.config
-        def pair(a: str, b: str):
-            return planner.photo_pair(a, b, cfg.target_min_f_inliers)
-
-        def check(a: str, b: str, p_a: np.ndarray, p_b: np.ndarray) -> np.ndarray | None:
-            if a not in photos or b not in photos:
-                return p_b  # no geometry to check against (I_d given as an image)
-            tv = pair(a, b)
-            return None if tv is None else epipolar_check(tv, p_a, p_b, cfg.target_check_px)
-
-        def line(a: str, b: str, p_a: np.ndarray) -> np.ndarray | None:
-            tv = pair(a, b) if a in photos and b in photos else None
-            return None if tv is None else epipolar_lines(tv.F, np.asarray(p_a, np.float64).reshape(1, 2))[0]
-
-        check.has_geometry = lambda a, b: a in photos and b in photos and pair(a, b) is not None
-        check.line = line
-        return check
-
     def _word_pairs(self, dest: Features, dw: np.ndarray, t: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-        """Photo id -> (pixels in I_d, pixels in the photo) of the words seen near the target."""
+        """Photo id -> (pixels in I_d (M, 2), pixels in the photo (M, 2)) of the words seen near the
+        target (the store's ``photos_with_word``)."""
         ok = np.flatnonzero(dw >= 0)
         if not len(ok):
             return {}
@@ -205,7 +190,8 @@ class GuidanceSession:
         for i in near:
             try:
                 obs = self.store.photos_with_word(int(dw[i]))
-            except Exception:
+            except (KeyError, ValueError) as exc:  # a store-like without that word: no word pairs
+                log.warning("no observations of word %d: %r", int(dw[i]), exc)
                 return {}
             for pid, _f, xy in obs:
                 a, b = pairs.setdefault(pid, ([], []))
@@ -221,7 +207,7 @@ class GuidanceSession:
         K = self.K if K is None else np.asarray(K, float)
         t0 = time.perf_counter()
         carried = self._carried(frame, K) if self.config.carry_final else None
-        view = _features(frame)
+        view = extract_features(frame)
         res = self.planner.step(view, K)
         if not res.final and res.point is not None and self._carry_on():
             again = self.planner.step(view, K)  # the photos this view overlaps may now hold the target
@@ -240,7 +226,7 @@ class GuidanceSession:
         h, w = frame.shape[:2]
         if res.point is None:
             self.outcome = res.status
-        elif res.final and not res.behind and _centred(res.point, w, h):  # a point behind is never centred
+        elif res.final and not res.behind and in_centre_region(res.point, w, h):  # a point behind is never centred
             self.outcome = "success"
         elif len(self.steps) > self.config.max_steps:
             self.outcome = TOO_MANY_STEPS
@@ -262,8 +248,6 @@ class GuidanceSession:
         want = [p for p in sorted(self.planner.last_links) if p not in c.tried]
         if not want:
             return []
-        from peer.guidance.graph import widest_paths
-
         gids, S = self.planner.shared_graph()
         paths = widest_paths(gids, S, c.sources(), want)
         new: list[str] = []
@@ -271,22 +255,19 @@ class GuidanceSession:
             for p in paths.get(w, [w]):
                 if p not in c.tried and p not in new and len(new) < n:
                     new.append(p)
-        got = self._carry_to(new, max_hops=self.config.carry_on_max_hops)
+        got = self._carry_to(c, new, max_hops=self.config.carry_on_max_hops)
+        if got:
+            self.planner.retarget(c.points(), carried_on=got)
         return [p for p in got if p in self.planner.last_links]
 
-    def _carry_to(self, ids: list[str], max_hops: int | None = None) -> list[str]:
+    def _carry_to(self, carrier: TargetCarrier, ids: list[str], max_hops: int | None = None) -> list[str]:
         """Carry the target on to the store photos ``ids`` (TargetCarrier.extend) after setup's first
-        pass; returns those now holding it. They are not chained to (planner.carried_on): photos
-        reached this late lie near Bob's seat, where rotations that ignore translation err most."""
-        c = self._carrier
+        pass; returns those now holding it. They are not to be chained to (planner.carried_on):
+        photos reached this late lie near Bob's seat, where rotations that ignore translation err most."""
         for p in ids:
-            if p not in c.photos:  # the same dict the epipolar check looks photos up in
-                c.photos[p] = self.planner.features(p)
-        got = c.extend(ids, max_hops=max_hops)
-        if got:
-            self.planner.target_points = c.points()
-            self.planner.carried_on.update(got)
-        return got
+            if p not in carrier.photos:  # the same dict the epipolar check looks photos up in
+                carrier.photos[p] = self._photos.features(p)
+        return carrier.extend(ids, max_hops=max_hops)
 
     def _carried(self, frame: np.ndarray, K: np.ndarray | None) -> StepResult | None:
         """The previous captured view's final answer moved into this newly captured frame by the
@@ -303,10 +284,6 @@ class GuidanceSession:
             # (GuidanceConfig.max_final_sigma_rel): good for the way to turn, not for centring it
             # without a new transfer (park3 pair 0: 127 px std from 2100 px away, centred 0.55 W off)
             return None
-        try:
-            from peer.geometry.homography import transform_lines, transform_points_h
-        except ImportError:
-            return None
         H = self._track(frame)
         if H is None:
             return None
@@ -319,47 +296,30 @@ class GuidanceSession:
         n = float(np.linalg.norm(v))
         rot = None
         if K is not None:
-            from peer.geometry.rotation import axis_angle_to_center
-
             rot = float(axis_angle_to_center(np.asarray(K, float), p, np.array([w / 2.0, h / 2.0]))[1])
         return replace(prev, point=p, in_view=bool(0 <= p[0] < w and 0 <= p[1] < h),
                        inlier_lines=transform_lines(H, prev.inlier_lines),
                        outlier_lines=transform_lines(H, prev.outlier_lines),
                        direction=v / n if n > 1e-9 else np.zeros(2), rotation_deg=rot, extra={})
 
-    def overlay_state(self):
-        """OverlayState of the last captured view (None when peer.live is not available)."""
-        try:
-            from peer.live.overlay import OverlayState, with_frame_status
-        except ImportError:
-            return None
+    def overlay_state(self) -> OverlayState:
+        """OverlayState of the last captured view."""
         r = self.steps[-1]
         st = OverlayState(point=r.point, inlier_lines=r.inlier_lines, outlier_lines=r.outlier_lines,
                           step=len(self.steps) - 1, final=r.final, behind=bool(r.behind))
         h, w = self._frame.shape[:2]
         return with_frame_status(st, w, h)
 
-    def feed(self, frame: np.ndarray):
-        """The overlay state moved into preview frame ``frame`` by the live tracker's homography.
-
-        Without peer.live the state of the captured view is returned un-tracked.
-        """
+    def feed(self, frame: np.ndarray) -> OverlayState:
+        """The overlay state moved into preview frame ``frame`` by the live tracker's homography."""
         state = self.overlay_state()
-        try:
-            from peer.live.overlay import state_in_frame
-        except ImportError:
-            return state
         H = self._track(frame)
         h, w = np.asarray(frame).shape[:2]
         return state_in_frame(state, H, (w, h))
 
     def _track(self, frame: np.ndarray) -> np.ndarray | None:
         """Homography (3, 3) from the last captured view to ``frame`` by the session's live tracker
-        (made on first use from that view), None when tracking is lost or peer.live is absent."""
-        try:
-            from peer.live.tracker import FrameTracker
-        except ImportError:
-            return None
+        (made on first use from that view), None when tracking is lost."""
         if self._tracker is None:
             self._tracker = FrameTracker(self._frame, K=self.K)
         return self._tracker.update(np.asarray(frame))

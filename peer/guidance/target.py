@@ -12,17 +12,23 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from itertools import islice
-from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 
-from peer.geometry.ept import crossing_deg
-from peer.geometry.fundamental import TwoView, epipolar_lines
+from peer.config import GuidanceConfig
+from peer.geometry.ept import crossing_deg, orientation, point_side
+from peer.geometry.fundamental import (
+    GroupedDescriptors,
+    TwoView,
+    epipolar_lines,
+    match_descriptors,
+    match_grouped,
+    two_view,
+)
+from sofa_store.features import Features
 
-if TYPE_CHECKING:
-    from peer.config import GuidanceConfig
-    from sofa_store.features import Features
+_DEFAULT = GuidanceConfig()
 
 
 @dataclass(frozen=True)
@@ -43,17 +49,19 @@ def locate_in_photo(
     target: np.ndarray,
     pair: TwoView,
     *,
-    k_near: int = 16,
-    min_local: int = 6,
-    max_radius_px: float = 250.0,
-    affine_px: float = 4.0,
-    seed: int = 0,
+    min_local: int,
+    max_radius_px: float,
+    seed: int,
+    k_near: int = _DEFAULT.target_k_near,
+    affine_px: float = _DEFAULT.target_affine_px,
     frames: tuple[Features, Features] | None = None,
     min_similar: int = 0,
     min_affine_inliers: int = 0,
     near_px: float = float("inf"),
     near_k: int = 0,
     min_scale_gap: float = 1.0,
+    similar_tol: float = _DEFAULT.target_similar_tol,
+    similar_min_tol_px: float = _DEFAULT.target_similar_min_tol_px,
 ) -> Located | None:
     """Map ``target`` (2,) pixels in image a into image b using the inliers of ``pair`` (a -> b).
 
@@ -64,8 +72,9 @@ def locate_in_photo(
     the nearest matches (at least ``min_similar`` agreeing) gives the point instead; the affine
     needs ``min_affine_inliers`` F inliers (an F with fewer is only trusted with that consensus).
     The point must have ``near_k`` of the correspondences used within ``near_px`` of it in b
-    (``supported_near``). Returns None when the target's neighbourhood is not matched in b (not
-    visible or no texture).
+    (``supported_near``); similarities agree within ``similar_tol`` of b's diagonal (at least
+    ``similar_min_tol_px``). Pixels throughout; the defaults are GuidanceConfig's. Returns None
+    when the target's neighbourhood is not matched in b (not visible or no texture).
     """
     t = np.asarray(target, np.float64).reshape(2)
     d = np.linalg.norm(pair.pts_a - t, axis=1)
@@ -85,7 +94,7 @@ def locate_in_photo(
         got = similar_consensus(t, pair.pts_a[near], pair.pts_b[near],
                                 fa.scales[pair.idx_a[near]], fb.scales[pair.idx_b[near]],
                                 fa.angles[pair.idx_a[near]], fb.angles[pair.idx_b[near]],
-                                tol_px=max(6.0, 0.012 * float(np.hypot(fb.width, fb.height))),
+                                tol_px=max(similar_min_tol_px, similar_tol * float(np.hypot(fb.width, fb.height))),
                                 min_agree=min_similar, min_scale_gap=min_scale_gap)
         if got is None:
             return None
@@ -178,12 +187,12 @@ def locate_local(
     kp_b: np.ndarray,
     desc_b: np.ndarray,
     *,
-    radius_px: float = 250.0,
-    ratio: float = 0.85,
-    k_near: int = 16,
-    min_local: int = 8,
-    affine_px: float = 4.0,
-    seed: int = 0,
+    radius_px: float,
+    min_local: int,
+    ratio: float = _DEFAULT.propagate_ratio,
+    k_near: int = _DEFAULT.target_k_near,
+    affine_px: float = _DEFAULT.target_affine_px,
+    seed: int = _DEFAULT.seed,
     shape_a: tuple[np.ndarray, np.ndarray] | None = None,
     shape_b: tuple[np.ndarray, np.ndarray] | None = None,
     min_similar: int = 0,
@@ -202,9 +211,8 @@ def locate_local(
     and ``min_similar`` > 0, fewer matches may do: ``similar_consensus`` of the nearest ones.
     ``match_sel(rows)``: a faster matcher of those rows of a against b (e.g. within coarse tree
     nodes), returning (positions in rows, rows of b) like ``match_descriptors``, or None (exact).
+    Pixels throughout; the defaults are GuidanceConfig's.
     """
-    from peer.geometry.fundamental import match_descriptors
-
     p = np.asarray(point, np.float64).reshape(2)
     d = np.linalg.norm(np.asarray(kp_a, np.float64) - p, axis=1)
     sim = min_similar > 0 and shape_a is not None and shape_b is not None
@@ -271,10 +279,10 @@ def locate_from_pairs(
     src: np.ndarray,
     dst: np.ndarray,
     *,
-    k_near: int = 16,
-    min_local: int = 6,
-    affine_px: float = 6.0,
-    seed: int = 0,
+    min_local: int,
+    seed: int,
+    k_near: int = _DEFAULT.target_k_near,
+    affine_px: float = _DEFAULT.target_words_affine_px,
     near_px: float = float("inf"),
     near_k: int = 0,
 ) -> Located | None:
@@ -312,8 +320,6 @@ def epipolar_check(pair: TwoView, p_a: np.ndarray, p_b: np.ndarray, tol_px: floa
     snapped onto the line, or None. A local appearance match alone is not enough: repeated
     textures (a tiled wall, a row of arches) give affine-consistent matches on the wrong object.
     """
-    from peer.geometry.ept import orientation, point_side
-
     pa = np.asarray(p_a, np.float64).reshape(2)
     pb = np.asarray(p_b, np.float64).reshape(2)
     line = epipolar_lines(pair.F, pa[None])[0]
@@ -328,7 +334,7 @@ def epipolar_check(pair: TwoView, p_a: np.ndarray, p_b: np.ndarray, tol_px: floa
 
 def _checked(loc: Located | None, check: Check | None, src: str, dst: str, p_src: np.ndarray,
              root: tuple[str, np.ndarray] | None = None,
-             others: list[tuple[str, np.ndarray]] | None = None, max_refs: int = 4,
+             others: list[tuple[str, np.ndarray]] | None = None, max_refs: int = _DEFAULT.check_max_refs,
              pin_deg: float = 0.0) -> Located | None:
     """loc checked against the photo it came from and, when given, against the root photo (the
     target's most reliable observation): one epipolar line leaves the point free along it, and
@@ -402,7 +408,7 @@ def _voted(check: Check, refs: list[tuple[str, np.ndarray]], dst: str, q: np.nda
 
 
 def pinned_direct(direct: dict[str, Located], check: Check, root: str, pin_deg: float,
-                  max_refs: int = 4) -> dict[str, Located]:
+                  max_refs: int = _DEFAULT.check_max_refs) -> dict[str, Located]:
     """The photos matched to I_d (``root``) directly, without those located by a few matches'
     similarities that no second line pins down. Such a point was only snapped onto I_d's line
     (``Located.line``) and is free along it: on park2 an occluded target 3-6 matches placed 136 px
@@ -431,12 +437,12 @@ def propagate(
     located: dict[str, Located],
     features: dict[str, tuple[np.ndarray, np.ndarray]],
     *,
+    min_local: int,
+    radius_px: float,
     affinity: Callable[[str, str], float] | None = None,
-    min_local: int = 10,
-    radius_px: float = 250.0,
     max_hops: int = 3,
     max_attempts: int | None = None,
-    seed: int = 0,
+    seed: int = _DEFAULT.seed,
     check: Check | None = None,
     min_similar: int = 0,
     similar_tol_px: float = 12.0,
@@ -446,6 +452,9 @@ def propagate(
     match: Callable[[str, str, np.ndarray], tuple[np.ndarray, np.ndarray] | None] | None = None,
     pin_deg: float = 0.0,
     start: dict[str, tuple[Located, int]] | None = None,
+    max_refs: int = _DEFAULT.check_max_refs,
+    ratio: float = _DEFAULT.propagate_ratio,
+    k_near: int = _DEFAULT.target_k_near,
 ) -> dict[str, tuple[Located, int]]:
     """Carry the target from the photos where it was found to the other photos, edge by edge.
 
@@ -473,7 +482,7 @@ def propagate(
     # (keypoints, descriptors[, scales, angles]) per photo: with the last two, few matches may do
     shape = {k: (v[2], v[3]) if len(v) >= 4 else None for k, v in features.items()}
     sim = dict(min_similar=min_similar, similar_tol_px=similar_tol_px, near_px=near_px, near_k=near_k,
-               min_scale_gap=min_scale_gap)
+               min_scale_gap=min_scale_gap, ratio=ratio, k_near=k_near)
     tried: set[tuple[str, str]] = set()
     aff = affinity or (lambda a, b: 0.0)
     while todo and budget > 0:
@@ -495,7 +504,7 @@ def propagate(
         kb, db = features[k][:2]
         got = locate_local(src.point, ka, da, kb, db, radius_px=radius_px, min_local=min_local, seed=seed,
                            shape_a=shape[j], shape_b=shape[k], match_sel=_sel(match, j, k), **sim)
-        got = _checked(got, check, j, k, src.point, root, _refs(out), pin_deg=pin_deg)
+        got = _checked(got, check, j, k, src.point, root, _refs(out), max_refs, pin_deg)
         if got is not None:
             out[k] = (got, hop + 1)
             todo.remove(k)
@@ -511,7 +520,7 @@ def propagate(
             got = locate_local(src.point, *features[j][:2], *features[k][:2], radius_px=radius_px,
                                min_local=min_local, seed=seed, shape_a=shape[j], shape_b=shape[k],
                                match_sel=_sel(match, j, k), **sim)
-            got = _checked(got, check, j, k, src.point, root, _refs(out), pin_deg=pin_deg)
+            got = _checked(got, check, j, k, src.point, root, _refs(out), max_refs, pin_deg)
             if got is not None and (best_loc is None or got.n_local > best_loc[0].n_local):
                 best_loc = (got, hop + 1)
         if best_loc is not None:
@@ -528,7 +537,6 @@ def _coarse_matcher(photos: dict[str, Features], cfg: GuidanceConfig):
     without coarse nodes (photos not from peer.guidance.link.index_features) or when turned off."""
     if not cfg.coarse_match:
         return None
-    from peer.geometry.fundamental import GroupedDescriptors, match_grouped
 
     def match(j: str, k: str, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         fj, fk = photos.get(j), photos.get(k)
@@ -536,7 +544,7 @@ def _coarse_matcher(photos: dict[str, Features], cfg: GuidanceConfig):
         if coarse is None or getattr(fk, "coarse", None) is None or not len(rows):
             return None
         a = GroupedDescriptors.build(fj.descriptors_float()[rows], fj.nodes(1)[rows], len(coarse.centroids))
-        return match_grouped(a, fk.layout(cfg.coarse_view_nodes, keep=False), ratio=0.85, mutual=False)
+        return match_grouped(a, fk.layout(cfg.coarse_view_nodes, keep=False), ratio=cfg.propagate_ratio, mutual=False)
 
     return match
 
@@ -581,10 +589,7 @@ def carry_targets(
     with hops and rises with local agreement. ``check`` (see ``propagate``) verifies every location
     carried photo to photo, and those from I_d's words when I_d is a store photo.
     """
-    from peer.config import GuidanceConfig
-    from peer.geometry.fundamental import two_view
-
-    cfg = config or GuidanceConfig()
+    cfg = config or _DEFAULT
     t = np.asarray(target, np.float64).reshape(2)
     if not (np.all(np.isfinite(t))):
         raise ValueError(f"target must be a finite pixel, got {target}")
@@ -605,7 +610,9 @@ def carry_targets(
         if pair is None:
             continue
         loc = locate_in_photo(t, pair, min_local=cfg.target_min_local,
-                              max_radius_px=cfg.target_radius * diag, seed=cfg.seed,
+                              max_radius_px=cfg.target_radius * diag, seed=cfg.seed, k_near=cfg.target_k_near,
+                              affine_px=cfg.target_affine_px, similar_tol=cfg.target_similar_tol,
+                              similar_min_tol_px=cfg.target_similar_min_tol_px,
                               frames=(dest, f) if sim else None, min_similar=cfg.target_min_similar,
                               min_affine_inliers=cfg.target_min_f_inliers, near_k=cfg.target_near_k,
                               min_scale_gap=cfg.target_similar_scale_gap,
@@ -617,14 +624,15 @@ def carry_targets(
         if pid in direct or pid not in photos:
             continue
         f = photos[pid]
-        loc = locate_from_pairs(t, src, dst, min_local=cfg.target_min_local, seed=cfg.seed, near_k=cfg.target_near_k,
+        loc = locate_from_pairs(t, src, dst, min_local=cfg.target_min_local, seed=cfg.seed, k_near=cfg.target_k_near,
+                                affine_px=cfg.target_words_affine_px, near_k=cfg.target_near_k,
                                 near_px=cfg.target_near_share * float(np.hypot(f.width, f.height)))
         if dest_photo_id is not None:
-            loc = _checked(loc, check, dest_photo_id, pid, t)
+            loc = _checked(loc, check, dest_photo_id, pid, t, max_refs=cfg.check_max_refs)
         if loc is not None:
             direct[pid] = loc
     if check is not None and dest_photo_id is not None:
-        direct = pinned_direct(direct, check, dest_photo_id, cfg.target_pin_deg)
+        direct = pinned_direct(direct, check, dest_photo_id, cfg.target_pin_deg, cfg.check_max_refs)
     carrier = TargetCarrier(direct, photos, cfg, affinity, check)
     carrier.extend(ids)
     return carrier
@@ -655,20 +663,21 @@ class TargetCarrier:
             self._feats[pid] = (f.keypoints.astype(np.float64), f.descriptors_float(), f.scales, f.angles)
         keep = set(self.located) | set(self.direct) | set(new)
         feats = {p: self._feats[p] for p in keep if p in self._feats}
+        # lengths relative to the median diagonal of these photos (none: nothing to carry to)
         diags = [np.hypot(self.photos[p].width, self.photos[p].height) for p in feats]
         d = float(np.median(diags)) if diags else 0.0
         # a hop by few matches' similarities only when it can be checked (two epipolar lines)
         sim = cfg.target_min_similar if self.check is not None else 0
         before = set(self.located)
         self.located = propagate(
-            self.direct, feats, affinity=self.affinity, min_local=max(cfg.target_min_local, 10),
-            radius_px=cfg.target_radius * d if diags else 250.0,
+            self.direct, feats, affinity=self.affinity, min_local=cfg.propagate_min_local,
+            radius_px=cfg.target_radius * d,
             max_hops=cfg.propagate_rounds if max_hops is None else max_hops, seed=cfg.seed,
             check=self.check, match=_coarse_matcher(self.photos, cfg), min_similar=sim,
-            similar_tol_px=0.012 * d if diags else 12.0, near_k=cfg.target_near_k,
+            similar_tol_px=cfg.target_similar_tol * d, near_k=cfg.target_near_k,
             min_scale_gap=cfg.target_similar_scale_gap,
-            near_px=cfg.target_near_share * d if diags else float("inf"), pin_deg=cfg.target_pin_deg,
-            start=self.located)
+            near_px=cfg.target_near_share * d, pin_deg=cfg.target_pin_deg,
+            start=self.located, max_refs=cfg.check_max_refs, ratio=cfg.propagate_ratio, k_near=cfg.target_k_near)
         return sorted(set(self.located) - before)
 
     def sources(self) -> list[str]:

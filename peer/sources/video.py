@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from peer.sources.base import ImageSource, SourcePhoto
@@ -15,8 +16,6 @@ class VideoSource(ImageSource):
     ) -> None:
         """src: file/URL, or a webcam index ("0"); the first n_photos frames taken every `every` frames
         are shared as photos."""
-        import cv2
-
         if isinstance(src, str) and src.isdigit():
             src = int(src)
         self._cv2 = cv2

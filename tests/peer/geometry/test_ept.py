@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 import pytest
-from _camera_util import look_at_y_down
+from _camera_util import look_at_y_down, oriented_world
 
 from peer.geometry.camera import Camera, fundamental_from_cameras
 from peer.geometry.ept import intersect, transfer_point
@@ -106,30 +106,9 @@ def test_real_cameras_occluded_point(shared_data):
 _K = np.array([[1000.0, 0, 640], [0, 1000.0, 360], [0, 0, 1]])
 
 
-def _look(c, at, K=_K):
-    return look_at_y_down(c, at, K)
-
-
 def _oriented_world(seed: int = 0):
-    """Bob's view at the origin looking +z; four photos 16 m behind him looking +z as well (they see
-    the scene in front of Bob and the plaza behind him); scene points in front of everyone."""
-    from peer.geometry.camera import fundamental_from_cameras
-    from peer.geometry.fundamental import TwoView
-
-    rng = np.random.default_rng(seed)
-    view = _look(np.zeros(3), [0.0, 0.0, 10.0])
-    photos = {f"p{i}": _look(np.array([dx, 0.5, -16.0]), [dx * 0.5, 0.0, 10.0]) for i, dx in enumerate((-6, -2, 3, 7))}
-    scene = np.c_[rng.uniform(-4, 4, 300), rng.uniform(-2, 2, 300), rng.uniform(8, 14, 300)]
-    links = {}
-    for k, (pid, ph) in enumerate(photos.items()):
-        F = fundamental_from_cameras(ph, view) * (-1.0) ** k  # the sign of an estimated F is arbitrary
-        pa, za = ph.project(scene)
-        pb, zb = view.project(scene)
-        ok = (za > 0) & (zb > 0)
-        n = int(ok.sum())
-        links[pid] = TwoView(F=F / np.linalg.norm(F), idx_a=np.arange(n), idx_b=np.arange(n), pts_a=pa[ok],
-                             pts_b=pb[ok], n_putative=n)
-    return view, photos, links
+    """tests/_camera_util.oriented_world with this file's K (shared with test_planner)."""
+    return oriented_world(_K, seed)
 
 
 @pytest.mark.parametrize("X, behind", [((1.0, 0.5, 9.0), False), ((2.0, 0.3, -8.0), True), ((-5.0, 1.0, -3.0), True)])

@@ -10,6 +10,7 @@ import json
 
 import numpy as np
 import pytest
+from _camera_util import oriented_world
 
 from peer.config import GuidanceConfig
 from peer.features import extract_features, read_image
@@ -143,13 +144,11 @@ def test_a_target_behind_the_view_turns_the_other_way():
     """Ground truth (synthetic cameras): P_T 150 degrees to Bob's left, behind his image plane.
     The transfer's pixel is the mirror image (to the right); the step must say behind, point the
     arrow left, give the true rotation (> 90 deg) and never call the point in view."""
-    from test_ept import _oriented_world
-
     from peer.geometry.rotation import direction
     from peer.guidance.planner import _result
     from peer.guidance.support import transfer_supported
 
-    view, photos, links = _oriented_world()
+    view, photos, links = oriented_world(np.array([[1000.0, 0, 640], [0, 1000.0, 360], [0, 0, 1]]))
     ang = np.radians(150.0)
     d_cam = np.array([-np.sin(ang), -0.1, np.cos(ang)])  # camera frame: x right, y down, z forward
     X = view.center + view.R.T @ d_cam * 8.0
