@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 import pytest
-from _camera_util import look_at_y_down, oriented_world
+from _camera_util import oriented_world
 
 from peer.geometry.camera import Camera, fundamental_from_cameras
 from peer.geometry.ept import intersect, transfer_point
