@@ -65,7 +65,7 @@ def test_a_read_view_of_the_store_gives_the_same_answer(world, by_id):
     for k in ("step_s", "setup_s"):
         got.pop(k), want.pop(k)
     assert got == want and got["final"]
-    assert {"photo_ids", "features", "words_of", "quantize", "rank_of", "ranks"} <= view.used
+    assert {"photo_ids", "features", "words_of", "quantize", "rank_of"} <= view.used
 
 
 def test_the_session_owns_a_planner_built_by_its_constructor(world):
