@@ -13,12 +13,14 @@ import argparse
 import json
 import sys
 import time
+import uuid
 from dataclasses import replace
 from pathlib import Path
 
-from peer.commands.peer import add_session_arguments, secret_of
+from peer.commands.session_options import add_session_arguments, secret_of
 from peer.config import NetworkConfig
 from peer.net import zenoh_config
+from peer.net.node import Peer
 from protocol import GuidanceDone, keys
 
 
@@ -61,10 +63,6 @@ def describe(msg, t: float) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    import uuid
-
-    from peer.net.node import Peer
-
     keys.split_global_photo_id(args.photo)
     secret = secret_of(args)
     net = replace(NetworkConfig(), keep_jpegs=False)

@@ -2,6 +2,7 @@
 
     havealook peer --session S --secret K [--listen E] [--connect E] [--mode peer|client|router]
                    (--world SCENE --seat N | --photos DIR | --video SRC) [--db FILE]
+                   [--guidance FIELD=VALUE ...]
 
 It publishes its photos, keeps a replica of everyone's, answers look requests with guidance on
 its camera, and runs until SIGINT/SIGTERM (or --duration seconds). One line on stdout when ready:
@@ -11,34 +12,25 @@ its camera, and runs until SIGINT/SIGTERM (or --duration seconds). One line on s
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import signal
 import sys
 import threading
 import time
+import uuid
 from dataclasses import replace
 
-from peer.config import NetworkConfig
+from peer.commands.session_options import add_session_arguments, secret_of
+from peer.config import FeatureConfig, GuidanceConfig, NetworkConfig
 from peer.net import zenoh_config
+from peer.net.node import Peer
+from peer.net.secret import SECRET_ENV
+from peer.sources.base import ImageSource
+from peer.sources.options import SourceOptions
+from peer.sources.options import make_source as source_from_options
 
-SECRET_ENV = "HAVEALOOK_SECRET"
-
-
-def add_session_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--session", required=True, help="session name, [A-Za-z0-9_-]")
-    p.add_argument(
-        "--secret",
-        default=None,
-        help=f"session join secret (default: ${SECRET_ENV}); every message is HMAC-signed with it",
-    )
-    zenoh_config.add_arguments(p)
-
-
-def secret_of(args: argparse.Namespace) -> str:
-    secret = args.secret if args.secret is not None else os.environ.get(SECRET_ENV, "")
-    if not secret:
-        raise ValueError(f"a session secret is required (--secret or ${SECRET_ENV})")
-    return secret
+__all__ = ["SECRET_ENV", "add_session_arguments", "guidance_config", "make_source", "register", "run", "secret_of"]
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -63,6 +55,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=float, default=None, help="leave after this many seconds")
     p.add_argument("--max-features", type=int, default=None, help="SIFT features per own photo (default: config)")
     p.add_argument(
+        "--guidance",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="a GuidanceConfig field for the look requests this peer answers (repeatable), e.g. max_steps=4",
+    )
+    p.add_argument(
         "--exit-with-parent",
         action="store_true",
         help="leave when the process that started this one dies (scripted runs never leak peers)",
@@ -71,34 +70,48 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def make_source(args: argparse.Namespace):
-    if args.photos:
-        from peer.sources.folder import FolderSource
+def make_source(args: argparse.Namespace) -> ImageSource:
+    """The image source the options name (--photos, --video or --world and its seat options)."""
+    return source_from_options(
+        SourceOptions(
+            photos=args.photos,
+            video=args.video,
+            world=args.world,
+            seat=args.seat,
+            seats=args.seats,
+            photos_per_seat=args.photos_per_peer,
+            seed=args.seed,
+        )
+    )
 
-        return FolderSource(args.photos)
-    if args.video:
-        from peer.sources.video import VideoSource
 
-        return VideoSource(args.video)
-    from peer.sources.base import load_source
-
-    kwargs = {"scene": args.world, "seat": args.seat, "seed": args.seed}
-    if args.seats is not None:
-        kwargs["seats"] = args.seats
-    if args.photos_per_peer is not None:
-        kwargs["photos_per_seat"] = args.photos_per_peer
-    return load_source("world", **kwargs)
+def guidance_config(overrides: list[str]) -> GuidanceConfig:
+    """GuidanceConfig with "field=value" overrides, each value parsed as its field's default is
+    typed (bool: true/false/1/0); ValueError naming an unknown field or a bad value."""
+    base = GuidanceConfig()
+    fields = {f.name for f in dataclasses.fields(base)}
+    changes: dict[str, object] = {}
+    for item in overrides:
+        name, sep, text = item.partition("=")
+        name = name.strip().replace("-", "_")
+        if not sep or name not in fields:
+            raise ValueError(f"--guidance {item!r}: expected FIELD=VALUE with a GuidanceConfig field")
+        default = getattr(base, name)
+        if isinstance(default, bool):
+            if text.lower() not in ("true", "false", "1", "0"):
+                raise ValueError(f"--guidance {item!r}: expected true or false")
+            changes[name] = text.lower() in ("true", "1")
+        else:
+            changes[name] = type(default)(text)
+    return replace(base, **changes)
 
 
 def run(args: argparse.Namespace) -> int:
-    import uuid
-
-    from peer.net.node import Peer
-
     secret = secret_of(args)
     peer_id = args.peer_id or f"p{uuid.uuid4().hex[:8]}"
     net = replace(NetworkConfig(), keep_jpegs=not args.no_jpegs)
     zconf = zenoh_config.config_from_args(args, net)
+    guidance = guidance_config(args.guidance)
     db = args.db or f"{peer_id}.sqlite"
     stop = threading.Event()
 
@@ -110,8 +123,6 @@ def run(args: argparse.Namespace) -> int:
     source = make_source(args)
     fconf = None
     if args.max_features is not None:
-        from peer.config import FeatureConfig
-
         fconf = replace(FeatureConfig(), max_features=int(args.max_features))
     with Peer(
         args.session,
@@ -123,9 +134,10 @@ def run(args: argparse.Namespace) -> int:
         net=net,
         status_path=args.status,
         feature_config=fconf,
+        guidance=guidance,
     ) as peer:
         own = peer.publish_source_photos(should_stop=stop.is_set)
-        print(f"ready {peer_id} photos={len(own)} zid={peer._z.zid()}", flush=True)
+        print(f"ready {peer_id} photos={len(own)} zid={peer.zid()}", flush=True)
         end = None if args.duration is None else time.monotonic() + args.duration
         parent = os.getppid()
         while not stop.wait(0.2):

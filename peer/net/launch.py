@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from peer.commands.peer import SECRET_ENV
+from peer.net.secret import SECRET_ENV
 from peer.net.zenoh_config import free_port
 
 

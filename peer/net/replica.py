@@ -1,0 +1,614 @@
+"""The store replica of a peer: every photo of the session, ingested exactly once.
+
+What it owns
+- The have-set (global ids in the store, JPEGs on disk) and the ingest queue. Features arrive live
+  (subscriber), from catch-up fetches, as copies from other replicas and as the peer's own photos
+  (same sealed bytes as everyone else's): each is deduplicated by global id BEFORE it is opened,
+  then verified, decoded and checked against its key; the photos among one batch taken from the
+  queue (up to NetworkConfig.ingest_batch_max messages) go into the store in ONE transaction
+  (Store.add_photos).
+- Rebuild scheduling: not per photo; once no photo has arrived for rebuild_debounce_s, a due
+  rebuild (the store's policy) or a settle rebuild (photos added since the last one) is prepared
+  in a background thread (Store.prepare_rebuild, no lock held: the store answers from its current
+  dictionary meanwhile) and installed by the ingest thread when it is prepared.
+- Serving copies: every OTHER peer's photo it holds is served on copy/<me>/<peer>/<photo>, rebuilt
+  from the store and sealed, from a serving thread (store reads may wait for an ingest batch: not
+  in Zenoh's threads). ``held()`` lists them for PeerInfo.held.
+- Catch-up: a PeerInfo listing ids it lacks makes it fetch exactly those (one get per key, again
+  after REFETCH_AFTER_S); a photo whose publisher is not present is fetched from one replica
+  that holds it, one at a time. Ingest is idempotent: a copy racing the original changes nothing.
+- Status state: what the status file says about the store (generation, words, fingerprint, ...).
+
+Threads and the lock
+- ingest thread (``ingest-<me>``): opens the Store, is its only writer (add_photos,
+  install_rebuild), runs the catch-up and the rebuild scheduling; everything not listed under
+  ``_lock`` below is touched by it alone.
+- rebuild thread (``rebuild-<me>``, while a rebuild is prepared): only Store.prepare_rebuild,
+  then hands the result to the ingest thread through its queue.
+- serving thread (``serve-<me>``): reads the store (the Store's own lock makes each read atomic).
+- Zenoh threads: ``enqueue`` / ``on_info`` / ``ask_info`` only queue.
+- ``_lock`` (one, short holds, never around store calls): guards ``_have``, ``_have_jpeg``,
+  ``_queued``, ``_seen_keys``, ``last_receive_time``, ``ingest_times``, ``_store_stats``,
+  ``_store_state``, ``_rebuilding``: the state other threads read (status, look requests,
+  the heartbeat, serving).
+- ``store_lock``: the guidance read lock, see ``read_view``.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import queue
+import sqlite3
+import threading
+import time
+from collections.abc import Callable
+from contextlib import AbstractContextManager
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import zenoh
+
+from peer.config import NetworkConfig
+from peer.net.photos import features_message, store_features
+from peer.net.wire import Counters, Wire
+from protocol import PeerInfo, PhotoFeatures, PhotoPublished, ProtocolError, keys
+from protocol.limits import MAX_LIST
+from sofa_store import Store
+from sofa_store.store import PreparedRebuild, RebuildCancelled
+
+log = logging.getLogger("havealook.peer")
+
+REFETCH_AFTER_S = 15.0  # a fetch not answered by then may be asked again
+# what a store call may raise on bad input or a broken / closed file (a bug elsewhere still raises)
+STORE_ERRORS = (sqlite3.Error, OSError, ValueError, KeyError)
+# what the rebuild pipeline may raise besides those (numerical failures inside numpy / OpenCV)
+REBUILD_ERRORS = (*STORE_ERRORS, np.linalg.LinAlgError, cv2.error, MemoryError)
+
+
+class Replica:
+    """The store replica of peer ``peer_id`` (see the module docstring)."""
+
+    def __init__(
+        self,
+        peer_id: str,
+        session: str,
+        db: str,
+        *,
+        net: NetworkConfig,
+        store_config: Any,
+        jpeg_dir: Path | None,
+        counters: Counters,
+        closing: threading.Event,
+        present: Callable[[], set[str]],
+        on_tick: Callable[[], None],
+    ) -> None:
+        self.peer_id = peer_id
+        self.session = session
+        self.db = db
+        self.net = net
+        self.store_config = store_config
+        self.jpeg_dir = jpeg_dir
+        self.counters = counters
+        self._closing = closing
+        self._present = present  # ids of the other peers present now
+        self._on_tick = on_tick  # called by the ingest thread after each batch and when idle (status)
+        self.wire: Wire | None = None  # set by start()
+        self._lock = threading.Lock()
+        self.store_lock = threading.RLock()
+        self._ingest_q: queue.Queue = queue.Queue()
+        self._serve_q: queue.Queue = queue.Queue()  # copy/ queries waiting for the serving thread
+        self._ready = threading.Event()
+        self._store_error: str | None = None
+        self._store: Store | None = None  # opened and closed by the ingest thread
+        self._threads: list[threading.Thread] = []
+        # under _lock
+        self._have: set[str] = set()  # global ids in the store
+        self._have_jpeg: set[str] = set()
+        self._queued: dict[str, int] = {}  # key -> messages for it waiting in the ingest queue
+        self._seen_keys: set[str] = set()  # distinct features keys received (before verification)
+        self.last_receive_time: float | None = None  # wall time a new features key last arrived
+        self.ingest_times: dict[str, float] = {}  # global id -> wall time it was ingested
+        self._store_stats: dict[str, Any] = {}
+        self._store_state: dict[str, Any] = {}  # generation, words, fingerprint, unsettled, ... (status)
+        self._rebuilding = False  # a rebuild is being prepared in the background (or waits to be installed)
+        # ingest thread only
+        self._asked: dict[str, float] = {}  # key -> monotonic time a fetch was sent
+        self._infos: dict[str, PeerInfo] = {}
+        self._last_added = -1e9  # monotonic time photos were last stored (debounce of rebuilds)
+        self._last_rebuild_end = -1e9  # monotonic time the last background rebuild ended
+        self.rebuilds = 0  # background rebuilds installed
+        self._rebuild_thread: threading.Thread | None = None
+        self._pending_rebuild: PreparedRebuild | None = None  # prepared, waiting for guidance to end
+        self._guiding = False  # a guidance session reads the store: no rebuild installed then
+
+    # --- lifecycle ---------------------------------------------------------------------------------
+
+    def start(self, wire: Wire, serve_copies: bool) -> None:
+        """Open the store in the ingest thread (RuntimeError if it fails); then the serving thread."""
+        self.wire = wire
+        t = threading.Thread(target=self._ingest_loop, name=f"ingest-{self.peer_id}", daemon=True)
+        self._threads.append(t)
+        t.start()
+        if not self._ready.wait(60) or self._store_error is not None:
+            raise RuntimeError(f"the store {self.db} did not open: {self._store_error or 'timeout'}")
+        if serve_copies:
+            sv = threading.Thread(target=self._serve_loop, name=f"serve-{self.peer_id}", daemon=True)
+            self._threads.append(sv)
+            sv.start()
+
+    def stop(self) -> None:
+        """Ask the threads to end (the caller has set ``closing``)."""
+        self._ingest_q.put(None)
+        self._serve_q.put(None)
+
+    def join(self, timeout_s: float, rebuild_timeout_s: float) -> None:
+        for t in self._threads:
+            t.join(timeout=timeout_s)
+        if self._rebuild_thread is not None:
+            self._rebuild_thread.join(timeout=rebuild_timeout_s)  # it stops at its next stage
+
+    # --- what arrives (Zenoh threads, the publisher: queue only) -----------------------------------
+
+    def enqueue(self, kind: str, key: str, payload: bytes) -> None:
+        """Queue a photo/features/copy message for the ingest thread; remember its key as in flight."""
+        with self._lock:
+            self._queued[key] = self._queued.get(key, 0) + 1
+            if kind == "features" and key not in self._seen_keys:
+                self._seen_keys.add(key)  # transport figure: distinct feature sets that reached us
+                self.last_receive_time = time.time()
+        self._ingest_q.put((kind, key, payload))
+
+    def on_info(self, key: str, payload: bytes) -> None:
+        self._ingest_q.put(("info", key, payload))
+
+    def ask_info(self, peer_id: str) -> None:
+        """Catch up with a peer that appeared: fetch its PeerInfo (then what it lists that we lack)."""
+        self._ingest_q.put(("ask_info", peer_id, b""))
+
+    def on_copy_query(self, query: Any) -> None:
+        self._serve_q.put(query)
+
+    def _on_reply(self, kind: str, key: str, payload: bytes) -> None:
+        if kind in ("features", "photo", "copy"):
+            self.enqueue(kind, key, payload)
+        else:
+            self._ingest_q.put((kind, key, payload))
+
+    # --- queries of the replica (any thread) -------------------------------------------------------
+
+    def has(self, gid: str) -> bool:
+        with self._lock:
+            return gid in self._have
+
+    def in_flight(self, key: str) -> bool:
+        with self._lock:
+            return key in self._queued
+
+    def photo_ids(self) -> list[str]:
+        with self._lock:
+            return sorted(self._have)
+
+    def count(self) -> int:
+        with self._lock:
+            return len(self._have)
+
+    def held(self) -> list[str]:
+        """Global ids of other peers' photos in this replica, sorted."""
+        mine = self.peer_id + "."
+        with self._lock:
+            return sorted(g for g in self._have if not g.startswith(mine))
+
+    def held_for_info(self) -> tuple[str, ...]:
+        return tuple(self.held()[:MAX_LIST])
+
+    def status(self) -> dict[str, Any]:
+        """The replica's part of the peer's status."""
+        with self._lock:
+            return {
+                "photos": sorted(self._have),
+                "n_photos": len(self._have),
+                "jpegs": len(self._have_jpeg),
+                "store": dict(self._store_stats),
+                "store_state": dict(self._store_state),
+                "last_ingest_time": max(self.ingest_times.values(), default=None),
+                "received_keys": len(self._seen_keys),
+                "last_receive_time": self.last_receive_time,
+            }
+
+    # --- for the responder ---------------------------------------------------------------------------
+
+    def read_view(self) -> tuple[Any, AbstractContextManager]:
+        """(store to read, lock to hold around each guidance setup/step), or (None, ...) when the
+        store is closed. The lock keeps ingest out of a step; a rebuild is not installed while
+        ``guiding`` is set."""
+        return self._store, self.store_lock
+
+    def rebuild_awaited(self) -> bool:
+        """Whether a rebuild is due, being prepared or waiting to be installed."""
+        store = self._store
+        with self._lock:
+            rebuilding = self._rebuilding
+        return rebuilding or self._pending_rebuild is not None or (store is not None and store.rebuild_due())
+
+    def set_guiding(self, on: bool) -> None:
+        """A guidance session reads the store from now (True) or no more (False)."""
+        self._guiding = on
+
+    # --- ingest thread -----------------------------------------------------------------------------
+
+    def _open_store(self) -> Store:
+        if self.store_config is not None:
+            return Store(self.db, config=self.store_config)
+        return Store(self.db)
+
+    def _ingest_loop(self) -> None:
+        store = None
+        try:
+            store = self._open_store()
+        except STORE_ERRORS as exc:
+            self._store_error = f"{type(exc).__name__}: {exc}"
+            log.error("store %s did not open: %s", self.db, self._store_error)
+        finally:
+            if store is None:  # start() must not wait for a store that is not coming
+                self._store_error = self._store_error or "the store raised"
+                self._ready.set()
+        if store is None:
+            return
+        self._store = store
+        try:
+            have = set(store.photo_ids())
+            stats = _safe_stats(store)
+            jpegs: set[str] = set()
+            if self.jpeg_dir is not None:
+                self.jpeg_dir.mkdir(parents=True, exist_ok=True)
+                jpegs = {p.stem for p in self.jpeg_dir.glob("*.jpg")}
+            with self._lock:
+                self._have, self._have_jpeg, self._store_stats = have, jpegs, stats
+            self._ready.set()
+            self._refresh_store_state(store)
+            while True:
+                try:
+                    item = self._ingest_q.get(timeout=self.net.status_interval_s)
+                except queue.Empty:
+                    self._maybe_rebuild(store)
+                    self._on_tick()
+                    continue
+                items = [item]
+                while item is not None and len(items) < max(1, self.net.ingest_batch_max):
+                    try:
+                        item = self._ingest_q.get_nowait()
+                    except queue.Empty:
+                        break
+                    items.append(item)
+                if items[-1] is None or self._closing.is_set():
+                    # Closing: leave the backlog (nothing of it is stored yet; catch-up fetches it
+                    # next time) rather than outlive the caller's grace period.
+                    break
+                self._ingest_items(store, items)
+                self._maybe_rebuild(store)
+                # rate-limited (status_interval_s); also while a backlog is ingested, or the
+                # status file (what launchers watch for convergence) lags by the whole backlog
+                self._on_tick()
+        finally:
+            self._ready.set()
+            with self.store_lock:
+                stats = _safe_stats(store)
+                with self._lock:
+                    self._store_stats = stats
+                self._store = None
+                store.close()
+
+    def _ingest_items(self, store: Store, items: list[tuple[str, str, Any]]) -> None:
+        """Handle what the ingest thread took from its queue: control messages one by one, the
+        photos among them in one store transaction."""
+        batch: list[tuple[str, str, PhotoFeatures]] = []  # (global id, key, message)
+        feature_keys = []
+        try:
+            for kind, key, payload in items:
+                if kind in ("features", "copy"):
+                    feature_keys.append(key)
+                    try:
+                        r = self._open_features(kind, key, payload, {g for g, _, _ in batch})
+                    except (ValueError, TypeError, KeyError) as exc:  # one bad message must not stop the replica
+                        self.counters.add("ingest_errors")
+                        log.exception("ingest of %s failed: %s", key, exc)
+                        continue
+                    if r is not None:
+                        batch.append(r)
+                    continue
+                try:
+                    if kind == "rebuilt":
+                        self._install_rebuild(store, payload)
+                    else:
+                        self._ingest_one(store, kind, key, payload)
+                except (*STORE_ERRORS, zenoh.ZError) as exc:  # one bad item must not stop the replica
+                    self.counters.add("ingest_errors")
+                    log.exception("ingest of %s %s failed: %s", kind, key, exc)
+                finally:
+                    if kind == "photo":
+                        self._unqueue(key)
+            if batch:
+                try:
+                    self._store_batch(store, batch)
+                except STORE_ERRORS as exc:  # a store error: anti-entropy fetches them again
+                    self.counters.add("ingest_errors", len(batch))
+                    log.exception("ingest of %d photos failed: %s", len(batch), exc)
+        finally:
+            for key in feature_keys:
+                self._unqueue(key)
+
+    def _unqueue(self, key: str) -> None:
+        with self._lock:
+            n = self._queued.pop(key, 1) - 1
+            if n > 0:
+                self._queued[key] = n
+
+    def _open_features(
+        self, kind: str, key: str, payload: bytes, pending: set[str]
+    ) -> tuple[str, str, PhotoFeatures] | None:
+        """Check a features (or copy) message against its key: (global id, key, message), or None
+        (a duplicate, or rejected and logged)."""
+        assert self.wire is not None
+        self.counters.add("received")
+        parsed = self.wire.parse(key)
+        if parsed is None:
+            return None
+        k, ids = parsed
+        if k != kind:
+            self.wire.reject(key, ProtocolError(f"a {kind} arrived on a {k} key"))
+            return None
+        origin = ids if kind == "features" else ids[1:]  # copy/<relay>/<peer>/<photo>
+        gid = keys.global_photo_id(*origin)
+        # Dedup before verifying/decoding: a photo arrives live, from catch-up, from heartbeats...
+        if self.has(gid) or gid in pending:
+            self.counters.add("duplicates")
+            return None
+        r = self.wire.open(key, payload, kind, PhotoFeatures)
+        if r is None:
+            return None
+        msg = r[0]
+        if (msg.peer_id, msg.photo_id) != tuple(origin):
+            self.wire.reject(key, ProtocolError(f"{kind} message for {msg.peer_id}.{msg.photo_id} on key of {gid}"))
+            return None
+        return gid, key, msg
+
+    def _store_batch(self, store: Store, batch: list[tuple[str, str, PhotoFeatures]]) -> None:
+        """Ingest checked photos in one transaction (one by one if one of them is refused)."""
+        assert self.wire is not None
+        items = []
+        for gid, _, msg in batch:
+            meta = dict(msg.meta)
+            meta.update({"peer": msg.peer_id, "photo": msg.photo_id, "timestamp": msg.timestamp})
+            items.append((gid, store_features(msg), msg.K, meta))
+        rebuild = None if not self.net.background_rebuild else False
+        stored: list[str] = []
+        try:
+            with self.store_lock:
+                store.add_photos(items, rebuild=rebuild)
+            stored = [b[0] for b in batch]
+        except ValueError:
+            for (gid, key, _), it in zip(batch, items, strict=True):
+                try:
+                    with self.store_lock:
+                        store.add_photos([it], rebuild=rebuild)
+                    stored.append(gid)
+                except ValueError as exc:  # same id, other content: keep what we have
+                    self.wire.reject(key, ProtocolError(f"conflicting content for {gid}: {exc}"))
+        now = time.time()
+        with self._lock:
+            self._have.update(stored)
+            for gid in stored:
+                self.ingest_times[gid] = now
+        self.counters.add("ingested", len(stored))
+        if stored:
+            self._last_added = time.monotonic()
+            log.debug("ingested %d photos (%s ...)", len(stored), stored[0])
+        self._refresh_store_state(store)
+
+    def _ingest_one(self, store: Store, kind: str, key: str, payload: bytes) -> None:
+        assert self.wire is not None
+        if kind == "ask_info":
+            if not self._closing.is_set():
+                self.wire.get(keys.info(self.session, key), self._on_reply, self.net.catchup_timeout_s)
+            return
+        if kind == "info":
+            r = self.wire.open(key, payload, "info", PeerInfo)
+            if r is None:
+                return
+            info, (pid,) = r
+            if info.peer_id != pid:
+                self.wire.reject(key, ProtocolError("peer info does not match its key"))
+                return
+            if pid != self.peer_id:
+                self._infos[pid] = info
+                self._fetch_missing(info)
+            return
+        if kind != "photo":
+            raise ValueError(f"unknown ingest item {kind!r}")
+        self.counters.add("received")
+        parsed = self.wire.parse(key)
+        if parsed is None:
+            return
+        k, ids = parsed
+        if k != kind:
+            self.wire.reject(key, ProtocolError(f"a {kind} arrived on a {k} key"))
+            return
+        gid = keys.global_photo_id(*ids)
+        with self._lock:
+            dup = gid in self._have_jpeg
+        if dup:
+            self.counters.add("duplicates")
+            return
+        r = self.wire.open(key, payload, kind, PhotoPublished)
+        if r is None:
+            return
+        msg = r[0]
+        if (msg.peer_id, msg.photo_id) != tuple(ids):
+            self.wire.reject(key, ProtocolError(f"{kind} message for {msg.peer_id}.{msg.photo_id} on key of {gid}"))
+            return
+        assert self.jpeg_dir is not None
+        tmp = self.jpeg_dir / f".{gid}.tmp"
+        tmp.write_bytes(msg.jpeg)
+        os.replace(tmp, self.jpeg_dir / f"{gid}.jpg")
+        with self._lock:
+            self._have_jpeg.add(gid)
+        self.counters.add("jpegs")
+
+    def _fetch_missing(self, info: PeerInfo) -> None:
+        """Fetch what a PeerInfo lists that this replica lacks (see the module docstring)."""
+        assert self.wire is not None
+        now = time.monotonic()
+        for pid in info.photo_ids:
+            gid = keys.global_photo_id(info.peer_id, pid)
+            with self._lock:
+                wanted = [("features", keys.features(self.session, info.peer_id, pid), gid in self._have)]
+                if self.jpeg_dir is not None:
+                    wanted.append(("photo", keys.photo(self.session, info.peer_id, pid), gid in self._have_jpeg))
+            for _, key, have in wanted:
+                if have or self.in_flight(key) or now - self._asked.get(key, -1e9) < REFETCH_AFTER_S:
+                    continue
+                self._asked[key] = now
+                self.wire.get(key, self._on_reply, self.net.catchup_timeout_s)
+        if not self.net.serve_copies or not info.held:
+            return
+        present = self._present()
+        for gid in info.held:
+            if self.has(gid):
+                continue
+            origin, pid = keys.split_global_photo_id(gid)
+            # the publisher serves its own photos; a copy only for one that is not here (any more)
+            if origin == self.peer_id or origin in present:
+                continue
+            tag = "copy:" + gid  # one replica at a time for a photo, another after REFETCH_AFTER_S
+            if now - self._asked.get(tag, -1e9) < REFETCH_AFTER_S:
+                continue
+            self._asked[tag] = now
+            self.wire.get(keys.copy(self.session, info.peer_id, origin, pid), self._on_reply, self.net.catchup_timeout_s)
+
+    # --- dictionary rebuilds (debounced, in the background) -------------------------------------------
+
+    def _maybe_rebuild(self, store: Store) -> None:
+        """Start a background rebuild once the burst is over (see the module docstring)."""
+        if self._pending_rebuild is not None and not self._guiding:
+            self._install_rebuild(store, self._pending_rebuild)
+        with self._lock:
+            rebuilding = self._rebuilding
+        if not self.net.background_rebuild or rebuilding or self._closing.is_set():
+            return
+        if self._pending_rebuild is not None:
+            return
+        now = time.monotonic()
+        if now - self._last_added < self.net.rebuild_debounce_s:
+            return
+        if not store.rebuild_due():
+            if not self.net.settle_rebuild or store.unsettled() == 0 or len(store) < 2:
+                return
+            last = store.last_build_s if np.isfinite(store.last_build_s) else 0.0
+            if now - self._last_rebuild_end < self.net.settle_gap_factor * last:
+                return
+        with self._lock:
+            self._rebuilding = True
+        self._refresh_store_state(store)
+        # not a daemon: a thread killed inside OpenCV at interpreter exit aborts the process; close()
+        # cancels it (between stages) and joins it
+        t = threading.Thread(target=self._rebuild_worker, args=(store,), name=f"rebuild-{self.peer_id}")
+        self._rebuild_thread = t
+        t.start()
+
+    def _rebuild_worker(self, store: Store) -> None:
+        rb = None
+        try:
+            rb = store.prepare_rebuild(cancel=self._closing.is_set)
+        except RebuildCancelled:
+            return
+        except REBUILD_ERRORS as exc:
+            log.exception("rebuild failed: %s", exc)
+        self._ingest_q.put(("rebuilt", "", rb))
+
+    def _install_rebuild(self, store: Store, rb: PreparedRebuild | None) -> None:
+        with self._lock:
+            self._rebuilding = False
+        self._last_rebuild_end = time.monotonic()
+        if rb is None:
+            return
+        if self._guiding:  # installed once the guidance session ends (_maybe_rebuild)
+            self._pending_rebuild = rb
+            return
+        self._pending_rebuild = None
+        with self.store_lock:
+            ok = store.install_rebuild(rb)
+        if ok:
+            self.rebuilds += 1
+            log.info("rebuilt the dictionary of %d photos in %.2f s", len(rb.ids), rb.seconds)
+        self._refresh_store_state(store)
+
+    def _refresh_store_state(self, store: Store) -> None:
+        """What the status file says about the store (cheap: no Kendall figures)."""
+        with self._lock:
+            rebuilding = self._rebuilding
+        try:
+            words = len(store.ranks()[0])
+            state = {
+                "photos": len(store),
+                "generation": int(store.generation),
+                "words": words,
+                "fingerprint": store.fingerprint(),
+                "unsettled": int(store.unsettled()),
+                "rebuilding": rebuilding,
+                "rebuilds": self.rebuilds,
+                "last_build_s": float(store.last_build_s) if np.isfinite(store.last_build_s) else None,
+                "time": time.time(),
+            }
+        except STORE_ERRORS as exc:  # a store without a dictionary yet
+            log.debug("store state: %s", exc)
+            state = {"error": str(exc), "rebuilding": rebuilding, "time": time.time()}
+        with self._lock:
+            self._store_state = state
+
+    # --- serving copies (serving thread) ---------------------------------------------------------
+
+    def _serve_loop(self) -> None:
+        """Answer copy/<me>/... queries (store reads may wait for an ingest batch: not in Zenoh's threads)."""
+        while True:
+            query = self._serve_q.get()
+            if query is None or self._closing.is_set():
+                return
+            try:
+                Wire.reply(query, self._matching_copies(query))
+            except zenoh.ZError as exc:  # closing, or the querier went away
+                log.debug("copy query not answered: %s", exc)
+
+    def _matching_copies(self, query: Any) -> list[tuple[str, bytes]]:
+        """(copy key, sealed PhotoFeatures rebuilt from the store) of held photos the query asks for."""
+        store, wire = self._store, self.wire
+        if store is None or wire is None:
+            return []
+        ke = query.key_expr
+        out = []
+        for gid in self.held():
+            origin, pid = keys.split_global_photo_id(gid)
+            key = keys.copy(self.session, self.peer_id, origin, pid)
+            if not ke.intersects(key):
+                continue
+            try:
+                feats, K, meta = store.features(gid), store.photo_K(gid), dict(store.photo_meta(gid) or {})
+            except STORE_ERRORS as exc:  # closed meanwhile
+                log.debug("copy of %s not served: %s", gid, exc)
+                continue
+            # the ingest added peer/photo/timestamp to the sender's meta: give the original back
+            ts = meta.pop("timestamp", 0.0)
+            meta.pop("peer", None)
+            meta.pop("photo", None)
+            out.append((key, wire.seal(features_message(origin, pid, feats, K, meta, timestamp=ts))))
+        return out
+
+
+def _safe_stats(store: Store) -> dict[str, Any]:
+    try:
+        st = store.stats()
+        return {k: (v if isinstance(v, int | float | str | bool) or v is None else str(v)) for k, v in st.items()}
+    except STORE_ERRORS as exc:  # a store without a dictionary yet may not have every figure
+        return {"error": str(exc)}

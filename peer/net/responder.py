@@ -1,0 +1,314 @@
+"""Answers look requests: guidance on this peer's camera towards another peer's photo.
+
+A LookRequest (opened and checked by the wire) is queued for the guidance thread, one at a time.
+For each: "cannot help" with the reason (no camera, photo not in the store), or an ACCEPTED update
+at once (a guidance step takes seconds), a bounded wait for a due rebuild (so guidance runs on the
+rebuilt dictionary, not the interim one of a burst), then a GuidanceSession built from the peer's
+GuidanceConfig on a read view of the store, driven by the image source's closed loop
+(``ImageSource.guide``). Every step it takes is streamed as a GuidanceUpdate (with an overlay
+JPEG drawn on the captured view), the end as a GuidanceDone. A Cancelled for the request (or the
+peer closing) stops it at its next step.
+
+Runs in the guidance thread only (``guide-<me>``), never in the ingest path: the store is read
+through ``Replica.read_view``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import threading
+import time
+from contextlib import AbstractContextManager
+from typing import Any
+
+import cv2
+import numpy as np
+import zenoh
+
+from peer.config import GuidanceConfig, NetworkConfig
+from peer.guidance import GuidanceSession
+from peer.live.overlay import draw_overlay, in_centre_region
+from peer.net.photos import encode_jpeg
+from peer.net.replica import Replica
+from peer.net.wire import Wire
+from peer.sources.base import ImageSource
+from protocol import Cancelled, GuidanceDone, GuidanceUpdate, LookRequest, ProtocolError, keys
+
+log = logging.getLogger("havealook.peer")
+
+ACCEPTED = "accepted"  # state of the first update a responder sends: it has started guidance
+MAX_OVERLAY_BYTES = 400_000  # a larger overlay JPEG is not sent (the update goes without it)
+
+
+class _Stop(Exception):
+    """Raised inside a guidance loop when the request was cancelled or the peer is closing."""
+
+
+class Responder:
+    """The guidance thread of peer ``peer_id`` and the look/cancel messages that feed it."""
+
+    def __init__(
+        self,
+        wire: Wire,
+        replica: Replica,
+        source: ImageSource | None,
+        *,
+        peer_id: str,
+        guidance: GuidanceConfig,
+        net: NetworkConfig,
+        closing: threading.Event,
+    ) -> None:
+        self.wire = wire
+        self.replica = replica
+        self.source = source
+        self.peer_id = peer_id
+        self.session = wire.session
+        self.guidance = guidance
+        self.net = net
+        self._closing = closing
+        self._q: queue.Queue = queue.Queue()  # LookRequests waiting for the guidance thread
+        self._lock = threading.Lock()  # guards _cancelled (written from Zenoh's threads)
+        self._cancelled: set[str] = set()
+        self._thread = threading.Thread(target=self._loop, name=f"guide-{peer_id}", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._q.put(None)
+
+    def join(self, timeout_s: float) -> None:
+        if self._thread.is_alive():
+            self._thread.join(timeout=timeout_s)
+
+    # --- Zenoh callbacks (short) -----------------------------------------------------------------
+
+    def on_look(self, sample: Any) -> None:
+        r = self.wire.open_sample(sample, "look", LookRequest)
+        if r is None:
+            return
+        msg, (requester, rid) = r
+        if msg.requester != requester or msg.request_id != rid:
+            self.wire.reject(str(sample.key_expr), ProtocolError("look request does not match its key"))
+            return
+        if requester != self.peer_id:
+            self._q.put(msg)
+
+    def on_cancel(self, sample: Any) -> None:
+        r = self.wire.open_sample(sample, "cancel", Cancelled)
+        if r is not None:
+            with self._lock:
+                self._cancelled.add(r[0].request_id)
+
+    def cancelled(self, request_id: str) -> bool:
+        with self._lock:
+            return request_id in self._cancelled
+
+    def check(self, req: LookRequest) -> None:
+        """Raise _Stop when ``req`` was cancelled or the peer is closing."""
+        if self._closing.is_set() or self.cancelled(req.request_id):
+            raise _Stop()
+
+    # --- guidance thread ----------------------------------------------------------------------------
+
+    def _loop(self) -> None:
+        while True:
+            req = self._q.get()
+            if req is None or self._closing.is_set():
+                return
+            try:
+                self._answer(req)
+            except _Stop:
+                self._send_done(req, "cancelled" if self.cancelled(req.request_id) else "peer closing")
+            # The thread's outermost loop: whatever a session raises (numerical failures in numpy,
+            # OpenCV, the store) ends that request with its error sent to the requester, never the
+            # thread that answers the next one.
+            except Exception as exc:
+                log.exception("guidance for %s failed", req.request_id)
+                self._send_done(req, f"error: {type(exc).__name__}: {exc}"[:500])
+            finally:
+                self.replica.set_guiding(False)
+
+    def _answer(self, req: LookRequest) -> None:
+        if self.cancelled(req.request_id):
+            self._send_done(req, "cancelled")
+            return
+        if self.source is None:
+            self._cannot(req, "cannot help: this peer has no camera")
+            return
+        if not self.replica.has(req.photo_id):
+            self._cannot(req, f"cannot help: photo {req.photo_id} is not in my store")
+            return
+        # Tell the requester at once that this peer is on it (a guidance step takes seconds).
+        self._put_answer(req, GuidanceUpdate(req.request_id, self.peer_id, ACCEPTED, 0, timestamp=time.time()))
+        if self.replica.read_view()[0] is None:
+            self._cannot(req, "cannot help: my store is closed")
+            return
+        self._wait_for_rebuild(req)
+        # from here on no rebuild is installed until this session ends (word ids change with one)
+        self.replica.set_guiding(True)
+        view, lock = self.replica.read_view()
+        if view is None:
+            self._cannot(req, "cannot help: my store is closed")
+            return
+        source = self.source
+        holder: dict[str, _ReportingSession] = {}
+
+        def make_session(frame: np.ndarray) -> _ReportingSession:
+            with lock:
+                inner = GuidanceSession(view, frame, source.K, req.photo_id, target=req.target, config=self.guidance)
+            holder["s"] = _ReportingSession(self, req, inner, frame, lock)
+            return holder["s"]
+
+        ended = source.guide(make_session, max_steps=self.net.max_guidance_steps)
+        s = holder.get("s")
+        if s is None:
+            self._cannot(req, f"cannot help: {ended}")
+            return
+        outcome = s.outcome if s.done else str(ended)
+        res = s.step_result
+        try:
+            detail = json.dumps(source.report())
+        except (TypeError, ValueError) as exc:
+            detail = f"report failed: {exc}"
+        self._send_done(
+            req,
+            outcome,
+            steps=s.step,
+            centred=s.last_centred,
+            support=tuple(getattr(res, "support", ()) or ()),
+            detail=detail,
+        )
+
+    def _wait_for_rebuild(self, req: LookRequest) -> None:
+        """Right after a burst the dictionary is the interim one (built from the first photos, words
+        not yet cleaned) and a rebuild is due or running: wait for it (bounded), so guidance runs on
+        the rebuilt store. The requester already has its "accepted" update."""
+        end = time.monotonic() + self.net.look_wait_rebuild_s
+        while time.monotonic() < end and not self._closing.is_set() and not self.cancelled(req.request_id):
+            if not self.replica.rebuild_awaited():
+                return
+            time.sleep(0.1)
+
+    # --- answers ----------------------------------------------------------------------------------------
+
+    def _put_answer(self, req: LookRequest, msg: GuidanceUpdate | GuidanceDone) -> None:
+        self.wire.put(keys.answer(self.session, req.request_id, self.peer_id), msg)
+
+    def _send_done(
+        self,
+        req: LookRequest,
+        outcome: str,
+        steps: int = 0,
+        centred: bool = False,
+        support: tuple[str, ...] = (),
+        detail: str = "",
+    ) -> None:
+        done = GuidanceDone(
+            req.request_id,
+            self.peer_id,
+            outcome[:500],
+            steps=steps,
+            centred=centred,
+            support=tuple(str(s) for s in support)[:64],
+            detail=detail[:4000],
+            timestamp=time.time(),
+        )
+        try:
+            self._put_answer(req, done)
+        except zenoh.ZError as exc:  # closing
+            log.debug("done not sent: %s", exc)
+
+    def _cannot(self, req: LookRequest, reason: str) -> None:
+        """A peer that cannot help says why: one update with the reason, then done."""
+        self._put_answer(req, GuidanceUpdate(req.request_id, self.peer_id, reason, 0, timestamp=time.time()))
+        self._send_done(req, reason)
+
+    def send_update(self, req: LookRequest, res: Any, frame: np.ndarray, step: int, inner: Any) -> bool:
+        """Stream one step (its result ``res`` on the captured view ``frame`` (H, W[, 3]) uint8);
+        returns whether the target is centred in this view."""
+        h, w = frame.shape[:2]
+        point = getattr(res, "point", None)
+        point = None if point is None else tuple(float(v) for v in np.asarray(point, float).reshape(2))
+        if point is not None and not all(np.isfinite(point)):
+            point = None
+        centred = False
+        overlay = None
+        try:
+            centred = bool(getattr(res, "final", False)) and in_centre_region(
+                None if point is None else np.array(point), w, h
+            )
+            state = inner.feed(frame)
+            overlay = encode_jpeg(draw_overlay(frame, state), self.net.overlay_quality, self.net.overlay_width)
+        except (cv2.error, ValueError) as exc:  # overlay is a nicety; guidance still goes on
+            log.debug("overlay not drawn: %s: %s", type(exc).__name__, exc)
+        direction = getattr(res, "direction", None)
+        if direction is not None:
+            d = np.asarray(direction, float).reshape(-1)
+            direction = tuple(float(v) for v in d[:2]) if d.size >= 2 and np.all(np.isfinite(d[:2])) else None
+        rot = getattr(res, "rotation_deg", None)
+        conf = getattr(res, "confidence", None)
+        rot = float(rot) if rot is not None and np.isfinite(rot) else None
+        conf = float(conf) if conf is not None and np.isfinite(conf) else None
+        if overlay is not None and len(overlay) > MAX_OVERLAY_BYTES:
+            overlay = None
+        self._put_answer(
+            req,
+            GuidanceUpdate(
+                req.request_id,
+                self.peer_id,
+                str(getattr(res, "status", "?"))[:500],
+                step,
+                direction=direction,
+                rotation_deg=rot,
+                centred=centred,
+                point=point,
+                confidence=conf,
+                overlay_jpeg=overlay,
+                timestamp=time.time(),
+            ),
+        )
+        return centred
+
+
+class _ReportingSession:
+    """Wraps a GuidanceSession: every step it takes is streamed to the requester as a GuidanceUpdate.
+    The session's first step (taken by its constructor) is streamed as step 0."""
+
+    def __init__(
+        self, responder: Responder, req: LookRequest, inner: GuidanceSession, frame: np.ndarray,
+        lock: AbstractContextManager,
+    ) -> None:
+        self.responder, self.req, self.inner, self._lock = responder, req, inner, lock
+        self.step = 0
+        self.last_centred = False
+        with lock:
+            self.last_centred = responder.send_update(req, inner.step_result, frame, 0, inner)
+
+    @property
+    def step_result(self) -> Any:
+        return self.inner.step_result
+
+    @property
+    def done(self) -> bool:
+        return bool(self.inner.done)
+
+    @property
+    def outcome(self) -> str:
+        return str(self.inner.outcome)
+
+    def feed(self, frame: np.ndarray) -> Any:
+        self.responder.check(self.req)
+        with self._lock:
+            return self.inner.feed(frame)
+
+    def capture(self, frame: np.ndarray) -> Any:
+        self.responder.check(self.req)
+        with self._lock:
+            res = self.inner.capture(frame)
+        self.step += 1
+        with self._lock:
+            self.last_centred = self.responder.send_update(self.req, res, frame, self.step, self.inner)
+        return res
