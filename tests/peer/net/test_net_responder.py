@@ -1,0 +1,150 @@
+"""The responder off the ingest path, and the network path using the peer's GuidanceConfig.
+
+Real Zenoh on 127.0.0.1: an in-process responding Peer with a fixed camera (lund-door photos), a
+bystander asking, and a raw session putting bursts of signed features (synthetic photos) at the
+responder's replica.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import zenoh
+from _net_util import SECRET, SESSION, lund_photos, raw_session
+
+from peer.config import GuidanceConfig, NetworkConfig
+from peer.guidance import TOO_MANY_STEPS
+from peer.net.launch import wait_until
+from peer.net.node import ACCEPTED, Peer
+from peer.net.photos import features_message
+from peer.net.zenoh_config import free_port, make_config
+from peer.sources.base import ImageSource, SourcePhoto
+from protocol import keys, seal, session_key
+from simulations.store_synth import make_scene
+from sofa_store import StoreConfig
+
+pytestmark = [pytest.mark.network, pytest.mark.slow, pytest.mark.realdata]
+
+BURST = 100  # photos in one burst
+# no rebuild becomes due after the first build (a rebuild would compete with the measured ingest,
+# and a look waits for a due one): the bursts and the look meet the same dictionary
+QUIET_STORE = replace(StoreConfig(), rebuild_growth=1e9, rebuild_fit_drop=0.0)
+QUIET_NET = replace(NetworkConfig(), settle_rebuild=False, keep_jpegs=False)
+
+
+class StillSource(ImageSource):
+    """Shares ``images``; its camera shows ``view`` and cannot turn (a guidance of one step)."""
+
+    kind = "still"
+    live = False
+
+    def __init__(self, images: list[np.ndarray], view: np.ndarray, prefix: str) -> None:
+        self.images, self.view, self.prefix = images, view, prefix
+
+    def photos(self) -> list[SourcePhoto]:
+        return [SourcePhoto(f"{self.prefix}{i:02d}", img) for i, img in enumerate(self.images)]
+
+    def frame(self) -> np.ndarray:
+        return self.view
+
+
+def _seed_conf() -> tuple[str, object]:
+    seed = f"tcp/127.0.0.1:{free_port()}"
+    return seed, make_config("peer", [seed], [])
+
+
+def _ready(p: Peer, n: int) -> None:
+    assert p.wait_for_photos(n, 120), p.status()
+    assert wait_until(lambda: (p.status()["store_state"].get("words") or 0) > 0, 60), p.status()["store_state"]
+
+
+def _burst(z, tag: str, scene) -> list[str]:
+    """Put BURST signed features messages from peer "burst" (photos burst.<tag>NNN); their global ids."""
+    key = session_key(SESSION, SECRET)
+    msgs = [
+        (keys.features(SESSION, "burst", f"{tag}{i:03d}"), seal(key, features_message("burst", f"{tag}{i:03d}", f, None, {})))
+        for i, f in enumerate(scene.features[:BURST])
+    ]
+    for k, sealed in msgs:
+        z.put(k, sealed, congestion_control=zenoh.CongestionControl.BLOCK)  # never dropped
+    return [keys.global_photo_id("burst", f"{tag}{i:03d}") for i in range(BURST)]
+
+
+def _ingest_rate(p: Peer, gids: list[str], t0: float) -> float:
+    """Photos per second the replica stored, from the first put (wall time t0) to the last ingest."""
+    assert wait_until(lambda: all(g in p.ingest_times for g in gids), 120), len(p.photo_ids())
+    return len(gids) / max(max(p.ingest_times[g] for g in gids) - t0, 1e-6)
+
+
+def test_a_look_does_not_block_ingest(shared_data) -> None:
+    """A look request whose guidance setup runs while a burst of 100 photos arrives: the replica
+    stores the burst at least half as fast as the same burst without a look (measured in the
+    same test, before and after)."""
+    imgs = lund_photos(shared_data, list(range(12)))
+    scene = make_scene(n_photos=BURST, n_points=1500, max_features=300, seed=3)
+    seed, conf = _seed_conf()
+    src = StillSource(imgs[:11], imgs[11], "l")
+    with Peer(SESSION, SECRET, "resp", zconf=conf, source=src, net=QUIET_NET, store_config=QUIET_STORE) as resp:
+        resp.publish_source_photos()
+        _ready(resp, 11)
+        z = raw_session(seed)
+        try:
+            with Peer(SESSION, SECRET, "asker", zconf=make_config("peer", ["tcp/127.0.0.1:0"], [seed]),
+                      replica=False) as asker:
+                assert wait_until(lambda: "resp" in asker.present(), 20)
+                time.sleep(0.5)
+                t0 = time.time()
+                before = _ingest_rate(resp, _burst(z, "a", scene), t0)
+                h = asker.look("resp.l00")
+                assert wait_until(lambda: "resp" in h.updates, 30), h.summary()
+                assert h.updates["resp"][0].state == ACCEPTED
+                t0 = time.time()  # the guidance setup starts now (no rebuild to wait for)
+                during = _ingest_rate(resp, _burst(z, "b", scene), t0)
+                ingest_s = max(resp.ingest_times.values()) - t0
+                assert h.wait(120), h.summary()
+                setup_s = h.first_step_s["resp"] - h.first_update_s["resp"]
+                after = _ingest_rate(resp, _burst(z, "c", scene), time.time())
+                print(f"\ningest photos/s: before {before:.1f}, during the look {during:.1f}, after {after:.1f}; "
+                      f"burst ingested in {ingest_s:.2f} s, look accepted -> first step {setup_s:.2f} s, "
+                      f"outcome {h.done['resp'].outcome!r}")
+                h.close()
+        finally:
+            z.close()
+    assert h.done["resp"].steps == 0 and h.done["resp"].outcome  # guidance ran (one view, no turn)
+    assert setup_s > ingest_s, "the burst was not ingested during the guidance setup"
+    assert during >= 0.5 * min(before, after), (before, during, after)
+
+
+def test_responder_uses_the_peers_guidance_config(shared_data) -> None:
+    """Two responders with the same camera answer the same look; the one whose GuidanceConfig
+    allows no step beyond the first view ends with "too many steps", the other as a static camera."""
+    imgs = lund_photos(shared_data, [0, 1, 2, 3, 4], scale=0.25)
+    seed, conf = _seed_conf()
+    tight = replace(GuidanceConfig(), max_steps=0)
+    # the camera shows the destination itself; the target at its top-left: found, not centred
+    target = (0.15 * imgs[0].shape[1], 0.15 * imgs[0].shape[0])
+    with Peer(SESSION, SECRET, "ref", zconf=conf, source=StillSource(imgs[:2], imgs[0], "r"), net=QUIET_NET) as ref:
+        with Peer(SESSION, SECRET, "tight", zconf=make_config("peer", ["tcp/127.0.0.1:0"], [seed]),
+                  source=StillSource(imgs[2:], imgs[0], "t"), net=QUIET_NET, guidance=tight) as tp:
+            ref.publish_source_photos()
+            tp.publish_source_photos()
+            for p in (ref, tp):
+                _ready(p, 5)
+            with Peer(SESSION, SECRET, "asker", zconf=make_config("peer", ["tcp/127.0.0.1:0"], [seed]),
+                      replica=False) as asker:
+                assert wait_until(lambda: asker.present() >= {"ref", "tight"}, 20)
+                time.sleep(0.5)
+                h = asker.look("ref.r00", target=target)
+                assert h.wait(120), h.summary()
+                done = dict(h.done)
+                steps = {who: [u.state for u in ups] for who, ups in h.updates.items()}
+                h.close()
+    print(f"\noutcomes: {({w: d.outcome for w, d in done.items()})}, updates: {steps}")
+    for who in ("ref", "tight"):
+        assert steps[who][0] == ACCEPTED and len(steps[who]) == 2, steps  # accepted, then the first step
+        assert steps[who][1] == steps["ref"][1]  # the same first step on the same view
+    assert done["tight"].outcome == TOO_MANY_STEPS
+    assert done["ref"].outcome.startswith("static source")
