@@ -181,3 +181,7 @@ class NetworkConfig:
     #                                    running rebuild, so guidance does not run on an interim dictionary
     serve_copies: bool = True  # serve every photo this replica holds on copy/<me>/... and list them
     #                            in PeerInfo.held: late joiners get the photos of peers that have left
+    guidance_yield_s: float = 0.25  # photos first: while the replica ingests, each store read of a
+    #                                 guidance session waits up to this for the ingest to go idle
+    #                                 (one GIL: a session computing beside a burst halved its rate)
+    guidance_yield_budget_s: float = 5.0  # ... at most this much waiting per look request (0: never wait)

@@ -186,7 +186,8 @@ class Peer:
         # Subscribers before the token: whoever sees us present can already reach us.
         if self.replica:
             # remote only: own photos reach the own store directly (same bytes), not a second time via Zenoh
-            w.subscribe_raw(keys.features_all(s), lambda k, p: self._replica.enqueue("features", k, p), remote_only=True)
+            rep = self._replica
+            w.subscribe_raw(keys.features_all(s), lambda k, p: rep.enqueue("features", k, p), remote_only=True)
             w.subscribe_raw(keys.infos(s), self._replica.on_info)
         w.subscribe(keys.looks(s), self._responder.on_look)
         w.subscribe(keys.cancels(s), self._responder.on_cancel)

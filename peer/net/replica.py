@@ -27,11 +27,17 @@ Threads and the lock
   then hands the result to the ingest thread through its queue.
 - serving thread (``serve-<me>``): reads the store (the Store's own lock makes each read atomic).
 - Zenoh threads: ``enqueue`` / ``on_info`` / ``ask_info`` only queue.
-- ``_lock`` (one, short holds, never around store calls): guards ``_have``, ``_have_jpeg``,
-  ``_queued``, ``_seen_keys``, ``last_receive_time``, ``ingest_times``, ``_store_stats``,
-  ``_store_state``, ``_rebuilding``: the state other threads read (status, look requests,
-  the heartbeat, serving).
-- ``store_lock``: the guidance read lock, see ``read_view``.
+- guidance thread (Responder): ``read_view()`` hands it ``Store.snapshot()``, a read-only view
+  that stays valid and unchanged while the store ingests or installs a rebuild: guidance takes
+  no lock, and a rebuild need not wait for guidance to end (the session keeps its view and the
+  word ids of its generation).
+- ``_lock`` (the one lock; short holds, never around a store call): guards ``_have``,
+  ``_have_jpeg``, ``_queued``, ``_seen_keys``, ``last_receive_time``, ``ingest_times``,
+  ``_store_stats``, ``_store_state``, ``_rebuilding``: the state other threads read (status,
+  look requests, the heartbeat, serving, Zenoh's callbacks).
+- The Store's own lock (inside sofa_store) makes each store call atomic.
+- ``_idle`` (an Event, no lock): set while the ingest thread waits on an empty queue; guidance
+  reads wait on it (bounded, ``wait_idle``) so that a burst is stored first.
 """
 
 from __future__ import annotations
@@ -43,7 +49,6 @@ import sqlite3
 import threading
 import time
 from collections.abc import Callable
-from contextlib import AbstractContextManager
 from pathlib import Path
 from typing import Any
 
@@ -56,7 +61,7 @@ from peer.net.photos import features_message, store_features
 from peer.net.wire import Counters, Wire
 from protocol import PeerInfo, PhotoFeatures, PhotoPublished, ProtocolError, keys
 from protocol.limits import MAX_LIST
-from sofa_store import Store
+from sofa_store import Store, StoreView
 from sofa_store.store import PreparedRebuild, RebuildCancelled
 
 log = logging.getLogger("havealook.peer")
@@ -97,10 +102,10 @@ class Replica:
         self._on_tick = on_tick  # called by the ingest thread after each batch and when idle (status)
         self.wire: Wire | None = None  # set by start()
         self._lock = threading.Lock()
-        self.store_lock = threading.RLock()
         self._ingest_q: queue.Queue = queue.Queue()
         self._serve_q: queue.Queue = queue.Queue()  # copy/ queries waiting for the serving thread
         self._ready = threading.Event()
+        self._idle = threading.Event()  # set while the ingest thread waits on an empty queue
         self._store_error: str | None = None
         self._store: Store | None = None  # opened and closed by the ingest thread
         self._threads: list[threading.Thread] = []
@@ -121,8 +126,6 @@ class Replica:
         self._last_rebuild_end = -1e9  # monotonic time the last background rebuild ended
         self.rebuilds = 0  # background rebuilds installed
         self._rebuild_thread: threading.Thread | None = None
-        self._pending_rebuild: PreparedRebuild | None = None  # prepared, waiting for guidance to end
-        self._guiding = False  # a guidance session reads the store: no rebuild installed then
 
     # --- lifecycle ---------------------------------------------------------------------------------
 
@@ -220,22 +223,21 @@ class Replica:
 
     # --- for the responder ---------------------------------------------------------------------------
 
-    def read_view(self) -> tuple[Any, AbstractContextManager]:
-        """(store to read, lock to hold around each guidance setup/step), or (None, ...) when the
-        store is closed. The lock keeps ingest out of a step; a rebuild is not installed while
-        ``guiding`` is set."""
-        return self._store, self.store_lock
+    def read_view(self) -> StoreView | None:
+        """A read-only view of the store as it is now (None when the store is closed)."""
+        store = self._store
+        return None if store is None else store.snapshot()
+
+    def wait_idle(self, timeout_s: float) -> bool:
+        """Wait up to timeout_s for the ingest thread to have nothing queued; whether it has."""
+        return self._idle.wait(timeout_s)
 
     def rebuild_awaited(self) -> bool:
-        """Whether a rebuild is due, being prepared or waiting to be installed."""
+        """Whether a rebuild is due, or being prepared and not yet installed."""
         store = self._store
         with self._lock:
             rebuilding = self._rebuilding
-        return rebuilding or self._pending_rebuild is not None or (store is not None and store.rebuild_due())
-
-    def set_guiding(self, on: bool) -> None:
-        """A guidance session reads the store from now (True) or no more (False)."""
-        self._guiding = on
+        return rebuilding or (store is not None and store.rebuild_due())
 
     # --- ingest thread -----------------------------------------------------------------------------
 
@@ -270,12 +272,15 @@ class Replica:
             self._ready.set()
             self._refresh_store_state(store)
             while True:
+                if self._ingest_q.empty():
+                    self._idle.set()
                 try:
                     item = self._ingest_q.get(timeout=self.net.status_interval_s)
                 except queue.Empty:
                     self._maybe_rebuild(store)
                     self._on_tick()
                     continue
+                self._idle.clear()
                 items = [item]
                 while item is not None and len(items) < max(1, self.net.ingest_batch_max):
                     try:
@@ -294,12 +299,12 @@ class Replica:
                 self._on_tick()
         finally:
             self._ready.set()
-            with self.store_lock:
-                stats = _safe_stats(store)
-                with self._lock:
-                    self._store_stats = stats
-                self._store = None
-                store.close()
+            self._idle.set()
+            stats = _safe_stats(store)
+            with self._lock:
+                self._store_stats = stats
+            self._store = None
+            store.close()
 
     def _ingest_items(self, store: Store, items: list[tuple[str, str, Any]]) -> None:
         """Handle what the ingest thread took from its queue: control messages one by one, the
@@ -386,14 +391,12 @@ class Replica:
         rebuild = None if not self.net.background_rebuild else False
         stored: list[str] = []
         try:
-            with self.store_lock:
-                store.add_photos(items, rebuild=rebuild)
+            store.add_photos(items, rebuild=rebuild)
             stored = [b[0] for b in batch]
         except ValueError:
             for (gid, key, _), it in zip(batch, items, strict=True):
                 try:
-                    with self.store_lock:
-                        store.add_photos([it], rebuild=rebuild)
+                    store.add_photos([it], rebuild=rebuild)
                     stored.append(gid)
                 except ValueError as exc:  # same id, other content: keep what we have
                     self.wire.reject(key, ProtocolError(f"conflicting content for {gid}: {exc}"))
@@ -486,19 +489,16 @@ class Replica:
             if now - self._asked.get(tag, -1e9) < REFETCH_AFTER_S:
                 continue
             self._asked[tag] = now
-            self.wire.get(keys.copy(self.session, info.peer_id, origin, pid), self._on_reply, self.net.catchup_timeout_s)
+            copy_key = keys.copy(self.session, info.peer_id, origin, pid)
+            self.wire.get(copy_key, self._on_reply, self.net.catchup_timeout_s)
 
     # --- dictionary rebuilds (debounced, in the background) -------------------------------------------
 
     def _maybe_rebuild(self, store: Store) -> None:
         """Start a background rebuild once the burst is over (see the module docstring)."""
-        if self._pending_rebuild is not None and not self._guiding:
-            self._install_rebuild(store, self._pending_rebuild)
         with self._lock:
             rebuilding = self._rebuilding
         if not self.net.background_rebuild or rebuilding or self._closing.is_set():
-            return
-        if self._pending_rebuild is not None:
             return
         now = time.monotonic()
         if now - self._last_added < self.net.rebuild_debounce_s:
@@ -534,12 +534,7 @@ class Replica:
         self._last_rebuild_end = time.monotonic()
         if rb is None:
             return
-        if self._guiding:  # installed once the guidance session ends (_maybe_rebuild)
-            self._pending_rebuild = rb
-            return
-        self._pending_rebuild = None
-        with self.store_lock:
-            ok = store.install_rebuild(rb)
+        ok = store.install_rebuild(rb)  # a guidance session keeps its own view meanwhile
         if ok:
             self.rebuilds += 1
             log.info("rebuilt the dictionary of %d photos in %.2f s", len(rb.ids), rb.seconds)

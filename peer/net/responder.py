@@ -9,8 +9,9 @@ GuidanceConfig on a read view of the store, driven by the image source's closed 
 JPEG drawn on the captured view), the end as a GuidanceDone. A Cancelled for the request (or the
 peer closing) stops it at its next step.
 
-Runs in the guidance thread only (``guide-<me>``), never in the ingest path: the store is read
-through ``Replica.read_view``.
+Runs in the guidance thread only (``guide-<me>``), never in the ingest path: the session is built
+and stepped on ``Replica.read_view()`` (Store.snapshot(), taken when guidance starts) with no
+lock held, so ingest, rebuilds and copies go on while a look is being answered.
 """
 
 from __future__ import annotations
@@ -20,7 +21,6 @@ import logging
 import queue
 import threading
 import time
-from contextlib import AbstractContextManager
 from typing import Any
 
 import cv2
@@ -35,6 +35,7 @@ from peer.net.replica import Replica
 from peer.net.wire import Wire
 from peer.sources.base import ImageSource
 from protocol import Cancelled, GuidanceDone, GuidanceUpdate, LookRequest, ProtocolError, keys
+from sofa_store import StoreView
 
 log = logging.getLogger("havealook.peer")
 
@@ -128,8 +129,6 @@ class Responder:
             except Exception as exc:
                 log.exception("guidance for %s failed", req.request_id)
                 self._send_done(req, f"error: {type(exc).__name__}: {exc}"[:500])
-            finally:
-                self.replica.set_guiding(False)
 
     def _answer(self, req: LookRequest) -> None:
         if self.cancelled(req.request_id):
@@ -143,23 +142,23 @@ class Responder:
             return
         # Tell the requester at once that this peer is on it (a guidance step takes seconds).
         self._put_answer(req, GuidanceUpdate(req.request_id, self.peer_id, ACCEPTED, 0, timestamp=time.time()))
-        if self.replica.read_view()[0] is None:
+        if self.replica.read_view() is None:
             self._cannot(req, "cannot help: my store is closed")
             return
         self._wait_for_rebuild(req)
-        # from here on no rebuild is installed until this session ends (word ids change with one)
-        self.replica.set_guiding(True)
-        view, lock = self.replica.read_view()
-        if view is None:
+        # The session reads this view only: ingest goes on meanwhile, and a rebuild installed
+        # meanwhile changes nothing the session sees (it keeps the word ids of its generation).
+        snapshot = self.replica.read_view()
+        if snapshot is None:
             self._cannot(req, "cannot help: my store is closed")
             return
+        view = _PhotosFirst(snapshot, self.replica, self.net.guidance_yield_s, self.net.guidance_yield_budget_s)
         source = self.source
         holder: dict[str, _ReportingSession] = {}
 
         def make_session(frame: np.ndarray) -> _ReportingSession:
-            with lock:
-                inner = GuidanceSession(view, frame, source.K, req.photo_id, target=req.target, config=self.guidance)
-            holder["s"] = _ReportingSession(self, req, inner, frame, lock)
+            inner = GuidanceSession(view, frame, source.K, req.photo_id, target=req.target, config=self.guidance)
+            holder["s"] = _ReportingSession(self, req, inner, frame)
             return holder["s"]
 
         ended = source.guide(make_session, max_steps=self.net.max_guidance_steps)
@@ -273,19 +272,48 @@ class Responder:
         return centred
 
 
+class _PhotosFirst:
+    """A StoreView whose reads first wait (bounded) while the replica ingests.
+
+    The guidance thread and the ingest thread share one GIL: a session computing beside a burst
+    made the replica store it at a third to a half of its rate, though no lock is shared (each
+    time ingest leaves the GIL for numpy or SQLite it waits up to the switch interval to get it
+    back). Guidance reads the store often during setup and steps; at each read it gives way to
+    a busy ingest, up to ``per_read_s`` per read and ``budget_s`` per look. What it reads is
+    unchanged (the same view), only when.
+    """
+
+    def __init__(self, view: StoreView, replica: Replica, per_read_s: float, budget_s: float) -> None:
+        self._view, self._replica = view, replica
+        self._per_read_s, self._left_s = per_read_s, budget_s
+
+    def _give_way(self) -> None:
+        if self._left_s <= 0:
+            return
+        t0 = time.monotonic()
+        self._replica.wait_idle(min(self._per_read_s, self._left_s))
+        self._left_s -= time.monotonic() - t0
+
+    def __getattr__(self, name: str) -> Any:
+        attr = getattr(self._view, name)
+        if not callable(attr):
+            return attr
+
+        def read(*args: Any, **kwargs: Any) -> Any:
+            self._give_way()
+            return attr(*args, **kwargs)
+
+        return read
+
+
 class _ReportingSession:
     """Wraps a GuidanceSession: every step it takes is streamed to the requester as a GuidanceUpdate.
     The session's first step (taken by its constructor) is streamed as step 0."""
 
-    def __init__(
-        self, responder: Responder, req: LookRequest, inner: GuidanceSession, frame: np.ndarray,
-        lock: AbstractContextManager,
-    ) -> None:
-        self.responder, self.req, self.inner, self._lock = responder, req, inner, lock
+    def __init__(self, responder: Responder, req: LookRequest, inner: GuidanceSession, frame: np.ndarray) -> None:
+        self.responder, self.req, self.inner = responder, req, inner
         self.step = 0
-        self.last_centred = False
-        with lock:
-            self.last_centred = responder.send_update(req, inner.step_result, frame, 0, inner)
+        self.last_centred = responder.send_update(req, inner.step_result, frame, 0, inner)
 
     @property
     def step_result(self) -> Any:
@@ -301,14 +329,11 @@ class _ReportingSession:
 
     def feed(self, frame: np.ndarray) -> Any:
         self.responder.check(self.req)
-        with self._lock:
-            return self.inner.feed(frame)
+        return self.inner.feed(frame)
 
     def capture(self, frame: np.ndarray) -> Any:
         self.responder.check(self.req)
-        with self._lock:
-            res = self.inner.capture(frame)
+        res = self.inner.capture(frame)
         self.step += 1
-        with self._lock:
-            self.last_centred = self.responder.send_update(self.req, res, frame, self.step, self.inner)
+        self.last_centred = self.responder.send_update(self.req, res, frame, self.step, self.inner)
         return res

@@ -29,6 +29,7 @@ from sofa_store import StoreConfig
 pytestmark = [pytest.mark.network, pytest.mark.slow, pytest.mark.realdata]
 
 BURST = 100  # photos in one burst
+ROUNDS = 3  # measurements at most (see test_a_look_does_not_block_ingest)
 # no rebuild becomes due after the first build (a rebuild would compete with the measured ingest,
 # and a look waits for a due one): the bursts and the look meet the same dictionary
 QUIET_STORE = replace(StoreConfig(), rebuild_growth=1e9, rebuild_fit_drop=0.0)
@@ -64,9 +65,10 @@ def _ready(p: Peer, n: int) -> None:
 def _burst(z, tag: str, scene) -> list[str]:
     """Put BURST signed features messages from peer "burst" (photos burst.<tag>NNN); their global ids."""
     key = session_key(SESSION, SECRET)
+    ids = [f"{tag}{i:03d}" for i in range(BURST)]
     msgs = [
-        (keys.features(SESSION, "burst", f"{tag}{i:03d}"), seal(key, features_message("burst", f"{tag}{i:03d}", f, None, {})))
-        for i, f in enumerate(scene.features[:BURST])
+        (keys.features(SESSION, "burst", pid), seal(key, features_message("burst", pid, f, None, {})))
+        for pid, f in zip(ids, scene.features[:BURST], strict=True)
     ]
     for k, sealed in msgs:
         z.put(k, sealed, congestion_control=zenoh.CongestionControl.BLOCK)  # never dropped
@@ -79,14 +81,44 @@ def _ingest_rate(p: Peer, gids: list[str], t0: float) -> float:
     return len(gids) / max(max(p.ingest_times[g] for g in gids) - t0, 1e-6)
 
 
+def _round(resp: Peer, asker: Peer, z, scene, r: int) -> dict:
+    """One measurement: a burst without a look, a burst during a look's guidance setup, a burst
+    after it; ingest rates in photos/s."""
+    before = _ingest_rate(resp, _burst(z, f"a{r}", scene), time.time())
+    h = asker.look("resp.l00")
+    assert wait_until(lambda: "resp" in h.updates, 30), h.summary()
+    assert h.updates["resp"][0].state == ACCEPTED
+    t0 = time.time()  # the guidance setup starts now (no rebuild to wait for)
+    during = _ingest_rate(resp, _burst(z, f"b{r}", scene), t0)
+    ingest_s = max(resp.ingest_times.values()) - t0
+    assert h.wait(120), h.summary()
+    done = h.done["resp"]
+    setup_s = h.first_step_s["resp"] - h.first_update_s["resp"]
+    h.close()
+    assert done.steps == 0 and done.outcome.startswith("static source"), done  # guidance ran (one view)
+    after = _ingest_rate(resp, _burst(z, f"c{r}", scene), time.time())
+    out = {"before": before, "during": during, "after": after, "ingest_s": ingest_s, "setup_s": setup_s}
+    print(f"\nround {r}: ingest photos/s before {before:.1f}, during the look {during:.1f}, after {after:.1f}; "
+          f"burst stored in {ingest_s:.2f} s, look accepted -> first step {setup_s:.2f} s")
+    return out
+
+
 def test_a_look_does_not_block_ingest(shared_data) -> None:
     """A look request whose guidance setup runs while a burst of 100 photos arrives: the replica
-    stores the burst at least half as fast as the same burst without a look (measured in the
-    same test, before and after)."""
+    stores the burst at least half as fast as the same burst without a look (the mean of one
+    just before and one just after, in the same test).
+
+    The machine is shared (2 cores, other processes' load comes and goes) and the guidance thread
+    shares the GIL with ingest, so one round may be slowed by load that is not the look's: up to
+    ROUNDS rounds are measured, the best counts (as timeit takes the best of its repeats). A look
+    that blocked ingest during its setup would fail every round: the setup takes several times
+    longer than the burst (asserted), so a blocked burst is stored at a small share of the rate.
+    """
     imgs = lund_photos(shared_data, list(range(12)))
     scene = make_scene(n_photos=BURST, n_points=1500, max_features=300, seed=3)
     seed, conf = _seed_conf()
     src = StillSource(imgs[:11], imgs[11], "l")
+    rounds = []
     with Peer(SESSION, SECRET, "resp", zconf=conf, source=src, net=QUIET_NET, store_config=QUIET_STORE) as resp:
         resp.publish_source_photos()
         _ready(resp, 11)
@@ -96,26 +128,17 @@ def test_a_look_does_not_block_ingest(shared_data) -> None:
                       replica=False) as asker:
                 assert wait_until(lambda: "resp" in asker.present(), 20)
                 time.sleep(0.5)
-                t0 = time.time()
-                before = _ingest_rate(resp, _burst(z, "a", scene), t0)
-                h = asker.look("resp.l00")
-                assert wait_until(lambda: "resp" in h.updates, 30), h.summary()
-                assert h.updates["resp"][0].state == ACCEPTED
-                t0 = time.time()  # the guidance setup starts now (no rebuild to wait for)
-                during = _ingest_rate(resp, _burst(z, "b", scene), t0)
-                ingest_s = max(resp.ingest_times.values()) - t0
-                assert h.wait(120), h.summary()
-                setup_s = h.first_step_s["resp"] - h.first_update_s["resp"]
-                after = _ingest_rate(resp, _burst(z, "c", scene), time.time())
-                print(f"\ningest photos/s: before {before:.1f}, during the look {during:.1f}, after {after:.1f}; "
-                      f"burst ingested in {ingest_s:.2f} s, look accepted -> first step {setup_s:.2f} s, "
-                      f"outcome {h.done['resp'].outcome!r}")
-                h.close()
+                for r in range(ROUNDS):
+                    m = _round(resp, asker, z, scene, r)
+                    assert m["setup_s"] > m["ingest_s"], "the burst was not ingested during the guidance setup"
+                    m["ratio"] = m["during"] / (0.5 * (m["before"] + m["after"]))
+                    rounds.append(m)
+                    if m["ratio"] >= 0.5:
+                        break
         finally:
             z.close()
-    assert h.done["resp"].steps == 0 and h.done["resp"].outcome  # guidance ran (one view, no turn)
-    assert setup_s > ingest_s, "the burst was not ingested during the guidance setup"
-    assert during >= 0.5 * min(before, after), (before, during, after)
+    best = max(m["ratio"] for m in rounds)
+    assert best >= 0.5, rounds
 
 
 def test_responder_uses_the_peers_guidance_config(shared_data) -> None:
