@@ -185,3 +185,5 @@ class NetworkConfig:
     #                                 guidance session waits up to this for the ingest to go idle
     #                                 (one GIL: a session computing beside a burst halved its rate)
     guidance_yield_budget_s: float = 5.0  # ... at most this much waiting per look request (0: never wait)
+    guidance_nice: int = 10  # the guidance thread's CPU niceness added to the process's (Linux, per
+    #                          thread; 0: as the process): ingest keeps the CPU during a long setup

@@ -8,6 +8,10 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import zenoh
+
+from peer.net.zenoh_config import make_config
+from sofa_store import Store
 
 SESSION = "itest"
 SECRET = "correct horse battery staple"
@@ -33,8 +37,6 @@ def write_folder(folder: Path, images: list[np.ndarray], prefix: str) -> Path:
 
 def store_fingerprint(db: Path) -> dict:
     """Photo set, word count and a hash of the ranks after a from-scratch rebuild of a replica."""
-    from sofa_store import Store
-
     store = Store(str(db))
     try:
         store.rebuild()
@@ -50,8 +52,4 @@ def store_fingerprint(db: Path) -> dict:
 
 def raw_session(connect: str):
     """A plain Zenoh session (no Peer) connected to the seed, for injecting messages."""
-    import zenoh
-
-    from peer.net.zenoh_config import make_config
-
     return zenoh.open(make_config("peer", ["tcp/127.0.0.1:0"], [connect]))

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import queue
 import threading
 import time
@@ -115,6 +116,8 @@ class Responder:
     # --- guidance thread ----------------------------------------------------------------------------
 
     def _loop(self) -> None:
+        if self.net.guidance_nice > 0:
+            lower_thread_priority(self.net.guidance_nice)
         while True:
             req = self._q.get()
             if req is None or self._closing.is_set():
@@ -270,6 +273,15 @@ class Responder:
             ),
         )
         return centred
+
+
+def lower_thread_priority(nice: int) -> None:
+    """Add ``nice`` to the calling thread's niceness (Linux: a thread is a task of its own; raising
+    niceness needs no privilege). Where that is not possible, the thread runs as the process."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), os.getpriority(os.PRIO_PROCESS, 0) + nice)
+    except (OSError, AttributeError) as exc:  # not Linux, or not allowed
+        log.debug("guidance thread priority unchanged: %s", exc)
 
 
 class _PhotosFirst:

@@ -91,15 +91,17 @@ def _round(resp: Peer, asker: Peer, z, scene, r: int) -> dict:
     t0 = time.time()  # the guidance setup starts now (no rebuild to wait for)
     during = _ingest_rate(resp, _burst(z, f"b{r}", scene), t0)
     ingest_s = max(resp.ingest_times.values()) - t0
+    arrived_s = (resp.last_receive_time or t0) - t0  # the last photo of the burst reached the replica
     assert h.wait(120), h.summary()
     done = h.done["resp"]
     setup_s = h.first_step_s["resp"] - h.first_update_s["resp"]
     h.close()
     assert done.steps == 0 and done.outcome.startswith("static source"), done  # guidance ran (one view)
     after = _ingest_rate(resp, _burst(z, f"c{r}", scene), time.time())
-    out = {"before": before, "during": during, "after": after, "ingest_s": ingest_s, "setup_s": setup_s}
+    out = {"before": before, "during": during, "after": after, "ingest_s": ingest_s, "arrived_s": arrived_s,
+           "setup_s": setup_s}
     print(f"\nround {r}: ingest photos/s before {before:.1f}, during the look {during:.1f}, after {after:.1f}; "
-          f"burst stored in {ingest_s:.2f} s, look accepted -> first step {setup_s:.2f} s")
+          f"burst arrived in {arrived_s:.2f} s, stored in {ingest_s:.2f} s, look accepted -> first step {setup_s:.2f} s")
     return out
 
 
