@@ -29,7 +29,8 @@ Threads (who holds what)
   and queue everything else; they take only short locks (the replica's ``_lock``, ``_own_lock``).
 - ingest (Replica): the Store's only writer; rebuild (Replica, while one is prepared); serve
   (Replica: copy/ queries); guide (Responder: one look request at a time, on a read view of the
-  store); heartbeat (here: PeerInfo re-put, own photos whose ingest failed queued again).
+  store, no lock; lower CPU priority, gives way to a busy ingest); heartbeat (here: PeerInfo
+  re-put, own photos whose ingest failed queued again).
 - ``_own_lock`` guards ``_own`` (own photo id -> sealed messages), read by Zenoh's queryables.
 """
 

@@ -11,7 +11,10 @@ peer closing) stops it at its next step.
 
 Runs in the guidance thread only (``guide-<me>``), never in the ingest path: the session is built
 and stepped on ``Replica.read_view()`` (Store.snapshot(), taken when guidance starts) with no
-lock held, so ingest, rebuilds and copies go on while a look is being answered.
+lock held, so ingest, rebuilds and copies go on while a look is being answered. Photos first: the
+guidance thread runs at a lower CPU priority (NetworkConfig.guidance_nice) and its store reads give
+way, bounded, while the replica ingests (guidance_yield_s): they share one GIL and, on a loaded
+machine, one core.
 """
 
 from __future__ import annotations

@@ -101,7 +101,8 @@ def _round(resp: Peer, asker: Peer, z, scene, r: int) -> dict:
     out = {"before": before, "during": during, "after": after, "ingest_s": ingest_s, "arrived_s": arrived_s,
            "setup_s": setup_s}
     print(f"\nround {r}: ingest photos/s before {before:.1f}, during the look {during:.1f}, after {after:.1f}; "
-          f"burst arrived in {arrived_s:.2f} s, stored in {ingest_s:.2f} s, look accepted -> first step {setup_s:.2f} s")
+          f"burst arrived in {arrived_s:.2f} s, stored in {ingest_s:.2f} s, "
+          f"look accepted -> first step {setup_s:.2f} s")
     return out
 
 
