@@ -22,6 +22,7 @@ BUILTIN_COMMANDS: tuple[str, ...] = (
     "peer.commands.guide",
     "peer.commands.peer",
     "peer.commands.look",
+    "peer.commands.web",
 )
 
 

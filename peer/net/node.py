@@ -156,6 +156,11 @@ class Peer:
         return self._replica.last_receive_time
 
     @property
+    def store_replica(self) -> Replica:
+        """The replica part (for a member speaking through this peer: the web gateway's phones)."""
+        return self._replica
+
+    @property
     def rebuilds(self) -> int:
         return self._replica.rebuilds
 
@@ -334,6 +339,11 @@ class Peer:
         self.published_time = time.time()
         return out
 
+    def ingest_local(self, key: str, sealed: bytes, kind: str = "features") -> None:
+        """Queue sealed bytes this process published on ``key`` for its own replica (remote-only
+        subscribers do not see them): a member speaking through this peer (the web gateway's phones)."""
+        self._replica.enqueue(kind, key, sealed)
+
     def _publish_source_photo(self, p: SourcePhoto) -> str:
         return self.publish_photo(p.photo_id, p.image, p.K, p.meta)
 
@@ -397,13 +407,18 @@ class Peer:
     # --- look requests: asking ----------------------------------------------------------------
 
     def look(
-        self, photo_id: str, target: tuple[float, float] | None = None, request_id: str | None = None
+        self,
+        photo_id: str,
+        target: tuple[float, float] | None = None,
+        request_id: str | None = None,
+        requester: str | None = None,
     ) -> LookHandle:
         """Publish "have a look at photo_id" (global "<peer>.<photo>") with the target pixel (x, y)
-        in it (None: its centre); the handle gathers the answers."""
+        in it (None: its centre); the handle gathers the answers. ``requester``: the member asking
+        when it is not this peer itself (a phone joined through the web gateway)."""
         w = self._wire()
         rid = request_id or uuid.uuid4().hex[:12]
-        req = LookRequest(rid, self.peer_id, photo_id, target=target, timestamp=time.time())
+        req = LookRequest(rid, requester or self.peer_id, photo_id, target=target, timestamp=time.time())
         handle = LookHandle(req, self, expected=self.present())
         handle._subscriber = w.subscribe(
             keys.answers(self.session, rid), lambda smp: self._on_answer(handle, smp), keep=False

@@ -1,0 +1,423 @@
+"""The web gateway: one Peer of the session plus an HTTPS + WebSocket server for phones (aiohttp).
+
+Why aiohttp: one well-kept asyncio package gives the HTTP server, TLS through the standard ssl
+module, WebSockets with a maximum message size, and static files; no ASGI server beside it.
+
+Routes (every one needs ``?t=<join token>``; without it: 403 and a one-line reason, nothing else)
+- ``GET /``: the page (peer/web/static/index.html); ``GET /static/<file>``: its JS and CSS.
+- ``GET /api/status``: JSON {session, gateway, peers, photos, phones, looks}.
+- ``GET /api/photo/<gid>``: a photo's JPEG (the looks' thumbnails).
+- ``GET /ws``: the phone's WebSocket (a member of the session while it is open).
+
+The phone's WebSocket: binary messages are one tag byte and a JPEG (``S`` snap, ``L`` snap and
+ask "have a look at what I see", ``F`` a guidance frame); text messages are JSON
+({"type": "accept", "request_id"}, {"type": "stop"}). The gateway answers in JSON text:
+welcome, snapped, look (an incoming look with its thumbnail URL), overlay (one per frame: the
+page sends its next frame only after it, so one frame is in flight), progress (answers to this
+phone's own looks), error. Bad input (not JPEG, too large, too many phones) gets an error
+message or a refusal and one log line; the gateway goes on.
+
+Threads: the Peer's (Zenoh, ingest, ...); one asyncio loop thread for the server; CPU work
+(features, guidance) in a small thread pool; one thread per look a phone asked (gathers answers).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import json
+import logging
+import os
+import secrets
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from aiohttp import WSMsgType, web
+
+from peer.config import GuidanceConfig, NetworkConfig
+from peer.net.look_handle import LookHandle
+from peer.net.node import Peer
+from peer.sources.base import ImageSource
+from peer.web.cert import server_context
+from peer.web.config import WebConfig
+from peer.web.phone import PhoneGuidance, PhoneMember
+from peer.web.token import join_token, token_ok
+from protocol import Cancelled, GuidanceDone, GuidanceUpdate, LookRequest, ProtocolError, keys
+
+log = logging.getLogger("havealook.web")
+
+STATIC = Path(__file__).parent / "static"
+SNAP, LOOK, FRAME = b"S", b"L", b"F"
+
+
+class BadFrame(ValueError):
+    """A frame or snap that is not a JPEG of an acceptable size."""
+
+
+def decode_jpeg(data: bytes, max_px: int) -> np.ndarray:
+    """(H, W, 3) uint8 BGR of JPEG bytes; BadFrame when they are not a JPEG or too large."""
+    if len(data) < 4 or data[:2] != b"\xff\xd8":
+        raise BadFrame("not a JPEG")
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if img is None:
+        raise BadFrame("JPEG does not decode")
+    if max(img.shape[:2]) > max_px:
+        raise BadFrame(f"frame {img.shape[1]}x{img.shape[0]} larger than {max_px} px")
+    return img
+
+
+@dataclass
+class _Phone:
+    member: PhoneMember
+    ws: web.WebSocketResponse
+    guidance: PhoneGuidance | None = None
+    busy: bool = False  # a frame is being answered (one in flight)
+    looks: dict[str, LookHandle] = field(default_factory=dict)
+
+
+class Gateway:
+    """`havealook web`: start() opens the Peer and the server; stop() closes both."""
+
+    def __init__(
+        self,
+        session: str,
+        secret: str,
+        gateway_id: str | None = None,
+        *,
+        db: str | os.PathLike = ":memory:",
+        zconf: Any = None,
+        net: NetworkConfig = NetworkConfig(),
+        guidance: GuidanceConfig = GuidanceConfig(),
+        config: WebConfig = WebConfig(),
+        cert: tuple[Path, Path] | None = None,
+        source: ImageSource | None = None,
+    ) -> None:
+        self.config, self.net, self.guidance = config, net, guidance
+        self.token = join_token(session, secret, config.token_chars)
+        self.peer = Peer(session, secret, gateway_id or f"gw{secrets.token_hex(3)}", db=db, zconf=zconf, net=net,
+                         guidance=guidance, name="web gateway")
+        self.session = session
+        self.cert = cert
+        self.source = source
+        self._phones: dict[str, _Phone] = {}
+        self._cancelled: set[str] = set()
+        self._pending_looks: dict[str, LookRequest] = {}  # looks offered to the phones (newest 256)
+        self._lock = threading.Lock()
+        self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=2, thread_name_prefix="web-cpu")
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._runner: web.AppRunner | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self.port: int | None = None
+        self.refused = 0  # bad requests and bad messages (each logged once)
+
+    @property
+    def gateway_id(self) -> str:
+        return self.peer.peer_id
+
+    # --- lifecycle ---------------------------------------------------------------------------------
+
+    def start(self) -> str:
+        """Open the Peer, publish the source's photos, start the server; returns the join URL."""
+        self.peer.open()
+        w = self.peer.wire
+        assert w is not None
+        w.subscribe(keys.looks(self.session), self._on_look)
+        w.subscribe(keys.cancels(self.session), self._on_cancel)
+        if self.source is not None:
+            for p in self.source.photos():
+                self.peer.publish_photo(p.photo_id, p.image, p.K, p.meta)
+        ready = threading.Event()
+        errors: list[BaseException] = []
+        self._thread = threading.Thread(target=self._serve, args=(ready, errors), name="web-server", daemon=True)
+        self._thread.start()
+        ready.wait(30)
+        if errors:
+            self.peer.close()
+            raise errors[0]
+        threading.Thread(target=self._heartbeat, name="web-heartbeat", daemon=True).start()
+        return self.url()
+
+    def url(self, host: str | None = None) -> str:
+        scheme = "https" if self.config.tls else "http"
+        return f"{scheme}://{host or self.config.http_host}:{self.port}/?t={self.token}"
+
+    def _serve(self, ready: threading.Event, errors: list[BaseException]) -> None:
+        loop = asyncio.new_event_loop()
+        self._loop = loop
+        try:
+            loop.run_until_complete(self._start_site())
+        except OSError as exc:  # port taken, address not ours
+            errors.append(exc)
+            ready.set()
+            return
+        ready.set()
+        loop.run_forever()
+        loop.run_until_complete(self._runner.cleanup() if self._runner else asyncio.sleep(0))
+        loop.close()
+
+    async def _start_site(self) -> None:
+        app = web.Application(middlewares=[self._require_token], client_max_size=self.config.max_ws_message)
+        app.router.add_get("/", self._page)
+        app.router.add_get("/session", self._page)
+        app.router.add_get("/api/status", self._status)
+        app.router.add_get("/api/photo/{gid}", self._photo)
+        app.router.add_get("/ws", self._ws)
+        app.router.add_static("/static/", STATIC)
+        self._runner = web.AppRunner(app, access_log=None, handle_signals=False)
+        await self._runner.setup()
+        ssl = server_context(*self.cert) if self.config.tls and self.cert else None
+        if self.config.tls and ssl is None:
+            raise ValueError("TLS needs a certificate and key (cert=...)")
+        site = web.TCPSite(self._runner, self.config.http_host, self.config.http_port, ssl_context=ssl)
+        await site.start()
+        self.port = site._server.sockets[0].getsockname()[1]  # the port bound (0: any free one)
+
+    def stop(self) -> None:
+        if self._stop.is_set():
+            return
+        self._stop.set()
+        loop = self._loop
+        if loop is not None and loop.is_running():
+            fut = asyncio.run_coroutine_threadsafe(self._close_phones(), loop)
+            try:
+                fut.result(10)
+            except (concurrent.futures.TimeoutError, RuntimeError) as exc:
+                log.warning("phones not closed cleanly: %s", exc)
+            loop.call_soon_threadsafe(loop.stop)
+        if self._thread is not None:
+            self._thread.join(10)
+        self._pool.shutdown(wait=True, cancel_futures=True)
+        self.peer.close()
+
+    async def _close_phones(self) -> None:
+        for ph in list(self._phones.values()):
+            await ph.ws.close()
+
+    def __enter__(self) -> Gateway:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def _heartbeat(self) -> None:
+        while not self._stop.wait(self.config.status_heartbeat_s):
+            for ph in list(self._phones.values()):
+                ph.member.heartbeat()
+
+    # --- HTTP ----------------------------------------------------------------------------------------
+
+    def _refuse(self, what: str) -> None:
+        self.refused += 1
+        log.warning("refused: %s", what)
+
+    @web.middleware
+    async def _require_token(self, request: web.Request, handler: Any) -> web.StreamResponse:
+        if not token_ok(request.query.get("t"), self.token):
+            self._refuse(f"{request.method} {request.path} from {request.remote}: no valid join token")
+            return web.Response(status=403, text="403: this link has no valid join token for the session\n")
+        return await handler(request)
+
+    async def _page(self, request: web.Request) -> web.StreamResponse:
+        name = "session.html" if request.path == "/session" else "index.html"
+        return web.FileResponse(STATIC / name, headers={"Cache-Control": "no-store"})
+
+    def status(self) -> dict[str, Any]:
+        """{session, gateway, peers (present, phones included), photos, phones, looks}."""
+        with self._lock:
+            phones = sorted(self._phones)
+            guiding = sum(1 for p in self._phones.values() if p.guidance is not None and p.guidance.outcome is None)
+            asked = sum(1 for p in self._phones.values() for h in p.looks.values() if h.pending())
+        return {
+            "session": self.session,
+            "gateway": self.gateway_id,
+            "peers": sorted(self.peer.present() - set(phones)),
+            "photos": self.peer.store_replica.count(),
+            "phones": phones,
+            "looks": {"asked": asked, "guiding": guiding},
+            "refused": self.refused,
+        }
+
+    async def _status(self, request: web.Request) -> web.StreamResponse:
+        return web.json_response(self.status())
+
+    async def _photo(self, request: web.Request) -> web.StreamResponse:
+        gid = request.match_info["gid"]
+        try:
+            keys.split_global_photo_id(gid)
+        except ProtocolError:
+            return web.Response(status=404, text="no such photo\n")
+        jd = self.peer.jpeg_dir
+        path = None if jd is None else jd / f"{gid}.jpg"
+        if path is None or not path.exists():
+            return web.Response(status=404, text="photo not held (yet)\n")
+        return web.FileResponse(path, headers={"Content-Type": "image/jpeg"})
+
+    # --- the phones' WebSocket ---------------------------------------------------------------------
+
+    async def _ws(self, request: web.Request) -> web.StreamResponse:
+        if len(self._phones) >= self.config.max_phones:
+            self._refuse(f"phone from {request.remote}: {self.config.max_phones} phones connected already")
+            return web.Response(status=503, text="503: too many phones on this gateway\n")
+        ws = web.WebSocketResponse(max_msg_size=self.config.max_ws_message, heartbeat=20)
+        await ws.prepare(request)
+        phone_id = f"{self.gateway_id}-phone-{secrets.token_hex(2)}"
+        while phone_id in self._phones:
+            phone_id = f"{self.gateway_id}-phone-{secrets.token_hex(2)}"
+        member = PhoneMember(self.peer, phone_id, self.config)
+        member.open()
+        ph = _Phone(member, ws)
+        with self._lock:
+            self._phones[phone_id] = ph
+        try:
+            await ws.send_json({"type": "welcome", "phone_id": phone_id, "session": self.session,
+                                "gateway": self.gateway_id})
+            async for msg in ws:
+                if msg.type == WSMsgType.BINARY:
+                    await self._on_binary(ph, msg.data)
+                elif msg.type == WSMsgType.TEXT:
+                    await self._on_text(ph, msg.data)
+                elif msg.type == WSMsgType.ERROR:
+                    self._refuse(f"phone {phone_id}: {ws.exception()}")
+        finally:
+            with self._lock:
+                self._phones.pop(phone_id, None)
+            for h in list(ph.looks.values()):
+                h.close()
+            if ph.guidance is not None and ph.guidance.outcome is None:
+                await asyncio.get_running_loop().run_in_executor(self._pool, ph.guidance._finish, "phone left")
+            member.close()
+        if ws.close_code not in (None, 1000, 1001):
+            log.info("phone %s closed with %s", phone_id, ws.close_code)
+        return ws
+
+    async def _send(self, ph: _Phone, msg: dict[str, Any]) -> None:
+        if not ph.ws.closed:
+            await ph.ws.send_str(json.dumps(msg))
+
+    async def _on_binary(self, ph: _Phone, data: bytes) -> None:
+        tag, body = data[:1], data[1:]
+        loop = asyncio.get_running_loop()
+        try:
+            img = decode_jpeg(body, self.config.max_frame_px)
+        except BadFrame as exc:
+            self._refuse(f"phone {ph.member.phone_id}: {exc}")
+            await self._send(ph, {"type": "error", "message": str(exc), "tag": tag.decode("latin-1")})
+            return
+        if tag == SNAP or tag == LOOK:
+            gid = await loop.run_in_executor(self._pool, ph.member.snap, img, body)
+            await self._send(ph, {"type": "snapped", "gid": gid})
+            if tag == LOOK:
+                self._ask(ph, gid)
+        elif tag == FRAME:
+            if ph.guidance is None:
+                await self._send(ph, {"type": "error", "message": "no look accepted"})
+                return
+            if ph.busy:  # the page sent a frame before the last overlay: dropped, not queued
+                return
+            ph.busy = True
+            t0 = time.perf_counter()
+            try:
+                prim = await loop.run_in_executor(self._pool, ph.guidance.on_frame, img)
+            finally:
+                ph.busy = False
+            prim.update(type="overlay", request_id=ph.guidance.req.request_id, steps=ph.guidance.steps,
+                        outcome=ph.guidance.outcome, gateway_ms=round((time.perf_counter() - t0) * 1000, 1))
+            await self._send(ph, prim)
+        else:
+            self._refuse(f"phone {ph.member.phone_id}: unknown message tag {tag!r}")
+            await self._send(ph, {"type": "error", "message": "unknown message"})
+
+    async def _on_text(self, ph: _Phone, text: str) -> None:
+        try:
+            msg = json.loads(text)
+            kind = msg["type"]
+        except (ValueError, KeyError, TypeError) as exc:
+            self._refuse(f"phone {ph.member.phone_id}: bad JSON message: {exc}")
+            await self._send(ph, {"type": "error", "message": "bad message"})
+            return
+        if kind == "accept":
+            req = self._pending_looks.get(str(msg.get("request_id")))
+            if req is None:
+                await self._send(ph, {"type": "error", "message": "no such look"})
+                return
+            g = PhoneGuidance(ph.member, req, config=self.config, guidance=self.guidance, net=self.net,
+                              cancelled=self._is_cancelled)
+            if ph.guidance is not None and ph.guidance.outcome is None:
+                await asyncio.get_running_loop().run_in_executor(self._pool, ph.guidance._finish, "switched look")
+            ph.guidance = g
+            g.accept()
+            await self._send(ph, {"type": "guiding", "request_id": req.request_id, "photo_id": req.photo_id})
+        elif kind == "stop":
+            if ph.guidance is not None and ph.guidance.outcome is None:
+                await asyncio.get_running_loop().run_in_executor(self._pool, ph.guidance._finish, "stopped by the user")
+            ph.guidance = None
+            await self._send(ph, {"type": "stopped"})
+        else:
+            self._refuse(f"phone {ph.member.phone_id}: unknown message type {kind!r}")
+            await self._send(ph, {"type": "error", "message": "unknown message"})
+
+    # --- looks -----------------------------------------------------------------------------------
+
+    def _is_cancelled(self, request_id: str) -> bool:
+        with self._lock:
+            return request_id in self._cancelled
+
+    def _on_cancel(self, sample: Any) -> None:
+        w = self.peer.wire
+        r = None if w is None else w.open_sample(sample, "cancel", Cancelled)
+        if r is not None:
+            with self._lock:
+                self._cancelled.add(r[0].request_id)
+
+    def _on_look(self, sample: Any) -> None:
+        """Zenoh thread: a look request of anyone (a phone here included) is offered to every other
+        phone of this gateway."""
+        w = self.peer.wire
+        r = None if w is None else w.open_sample(sample, "look", LookRequest)
+        if r is None:
+            return
+        req = r[0]
+        if len(self._pending_looks) > 256:
+            self._pending_looks.pop(next(iter(self._pending_looks)))
+        self._pending_looks[req.request_id] = req
+        msg = {"type": "look", "request_id": req.request_id, "requester": req.requester, "photo_id": req.photo_id,
+               "thumb": f"/api/photo/{req.photo_id}?t={self.token}"}
+        loop = self._loop
+        if loop is None:
+            return
+        for ph in list(self._phones.values()):
+            if ph.member.phone_id != req.requester:
+                asyncio.run_coroutine_threadsafe(self._send(ph, msg), loop)
+
+    def _ask(self, ph: _Phone, gid: str) -> None:
+        """Publish a look request of phone ``ph`` at its photo ``gid``; its answers go to its page."""
+        h = self.peer.look(gid, requester=ph.member.phone_id)
+        h.expected.discard(ph.member.phone_id)
+        ph.looks[h.request_id] = h
+        threading.Thread(target=self._relay, args=(ph, h), name=f"look-{h.request_id}", daemon=True).start()
+
+    def _relay(self, ph: _Phone, h: LookHandle) -> None:
+        loop = self._loop
+        end = time.monotonic() + self.net.look_timeout_s
+        asyncio.run_coroutine_threadsafe(
+            self._send(ph, {"type": "asked", "request_id": h.request_id, "photo_id": h.request.photo_id}), loop)
+        while not self._stop.is_set() and not ph.ws.closed and time.monotonic() < end:
+            m = h.next(0.5)
+            if m is None:
+                if not h.pending() and h.done:
+                    break
+                continue
+            out: dict[str, Any] = {"type": "progress", "request_id": h.request_id, "responder": m.responder}
+            if isinstance(m, GuidanceUpdate):
+                out.update(state=m.state, step=m.step, centred=m.centred, rotation_deg=m.rotation_deg)
+            elif isinstance(m, GuidanceDone):
+                out.update(state="done", outcome=m.outcome, steps=m.steps, centred=m.centred)
+            asyncio.run_coroutine_threadsafe(self._send(ph, out), loop)
+        h.close()
