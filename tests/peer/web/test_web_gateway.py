@@ -1,0 +1,209 @@
+"""The web gateway over real loopback HTTP/WebSocket (aiohttp's client) and real Zenoh: join
+token, status, a phone as a session member whose snap lands in another peer's store, bad input."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import ssl
+import time
+
+import aiohttp
+import cv2
+import numpy as np
+import pytest
+from _web_util import SECRET, SESSION, make_gateway
+
+from peer.web.cert import ensure_certificate
+from peer.web.gateway import Gateway
+from peer.web.token import join_token, token_ok
+
+pytestmark = [pytest.mark.network]
+
+
+def _wait(cond, timeout: float) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.05)
+    return cond()
+
+
+def _textured(seed: int = 1, w: int = 640, h: int = 480) -> bytes:
+    """A JPEG with enough texture for SIFT."""
+    rng = np.random.default_rng(seed)
+    img = cv2.resize(rng.integers(0, 255, (h // 8, w // 8, 3), dtype=np.uint8), (w, h), interpolation=cv2.INTER_CUBIC)
+    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 90])
+    assert ok
+    return buf.tobytes()
+
+
+def _base(gw: Gateway) -> str:
+    return f"http://127.0.0.1:{gw.port}"
+
+
+def test_token_is_hmac_of_session_and_secret() -> None:
+    t = join_token(SESSION, SECRET)
+    assert len(t) == 32 and t == join_token(SESSION, SECRET)
+    assert t != join_token(SESSION, SECRET + "x") and t != join_token(SESSION + "x", SECRET)
+    assert token_ok(t, t) and not token_ok(t[:-1] + ("0" if t[-1] != "0" else "1"), t)
+    assert not token_ok(None, t) and not token_ok("", t) and not token_ok(t[:8], t)
+
+
+def test_no_or_wrong_token_is_refused_with_nothing_else(gateway, caplog) -> None:
+    async def go() -> list[tuple[int, str]]:
+        out = []
+        async with aiohttp.ClientSession() as s:
+            for path in ["/", "/api/status", "/static/app.js", "/ws", "/session"]:
+                for q in ["", "?t=wrong", "?t=" + gateway.token[:-1] + "x"]:
+                    async with s.get(_base(gateway) + path + q) as r:
+                        out.append((r.status, await r.text()))
+        return out
+
+    with caplog.at_level(logging.WARNING, logger="havealook.web"):
+        res = asyncio.run(go())
+    assert all(status == 403 for status, _ in res), res
+    assert all(body == "403: this link has no valid join token for the session\n" for _, body in res)
+    assert gateway.refused == len(res)
+    assert len([r for r in caplog.records if "no valid join token" in r.getMessage()]) == len(res)  # one line each
+
+
+def test_status_and_page_with_the_token(gateway, python_peer) -> None:
+    assert _wait(lambda: "alice" in gateway.peer.present(), 15)
+
+    async def go():
+        async with aiohttp.ClientSession() as s:
+            async with s.get(_base(gateway) + "/api/status", params={"t": gateway.token}) as r:
+                st = await r.json()
+            async with s.get(_base(gateway) + "/", params={"t": gateway.token}) as r:
+                page = await r.text()
+        return st, page
+
+    st, page = asyncio.run(go())
+    assert st["session"] == SESSION and st["gateway"] == "gw"
+    assert st["peers"] == ["alice"] and st["photos"] == 0 and st["phones"] == []
+    assert st["looks"] == {"asked": 0, "guiding": 0}
+    assert 'id="overlay"' in page and 'data-state="searching"' in page
+
+
+async def _phone(s: aiohttp.ClientSession, gw: Gateway):
+    ws = await s.ws_connect(_base(gw) + "/ws", params={"t": gw.token}, max_msg_size=0)
+    hello = json.loads((await ws.receive()).data)
+    assert hello["type"] == "welcome"
+    return ws, hello["phone_id"]
+
+
+def test_phone_is_a_member_and_its_snap_lands_in_a_python_peers_store(gateway, python_peer) -> None:
+    jpeg = _textured()
+
+    async def go():
+        async with aiohttp.ClientSession() as s:
+            ws, pid = await _phone(s, gateway)
+            assert await asyncio.to_thread(_wait, lambda: pid in python_peer.present(), 15)
+            await ws.send_bytes(b"S" + jpeg)
+            snapped = json.loads((await ws.receive(timeout=60)).data)
+            got = await asyncio.to_thread(_wait, lambda: snapped["gid"] in python_peer.photo_ids(), 30)
+            status = gateway.status()
+            await ws.close()
+            gone = await asyncio.to_thread(_wait, lambda: pid not in python_peer.present(), 15)
+            return pid, snapped, got, status, gone
+
+    pid, snapped, got, status, gone = asyncio.run(go())
+    assert pid.startswith("gw-phone-")
+    assert snapped["type"] == "snapped" and snapped["gid"].startswith(pid + ".")
+    assert got, python_peer.photo_ids()
+    assert status["phones"] == [pid] and "alice" in status["peers"]
+    assert gone
+    # the photo is that member's: features in alice's replica, JPEG in the gateway's folder
+    assert gateway.peer.jpeg_dir is not None and (gateway.peer.jpeg_dir / f"{snapped['gid']}.jpg").exists()
+
+
+def test_bad_input_one_line_each_and_the_others_go_on(tmp_path, caplog) -> None:
+    gw, _ = make_gateway(tmp_path, max_ws_message=200_000, max_phones=60)
+    gw.start()
+    try:
+        async def go():
+            async with aiohttp.ClientSession() as s:
+                good, _ = await _phone(s, gw)
+                # a frame that is not a JPEG: an error message, the socket stays open
+                await good.send_bytes(b"F" + b"GIF89a not a jpeg")
+                err = json.loads((await good.receive(timeout=10)).data)
+                await good.send_bytes(b"S" + b"\xff\xd8 truncated")
+                err2 = json.loads((await good.receive(timeout=10)).data)
+                await good.send_str("{not json")
+                err3 = json.loads((await good.receive(timeout=10)).data)
+                # an oversized message closes that socket only
+                big, _ = await _phone(s, gw)
+                await big.send_bytes(b"S" + b"\xff\xd8" + bytes(300_000))
+                closed = await big.receive(timeout=10)
+                # 50 connections at once
+                many = await asyncio.gather(*[_phone(s, gw) for _ in range(50)])
+                n_phones = len(gw.status()["phones"])
+                for ws, _ in many:
+                    await ws.close()
+                # the first phone goes on: a snap still works
+                await good.send_bytes(b"S" + _textured(2))
+                ok = json.loads((await good.receive(timeout=60)).data)
+                await good.close()
+                return err, err2, err3, closed, n_phones, ok
+
+        with caplog.at_level(logging.WARNING, logger="havealook.web"):
+            err, err2, err3, closed, n_phones, ok = asyncio.run(go())
+        assert err == {"type": "error", "message": "not a JPEG", "tag": "F"}
+        assert err2["type"] == "error" and err2["message"] == "JPEG does not decode"
+        assert err3 == {"type": "error", "message": "bad message"}
+        assert closed.type in (aiohttp.WSMsgType.CLOSE, aiohttp.WSMsgType.CLOSED, aiohttp.WSMsgType.CLOSING)
+        assert n_phones == 51  # the first phone and the 50 (the oversized one was closed)
+        assert ok["type"] == "snapped"
+        lines = [r.getMessage() for r in caplog.records if r.name == "havealook.web" and r.levelno >= logging.WARNING]
+        assert sum("not a JPEG" in m for m in lines) == 1
+        assert sum("does not decode" in m for m in lines) == 1
+        assert sum("bad JSON" in m for m in lines) == 1
+        assert sum("Message size" in m or "too big" in m.lower() for m in lines) == 1, lines
+        assert _wait(lambda: gw.status()["phones"] == [], 10)
+    finally:
+        gw.stop()
+
+
+def test_too_many_phones_are_refused(tmp_path) -> None:
+    gw, _ = make_gateway(tmp_path, max_phones=2)
+    gw.start()
+    try:
+        async def go():
+            async with aiohttp.ClientSession() as s:
+                a, _ = await _phone(s, gw)
+                b, _ = await _phone(s, gw)
+                with pytest.raises(aiohttp.WSServerHandshakeError) as e:
+                    await s.ws_connect(_base(gw) + "/ws", params={"t": gw.token})
+                await a.close()
+                await b.close()
+                return e.value.status
+
+        assert asyncio.run(go()) == 503
+    finally:
+        gw.stop()
+
+
+def test_certificate_is_made_once_and_serves_tls(tmp_path) -> None:
+    c1 = ensure_certificate(tmp_path / "tls", ["127.0.0.1"])
+    mtime = c1[0].stat().st_mtime_ns
+    c2 = ensure_certificate(tmp_path / "tls", ["127.0.0.1"])
+    assert c1 == c2 and c2[0].stat().st_mtime_ns == mtime  # kept, not remade
+    gw, _ = make_gateway(tmp_path, tls=True)
+    gw.cert = c1
+    gw.start()
+    try:
+        assert gw.url().startswith("https://127.0.0.1:")
+        ctx = ssl.create_default_context(cafile=str(c1[0]))  # the self-signed certificate verifies for 127.0.0.1
+
+        async def go():
+            async with aiohttp.ClientSession() as s:
+                async with s.get(f"https://127.0.0.1:{gw.port}/api/status", params={"t": gw.token}, ssl=ctx) as r:
+                    return r.status, await r.json()
+
+        status, st = asyncio.run(go())
+        assert status == 200 and st["session"] == SESSION
+    finally:
+        gw.stop()
