@@ -36,3 +36,25 @@ def write_y4m(path: Path, frames: list[np.ndarray], fps: int = 10) -> Path:
             f.write(b"FRAME\n")
             f.write(cv2.cvtColor(fr, cv2.COLOR_BGR2YUV_I420).tobytes())
     return path
+
+
+# A page whose camera is a canvas stream the test paints (the closed loop): app.js waits for it.
+CANVAS_CAMERA_INIT = "window.haveALookManual = true;"
+CANVAS_CAMERA_START = """async ([w, h, b64]) => {
+  const c = document.createElement('canvas'); c.width = w; c.height = h;
+  const g = c.getContext('2d'); const img = new Image();
+  window.paintCamera = (data) => new Promise(res => { const i = new Image();
+      i.onload = () => { window._cam = i; g.drawImage(i, 0, 0); res(); }; i.src = 'data:image/jpeg;base64,' + data; });
+  await window.paintCamera(b64);
+  setInterval(() => { if (window._cam) g.drawImage(window._cam, 0, 0); }, 100);  // keep the stream alive
+  window.haveALookStream = c.captureStream(10);
+  await window.haveALook.start();
+}"""
+
+
+def jpeg_b64(img: np.ndarray, quality: int = 92) -> str:
+    import base64
+
+    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, quality])
+    assert ok
+    return base64.b64encode(buf.tobytes()).decode()

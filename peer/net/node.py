@@ -425,7 +425,7 @@ class Peer:
         )
         self._looks[rid] = handle
         handle.t0 = time.monotonic()
-        w.put(keys.look(self.session, self.peer_id, rid), req)
+        w.put(keys.look(self.session, req.requester, rid), req)
         return handle
 
     def cancel_look(self, request_id: str, reason: str) -> None:

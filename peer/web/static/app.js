@@ -103,6 +103,7 @@ function draw() {
   const m = lastOverlay;
   if (!m) return;
   canvas.dataset.state = m.state;
+  canvas.dataset.count = String(Number(canvas.dataset.count || 0) + 1);  // overlays drawn (tests wait on it)
   canvas.dataset.rotation = m.rotation_deg == null ? "" : m.rotation_deg.toFixed(1);
   canvas.dataset.overlay = JSON.stringify({ circle: m.circle, arrow: m.arrow, w: m.w, h: m.h, state: m.state,
                                             rotation_deg: m.rotation_deg, final: m.final });

@@ -7,12 +7,13 @@
 
 from __future__ import annotations
 
+import json
 import time
 
 import cv2
 import numpy as np
 import pytest
-from _browser_util import BASE_ARGS, CHROMIUM, require_browser, write_y4m
+from _browser_util import BASE_ARGS, CANVAS_CAMERA_INIT, CANVAS_CAMERA_START, CHROMIUM, jpeg_b64, require_browser, write_y4m
 
 pytestmark = [pytest.mark.network, pytest.mark.slow]
 
@@ -58,3 +59,89 @@ def test_snap_through_the_fake_camera_lands_in_a_python_peers_store(tmp_path, ga
     assert err < 8.0, err  # y4m 4:2:0 + two JPEG passes; another world view differs by tens
     other = cv2.resize(make_world("park1", seed=0).photo(5)[0], (640, 360), interpolation=cv2.INTER_AREA)
     assert np.abs(other.astype(float) - frame.astype(float)).mean() > 3 * err
+
+
+W, H = 640, 360
+MAX_TURN_DEG = 6.0  # the simulated user's most per look at the overlay
+
+
+def _case(world, n_try: int = 30):
+    """The first look case of park1 whose Bob view overlaps Alice's (a direct guidance)."""
+    for c in world.look_cases(n_try, seed=3):
+        if c.overlap >= 0.25 and c.angle_deg >= 8.0:
+            return c
+    raise AssertionError("no overlapping look case")
+
+
+def test_closed_loop_two_phones_one_asks_the_other_is_guided(tmp_path, gateway) -> None:
+    """Phone A shows Alice's view and asks; phone B accepts; a simulated user turns B's virtual
+    camera reading only B's overlay (data-state, circle, arrow); success is judged by ground
+    truth: the target projects into the centre region of B's final view."""
+    sync_api = require_browser()
+    from peer.geometry.camera import Camera
+    from peer.live.overlay import in_centre_region
+    from peer.web.phone import default_K
+    from simulations.ground_truth import target_centred
+    from simulations.rotating import RotatingCamera
+    from simulations.user import rodrigues, turn_along_direction, turn_towards_pixel
+    from simulations.world import make_world
+
+    world = make_world("park1", seed=0)
+    case = _case(world)
+    K = default_K(W, H, gateway.config.default_hfov_deg)  # the phone's camera is what the gateway assumes
+    alice = Camera(K, case.alice.R, case.alice.t, W, H)
+    bob = RotatingCamera(world, Camera(K, case.bob.R, case.bob.t, W, H), index=20_000)
+    assert not target_centred(bob.camera, case.target)
+    states: list[str] = []
+    with sync_api.sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=BASE_ARGS, headless=True)
+        try:
+            pages = []
+            for img in (world.render(alice, index=0).image, bob.frame()):
+                page = browser.new_context().new_page()
+                page.add_init_script(CANVAS_CAMERA_INIT)
+                page.goto(gateway.url("127.0.0.1"))
+                page.evaluate(CANVAS_CAMERA_START, [W, H, jpeg_b64(img)])
+                page.wait_for_function("document.body.dataset.connected === 'yes'", timeout=20_000)
+                pages.append(page)
+            pa, pb = pages
+            pa.wait_for_function("document.getElementById('video').videoWidth > 0", timeout=20_000)
+            pa.click("#ask")
+            pb.wait_for_selector("#look-list li button", timeout=60_000)
+            pb.click("#look-list li button")
+            pb.wait_for_selector("#stop:not([hidden])", timeout=20_000)  # guiding
+            end = time.monotonic() + 150
+            seen = 0
+            while time.monotonic() < end:
+                try:
+                    pb.wait_for_function(f"Number(document.getElementById('overlay').dataset.count || 0) > {seen}"
+                                         " || document.getElementById('stop').hidden", timeout=60_000)
+                except sync_api.TimeoutError:
+                    raise AssertionError(f"no overlay: B shows {pb.inner_text('#hint')!r}, A {pa.inner_text('body')!r}")
+                seen = int(pb.evaluate("document.getElementById('overlay').dataset.count || 0"))
+                ov = json.loads(pb.evaluate("document.getElementById('overlay').dataset.overlay"))
+                states.append(ov["state"])
+                if ov["state"] == "centred":  # only a final answer in the centre region is "centred"
+                    assert ov["final"] and ov["circle"] is not None
+                    assert in_centre_region(np.array(ov["circle"]), ov["w"], ov["h"])
+                if pb.evaluate("document.getElementById('stop').hidden"):  # guidance ended
+                    break
+                if ov["state"] == "turn" and ov["circle"] is not None:
+                    p = np.array(ov["circle"]) * [W / ov["w"], H / ov["h"]]
+                    axis, ang = turn_towards_pixel(K, W, H, p)
+                    bob.rotate(rodrigues(axis, min(ang, np.radians(MAX_TURN_DEG))))
+                elif ov["state"] == "turn" and ov["arrow"] is not None:
+                    bob.rotate(rodrigues(turn_along_direction(np.array(ov["arrow"])), np.radians(MAX_TURN_DEG)))
+                else:
+                    continue  # searching / centred: hold still
+                pb.evaluate("(b) => window.paintCamera(b)", jpeg_b64(bob.frame()))
+                seen += 1  # the overlay of the frame in flight was of the old view: wait for one more
+            progress = pa.evaluate("[...document.querySelectorAll('#progress-list li')].map(li => "
+                                   "[li.dataset.responder || '', li.dataset.state])")
+        finally:
+            browser.close()
+    print(f"closed loop: {len(states)} overlays, {bob.captures} renders captured, states {sorted(set(states))}")
+    assert states[-1] == "done", states[-20:]
+    assert target_centred(bob.camera, case.target), (states[-5:], bob.camera.project(case.target[None]))
+    phone_b = [r for r, s in progress if r.startswith("gw-phone-")]
+    assert phone_b and dict(progress)[phone_b[0]] == "success", progress
