@@ -14,6 +14,7 @@ class WebConfig:
     tls: bool = True  # False only for loopback tests (localhost is a secure context)
     max_ws_message: int = 2_000_000  # a larger WebSocket message closes that socket (one log line)
     max_frame_px: int = 1280  # a frame or snap wider or taller than this is refused
+    cpu_workers: int = 2  # threads for features, tracker and guidance steps (the machine's cores)
     max_phones: int = 64  # phones connected at once; more are refused (503)
     token_chars: int = 32  # hex characters of the join token
     default_hfov_deg: float = 63.0  # a browser gives no focal length: typical rear camera (26 mm equiv.)

@@ -45,6 +45,7 @@ from peer.net.node import Peer
 from peer.sources.base import ImageSource
 from peer.web.cert import server_context
 from peer.web.config import WebConfig
+from peer.web.overlay import primitives
 from peer.web.phone import PhoneGuidance, PhoneMember
 from peer.web.token import join_token, token_ok
 from protocol import Cancelled, GuidanceDone, GuidanceUpdate, LookRequest, ProtocolError, keys
@@ -69,6 +70,19 @@ def decode_jpeg(data: bytes, max_px: int) -> np.ndarray:
     if max(img.shape[:2]) > max_px:
         raise BadFrame(f"frame {img.shape[1]}x{img.shape[0]} larger than {max_px} px")
     return img
+
+
+def _answer_frame(g: PhoneGuidance, img: np.ndarray) -> dict[str, Any]:
+    """The overlay primitives of one guidance frame, the step taken first when it is due; with
+    "compute_ms": the time in the worker (the step included) and "stepped"."""
+    t0 = time.perf_counter()
+    prim, due = g.on_frame(img)
+    if due:
+        g.capture(img)
+        prim = primitives(g.last_state, g.K, img.shape[1], img.shape[0], g.outcome)  # the new step's, on its frame
+    prim["stepped"] = bool(due)
+    prim["compute_ms"] = round((time.perf_counter() - t0) * 1000, 2)
+    return prim
 
 
 @dataclass
@@ -108,7 +122,12 @@ class Gateway:
         self._cancelled: set[str] = set()
         self._pending_looks: dict[str, LookRequest] = {}  # looks offered to the phones (newest 256)
         self._lock = threading.Lock()
-        self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=2, thread_name_prefix="web-cpu")
+        # CPU work (snaps' features, the tracker, guidance steps) in as many workers as config.cpu_workers.
+        # A step is taken inline with the frame it was due on: that frame's overlay waits for it.
+        # (Measured: a separate lane for steps answered frames meanwhile with a stale overlay, and
+        # on 2 cores gave fewer fresh overlays per phone, 37/s against 63/s, bench_web.)
+        self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=config.cpu_workers,
+                                                           thread_name_prefix="web-cpu")
         self._loop: asyncio.AbstractEventLoop | None = None
         self._runner: web.AppRunner | None = None
         self._thread: threading.Thread | None = None
@@ -322,13 +341,14 @@ class Gateway:
             if ph.busy:  # the page sent a frame before the last overlay: dropped, not queued
                 return
             ph.busy = True
+            g = ph.guidance
             t0 = time.perf_counter()
             try:
-                prim = await loop.run_in_executor(self._pool, ph.guidance.on_frame, img)
+                prim = await loop.run_in_executor(self._pool, _answer_frame, g, img)
             finally:
                 ph.busy = False
-            prim.update(type="overlay", request_id=ph.guidance.req.request_id, steps=ph.guidance.steps,
-                        outcome=ph.guidance.outcome, gateway_ms=round((time.perf_counter() - t0) * 1000, 1))
+            prim.update(type="overlay", request_id=g.req.request_id, steps=g.steps, outcome=g.outcome,
+                        gateway_ms=round((time.perf_counter() - t0) * 1000, 1))
             await self._send(ph, prim)
         else:
             self._refuse(f"phone {ph.member.phone_id}: unknown message tag {tag!r}")

@@ -155,20 +155,32 @@ class PhoneGuidance:
         self.last_state: OverlayState | None = None
         self._last_capture = 0.0
         self.frames = 0
+        self._step_lock = threading.Lock()  # guards _capturing (feed lane and capture lane)
+        self._capturing = False
 
     def accept(self) -> None:
         self._answers._put_answer(
             self.req, GuidanceUpdate(self.req.request_id, self.member.phone_id, ACCEPTED, 0, timestamp=time.time())
         )
 
-    def on_frame(self, frame: np.ndarray) -> dict[str, Any]:
-        """The overlay primitives for this frame (H, W, 3) uint8 BGR."""
+    def on_frame(self, frame: np.ndarray) -> tuple[dict[str, Any], bool]:
+        """(overlay primitives for this frame (H, W, 3) uint8 BGR, whether this frame is due as the
+        next guidance step: the caller then runs ``capture(frame)`` in its capture lane).
+
+        While a capture runs, frames are answered with the last overlay ("capturing": true) without
+        touching the session: overlays keep flowing while a step is computed."""
         h, w = frame.shape[:2]
         self.frames += 1
         if self.outcome is None and self._cancelled(self.req.request_id):
             self._finish("cancelled")
         if self.outcome is not None:
-            return primitives(self.last_state, self.K, w, h, self.outcome)
+            return primitives(self.last_state, self.K, w, h, self.outcome), False
+        with self._step_lock:
+            if self._capturing:
+                out = primitives(self.last_state, self.K, w, h, self.outcome)
+                out["capturing"] = True
+                return out, False
+        due = False
         if self.session is None or self.size != (w, h):
             self.size = (w, h)
             self.K = default_K(w, h, self.config.default_hfov_deg)
@@ -176,7 +188,7 @@ class PhoneGuidance:
             view = replica.read_view()
             if view is None or not replica.has(self.req.photo_id):
                 self._finish(f"cannot help: photo {self.req.photo_id} is not in the gateway's store")
-                return primitives(None, self.K, w, h, self.outcome)
+                return primitives(None, self.K, w, h, self.outcome), False
             self.session = GuidanceSession(view, frame, self.K, self.req.photo_id, target=self.req.target,
                                            config=self.guidance)
             self._last_capture = time.monotonic()
@@ -185,18 +197,34 @@ class PhoneGuidance:
         else:
             state = self.session.feed(frame)
             due = time.monotonic() - self._last_capture >= self.config.capture_every_s
-            if due or (state.centred and state.final):
-                res = self.session.capture(frame)
-                self.steps += 1
-                self._last_capture = time.monotonic()
-                self._answers.send_update(self.req, res, frame, self.steps, self.session)
-                state = self.session.overlay_state()
-                if not self.session.done and self.steps >= self.config.max_guidance_steps:
-                    self._finish("budget")
+            due = due or (state.centred and state.final)
         self.last_state = state
-        if self.session is not None and self.session.done and self.outcome is None:
+        if self.session.done and self.outcome is None:
             self._finish(str(self.session.outcome))
-        return primitives(state, self.K, w, h, self.outcome)
+            due = False
+        if due:
+            with self._step_lock:
+                self._capturing = True
+        return primitives(state, self.K, w, h, self.outcome), due
+
+    def capture(self, frame: np.ndarray) -> None:
+        """The next guidance step from ``frame`` (after on_frame said it is due); streamed to the requester."""
+        try:
+            s = self.session
+            if s is None or self.outcome is not None:
+                return
+            res = s.capture(frame)
+            self.steps += 1
+            self._last_capture = time.monotonic()
+            self._answers.send_update(self.req, res, frame, self.steps, s)
+            self.last_state = s.overlay_state()
+            if s.done:
+                self._finish(str(s.outcome))
+            elif self.steps >= self.config.max_guidance_steps:
+                self._finish("budget")
+        finally:
+            with self._step_lock:
+                self._capturing = False
 
     def _finish(self, outcome: str) -> None:
         self.outcome = outcome
