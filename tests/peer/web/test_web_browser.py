@@ -8,6 +8,7 @@
 from __future__ import annotations
 
 import json
+import os
 import time
 
 import cv2
@@ -65,18 +66,20 @@ W, H = 640, 360
 MAX_TURN_DEG = 6.0  # the simulated user's most per look at the overlay
 
 
-def _case(world, n_try: int = 30):
-    """The first look case of park1 whose Bob view overlaps Alice's (a direct guidance)."""
-    for c in world.look_cases(n_try, seed=3):
-        if c.overlap >= 0.25 and c.angle_deg >= 8.0:
-            return c
-    raise AssertionError("no overlapping look case")
+def _case(world, skip: int = 0, n_try: int = 80):
+    """The (skip+1)-th look case of park1 whose Bob view overlaps Alice's (a direct guidance)."""
+    cases = [c for c in world.look_cases(n_try, seed=3) if c.overlap >= 0.25 and c.angle_deg >= 8.0]
+    assert len(cases) > skip, "no overlapping look case"
+    return cases[skip]
 
 
-def test_closed_loop_two_phones_one_asks_the_other_is_guided(tmp_path, gateway) -> None:
-    """Phone A shows Alice's view and asks; phone B accepts; a simulated user turns B's virtual
-    camera reading only B's overlay (data-state, circle, arrow); success is judged by ground
-    truth: the target projects into the centre region of B's final view."""
+@pytest.mark.parametrize("asker", ["phone", "python"])
+def test_closed_loop_a_phone_is_guided_to_a_look(tmp_path, gateway, python_peer, asker) -> None:
+    """A look at Alice's view, asked by phone A (its canvas camera shows that view: "phone") or by
+    a Python peer ("python"); phone B accepts; a simulated user turns B's virtual camera reading
+    only B's overlay (data-state, circle, arrow); success is judged by ground truth: the target
+    projects into the centre region of B's final view. HAVEALOOK_SCREENSHOT=FILE keeps a
+    screenshot of B's page during guidance."""
     sync_api = require_browser()
     from peer.geometry.camera import Camera
     from peer.live.overlay import in_centre_region
@@ -97,7 +100,8 @@ def test_closed_loop_two_phones_one_asks_the_other_is_guided(tmp_path, gateway) 
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=BASE_ARGS, headless=True)
         try:
             pages = []
-            for img in (world.render(alice, index=0).image, bob.frame()):
+            alice_view = world.render(alice, index=0).image
+            for img in (alice_view, bob.frame()):
                 page = browser.new_context().new_page()
                 page.add_init_script(CANVAS_CAMERA_INIT)
                 page.goto(gateway.url("127.0.0.1"))
@@ -106,7 +110,13 @@ def test_closed_loop_two_phones_one_asks_the_other_is_guided(tmp_path, gateway) 
                 pages.append(page)
             pa, pb = pages
             pa.wait_for_function("document.getElementById('video').videoWidth > 0", timeout=20_000)
-            pa.click("#ask")
+            handle = None
+            if asker == "phone":
+                pa.click("#ask")
+            else:
+                gid = python_peer.publish_photo("view", alice_view, K)
+                assert _wait(lambda: gateway.peer.store_replica.has(gid), 30)
+                handle = python_peer.look(gid)
             pb.wait_for_selector("#look-list li button", timeout=60_000)
             pb.click("#look-list li button")
             pb.wait_for_selector("#stop:not([hidden])", timeout=20_000)  # guiding
@@ -118,13 +128,17 @@ def test_closed_loop_two_phones_one_asks_the_other_is_guided(tmp_path, gateway) 
                                          " || document.getElementById('stop').hidden", timeout=60_000)
                 except sync_api.TimeoutError:
                     raise AssertionError(f"no overlay: B shows {pb.inner_text('#hint')!r}, A {pa.inner_text('body')!r}")
+                ended = pb.evaluate("document.getElementById('stop').hidden")  # before reading: no race
                 seen = int(pb.evaluate("document.getElementById('overlay').dataset.count || 0"))
                 ov = json.loads(pb.evaluate("document.getElementById('overlay').dataset.overlay"))
                 states.append(ov["state"])
+                shot = os.environ.get("HAVEALOOK_SCREENSHOT")
+                if shot and ov["state"] == "turn" and ov["circle"] is not None:
+                    pb.screenshot(path=shot)
                 if ov["state"] == "centred":  # only a final answer in the centre region is "centred"
                     assert ov["final"] and ov["circle"] is not None
                     assert in_centre_region(np.array(ov["circle"]), ov["w"], ov["h"])
-                if pb.evaluate("document.getElementById('stop').hidden"):  # guidance ended
+                if ended:  # guidance ended (the overlay read is its last)
                     break
                 if ov["state"] == "turn" and ov["circle"] is not None:
                     p = np.array(ov["circle"]) * [W / ov["w"], H / ov["h"]]
@@ -136,12 +150,18 @@ def test_closed_loop_two_phones_one_asks_the_other_is_guided(tmp_path, gateway) 
                     continue  # searching / centred: hold still
                 pb.evaluate("(b) => window.paintCamera(b)", jpeg_b64(bob.frame()))
                 seen += 1  # the overlay of the frame in flight was of the old view: wait for one more
+            hint = pb.inner_text("#hint")
             progress = pa.evaluate("[...document.querySelectorAll('#progress-list li')].map(li => "
                                    "[li.dataset.responder || '', li.dataset.state])")
         finally:
             browser.close()
-    print(f"closed loop: {len(states)} overlays, {bob.captures} renders captured, states {sorted(set(states))}")
+    print(f"closed loop ({asker}): hint {hint!r}: {len(states)} overlays, {bob.captures} renders captured, states {sorted(set(states))}")
     assert states[-1] == "done", states[-20:]
     assert target_centred(bob.camera, case.target), (states[-5:], bob.camera.project(case.target[None]))
-    phone_b = [r for r, s in progress if r.startswith("gw-phone-")]
-    assert phone_b and dict(progress)[phone_b[0]] == "success", progress
+    if handle is None:  # the asking phone's page shows B's progress and its end
+        phone_b = [r for r, s in progress if r.startswith("gw-phone-")]
+        assert phone_b and dict(progress)[phone_b[0]] == "success", progress
+    else:  # the Python asker got B's answers as from any peer
+        assert _wait(lambda: any(r.startswith("gw-phone-") for r in handle.done), 30), handle.summary()
+        done = {r: d for r, d in handle.done.items() if r.startswith("gw-phone-")}
+        assert [d.outcome for d in done.values()] == ["success"], handle.summary()
