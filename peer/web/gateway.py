@@ -6,7 +6,8 @@ module, WebSockets with a maximum message size, and static files; no ASGI server
 Routes (every one needs ``?t=<join token>``; without it: 403 and a one-line reason, nothing else)
 - ``GET /``: the page (peer/web/static/index.html); ``GET /static/<file>``: its JS and CSS.
 - ``GET /api/status``: JSON {session, gateway, peers, photos, phones, looks}.
-- ``GET /api/photo/<gid>``: a photo's JPEG (the looks' thumbnails).
+- ``GET /api/photos``: the store's photo ids; ``GET /api/photo/<gid>``: a photo's JPEG (thumbnails).
+- ``GET /session``: who is present, the store's photos as a contact sheet, looks in progress.
 - ``GET /ws``: the phone's WebSocket (a member of the session while it is open).
 
 The phone's WebSocket: binary messages are one tag byte and a JPEG (``S`` snap, ``L`` snap and
@@ -186,6 +187,7 @@ class Gateway:
         app.router.add_get("/session", self._page)
         app.router.add_get("/api/status", self._status)
         app.router.add_get("/api/photo/{gid}", self._photo)
+        app.router.add_get("/api/photos", self._photos)
         app.router.add_get("/ws", self._ws)
         app.router.add_static("/static/", STATIC)
         self._runner = web.AppRunner(app, access_log=None, handle_signals=False)
@@ -265,6 +267,10 @@ class Gateway:
 
     async def _status(self, request: web.Request) -> web.StreamResponse:
         return web.json_response(self.status())
+
+    async def _photos(self, request: web.Request) -> web.StreamResponse:
+        """The global ids of the photos in the gateway's store (the session page's contact sheet)."""
+        return web.json_response(self.peer.photo_ids())
 
     async def _photo(self, request: web.Request) -> web.StreamResponse:
         gid = request.match_info["gid"]

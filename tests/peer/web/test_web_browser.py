@@ -102,7 +102,7 @@ def test_closed_loop_a_phone_is_guided_to_a_look(tmp_path, gateway, python_peer,
             pages = []
             alice_view = world.render(alice, index=0).image
             for img in (alice_view, bob.frame()):
-                page = browser.new_context().new_page()
+                page = browser.new_context(viewport={"width": 412, "height": 760}).new_page()  # a phone's
                 page.add_init_script(CANVAS_CAMERA_INIT)
                 page.goto(gateway.url("127.0.0.1"))
                 page.evaluate(CANVAS_CAMERA_START, [W, H, jpeg_b64(img)])
@@ -134,6 +134,7 @@ def test_closed_loop_a_phone_is_guided_to_a_look(tmp_path, gateway, python_peer,
                 states.append(ov["state"])
                 shot = os.environ.get("HAVEALOOK_SCREENSHOT")
                 if shot and ov["state"] == "turn" and ov["circle"] is not None:
+                    pb.evaluate("window.scrollTo(0, 0)")
                     pb.screenshot(path=shot)
                 if ov["state"] == "centred":  # only a final answer in the centre region is "centred"
                     assert ov["final"] and ov["circle"] is not None

@@ -106,11 +106,21 @@ def test_phone_is_a_member_and_its_snap_lands_in_a_python_peers_store(gateway, p
             snapped = json.loads((await ws.receive(timeout=60)).data)
             got = await asyncio.to_thread(_wait, lambda: snapped["gid"] in python_peer.photo_ids(), 30)
             status = gateway.status()
+            q = {"t": gateway.token}
+            async with s.get(_base(gateway) + "/api/photos", params=q) as r:
+                ids = await r.json()
+            async with s.get(_base(gateway) + f"/api/photo/{snapped['gid']}", params=q) as r:
+                jpeg_back = (r.status, r.content_type, await r.read())
+            async with s.get(_base(gateway) + "/session", params=q) as r:
+                session_page = await r.text()
             await ws.close()
             gone = await asyncio.to_thread(_wait, lambda: pid not in python_peer.present(), 15)
-            return pid, snapped, got, status, gone
+            return pid, snapped, got, status, gone, ids, jpeg_back, session_page
 
-    pid, snapped, got, status, gone = asyncio.run(go())
+    pid, snapped, got, status, gone, ids, jpeg_back, session_page = asyncio.run(go())
+    assert snapped["gid"] in ids
+    assert jpeg_back[:2] == (200, "image/jpeg") and jpeg_back[2] == jpeg  # the very bytes the phone sent
+    assert 'id="sheet"' in session_page
     assert pid.startswith("gw-phone-")
     assert snapped["type"] == "snapped" and snapped["gid"].startswith(pid + ".")
     assert got, python_peer.photo_ids()
