@@ -6,7 +6,6 @@ from __future__ import annotations
 from dataclasses import replace
 
 from peer.config import NetworkConfig
-from peer.net.node import Peer
 from peer.net.zenoh_config import free_port, make_config
 from peer.web.config import WebConfig
 from peer.web.gateway import Gateway

@@ -55,6 +55,7 @@ log = logging.getLogger("havealook.web")
 
 STATIC = Path(__file__).parent / "static"
 SNAP, LOOK, FRAME = b"S", b"L", b"F"
+DEFAULT_NET, DEFAULT_GUIDANCE, DEFAULT_WEB = NetworkConfig(), GuidanceConfig(), WebConfig()  # frozen
 
 
 class BadFrame(ValueError):
@@ -106,9 +107,9 @@ class Gateway:
         *,
         db: str | os.PathLike = ":memory:",
         zconf: Any = None,
-        net: NetworkConfig = NetworkConfig(),
-        guidance: GuidanceConfig = GuidanceConfig(),
-        config: WebConfig = WebConfig(),
+        net: NetworkConfig = DEFAULT_NET,
+        guidance: GuidanceConfig = DEFAULT_GUIDANCE,
+        config: WebConfig = DEFAULT_WEB,
         cert: tuple[Path, Path] | None = None,
         source: ImageSource | None = None,
     ) -> None:

@@ -19,13 +19,13 @@ Run: .venv/bin/python -m simulations.bench bench_web   (about a minute)
 from __future__ import annotations
 
 import asyncio
-from collections import Counter
 import json
 import os
 import subprocess
 import sys
 import time
 import urllib.request
+from collections import Counter
 from pathlib import Path
 from tempfile import TemporaryDirectory
 

@@ -14,7 +14,15 @@ import time
 import cv2
 import numpy as np
 import pytest
-from _browser_util import BASE_ARGS, CANVAS_CAMERA_INIT, CANVAS_CAMERA_START, CHROMIUM, jpeg_b64, require_browser, write_y4m
+from _browser_util import (
+    BASE_ARGS,
+    CANVAS_CAMERA_INIT,
+    CANVAS_CAMERA_START,
+    CHROMIUM,
+    jpeg_b64,
+    require_browser,
+    write_y4m,
+)
 
 pytestmark = [pytest.mark.network, pytest.mark.slow]
 
@@ -126,8 +134,9 @@ def test_closed_loop_a_phone_is_guided_to_a_look(tmp_path, gateway, python_peer,
                 try:
                     pb.wait_for_function(f"Number(document.getElementById('overlay').dataset.count || 0) > {seen}"
                                          " || document.getElementById('stop').hidden", timeout=60_000)
-                except sync_api.TimeoutError:
-                    raise AssertionError(f"no overlay: B shows {pb.inner_text('#hint')!r}, A {pa.inner_text('body')!r}")
+                except sync_api.TimeoutError as exc:
+                    raise AssertionError(f"no overlay: B shows {pb.inner_text('#hint')!r}, "
+                                         f"A {pa.inner_text('body')!r}") from exc
                 ended = pb.evaluate("document.getElementById('stop').hidden")  # before reading: no race
                 seen = int(pb.evaluate("document.getElementById('overlay').dataset.count || 0"))
                 ov = json.loads(pb.evaluate("document.getElementById('overlay').dataset.overlay"))
@@ -156,7 +165,7 @@ def test_closed_loop_a_phone_is_guided_to_a_look(tmp_path, gateway, python_peer,
                                    "[li.dataset.responder || '', li.dataset.state])")
         finally:
             browser.close()
-    print(f"closed loop ({asker}): hint {hint!r}: {len(states)} overlays, {bob.captures} renders captured, states {sorted(set(states))}")
+    print(f"closed loop ({asker}): hint {hint!r}: {len(states)} overlays, states {sorted(set(states))}")
     assert states[-1] == "done", states[-20:]
     assert target_centred(bob.camera, case.target), (states[-5:], bob.camera.project(case.target[None]))
     if handle is None:  # the asking phone's page shows B's progress and its end
@@ -166,3 +175,32 @@ def test_closed_loop_a_phone_is_guided_to_a_look(tmp_path, gateway, python_peer,
         assert _wait(lambda: any(r.startswith("gw-phone-") for r in handle.done), 30), handle.summary()
         done = {r: d for r, d in handle.done.items() if r.startswith("gw-phone-")}
         assert [d.outcome for d in done.values()] == ["success"], handle.summary()
+
+
+def test_self_signed_certificate_refused_until_accepted_then_wss_works(tmp_path) -> None:
+    """Chromium refuses the gateway's self-signed certificate; once the user accepts it (here the
+    context's ignore_https_errors, on a phone "Advanced - Proceed"), the page and its wss:// work."""
+    sync_api = require_browser()
+    from _web_util import make_gateway
+
+    from peer.web.cert import ensure_certificate
+
+    gw, _ = make_gateway(tmp_path, tls=True)
+    gw.cert = ensure_certificate(tmp_path / "tls", ["127.0.0.1"])
+    gw.start()
+    try:
+        with sync_api.sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=CHROMIUM, args=[*BASE_ARGS, "--use-fake-device-for-media-stream",
+                                                                         "--use-fake-ui-for-media-stream"])
+            try:
+                with pytest.raises(sync_api.Error, match="ERR_CERT"):
+                    browser.new_page().goto(gw.url("127.0.0.1"))
+                page = browser.new_context(ignore_https_errors=True).new_page()
+                page.goto(gw.url("127.0.0.1"))
+                page.wait_for_function("document.body.dataset.connected === 'yes'", timeout=20_000)
+                phone = page.evaluate("document.body.dataset.phone")
+            finally:
+                browser.close()
+        assert phone.startswith("gw-phone-")
+    finally:
+        gw.stop()
