@@ -1,9 +1,13 @@
-"""Web gateway: frame -> overlay round trip over the WebSocket at 640x480, with 1 and 10 phones.
+"""Web gateway: frame -> overlay round trip over the WebSocket at 640x360, with 1 and 10 phones.
 
 A `havealook web` gateway runs as its own process (plain http on 127.0.0.1); a Python peer of the
 session (this process) publishes Alice's view of park1 and asks a look at it; N phones (aiohttp
 WebSocket clients here, as the page speaks) accept it at once and stream Bob's preview frames
-(640x480 JPEG, a slow pan rendered from the synthetic world), one frame in flight each.
+(640x360 JPEG, a slow pan away from the target rendered from the synthetic world, so the guidance
+goes on for the whole run), one frame in flight each. Why not 640x480 (the issue's figure): with
+the gateway's default field of view at 4:3 this look case found no overlapping photo (the
+guidance ends at once and the figures would be of "done" overlays); the page sends 16:9 from a
+16:9 camera anyway.
 
 Figures printed, per N in (1, 10):
 - round trip frame -> overlay, p50 / p95 ms, and overlays/s per phone (over DURATION_S);
