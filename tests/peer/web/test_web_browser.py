@@ -1,0 +1,206 @@
+"""The page in a real browser (headless Debian Chromium through Playwright), on loopback.
+
+- The real getUserMedia path: Chromium's fake camera plays a .y4m rendered from a synthetic world;
+  Snap on the page, and the photo is in a Python peer's store, the same image (ground truth:
+  the rendered frame).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+
+import cv2
+import numpy as np
+import pytest
+from _browser_util import (
+    BASE_ARGS,
+    CANVAS_CAMERA_INIT,
+    CANVAS_CAMERA_START,
+    CHROMIUM,
+    jpeg_b64,
+    require_browser,
+    write_y4m,
+)
+
+pytestmark = [pytest.mark.network, pytest.mark.slow]
+
+
+def _wait(cond, timeout: float) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.1)
+    return cond()
+
+
+def test_snap_through_the_fake_camera_lands_in_a_python_peers_store(tmp_path, gateway, python_peer) -> None:
+    sync_api = require_browser()
+    from simulations.world import make_world
+
+    img, _ = make_world("park1", seed=0).photo(0)
+    frame = cv2.resize(img, (640, 360), interpolation=cv2.INTER_AREA)
+    y4m = write_y4m(tmp_path / "cam.y4m", [frame] * 5)
+    args = [*BASE_ARGS, "--use-fake-device-for-media-stream", "--use-fake-ui-for-media-stream",
+            f"--use-file-for-fake-video-capture={y4m}"]
+    with sync_api.sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=args, headless=True)
+        try:
+            page = browser.new_page()
+            page.goto(gateway.url("127.0.0.1"))
+            page.wait_for_function("document.body.dataset.connected === 'yes'", timeout=20_000)
+            page.wait_for_function("document.getElementById('video').videoWidth > 0", timeout=20_000)
+            phone = page.evaluate("document.body.dataset.phone")
+            assert _wait(lambda: phone in python_peer.present(), 15)
+            page.click("#snap")
+            page.wait_for_function("!!document.body.dataset.snapped", timeout=60_000)
+            gid = page.evaluate("document.body.dataset.snapped")
+        finally:
+            browser.close()
+    assert gid.startswith(phone + ".")
+    assert _wait(lambda: gid in python_peer.photo_ids(), 30), python_peer.photo_ids()
+    # the very frame the fake camera showed: the gateway's copy of the JPEG against the rendered one
+    got = cv2.imread(str(gateway.peer.jpeg_dir / f"{gid}.jpg"))
+    assert got.shape == frame.shape
+    err = np.abs(got.astype(float) - frame.astype(float)).mean()
+    assert err < 8.0, err  # y4m 4:2:0 + two JPEG passes; another world view differs by tens
+    other = cv2.resize(make_world("park1", seed=0).photo(5)[0], (640, 360), interpolation=cv2.INTER_AREA)
+    assert np.abs(other.astype(float) - frame.astype(float)).mean() > 3 * err
+
+
+W, H = 640, 360
+MAX_TURN_DEG = 6.0  # the simulated user's most per look at the overlay
+
+
+def _case(world, skip: int = 0, n_try: int = 80):
+    """The (skip+1)-th look case of park1 whose Bob view overlaps Alice's (a direct guidance)."""
+    cases = [c for c in world.look_cases(n_try, seed=3) if c.overlap >= 0.25 and c.angle_deg >= 8.0]
+    assert len(cases) > skip, "no overlapping look case"
+    return cases[skip]
+
+
+@pytest.mark.parametrize("asker", ["phone", "python"])
+def test_closed_loop_a_phone_is_guided_to_a_look(tmp_path, gateway, python_peer, asker) -> None:
+    """A look at Alice's view, asked by phone A (its canvas camera shows that view: "phone") or by
+    a Python peer ("python"); phone B accepts; a simulated user turns B's virtual camera reading
+    only B's overlay (data-state, circle, arrow); success is judged by ground truth: the target
+    projects into the centre region of B's final view. HAVEALOOK_SCREENSHOT=FILE keeps a
+    screenshot of B's page during guidance."""
+    sync_api = require_browser()
+    from peer.geometry.camera import Camera
+    from peer.live.overlay import in_centre_region
+    from peer.web.phone import default_K
+    from simulations.ground_truth import target_centred
+    from simulations.rotating import RotatingCamera
+    from simulations.user import rodrigues, turn_along_direction, turn_towards_pixel
+    from simulations.world import make_world
+
+    world = make_world("park1", seed=0)
+    case = _case(world)
+    K = default_K(W, H, gateway.config.default_hfov_deg)  # the phone's camera is what the gateway assumes
+    alice = Camera(K, case.alice.R, case.alice.t, W, H)
+    bob = RotatingCamera(world, Camera(K, case.bob.R, case.bob.t, W, H), index=20_000)
+    assert not target_centred(bob.camera, case.target)
+    states: list[str] = []
+    with sync_api.sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=BASE_ARGS, headless=True)
+        try:
+            pages = []
+            alice_view = world.render(alice, index=0).image
+            for img in (alice_view, bob.frame()):
+                page = browser.new_context(viewport={"width": 412, "height": 760}).new_page()  # a phone's
+                page.add_init_script(CANVAS_CAMERA_INIT)
+                page.goto(gateway.url("127.0.0.1"))
+                page.evaluate(CANVAS_CAMERA_START, [W, H, jpeg_b64(img)])
+                page.wait_for_function("document.body.dataset.connected === 'yes'", timeout=20_000)
+                pages.append(page)
+            pa, pb = pages
+            pa.wait_for_function("document.getElementById('video').videoWidth > 0", timeout=20_000)
+            handle = None
+            if asker == "phone":
+                pa.click("#ask")
+            else:
+                gid = python_peer.publish_photo("view", alice_view, K)
+                assert _wait(lambda: gateway.peer.store_replica.has(gid), 30)
+                handle = python_peer.look(gid)
+            pb.wait_for_selector("#look-list li button", timeout=60_000)
+            pb.click("#look-list li button")
+            pb.wait_for_selector("#stop:not([hidden])", timeout=20_000)  # guiding
+            end = time.monotonic() + 150
+            seen = 0
+            while time.monotonic() < end:
+                try:
+                    pb.wait_for_function(f"Number(document.getElementById('overlay').dataset.count || 0) > {seen}"
+                                         " || document.getElementById('stop').hidden", timeout=60_000)
+                except sync_api.TimeoutError as exc:
+                    raise AssertionError(f"no overlay: B shows {pb.inner_text('#hint')!r}, "
+                                         f"A {pa.inner_text('body')!r}") from exc
+                ended = pb.evaluate("document.getElementById('stop').hidden")  # before reading: no race
+                seen = int(pb.evaluate("document.getElementById('overlay').dataset.count || 0"))
+                ov = json.loads(pb.evaluate("document.getElementById('overlay').dataset.overlay"))
+                states.append(ov["state"])
+                shot = os.environ.get("HAVEALOOK_SCREENSHOT")
+                if shot and ov["state"] == "turn" and ov["circle"] is not None:
+                    pb.evaluate("window.scrollTo(0, 0)")
+                    pb.screenshot(path=shot)
+                if ov["state"] == "centred":  # only a final answer in the centre region is "centred"
+                    assert ov["final"] and ov["circle"] is not None
+                    assert in_centre_region(np.array(ov["circle"]), ov["w"], ov["h"])
+                if ended:  # guidance ended (the overlay read is its last)
+                    break
+                if ov["state"] == "turn" and ov["circle"] is not None:
+                    p = np.array(ov["circle"]) * [W / ov["w"], H / ov["h"]]
+                    axis, ang = turn_towards_pixel(K, W, H, p)
+                    bob.rotate(rodrigues(axis, min(ang, np.radians(MAX_TURN_DEG))))
+                elif ov["state"] == "turn" and ov["arrow"] is not None:
+                    bob.rotate(rodrigues(turn_along_direction(np.array(ov["arrow"])), np.radians(MAX_TURN_DEG)))
+                else:
+                    continue  # searching / centred: hold still
+                pb.evaluate("(b) => window.paintCamera(b)", jpeg_b64(bob.frame()))
+                seen += 1  # the overlay of the frame in flight was of the old view: wait for one more
+            hint = pb.inner_text("#hint")
+            progress = pa.evaluate("[...document.querySelectorAll('#progress-list li')].map(li => "
+                                   "[li.dataset.responder || '', li.dataset.state])")
+        finally:
+            browser.close()
+    print(f"closed loop ({asker}): hint {hint!r}: {len(states)} overlays, states {sorted(set(states))}")
+    assert states[-1] == "done", states[-20:]
+    assert target_centred(bob.camera, case.target), (states[-5:], bob.camera.project(case.target[None]))
+    if handle is None:  # the asking phone's page shows B's progress and its end
+        phone_b = [r for r, s in progress if r.startswith("gw-phone-")]
+        assert phone_b and dict(progress)[phone_b[0]] == "success", progress
+    else:  # the Python asker got B's answers as from any peer
+        assert _wait(lambda: any(r.startswith("gw-phone-") for r in handle.done), 30), handle.summary()
+        done = {r: d for r, d in handle.done.items() if r.startswith("gw-phone-")}
+        assert [d.outcome for d in done.values()] == ["success"], handle.summary()
+
+
+def test_self_signed_certificate_refused_until_accepted_then_wss_works(tmp_path) -> None:
+    """Chromium refuses the gateway's self-signed certificate; once the user accepts it (here the
+    context's ignore_https_errors, on a phone "Advanced - Proceed"), the page and its wss:// work."""
+    sync_api = require_browser()
+    from _web_util import make_gateway
+
+    from peer.web.cert import ensure_certificate
+
+    gw, _ = make_gateway(tmp_path, tls=True)
+    gw.cert = ensure_certificate(tmp_path / "tls", ["127.0.0.1"])
+    gw.start()
+    try:
+        with sync_api.sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=CHROMIUM, args=[*BASE_ARGS, "--use-fake-device-for-media-stream",
+                                                                         "--use-fake-ui-for-media-stream"])
+            try:
+                with pytest.raises(sync_api.Error, match="ERR_CERT"):
+                    browser.new_page().goto(gw.url("127.0.0.1"))
+                page = browser.new_context(ignore_https_errors=True).new_page()
+                page.goto(gw.url("127.0.0.1"))
+                page.wait_for_function("document.body.dataset.connected === 'yes'", timeout=20_000)
+                phone = page.evaluate("document.body.dataset.phone")
+            finally:
+                browser.close()
+        assert phone.startswith("gw-phone-")
+    finally:
+        gw.stop()
