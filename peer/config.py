@@ -188,5 +188,15 @@ class NetworkConfig:
     #                                 guidance session waits up to this for the ingest to go idle
     #                                 (one GIL: a session computing beside a burst halved its rate)
     guidance_yield_budget_s: float = 5.0  # ... at most this much waiting per look request (0: never wait)
+    ingest_queue_max: int = 4096  # verified photo/features messages waiting for the ingest thread; more: dropped
+    #                               (counted; anti-entropy fetches them again)
+    ingest_queue_max_bytes: int = 512 * 1024 * 1024  # ... and their bytes
+    sender_rate: float = 400.0  # photo/features messages per second one sender (envelope origin) may have
+    #                             ingested, token bucket; more: dropped (counted)
+    sender_burst: float = 4000.0  # ... bucket size (a peer publishing a folder at once)
+    max_skew_s: float = 120.0  # a message sealed more than this from the receiver's clock is stale
+    max_pending_looks: int = 64  # look requests waiting for the guidance thread; more: dropped (counted)
+    seen_requests: int = 4096  # request ids remembered (a look runs once per request id; cancels)
+    info_queries_per_s: float = 20.0  # PeerInfo queries on presence tokens appearing, at most (token bucket)
     guidance_nice: int = 10  # the guidance thread's CPU niceness added to the process's (Linux, per
     #                          thread; 0: as the process): ingest keeps the CPU during a long setup

@@ -4,7 +4,7 @@ Pure: no zenoh, cv2 or sqlite here.
 """
 
 from protocol import keys, limits
-from protocol.auth import seal, session_key, sign, unseal, verify
+from protocol.auth import Envelope, ReplayGuard, Sealer, open_envelope, seal, session_key, sign, unseal, verify
 from protocol.codec import decode, encode
 from protocol.errors import ProtocolError
 from protocol.messages import (
@@ -18,9 +18,15 @@ from protocol.messages import (
     PeerInfo,
     PhotoFeatures,
     PhotoPublished,
+    Query,
 )
 
 __all__ = [
+    "Envelope",
+    "Query",
+    "ReplayGuard",
+    "Sealer",
+    "open_envelope",
     "MESSAGE_TYPES",
     "PROTOCOL_VERSION",
     "Cancelled",

@@ -17,3 +17,6 @@ MAX_STRING = 4096  # any free-text field (reasons, names), characters
 MAX_ID = 64  # photo / peer / request / session ids, characters
 MAX_LIST = 4096  # items of any list field
 MAX_STEPS = 10_000  # guidance step counter
+MAX_CLOCK_SKEW_S = 120.0  # a sealed message's timestamp may differ this much from the receiver's clock
+REPLAY_WINDOW = 4096  # sequences per sender remembered below its latest (older ones: stale)
+MAX_ORIGINS = 16384  # senders (origins) a receiver's replay guard remembers (least recent dropped)

@@ -26,7 +26,8 @@ from protocol.limits import (
     MAX_STRING,
 )
 
-PROTOCOL_VERSION = 2  # 2: PeerInfo.held. Bump on any incompatible change of a message; decoders refuse other versions
+PROTOCOL_VERSION = 3  # 2: PeerInfo.held; 3: Query (sealed gets). Bump on any incompatible change; decoders
+#                      refuse other versions
 
 
 def _set(obj: Any, name: str, value: Any) -> None:
@@ -333,9 +334,22 @@ class Cancelled:
         _set(self, "timestamp", _float(self.timestamp, "timestamp"))
 
 
-Message = PeerInfo | PhotoPublished | PhotoFeatures | LookRequest | GuidanceUpdate | GuidanceDone | Cancelled
+@dataclass(frozen=True)
+class Query:
+    """The payload of every get: a queryable answers only a sealed, fresh Query for its selector."""
+
+    KIND: ClassVar[str] = "query"
+    selector: str  # the key expression asked for
+    querier: str = ""  # peer id of the asker (free: not an identity)
+
+    def __post_init__(self) -> None:
+        _set(self, "selector", _str(self.selector, "selector", 1024))
+        _set(self, "querier", _str(self.querier, "querier", 64))
+
+
+Message = Query | PeerInfo | PhotoPublished | PhotoFeatures | LookRequest | GuidanceUpdate | GuidanceDone | Cancelled
 
 MESSAGE_TYPES: dict[str, type] = {
     t.KIND: t
-    for t in (PeerInfo, PhotoPublished, PhotoFeatures, LookRequest, GuidanceUpdate, GuidanceDone, Cancelled)
+    for t in (Query, PeerInfo, PhotoPublished, PhotoFeatures, LookRequest, GuidanceUpdate, GuidanceDone, Cancelled)
 }

@@ -5,10 +5,15 @@ batch of photos (the photos, their word assignment and the updated SOFA state co
 not at all), so a killed
 process leaves every photo whose ingest returned and nothing half-written. Arrays are stored as
 BLOBs in ``.npy`` format (self-describing dtype and shape).
+
+One process per store file: an exclusive ``flock`` on ``<file>.lock`` is taken on opening and held
+until ``close`` (the kernel drops it when the process dies, SIGKILL included); a second process on
+the same file gets ``StoreLocked`` (a ValueError) saying so.
 """
 
 from __future__ import annotations
 
+import fcntl
 import io
 import json
 import os
@@ -36,16 +41,36 @@ def unpack(b: bytes | None) -> np.ndarray | None:
     return np.load(io.BytesIO(b), allow_pickle=False)
 
 
+class StoreLocked(ValueError):
+    """Another process has the store file open."""
+
+
+def lock_store_file(path: str) -> int:
+    """Take the exclusive lock of a store file (``<path>.lock``, created if absent); its fd.
+    StoreLocked if another process holds it."""
+    fd = os.open(path + ".lock", os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        raise StoreLocked(f"the store {path} is in use by another process (it holds {path}.lock)") from None
+    os.ftruncate(fd, 0)
+    os.write(fd, f"{os.getpid()}\n".encode())
+    return fd
+
+
 class StoreDB:
     """The store's SQLite file (or ``":memory:"``)."""
 
     def __init__(self, path: str | os.PathLike) -> None:
         self.path = str(path)
+        self._lock_fd: int | None = None
         memory = self.path == ":memory:"
         if not memory:
             d = os.path.dirname(os.path.abspath(self.path))
             if not os.path.isdir(d):
                 raise FileNotFoundError(f"directory of the store does not exist: {d}")
+            self._lock_fd = lock_store_file(self.path)
         try:
             # the store guards its connection with a lock (sofa_store.store), so threads may share it
             conn = sqlite3.connect(self.path, timeout=30.0, check_same_thread=False)
@@ -57,7 +82,16 @@ class StoreDB:
                 self.db.execute("PRAGMA synchronous=NORMAL")
             self._create()
         except sqlite3.DatabaseError as exc:
+            self._unlock()
             raise ValueError(f"not a usable store file: {self.path}: {exc}") from exc
+        except BaseException:
+            self._unlock()
+            raise
+
+    def _unlock(self) -> None:
+        if self._lock_fd is not None:
+            os.close(self._lock_fd)  # closing the fd releases the flock
+            self._lock_fd = None
 
     # --- schema -------------------------------------------------------------------------------
     def _create(self) -> None:
@@ -203,3 +237,4 @@ class StoreDB:
 
     def close(self) -> None:
         self.db.close()
+        self._unlock()

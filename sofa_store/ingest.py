@@ -37,6 +37,56 @@ def digest(f: Features, K: np.ndarray | None) -> str:
     return h.hexdigest()
 
 
+MIN_IMAGE_SIDE = 16  # check_features: a photo narrower or lower than this is not a photo, pixels
+MAX_FOCAL_FACTOR = 100.0  # ... focal length at most this many times the image's larger side
+PRINCIPAL_SLACK = 0.5  # ... principal point within this fraction of the size outside the image
+
+
+def check_features(
+    keypoints: np.ndarray, scales: np.ndarray, descriptors: np.ndarray, K: np.ndarray | None, width: int, height: int
+) -> None:
+    """ValueError unless a photo's features are plausible for a (width x height) px image:
+    keypoints (N, 2) finite and inside the image (1 px slack), scales (N,) finite and positive,
+    descriptors (N, 128) uint8 not all zero, K (3, 3) (if given) with positive finite focal
+    lengths below MAX_FOCAL_FACTOR x the larger side, principal point near the image, last row
+    (0, 0, 1), and the image at least MIN_IMAGE_SIDE on each side. For content from the network:
+    shapes alone (checked by the protocol) let a peer store keypoints at 3e38 or K = 0."""
+    w, h = int(width), int(height)
+    if w < MIN_IMAGE_SIDE or h < MIN_IMAGE_SIDE:
+        raise ValueError(f"image size {w}x{h} is implausible (at least {MIN_IMAGE_SIDE} px a side)")
+    kp = np.asarray(keypoints, dtype=np.float64)
+    n = len(kp)
+    if n == 0 or kp.shape != (n, 2):
+        raise ValueError(f"keypoints must be (N >= 1, 2), got {kp.shape}")
+    if not np.all(np.isfinite(kp)):
+        raise ValueError("keypoints contain NaN or inf")
+    if kp.min(axis=0)[0] < -1 or kp.min(axis=0)[1] < -1 or kp[:, 0].max() > w + 1 or kp[:, 1].max() > h + 1:
+        raise ValueError(f"keypoints outside the {w}x{h} image (x {kp[:, 0].min():.3g}..{kp[:, 0].max():.3g}, "
+                         f"y {kp[:, 1].min():.3g}..{kp[:, 1].max():.3g})")
+    sc = np.asarray(scales, dtype=np.float64)
+    if sc.shape != (n,) or not np.all(np.isfinite(sc)) or not np.all(sc > 0):
+        raise ValueError("scales must be (N,) finite and positive")
+    d = np.asarray(descriptors)
+    if d.dtype != np.uint8 or d.shape != (n, 128):
+        raise ValueError(f"descriptors must be (N, 128) uint8, got {d.shape} {d.dtype}")
+    if not d.any():
+        raise ValueError("descriptors are all zero")
+    if K is None:
+        return
+    Km = np.asarray(K, dtype=np.float64)
+    if Km.shape != (3, 3) or not np.all(np.isfinite(Km)):
+        raise ValueError("K must be a finite (3, 3) matrix")
+    side = max(w, h)
+    fx, fy, cx, cy = Km[0, 0], Km[1, 1], Km[0, 2], Km[1, 2]
+    if not (0 < fx <= MAX_FOCAL_FACTOR * side and 0 < fy <= MAX_FOCAL_FACTOR * side):
+        raise ValueError(f"K focal lengths {fx:.3g}, {fy:.3g} implausible for a {w}x{h} image")
+    sx, sy = PRINCIPAL_SLACK * w, PRINCIPAL_SLACK * h
+    if not (-sx <= cx <= w + sx and -sy <= cy <= h + sy):
+        raise ValueError(f"K principal point ({cx:.3g}, {cy:.3g}) far outside the {w}x{h} image")
+    if not np.allclose(Km[2], (0.0, 0.0, 1.0)) or Km[1, 0] != 0 or abs(Km[0, 1]) > fx:
+        raise ValueError("K must be upper triangular with last row (0, 0, 1)")
+
+
 def validate(photo_id: str, features: Features, K: np.ndarray | None) -> tuple[Features, np.ndarray | None]:
     """The photo as the store keeps it (contiguous arrays of the store's dtypes); ValueError for bad input."""
     if not isinstance(photo_id, str) or not photo_id:

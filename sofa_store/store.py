@@ -39,7 +39,9 @@ from __future__ import annotations
 
 import logging
 import os
+import sqlite3
 import threading
+import zipfile
 from collections.abc import Callable, Sequence
 from functools import wraps
 from typing import Any, TypeVar
@@ -96,8 +98,15 @@ class Store:
         self.db = StoreDB(path)
         self._unsaved = 0  # incremental ingests since the SOFA state was last written
         self._view = StoreView(empty_state(), config)
-        with self._lock:
-            self._load()
+        try:
+            with self._lock:
+                self._load()
+        except (ValueError, KeyError, EOFError, OSError, zipfile.BadZipFile, sqlite3.DatabaseError) as exc:
+            self.db.close()  # and its file lock
+            raise ValueError(
+                f"the store {path} is damaged ({type(exc).__name__}: {exc}); move it aside to start "
+                "afresh (a peer then catches up from the network)"
+            ) from exc
 
     # ------------------------------------------------------------------------ state -------
     @property

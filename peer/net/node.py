@@ -11,7 +11,11 @@ A facade that wires the parts together and owns the lifecycle (open/close, threa
 
 What the Peer itself does
 - Presence: a liveliness token ``havealook/<s>/peer/<me>``; a liveliness subscriber (with history)
-  tells it who is there and who left (a SIGKILLed peer's token goes within ~10 ms); a peer that
+  tells it whose tokens are there and which left (a SIGKILLed peer's token goes within ~10 ms).
+  Tokens need no secret: a peer counts as present (``present()``: look expectations, copy
+  fetching) only while its token is there AND a verified PeerInfo from it has arrived since (its
+  heartbeat, or the reply to the info query sent when its token appears, at most
+  NetworkConfig.info_queries_per_s); a token that goes clears the verification. A peer that
   appears is caught up with (its PeerInfo, then the photos it lists that we lack).
 - Sharing: each own photo is published twice with CongestionControl.BLOCK: PhotoFeatures (what
   replicas ingest) and PhotoPublished (the JPEG). Own photos go through the same sealed bytes
@@ -66,6 +70,7 @@ from protocol import (
     PeerInfo,
     PhotoPublished,
     ProtocolError,
+    encode,
     keys,
     session_key,
 )
@@ -76,6 +81,7 @@ __all__ = ["ACCEPTED", "HEARTBEAT_S", "LookHandle", "Peer", "encode_jpeg", "feat
 log = logging.getLogger("havealook.peer")
 
 HEARTBEAT_S = 2.0  # PeerInfo re-put interval: anti-entropy for lost puts
+MAX_TOKENS = 4096  # presence tokens tracked at most (a flood of ghost tokens is not remembered)
 JOIN_TIMEOUT_S = 10.0  # close(): how long each thread is waited for
 REBUILD_JOIN_TIMEOUT_S = 60.0  # ... and a rebuild being prepared (it stops at its next stage)
 DEFAULT_NET = NetworkConfig()
@@ -123,9 +129,11 @@ class Peer:
         self.counters = Counters()
         self._closing = threading.Event()
         self._own_lock = threading.Lock()
-        self._own: dict[str, tuple[bytes, bytes]] = {}  # own photo id -> (sealed features, sealed photo)
+        self._own: dict[str, tuple[bytes, bytes]] = {}  # own photo id -> (encoded features, encoded photo)
         self._present_lock = threading.Lock()
-        self._present: set[str] = set()
+        self._present: set[str] = set()  # peers whose liveliness token is there (bounded: MAX_TOKENS)
+        self._verified: set[str] = set()  # ... of which a verified PeerInfo arrived since the token
+        self._info_bucket = (net.info_queries_per_s, time.monotonic())  # token bucket of info queries
         self._looks: dict[str, LookHandle] = {}
         self._status_file = StatusFile(self.status_path, net.status_interval_s, self.status)
         self._replica = Replica(
@@ -137,7 +145,7 @@ class Peer:
             jpeg_dir=self.jpeg_dir,
             counters=self.counters,
             closing=self._closing,
-            present=self.present,
+            present=self.verified_present,
             on_tick=self._status_file.write,
         )
         self.wire: Wire | None = None
@@ -169,7 +177,10 @@ class Peer:
         self.close()
 
     def open(self) -> None:
-        self.wire = Wire(zenoh.open(self._zconf), self.session, self.key, self.counters)
+        self.wire = Wire(
+            zenoh.open(self._zconf), self.session, self.key, self.counters, peer_id=self.peer_id,
+            max_skew_s=self.net.max_skew_s,
+        )
         try:
             self._start(self.wire)
         except BaseException:
@@ -189,10 +200,10 @@ class Peer:
             # remote only: own photos reach the own store directly (same bytes), not a second time via Zenoh
             rep = self._replica
             w.subscribe_raw(keys.features_all(s), lambda k, p: rep.enqueue("features", k, p), remote_only=True)
-            w.subscribe_raw(keys.infos(s), self._replica.on_info)
+        w.subscribe_raw(keys.infos(s), self._on_info, remote_only=True)
         w.subscribe(keys.looks(s), self._responder.on_look)
         w.subscribe(keys.cancels(s), self._responder.on_cancel)
-        w.queryable(keys.features_all(s, me), lambda q: w.reply(q, self._matching_own(q, 0)))
+        w.queryable(keys.features_all(s, me), lambda q: w.reply(q, self._matching_own(q, 0)))  # verified queries only
         w.queryable(keys.photos(s, me), lambda q: w.reply(q, self._matching_own(q, 1)))
         w.queryable(keys.info(s, me), lambda q: w.reply(q, [(keys.info(s, me), w.seal(self.info()))]))
         if serve_copies:
@@ -247,11 +258,49 @@ class Peer:
         if pid == self.peer_id:
             return
         with self._present_lock:
+            if present and len(self._present) >= MAX_TOKENS:
+                log.debug("presence token of %s ignored: %d tokens already", pid, MAX_TOKENS)
+                return
             (self._present.add if present else self._present.discard)(pid)
-        log.info("peer %s %s", pid, "present" if present else "left")
-        # Catch up with it: its PeerInfo lists its photos; missing ones are then fetched.
-        if present and self.replica:
-            self._replica.ask_info(pid)
+            if not present:
+                self._verified.discard(pid)
+        log.info("peer %s %s", pid, "token appeared" if present else "left")
+        # Ask who it is (a verified PeerInfo makes it present and lists its photos), within a rate.
+        if present and self._take_info_token():
+            w = self.wire
+            if w is not None:
+                w.get(keys.info(self.session, pid), lambda kind, k, p: self._on_info(k, p), self.net.catchup_timeout_s)
+
+    def _take_info_token(self) -> bool:
+        now = time.monotonic()
+        rate = self.net.info_queries_per_s
+        with self._present_lock:
+            tokens, t = self._info_bucket
+            tokens = min(rate, tokens + (now - t) * rate)
+            ok = tokens >= 1.0
+            self._info_bucket = (tokens - 1.0 if ok else tokens, now)
+        return ok
+
+    def _on_info(self, key: str, payload: bytes) -> None:
+        """A PeerInfo (heartbeat or info reply; Zenoh threads): verified, it marks its peer present
+        (if its token is there) and goes to the replica for catch-up."""
+        w = self.wire
+        if w is None:
+            return
+        r = w.open(key, payload, "info", PeerInfo, _info_fits)
+        if r is None:
+            return
+        info, (pid,) = r
+        if pid == self.peer_id:
+            return
+        with self._present_lock:
+            new = pid in self._present and pid not in self._verified
+            if pid in self._present:
+                self._verified.add(pid)
+        if new:
+            log.info("peer %s present (verified)", pid)
+        if self.replica:
+            self._replica.on_info(info)
 
     def _matching_own(self, query: Any, which: int) -> list[tuple[str, bytes]]:
         """(key, sealed message) of own photos whose features (0) or photo (1) key the query asks for."""
@@ -260,10 +309,11 @@ class Peer:
         keyfn = keys.features if which == 0 else keys.photo
         ke = query.key_expr
         out = []
-        for pid, sealed in own:
+        w = self._wire()
+        for pid, bodies in own:
             key = keyfn(self.session, self.peer_id, pid)
             if ke.intersects(key):
-                out.append((key, sealed[which]))
+                out.append((key, w.seal_body(bodies[which])))  # sealed now: fresh
         return out
 
     def _heartbeat_loop(self) -> None:
@@ -275,10 +325,10 @@ class Peer:
             # An own photo whose ingest failed (a store error) is retried like anyone else's.
             with self._own_lock:
                 own = list(self._own.items())
-            for pid, (sealed, _) in own:
+            for pid, (body, _) in own:
                 key = keys.features(self.session, self.peer_id, pid)
                 if not self._replica.has(keys.global_photo_id(self.peer_id, pid)) and not self._replica.in_flight(key):
-                    self._replica.enqueue("features", key, sealed)
+                    self._replica.enqueue_local("features", key, body)
 
     # --- publishing ---------------------------------------------------------------------------
 
@@ -307,18 +357,18 @@ class Peer:
             K=fmsg.K,
             timestamp=fmsg.timestamp,
         )
-        sf, sp = w.seal(fmsg), w.seal(pmsg)
+        bf, bp = encode(fmsg), encode(pmsg)
         with self._own_lock:
-            self._own[photo_id] = (sf, sp)
+            self._own[photo_id] = (bf, bp)
         fkey, pkey = (
             keys.features(self.session, self.peer_id, photo_id),
             keys.photo(self.session, self.peer_id, photo_id),
         )
-        self._replica.enqueue("features", fkey, sf)  # own replica: same bytes as everyone else's
+        self._replica.enqueue_local("features", fkey, bf)  # own replica: same bytes as everyone else's
         if self.jpeg_dir is not None:
-            self._replica.enqueue("photo", pkey, sp)
-        w.put(fkey, sealed=sf)
-        w.put(pkey, sealed=sp)
+            self._replica.enqueue_local("photo", pkey, bp)
+        w.put(fkey, sealed=w.seal_body(bf))
+        w.put(pkey, sealed=w.seal_body(bp))
         return keys.global_photo_id(self.peer_id, photo_id)
 
     def publish_source_photos(self, should_stop: Callable[[], bool] | None = None) -> list[str]:
@@ -355,9 +405,17 @@ class Peer:
     # --- queries of the local state ---------------------------------------------------------------
 
     def present(self) -> set[str]:
-        """Ids of the other peers present now (liveliness)."""
+        """Ids of the other peers present now: liveliness token there and a verified PeerInfo since
+        (``verified_present``). While no peer has verified at all (a wrong secret, or nobody has
+        sent a heartbeat yet), the token holders: the asker of a look then still learns whom it
+        expected and that none answered. One verified peer and ghost tokens no longer count."""
         with self._present_lock:
-            return set(self._present)
+            return (self._present & self._verified) or set(self._present)
+
+    def verified_present(self) -> set[str]:
+        """Ids of the other peers whose token is there and whose PeerInfo verified since."""
+        with self._present_lock:
+            return self._present & self._verified
 
     def photo_ids(self) -> list[str]:
         """Global ids of the photos in this peer's replica."""
@@ -424,14 +482,21 @@ class Peer:
         w = self.wire
         if w is None:
             return
-        r = w.open_sample(sample, "answer", GuidanceUpdate | GuidanceDone)
+        r = w.open_sample(sample, "answer", GuidanceUpdate | GuidanceDone, _answer_fits)
         if r is None:
             return
-        msg, (rid, responder) = r
-        if msg.request_id != rid or msg.responder != responder:
-            w.reject(str(sample.key_expr), ProtocolError("answer does not match its key"))
-            return
-        handle._receive(msg)
+        handle._receive(r[0])
+
+
+def _info_fits(info: PeerInfo, ids: list[str]) -> None:
+    if info.peer_id != ids[0]:
+        raise ProtocolError("peer info does not match its key")
+
+
+def _answer_fits(msg: GuidanceUpdate | GuidanceDone, ids: list[str]) -> None:
+    """An answer is bound to its request: the ids inside must be those of its key."""
+    if [msg.request_id, msg.responder] != ids:
+        raise ProtocolError("answer does not match its key")
 
 
 def run_peer(

@@ -12,6 +12,7 @@ import cv2
 import numpy as np
 
 from protocol import PhotoFeatures
+from protocol.limits import MAX_IMAGE_SIDE
 from sofa_store.features import Features
 
 
@@ -59,3 +60,51 @@ def store_features(msg: PhotoFeatures) -> Features:
         width=msg.width,
         height=msg.height,
     )
+
+
+MAX_JPEG_PIXELS = 50_000_000  # check_jpeg: a photo larger than this is not decoded (header bomb)
+_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
+
+
+def jpeg_size(data: bytes) -> tuple[int, int]:
+    """(width, height) px from a JPEG's frame header, without decoding; ValueError if there is none."""
+    if not data.startswith(b"\xff\xd8"):
+        raise ValueError("not a JPEG (no SOI marker)")
+    i, n = 2, len(data)
+    while i + 4 <= n:
+        if data[i] != 0xFF:
+            raise ValueError(f"JPEG marker expected at byte {i}")
+        m = data[i + 1]
+        if m == 0xFF:  # fill byte
+            i += 1
+            continue
+        if m in (0x01, *range(0xD0, 0xD8)):  # standalone markers
+            i += 2
+            continue
+        seg = int.from_bytes(data[i + 2 : i + 4], "big")
+        if m in _SOF:
+            if i + 9 > n:
+                break
+            return int.from_bytes(data[i + 7 : i + 9], "big"), int.from_bytes(data[i + 5 : i + 7], "big")
+        if m in (0xD9, 0xDA) or seg < 2:
+            break
+        i += 2 + seg
+    raise ValueError("JPEG has no frame header before its image data")
+
+
+def check_jpeg(data: bytes, width: int, height: int) -> np.ndarray:
+    """Decode a JPEG from the network within size limits: its header must give (width, height)
+    (at most MAX_IMAGE_SIDE a side, MAX_JPEG_PIXELS in all) before it is decoded, it must end with
+    an EOI marker (a truncated file does not) and decode to that size. Returns the (H, W[, 3])
+    uint8 image; ValueError saying why not."""
+    w, h = jpeg_size(data)
+    if (w, h) != (int(width), int(height)):
+        raise ValueError(f"JPEG header says {w}x{h}, the message {width}x{height}")
+    if not (0 < w <= MAX_IMAGE_SIDE and 0 < h <= MAX_IMAGE_SIDE) or w * h > MAX_JPEG_PIXELS:
+        raise ValueError(f"JPEG of {w}x{h} px exceeds the limits")
+    if not data.rstrip(b"\x00").endswith(b"\xff\xd9"):
+        raise ValueError("JPEG is truncated (no EOI marker)")
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if img is None or img.shape[:2] != (h, w):
+        raise ValueError("JPEG does not decode")
+    return img

@@ -3,8 +3,13 @@
 What it owns
 - The have-set (global ids in the store, JPEGs on disk) and the ingest queue. Features arrive live
   (subscriber), from catch-up fetches, as copies from other replicas and as the peer's own photos
-  (same sealed bytes as everyone else's): each is deduplicated by global id BEFORE it is opened,
-  then verified, decoded and checked against its key; the photos among one batch taken from the
+  (same encoded bytes as everyone else's): each is deduplicated by global id BEFORE it is opened
+  (held or already queued: nothing is decrypted), then, in the Zenoh thread that brought it,
+  verified (authentic, fresh, not replayed), decoded and checked against its key; only then is it
+  remembered or queued, within bounds (NetworkConfig.ingest_queue_max / _bytes, sender_rate per
+  sender origin: beyond them dropped and counted, anti-entropy fetches it again). The ingest
+  thread checks the content (sofa_store.ingest.check_features, peer.net.photos.check_jpeg)
+  before storing. The photos among one batch taken from the
   queue (up to NetworkConfig.ingest_batch_max messages) go into the store in ONE transaction
   (Store.add_photos).
 - Rebuild scheduling: not per photo; once no photo has arrived for rebuild_debounce_s, a due
@@ -26,7 +31,7 @@ Threads and the lock
 - rebuild thread (``rebuild-<me>``, while a rebuild is prepared): only Store.prepare_rebuild,
   then hands the result to the ingest thread through its queue.
 - serving thread (``serve-<me>``): reads the store (the Store's own lock makes each read atomic).
-- Zenoh threads: ``enqueue`` / ``on_info`` / ``ask_info`` only queue.
+- Zenoh threads: ``enqueue`` (dedup, verify, decode, then queue) and ``on_info`` (queue only).
 - guidance thread (Responder): ``read_view()`` hands it ``Store.snapshot()``, a read-only view
   that stays valid and unchanged while the store ingests or installs a rebuild: guidance takes
   no lock, and a rebuild need not wait for guidance to end (the session keeps its view and the
@@ -57,11 +62,12 @@ import numpy as np
 import zenoh
 
 from peer.config import NetworkConfig
-from peer.net.photos import features_message, store_features
+from peer.net.photos import check_jpeg, features_message, store_features
 from peer.net.wire import Counters, Wire
-from protocol import PeerInfo, PhotoFeatures, PhotoPublished, ProtocolError, keys
+from protocol import PeerInfo, PhotoFeatures, PhotoPublished, ProtocolError, decode, keys
 from protocol.limits import MAX_LIST
 from sofa_store import Store, StoreView
+from sofa_store.ingest import check_features
 from sofa_store.store import PreparedRebuild, RebuildCancelled
 
 log = logging.getLogger("havealook.peer")
@@ -71,6 +77,11 @@ REFETCH_AFTER_S = 15.0  # a fetch not answered by then may be asked again
 STORE_ERRORS = (sqlite3.Error, OSError, ValueError, KeyError)
 # what the rebuild pipeline may raise besides those (numerical failures inside numpy / OpenCV)
 REBUILD_ERRORS = (*STORE_ERRORS, np.linalg.LinAlgError, cv2.error, MemoryError)
+
+
+class StoreUnavailable(ValueError):
+    """The replica's store file cannot be opened (missing folder, not a store, damaged, locked by
+    another process): bad input to the peer, one line from the CLI."""
 
 
 class Replica:
@@ -113,7 +124,11 @@ class Replica:
         self._have: set[str] = set()  # global ids in the store
         self._have_jpeg: set[str] = set()
         self._queued: dict[str, int] = {}  # key -> messages for it waiting in the ingest queue
-        self._seen_keys: set[str] = set()  # distinct features keys received (before verification)
+        self._queued_gids: dict[tuple[str, str], int] = {}  # ("photo"|"features", gid) -> queued count
+        self._queued_bytes = 0
+        self._queued_items = 0
+        self._buckets: dict[bytes, tuple[float, float]] = {}  # sender origin -> (tokens, monotonic time)
+        self._seen_keys: set[str] = set()  # distinct features keys received (verified; figure only)
         self.last_receive_time: float | None = None  # wall time a new features key last arrived
         self.ingest_times: dict[str, float] = {}  # global id -> wall time it was ingested
         self._store_stats: dict[str, Any] = {}
@@ -130,13 +145,13 @@ class Replica:
     # --- lifecycle ---------------------------------------------------------------------------------
 
     def start(self, wire: Wire, serve_copies: bool) -> None:
-        """Open the store in the ingest thread (RuntimeError if it fails); then the serving thread."""
+        """Open the store in the ingest thread (StoreUnavailable if it fails); then the serving thread."""
         self.wire = wire
         t = threading.Thread(target=self._ingest_loop, name=f"ingest-{self.peer_id}", daemon=True)
         self._threads.append(t)
         t.start()
         if not self._ready.wait(60) or self._store_error is not None:
-            raise RuntimeError(f"the store {self.db} did not open: {self._store_error or 'timeout'}")
+            raise StoreUnavailable(f"the store {self.db} did not open: {self._store_error or 'timeout'}")
         if serve_copies:
             sv = threading.Thread(target=self._serve_loop, name=f"serve-{self.peer_id}", daemon=True)
             self._threads.append(sv)
@@ -156,20 +171,89 @@ class Replica:
     # --- what arrives (Zenoh threads, the publisher: queue only) -----------------------------------
 
     def enqueue(self, kind: str, key: str, payload: bytes) -> None:
-        """Queue a photo/features/copy message for the ingest thread; remember its key as in flight."""
+        """A sealed photo/features/copy message from the wire (Zenoh threads): dedup by global id,
+        verify and decode, then queue it for the ingest thread (bounded); see the module docstring."""
+        w = self.wire
+        if w is None:
+            return
+        self.counters.add("received")
+        parsed = w.parse(key)
+        if parsed is None:
+            return
+        k, ids = parsed
+        if k != kind:
+            w.reject(key, ProtocolError(f"a {kind} arrived on a {k} key"))
+            return
+        origin = ids if kind != "copy" else ids[1:]  # copy/<relay>/<peer>/<photo>
+        gid = keys.global_photo_id(*origin)
+        cls = "photo" if kind == "photo" else "features"
+        if self._duplicate(cls, gid):
+            self.counters.add("duplicates")
+            return
+
+        def fits(msg: Any, _ids: list[str]) -> None:
+            if (msg.peer_id, msg.photo_id) != tuple(origin):
+                raise ProtocolError(f"{kind} message for {msg.peer_id}.{msg.photo_id} on key of {gid}")
+
+        r = w.open_full(key, payload, kind, PhotoPublished if kind == "photo" else PhotoFeatures, fits)
+        if r is None:
+            return
+        msg, _, env = r
+        if not self._allow(env.origin):
+            self._drop(key, f"sender over its rate ({self.net.sender_rate:.0f} messages/s)")
+            return
+        self._queue(kind, key, gid, msg, len(payload))
+
+    def enqueue_local(self, kind: str, key: str, body: bytes) -> None:
+        """One of this peer's own photos (its encoded message bytes, as every replica decodes them)."""
+        msg = decode(body)
+        self._queue(kind, key, keys.global_photo_id(msg.peer_id, msg.photo_id), msg, len(body), local=True)
+
+    def _duplicate(self, cls: str, gid: str) -> bool:
         with self._lock:
-            self._queued[key] = self._queued.get(key, 0) + 1
-            if kind == "features" and key not in self._seen_keys:
-                self._seen_keys.add(key)  # transport figure: distinct feature sets that reached us
-                self.last_receive_time = time.time()
-        self._ingest_q.put((kind, key, payload))
+            held = gid in (self._have_jpeg if cls == "photo" else self._have)
+            return held or (cls, gid) in self._queued_gids
 
-    def on_info(self, key: str, payload: bytes) -> None:
-        self._ingest_q.put(("info", key, payload))
+    def _allow(self, origin: bytes) -> bool:
+        """Token bucket per sender origin (NetworkConfig.sender_rate / sender_burst); bounded map."""
+        now = time.monotonic()
+        rate, burst = self.net.sender_rate, self.net.sender_burst
+        with self._lock:
+            tokens, t = self._buckets.pop(origin, (burst, now))
+            tokens = min(burst, tokens + (now - t) * rate)
+            ok = tokens >= 1.0
+            self._buckets[origin] = (tokens - 1.0 if ok else tokens, now)  # re-inserted: most recent last
+            while len(self._buckets) > 4096:
+                del self._buckets[next(iter(self._buckets))]
+        return ok
 
-    def ask_info(self, peer_id: str) -> None:
-        """Catch up with a peer that appeared: fetch its PeerInfo (then what it lists that we lack)."""
-        self._ingest_q.put(("ask_info", peer_id, b""))
+    def _drop(self, key: str, why: str) -> None:
+        self.counters.add("dropped")
+        assert self.wire is not None
+        self.wire.rejects.note(key, f"dropped: {why}")
+
+    def _queue(self, kind: str, key: str, gid: str, msg: Any, nbytes: int, local: bool = False) -> None:
+        cls = "photo" if kind == "photo" else "features"
+        with self._lock:
+            full = self._queued_items >= self.net.ingest_queue_max or (
+                self._queued_bytes + nbytes > self.net.ingest_queue_max_bytes
+            )
+            if not full or local:
+                self._queued[key] = self._queued.get(key, 0) + 1
+                self._queued_gids[(cls, gid)] = self._queued_gids.get((cls, gid), 0) + 1
+                self._queued_items += 1
+                self._queued_bytes += nbytes
+                if kind == "features" and key not in self._seen_keys and len(self._seen_keys) < 1_000_000:
+                    self._seen_keys.add(key)  # transport figure: distinct feature sets that reached us
+                    self.last_receive_time = time.time()
+        if full and not local:
+            self._drop(key, f"ingest queue full ({self.net.ingest_queue_max} messages)")
+            return
+        self._ingest_q.put((kind, key, (gid, msg, nbytes)))
+
+    def on_info(self, info: PeerInfo) -> None:
+        """A verified PeerInfo (the peer opened it): catch up with what it lists."""
+        self._ingest_q.put(("info", info.peer_id, info))
 
     def on_copy_query(self, query: Any) -> None:
         self._serve_q.put(query)
@@ -178,7 +262,8 @@ class Replica:
         if kind in ("features", "photo", "copy"):
             self.enqueue(kind, key, payload)
         else:
-            self._ingest_q.put((kind, key, payload))
+            assert self.wire is not None
+            self.wire.reject(key, ProtocolError(f"unexpected {kind} reply to a photo fetch"))
 
     # --- queries of the replica (any thread) -------------------------------------------------------
 
@@ -252,7 +337,7 @@ class Replica:
             store = self._open_store()
         except STORE_ERRORS as exc:
             self._store_error = f"{type(exc).__name__}: {exc}"
-            log.error("store %s did not open: %s", self.db, self._store_error)
+            log.debug("store %s did not open: %s", self.db, self._store_error)  # start() raises it
         finally:
             if store is None:  # start() must not wait for a store that is not coming
                 self._store_error = self._store_error or "the store raised"
@@ -314,7 +399,7 @@ class Replica:
         try:
             for kind, key, payload in items:
                 if kind in ("features", "copy"):
-                    feature_keys.append(key)
+                    feature_keys.append((key, payload))
                     try:
                         r = self._open_features(kind, key, payload, {g for g, _, _ in batch})
                     except (ValueError, TypeError, KeyError) as exc:  # one bad message must not stop the replica
@@ -334,7 +419,7 @@ class Replica:
                     log.exception("ingest of %s %s failed: %s", kind, key, exc)
                 finally:
                     if kind == "photo":
-                        self._unqueue(key)
+                        self._unqueue(key, "photo", payload)
             if batch:
                 try:
                     self._store_batch(store, batch)
@@ -342,41 +427,35 @@ class Replica:
                     self.counters.add("ingest_errors", len(batch))
                     log.exception("ingest of %d photos failed: %s", len(batch), exc)
         finally:
-            for key in feature_keys:
-                self._unqueue(key)
+            for key, payload in feature_keys:
+                self._unqueue(key, "features", payload)
 
-    def _unqueue(self, key: str) -> None:
+    def _unqueue(self, key: str, cls: str, item: tuple[str, Any, int]) -> None:
+        gid, _, nbytes = item
         with self._lock:
             n = self._queued.pop(key, 1) - 1
             if n > 0:
                 self._queued[key] = n
+            n = self._queued_gids.pop((cls, gid), 1) - 1
+            if n > 0:
+                self._queued_gids[(cls, gid)] = n
+            self._queued_items -= 1
+            self._queued_bytes -= nbytes
 
     def _open_features(
-        self, kind: str, key: str, payload: bytes, pending: set[str]
+        self, kind: str, key: str, item: tuple[str, PhotoFeatures, int], pending: set[str]
     ) -> tuple[str, str, PhotoFeatures] | None:
-        """Check a features (or copy) message against its key: (global id, key, message), or None
-        (a duplicate, or rejected and logged)."""
+        """A verified features (or copy) message: (global id, key, message) to store, or None (a
+        duplicate, or content refused: rejected and logged)."""
         assert self.wire is not None
-        self.counters.add("received")
-        parsed = self.wire.parse(key)
-        if parsed is None:
-            return None
-        k, ids = parsed
-        if k != kind:
-            self.wire.reject(key, ProtocolError(f"a {kind} arrived on a {k} key"))
-            return None
-        origin = ids if kind == "features" else ids[1:]  # copy/<relay>/<peer>/<photo>
-        gid = keys.global_photo_id(*origin)
-        # Dedup before verifying/decoding: a photo arrives live, from catch-up, from heartbeats...
+        gid, msg, _ = item
         if self.has(gid) or gid in pending:
             self.counters.add("duplicates")
             return None
-        r = self.wire.open(key, payload, kind, PhotoFeatures)
-        if r is None:
-            return None
-        msg = r[0]
-        if (msg.peer_id, msg.photo_id) != tuple(origin):
-            self.wire.reject(key, ProtocolError(f"{kind} message for {msg.peer_id}.{msg.photo_id} on key of {gid}"))
+        try:
+            check_features(msg.keypoints, msg.scales, msg.descriptors, msg.K, msg.width, msg.height)
+        except ValueError as exc:
+            self.wire.reject(key, ProtocolError(f"content refused: {exc}"))
             return None
         return gid, key, msg
 
@@ -411,46 +490,26 @@ class Replica:
             log.debug("ingested %d photos (%s ...)", len(stored), stored[0])
         self._refresh_store_state(store)
 
-    def _ingest_one(self, store: Store, kind: str, key: str, payload: bytes) -> None:
+    def _ingest_one(self, store: Store, kind: str, key: str, payload: Any) -> None:
         assert self.wire is not None
-        if kind == "ask_info":
-            if not self._closing.is_set():
-                self.wire.get(keys.info(self.session, key), self._on_reply, self.net.catchup_timeout_s)
-            return
         if kind == "info":
-            r = self.wire.open(key, payload, "info", PeerInfo)
-            if r is None:
-                return
-            info, (pid,) = r
-            if info.peer_id != pid:
-                self.wire.reject(key, ProtocolError("peer info does not match its key"))
-                return
-            if pid != self.peer_id:
-                self._infos[pid] = info
+            info: PeerInfo = payload  # verified by the peer
+            if info.peer_id != self.peer_id:
+                self._infos[info.peer_id] = info
                 self._fetch_missing(info)
             return
         if kind != "photo":
             raise ValueError(f"unknown ingest item {kind!r}")
-        self.counters.add("received")
-        parsed = self.wire.parse(key)
-        if parsed is None:
-            return
-        k, ids = parsed
-        if k != kind:
-            self.wire.reject(key, ProtocolError(f"a {kind} arrived on a {k} key"))
-            return
-        gid = keys.global_photo_id(*ids)
+        gid, msg, _ = payload
         with self._lock:
             dup = gid in self._have_jpeg
         if dup:
             self.counters.add("duplicates")
             return
-        r = self.wire.open(key, payload, kind, PhotoPublished)
-        if r is None:
-            return
-        msg = r[0]
-        if (msg.peer_id, msg.photo_id) != tuple(ids):
-            self.wire.reject(key, ProtocolError(f"{kind} message for {msg.peer_id}.{msg.photo_id} on key of {gid}"))
+        try:
+            check_jpeg(msg.jpeg, msg.width, msg.height)
+        except ValueError as exc:
+            self.wire.reject(key, ProtocolError(f"content refused: {exc}"))
             return
         assert self.jpeg_dir is not None
         tmp = self.jpeg_dir / f".{gid}.tmp"

@@ -1,6 +1,9 @@
 """Answers look requests: guidance on this peer's camera towards another peer's photo.
 
-A LookRequest (opened and checked by the wire) is queued for the guidance thread, one at a time.
+A LookRequest (opened and checked by the wire: authentic, fresh, not replayed) is queued for the
+guidance thread, one at a time, ONCE per request id (NetworkConfig.seen_requests ids remembered;
+a look re-sent under a known id is rejected), at most NetworkConfig.max_pending_looks waiting
+(more: dropped, counted).
 For each: "cannot help" with the reason (no camera, photo not in the store), or an ACCEPTED update
 at once (a guidance step takes seconds), a bounded wait for a due rebuild (so guidance runs on the
 rebuilt dictionary, not the interim one of a burst), then a GuidanceSession built from the peer's
@@ -25,6 +28,7 @@ import os
 import queue
 import threading
 import time
+from collections import OrderedDict
 from typing import Any
 
 import cv2
@@ -74,8 +78,10 @@ class Responder:
         self.net = net
         self._closing = closing
         self._q: queue.Queue = queue.Queue()  # LookRequests waiting for the guidance thread
-        self._lock = threading.Lock()  # guards _cancelled (written from Zenoh's threads)
-        self._cancelled: set[str] = set()
+        self._lock = threading.Lock()  # guards _cancelled, _seen, _waiting (written from Zenoh's threads)
+        self._cancelled: OrderedDict[str, None] = OrderedDict()  # bounded: net.seen_requests
+        self._seen: OrderedDict[str, None] = OrderedDict()  # request ids queued once (bounded)
+        self._waiting = 0  # requests in _q
         self._thread = threading.Thread(target=self._loop, name=f"guide-{peer_id}", daemon=True)
 
     def start(self) -> None:
@@ -91,21 +97,31 @@ class Responder:
     # --- Zenoh callbacks (short) -----------------------------------------------------------------
 
     def on_look(self, sample: Any) -> None:
-        r = self.wire.open_sample(sample, "look", LookRequest)
+        r = self.wire.open_sample(sample, "look", LookRequest, _look_fits)
         if r is None:
             return
         msg, (requester, rid) = r
-        if msg.requester != requester or msg.request_id != rid:
-            self.wire.reject(str(sample.key_expr), ProtocolError("look request does not match its key"))
+        if requester == self.peer_id:
             return
-        if requester != self.peer_id:
+        with self._lock:
+            seen = rid in self._seen
+            full = self._waiting >= self.net.max_pending_looks
+            if not seen and not full:
+                _remember(self._seen, rid, self.net.seen_requests)
+                self._waiting += 1
+        if seen:
+            self.wire.reject(str(sample.key_expr), ProtocolError(f"look request {rid} seen already"))
+        elif full:
+            self.wire.counters.add("dropped")
+            self.wire.rejects.note(str(sample.key_expr), f"dropped: {self.net.max_pending_looks} looks waiting")
+        else:
             self._q.put(msg)
 
     def on_cancel(self, sample: Any) -> None:
-        r = self.wire.open_sample(sample, "cancel", Cancelled)
+        r = self.wire.open_sample(sample, "cancel", Cancelled, _cancel_fits)
         if r is not None:
             with self._lock:
-                self._cancelled.add(r[0].request_id)
+                _remember(self._cancelled, r[0].request_id, self.net.seen_requests)
 
     def cancelled(self, request_id: str) -> bool:
         with self._lock:
@@ -125,6 +141,8 @@ class Responder:
             req = self._q.get()
             if req is None or self._closing.is_set():
                 return
+            with self._lock:
+                self._waiting -= 1
             try:
                 self._answer(req)
             except _Stop:
@@ -276,6 +294,24 @@ class Responder:
             ),
         )
         return centred
+
+
+def _look_fits(msg: LookRequest, ids: list[str]) -> None:
+    if [msg.requester, msg.request_id] != ids:
+        raise ProtocolError("look request does not match its key")
+
+
+def _cancel_fits(msg: Cancelled, ids: list[str]) -> None:
+    if msg.request_id != ids[0]:
+        raise ProtocolError("cancel does not match its key")
+
+
+def _remember(d: OrderedDict[str, None], key: str, bound: int) -> None:
+    """Add ``key`` to an ordered set holding at most ``bound`` (oldest dropped)."""
+    d[key] = None
+    d.move_to_end(key)
+    while len(d) > bound:
+        d.popitem(last=False)
 
 
 def lower_thread_priority(nice: int) -> None:

@@ -1,11 +1,19 @@
-"""The signed wire of one peer on one session: the only module that calls Zenoh's put, get, reply
+"""The sealed wire of one peer on one session: the only module that calls Zenoh's put, get, reply
 and declarations.
 
-Every message sent is sealed (msgpack + HMAC-SHA256 with the session key) here; every message
-received is opened here (verified before it is decoded) and checked against its key: the key's
-kind must be the one expected, the message of the expected type. Anything else is rejected:
-counted in ``counters["rejected"]`` and logged ("rejected message on <key>: <why>"), never
-handed on. The caller checks what only it knows (ids inside the message against ids in the key).
+Every message sent is sealed here (msgpack, then ChaCha20-Poly1305 with the session key, a fresh
+nonce, this run's origin, a sequence and a timestamp: protocol.auth); every message received is
+opened here: authenticated first, then fresh (timestamp window), then not seen before (replay
+guard, which remembers only authenticated envelopes), then decoded and checked against its key
+(the key's kind the one expected, the message of the expected type). Anything else is rejected:
+counted in ``counters["rejected"]`` and logged by ``RejectLog`` ("rejected message on <key>:
+<why>", at most ``reject_log_lines`` lines per interval, the rest counted in one summary line),
+never handed on. The caller checks what only it knows (ids inside the message against ids in the
+key).
+
+Queries: every get carries a sealed ``Query`` for its selector as payload; a queryable declared
+here hands on only queries whose payload opens, is fresh, unseen and names the queried key
+expression: an outsider's get is answered with nothing (0 bytes for a 24-byte ask).
 
 Zenoh calls the callbacks given here from its own threads: they must be short (verify small
 control messages, enqueue the rest).
@@ -15,17 +23,60 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
+from collections import Counter as Tally
 from collections.abc import Callable, Iterable
 from typing import Any
 
 import zenoh
 
-from protocol import ProtocolError, keys, seal, unseal
+from protocol import Envelope, ProtocolError, Query, ReplayGuard, Sealer, decode, keys
+from protocol.auth import check_fresh, open_envelope
+from protocol.limits import MAX_CLOCK_SKEW_S
 
 log = logging.getLogger("havealook.peer")
 
 REMOTE = zenoh.Locality.REMOTE
-COUNTER_NAMES = ("received", "ingested", "duplicates", "rejected", "jpegs", "ingest_errors")
+COUNTER_NAMES = ("received", "ingested", "duplicates", "rejected", "jpegs", "ingest_errors", "dropped",
+                 "rejected_queries")
+Check = Callable[[Any, list[str]], None]  # raises ProtocolError when a message does not fit its key
+REJECT_LOG_INTERVAL_S = 10.0  # RejectLog: one interval
+REJECT_LOG_LINES = 20  # ... at most this many "rejected message" lines per interval, the rest summarised
+
+
+class RejectLog:
+    """Rejections logged with a bound: the first ``lines`` distinct (key, reason) per interval as
+    WARNING lines; everything after that (or a (key, reason) repeated) only counted, and one
+    summary line per interval gives the counts by key kind and sender chunk. Log growth under a
+    flood is O(lines) per interval, not O(messages)."""
+
+    def __init__(self, interval_s: float = REJECT_LOG_INTERVAL_S, lines: int = REJECT_LOG_LINES) -> None:
+        self.interval_s, self.lines = interval_s, lines
+        self._lock = threading.Lock()
+        self._t0 = time.monotonic()
+        self._logged: set[tuple[str, str]] = set()
+        self._suppressed: Tally = Tally()
+
+    def note(self, key: str, reason: str) -> None:
+        now = time.monotonic()
+        summary = None
+        with self._lock:
+            if now - self._t0 >= self.interval_s:
+                if self._suppressed:
+                    summary = (sum(self._suppressed.values()), now - self._t0, self._suppressed.most_common(5))
+                self._t0, self._logged, self._suppressed = now, set(), Tally()
+            sig = (key, reason.split(":")[0][:60])
+            write = len(self._logged) < self.lines and sig not in self._logged
+            if write:
+                self._logged.add(sig)
+            else:
+                self._suppressed["/".join(str(key).split("/")[2:4])[:80]] += 1
+        if summary is not None:
+            n, dt, top = summary
+            log.warning("rejected %d more messages in the last %.0f s (not logged one by one; by key: %s)",
+                        n, dt, ", ".join(f"{k} {c}" for k, c in top))
+        if write:
+            log.warning("rejected message on %s: %s", key, reason)
 
 
 class Counters(dict):
@@ -51,17 +102,30 @@ class Counters(dict):
 class Wire:
     """Put / get / reply / reject on session ``session`` of the open Zenoh session ``z``."""
 
-    def __init__(self, z: zenoh.Session, session: str, key: bytes, counters: Counters) -> None:
+    def __init__(
+        self, z: zenoh.Session, session: str, key: bytes, counters: Counters, *, peer_id: str = "",
+        max_skew_s: float = MAX_CLOCK_SKEW_S,
+    ) -> None:
         self.z = z
         self.session = session
         self.key = key
         self.counters = counters
+        self.peer_id = peer_id
+        self.max_skew_s = max_skew_s
+        self.sealer = Sealer()  # this run's origin
+        self.guard = ReplayGuard()
+        self.rejects = RejectLog()
         self._decls: list[Any] = []
 
     # --- sending ---------------------------------------------------------------------------------
 
     def seal(self, msg: Any) -> bytes:
-        return seal(self.key, msg)
+        """Seal a message now (fresh timestamp and sequence)."""
+        return self.sealer.seal(self.key, msg)
+
+    def seal_body(self, body: bytes) -> bytes:
+        """Seal already encoded message bytes now (what is served again and again is sealed each time)."""
+        return self.sealer.sign(self.key, body)
 
     def put(self, key: str, msg: Any = None, sealed: bytes | None = None) -> None:
         """Put ``msg`` (or bytes already sealed) on ``key``; BLOCK: never dropped under congestion.
@@ -88,6 +152,7 @@ class Wire:
         self.z.get(
             selector,
             reply,
+            payload=self.seal(Query(selector, self.peer_id)),
             target=zenoh.QueryTarget.ALL,
             consolidation=zenoh.QueryConsolidation(zenoh.ConsolidationMode.NONE),
             timeout=timeout_s,
@@ -105,7 +170,18 @@ class Wire:
 
     def reject(self, key: str, exc: Exception) -> None:
         self.counters.add("rejected")
-        log.warning("rejected message on %s: %s", key, exc)
+        self.rejects.note(key, str(exc))
+
+    def open_envelope(self, key: str, payload: bytes) -> Envelope | None:
+        """Authenticate, check freshness and replay: the envelope, or None (rejected)."""
+        try:
+            env = open_envelope(self.key, payload)
+            check_fresh(env, max_skew_s=self.max_skew_s)
+            self.guard.check(env)  # remembers only what authenticated
+            return env
+        except ProtocolError as exc:
+            self.reject(key, exc)
+            return None
 
     def parse(self, key: str) -> tuple[str, list[str]] | None:
         """(kind, ids) of a key of this session; None (rejected) otherwise."""
@@ -115,23 +191,42 @@ class Wire:
             self.reject(key, exc)
             return None
 
-    def open(self, key: str, payload: bytes, kind: str, want: type | Any) -> tuple[Any, list[str]] | None:
+    def open(
+        self, key: str, payload: bytes, kind: str, want: type | Any, check: Check | None = None
+    ) -> tuple[Any, list[str]] | None:
         """Verify, decode and check a message against its key: (message, key ids), or None
-        (rejected and logged) if anything is wrong."""
+        (rejected and logged) if anything is wrong. ``check(msg, ids)`` raises ProtocolError for
+        what only the caller knows (ids in the message against the key); the replay guard
+        remembers the envelope only once everything passed (a valid message first sent on a wrong
+        key is not thereby 'seen')."""
+        r = self.open_full(key, payload, kind, want, check)
+        return None if r is None else (r[0], r[1])
+
+    def open_full(
+        self, key: str, payload: bytes, kind: str, want: type | Any, check: Check | None = None
+    ) -> tuple[Any, list[str], Envelope] | None:
+        """As ``open``, with the envelope (its origin: the sender's run, for per-sender limits)."""
         try:
             k, ids = keys.parse(key, self.session)
             if k != kind:
                 raise ProtocolError(f"expected a {kind} key")
-            msg = unseal(self.key, payload)
+            env = open_envelope(self.key, payload)
+            check_fresh(env, max_skew_s=self.max_skew_s)
+            msg = decode(env.body)
             if not isinstance(msg, want):
                 raise ProtocolError(f"a {type(msg).__name__} on a {kind} key")
-            return msg, ids
+            if check is not None:
+                check(msg, ids)
+            self.guard.check(env)
+            return msg, ids, env
         except ProtocolError as exc:
             self.reject(key, exc)
             return None
 
-    def open_sample(self, sample: Any, kind: str, want: type | Any) -> tuple[Any, list[str]] | None:
-        return self.open(str(sample.key_expr), sample.payload.to_bytes(), kind, want)
+    def open_sample(
+        self, sample: Any, kind: str, want: type | Any, check: Check | None = None
+    ) -> tuple[Any, list[str]] | None:
+        return self.open(str(sample.key_expr), sample.payload.to_bytes(), kind, want, check)
 
     # --- declarations (undeclared with the session) --------------------------------------------------
 
@@ -161,8 +256,38 @@ class Wire:
             keyexpr, lambda smp: callback(str(smp.key_expr), smp.payload.to_bytes()), remote_only=remote_only
         )
 
+    def verify_query(self, query: Any) -> bool:
+        """Whether a query carries a sealed, fresh, unseen Query naming its key expression; a query
+        that does not is finalised unanswered (counted, logged as rejected)."""
+        ke = str(query.key_expr)
+        try:
+            zb = query.payload
+            if zb is None:
+                raise ProtocolError("query is not sealed")
+            env = open_envelope(self.key, zb.to_bytes())
+            check_fresh(env, max_skew_s=self.max_skew_s)
+            self.guard.check(env)
+            q = decode(env.body)
+            if not isinstance(q, Query) or q.selector != ke:
+                raise ProtocolError(f"query payload does not name {ke}")
+            return True
+        except ProtocolError as exc:
+            self.counters.add("rejected_queries")
+            self.reject(ke, ProtocolError(f"query refused: {exc}"))
+            try:
+                query.drop()
+            except zenoh.ZError as zexc:
+                log.debug("query drop: %s", zexc)
+            return False
+
     def queryable(self, keyexpr: str, callback: Callable[[Any], None]) -> Any:
-        q = self.z.declare_queryable(keyexpr, callback)
+        """Queryable whose callback sees verified queries only (``verify_query``)."""
+
+        def guarded(query: Any) -> None:
+            if self.verify_query(query):
+                callback(query)
+
+        q = self.z.declare_queryable(keyexpr, guarded)
         self._decls.append(q)
         return q
 
