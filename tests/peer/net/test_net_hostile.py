@@ -1,0 +1,257 @@
+"""A session against outsiders, replays, floods and ghost tokens (issue 17), over real Zenoh on
+127.0.0.1: in-process peers "amy" (a camera, two photos) and "bo" (a replica keeping JPEGs), and a
+raw Zenoh session playing the outsider (no secret) or a member replaying what it recorded.
+Ground truth: the photos' own JPEG and descriptor bytes, the counters and stores of the peers."""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import replace
+
+import cv2
+import numpy as np
+import pytest
+import zenoh
+from _net_util import SECRET, raw_session
+
+from peer.config import NetworkConfig
+from peer.features import extract_features
+from peer.net.launch import wait_until
+from peer.net.node import Peer
+from peer.net.photos import encode_jpeg, features_message
+from peer.net.wire import REJECT_LOG_LINES
+from peer.net.zenoh_config import free_port, make_config
+from peer.sources.base import ImageSource, SourcePhoto
+from protocol import GuidanceDone, LookRequest, PhotoPublished, Query, Sealer, decode, keys, open_envelope, session_key
+
+pytestmark = [pytest.mark.network]
+
+SESSION = "hostile"
+KEY = session_key(SESSION, SECRET)
+NET = replace(NetworkConfig(), look_timeout_s=30.0)
+
+
+def _image(seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    small = (rng.random((30, 40, 3)) * 255).astype(np.uint8)
+    img = cv2.resize(small, (320, 240), interpolation=cv2.INTER_CUBIC)
+    return cv2.GaussianBlur(img, (3, 3), 0)
+
+
+class _Still(ImageSource):
+    kind = "still"
+    live = False
+
+    def __init__(self, images: list[np.ndarray]) -> None:
+        self.images = images
+
+    def photos(self) -> list[SourcePhoto]:
+        return [SourcePhoto(f"p{i:02d}", img) for i, img in enumerate(self.images)]
+
+    def frame(self) -> np.ndarray:
+        return self.images[0]
+
+
+class _Recorder:
+    """Every sample the outsider's subscriber on havealook/** receives."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.samples: list[tuple[str, bytes]] = []
+
+    def __call__(self, s: zenoh.Sample) -> None:
+        with self.lock:
+            self.samples.append((str(s.key_expr), s.payload.to_bytes()))
+
+    def all(self) -> list[tuple[str, bytes]]:
+        with self.lock:
+            return list(self.samples)
+
+
+class _RejectCount(logging.Handler):
+    def __init__(self) -> None:
+        super().__init__()
+        self.lines = 0
+
+    def emit(self, record: logging.LogRecord) -> None:
+        if "rejected" in record.getMessage():
+            self.lines += 1
+
+
+@pytest.fixture(scope="module")
+def net(tmp_path_factory):
+    wd = tmp_path_factory.mktemp("hostile")
+    seed = f"tcp/127.0.0.1:{free_port()}"
+    images = [_image(1), _image(2)]
+    with Peer(SESSION, SECRET, "amy", zconf=make_config("peer", [seed], []), source=_Still(images),
+              db=wd / "amy.db", net=NET) as amy:
+        z = raw_session(seed)
+        rec = _Recorder()
+        z.declare_subscriber("havealook/**", rec)
+        with Peer(SESSION, SECRET, "bo", zconf=make_config("peer", ["tcp/127.0.0.1:0"], [seed]),
+                  db=wd / "bo.db", net=NET) as bo:
+            assert wait_until(lambda: "amy" in bo.present() and "bo" in amy.present(), 20)
+            amy.publish_source_photos()
+            assert wait_until(lambda: bo.photo_ids() == ["amy.p00", "amy.p01"] and bo.status()["jpegs"] == 2, 30)
+            yield {"amy": amy, "bo": bo, "z": z, "rec": rec, "images": images, "seed": seed, "wd": wd}
+        z.close()
+
+
+def test_outsider_reads_nothing_and_gets_nothing(net) -> None:
+    """Finding 1: an outsider subscribed to havealook/** and querying every queryable gets 0 bytes of
+    photo or feature content (the JPEG and descriptor bytes do not occur in what it receives)."""
+    amy, z, rec = net["amy"], net["z"], net["rec"]
+    got = rec.all()
+    assert any("/features/amy/" in k for k, _ in got) and any("/photo/amy/" in k for k, _ in got)  # it saw traffic
+    blob = b"".join(p for _, p in got)
+    jpeg = encode_jpeg(net["images"][0], amy.net.photo_jpeg_quality)
+    feats = extract_features(net["images"][0])
+    for chunk in (jpeg[200:232], jpeg[-64:-32], feats.descriptors.tobytes()[:32],
+                  np.ascontiguousarray(feats.keypoints, np.float32).tobytes()[:32]):
+        assert chunk not in blob
+    assert not any(p.startswith(b"\xff\xd8") for _, p in got)
+    # every queryable, asked as an outsider: no payload, a wrong-key Query, a member's Query for another key
+    before = amy.counters.copy()["rejected_queries"]
+    replies: list[bytes] = []
+    asks = [None, Sealer().seal(session_key(SESSION, "guess"), Query(f"havealook/{SESSION}/**")),
+            Sealer().seal(KEY, Query(f"havealook/{SESSION}/info/amy"))]
+    for payload in asks:
+        for r in z.get(f"havealook/{SESSION}/**", payload=payload, timeout=3.0):
+            if r.ok is not None:
+                replies.append(r.ok.payload.to_bytes())
+    assert sum(map(len, replies)) == 0
+    assert amy.counters.copy()["rejected_queries"] > before
+    # a member's sealed Query naming what it asks is answered (the catch-up path works)
+    ok = [r.ok for r in z.get(f"havealook/{SESSION}/info/amy",
+                              payload=Sealer().seal(KEY, Query(f"havealook/{SESSION}/info/amy")), timeout=3.0)
+          if r.ok is not None]
+    assert len(ok) == 1 and decode(open_envelope(KEY, ok[0].payload.to_bytes()).body).peer_id == "amy"
+
+
+def _dones(rec: _Recorder, rid: str, responder: str) -> int:
+    n = 0
+    for k, p in rec.all():
+        if k == keys.answer(SESSION, rid, responder):
+            msg = decode(open_envelope(KEY, p).body)
+            n += isinstance(msg, GuidanceDone)
+    return n
+
+
+def test_replayed_look_runs_once(net) -> None:
+    """Finding 4: a recorded look replayed 20 times (and re-sealed 5 times under the same request id)
+    gives one answer from each peer; a replayed answer does not reach the handle twice."""
+    amy, bo, z, rec = net["amy"], net["bo"], net["z"], net["rec"]
+    h = bo.look("nobody.x", request_id="rq1")
+    assert h.wait(20), h.summary()
+    look_key = keys.look(SESSION, "bo", "rq1")
+    recorded = [p for k, p in rec.all() if k == look_key]
+    assert len(recorded) == 1
+    rej0 = amy.counters.copy()["rejected"]
+    for _ in range(20):
+        z.put(look_key, recorded[0], congestion_control=zenoh.CongestionControl.BLOCK)
+    fresh = Sealer()
+    for _ in range(5):  # a member re-sealing the same request: fresh envelope, same id
+        z.put(look_key, fresh.seal(KEY, LookRequest("rq1", "bo", "nobody.x", timestamp=time.time())),
+              congestion_control=zenoh.CongestionControl.BLOCK)
+    assert wait_until(lambda: amy.counters.copy()["rejected"] >= rej0 + 25, 10), amy.counters.copy()
+    time.sleep(1.0)
+    assert _dones(rec, "rq1", "amy") == 1
+    # replaying amy's answer at bo: the handle keeps one final result, the replay is rejected
+    ans = [p for k, p in rec.all() if k == keys.answer(SESSION, "rq1", "amy")]
+    rej_bo = bo.counters.copy()["rejected"]
+    n_updates = len(h.updates.get("amy", []))
+    for p in ans:
+        z.put(keys.answer(SESSION, "rq1", "amy"), p, congestion_control=zenoh.CongestionControl.BLOCK)
+    assert wait_until(lambda: bo.counters.copy()["rejected"] >= rej_bo + len(ans), 10)
+    assert len(h.updates.get("amy", [])) == n_updates
+    h.close()
+
+
+def test_ghost_tokens_do_not_hold_a_look(net) -> None:
+    """Finding 2: liveliness tokens without a verified PeerInfo do not count as present; a look
+    with 3 ghosts besides the real peers completes (before: it waited for the ghosts until timeout)."""
+    z, seed = net["z"], net["seed"]
+    ghosts = [z.liveliness().declare_token(keys.peer_token(SESSION, f"ghost{i}")) for i in range(3)]
+    try:
+        with Peer(SESSION, SECRET, "cy", zconf=make_config("peer", ["tcp/127.0.0.1:0"], [seed]),
+                  replica=False, net=NET) as cy:
+            assert wait_until(lambda: cy.present() >= {"amy", "bo"}, 20), cy.present()
+            time.sleep(1.0)
+            assert cy.present() == {"amy", "bo"}  # tokens alone: not present
+            h = cy.look("nobody.y")
+            assert h.expected == {"amy", "bo"}
+            assert h.wait(20), h.summary()
+            h.close()
+    finally:
+        for g in ghosts:
+            g.undeclare()
+
+
+def test_junk_flood_leaves_nothing_behind(net) -> None:
+    """Finding 3: a flood of junk (wrong key, right key with garbage, stale) on distinct features
+    keys is rejected in bounded time; nothing is remembered or queued for it, the log stays bounded,
+    and a look is still answered."""
+    bo, z = net["bo"], net["z"]
+    counter = _RejectCount()
+    logging.getLogger("havealook.peer").addHandler(counter)
+    try:
+        st0 = bo.status()
+        rej0 = st0["counters"]["rejected"]
+        wrong, right = Sealer(), Sealer()
+        wrong_key = session_key(SESSION, "guess")
+        n = 3000
+        t0 = time.monotonic()
+        for i in range(n):
+            k = keys.features(SESSION, "junk", f"k{i}")
+            if i % 3 == 0:
+                data = wrong.sign(wrong_key, b"\x93\x01\x02" * 20)
+            elif i % 3 == 1:
+                data = right.sign(KEY, b"\xc1" * 60)  # garbage, right key
+            else:
+                data = right.sign(KEY, b"\x93\x01\x02", timestamp=1.0)  # stale
+            z.put(k, data, congestion_control=zenoh.CongestionControl.BLOCK)
+        assert wait_until(lambda: bo.status()["counters"]["rejected"] >= rej0 + n, 30), bo.status()["counters"]
+        assert time.monotonic() - t0 < 30
+        st = bo.status()
+        assert st["received_keys"] == st0["received_keys"]  # nothing remembered for unverified keys
+        assert not any(g.startswith("junk.") for g in bo.photo_ids())
+        # bounded, not one line per message: two peers in this process (amy and bo) log
+        assert counter.lines <= 2 * (REJECT_LOG_LINES + 2), counter.lines
+        h = bo.look("nobody.z")
+        assert h.wait(20), h.summary()
+        h.close()
+    finally:
+        logging.getLogger("havealook.peer").removeHandler(counter)
+
+
+def test_bad_content_is_not_stored(net) -> None:
+    """Finding 6: a member's implausible features and JPEG bombs / truncated JPEGs are refused before
+    anything is written (store and photo folder)."""
+    bo, z, wd = net["bo"], net["z"], net["wd"]
+    img = net["images"][1]
+    f = extract_features(img)
+    s = Sealer()
+    bad_kp = features_message("mal", "far", f, None, {})
+    object.__setattr__(bad_kp, "keypoints", np.full_like(bad_kp.keypoints, 3e38))
+    bad_k = features_message("mal", "k0", f, np.zeros((3, 3)), {})
+    zero = features_message("mal", "zero", f, None, {})
+    object.__setattr__(zero, "scales", np.zeros_like(zero.scales))
+    jpeg = encode_jpeg(img, 90)
+    i = jpeg.index(b"\xff\xc0")  # baseline SOF: patch its height/width to 16000 x 16000
+    bomb = jpeg[: i + 5] + (16000).to_bytes(2, "big") * 2 + jpeg[i + 9 :]
+    msgs = [
+        (keys.features(SESSION, "mal", "far"), bad_kp),
+        (keys.features(SESSION, "mal", "k0"), bad_k),
+        (keys.features(SESSION, "mal", "zero"), zero),
+        (keys.photo(SESSION, "mal", "bomb"), PhotoPublished("mal", "bomb", 16000, 16000, bomb)),
+        (keys.photo(SESSION, "mal", "cut"), PhotoPublished("mal", "cut", 320, 240, jpeg[: len(jpeg) // 2])),
+        (keys.photo(SESSION, "mal", "tiny"), PhotoPublished("mal", "tiny", 1, 1, b"\xff\xd8\xff\xd9")),
+    ]
+    rej0 = bo.counters.copy()["rejected"]
+    for k, m in msgs:
+        z.put(k, s.seal(KEY, m), congestion_control=zenoh.CongestionControl.BLOCK)
+    assert wait_until(lambda: bo.counters.copy()["rejected"] >= rej0 + len(msgs), 20), bo.counters.copy()
+    assert not any(g.startswith("mal.") for g in bo.photo_ids())
+    assert not list((wd / "bo.db.photos").glob("mal.*"))
