@@ -255,3 +255,31 @@ def test_bad_content_is_not_stored(net) -> None:
     assert wait_until(lambda: bo.counters.copy()["rejected"] >= rej0 + len(msgs), 20), bo.counters.copy()
     assert not any(g.startswith("mal.") for g in bo.photo_ids())
     assert not list((wd / "bo.db.photos").glob("mal.*"))
+
+
+def test_store_errors_are_one_line(tmp_path) -> None:
+    """Finding 7: an unusable --db, and a second process on a --db in use, each get one clear line
+    (no traceback) and a non-zero exit."""
+    import subprocess
+    import sys
+
+    photos = tmp_path / "ph"
+    photos.mkdir()
+    cv2.imwrite(str(photos / "a.jpg"), _image(5))
+    bad = tmp_path / "bad.db"
+    bad.write_bytes(b"garbage!" * 8)
+    base = [sys.executable, "-m", "peer.cli", "peer", "--session", "s1", "--secret", "k", "--id", "a",
+            "--photos", str(photos)]
+    r = subprocess.run([*base, "--db", str(bad), "--duration", "1"], capture_output=True, text=True, timeout=120)
+    assert r.returncode != 0 and "Traceback" not in r.stderr, r.stderr
+    assert "error: the store" in r.stderr and "not a usable store file" in r.stderr
+    db = tmp_path / "g.db"
+    first = subprocess.Popen([*base, "--db", str(db), "--duration", "60"], stdout=subprocess.PIPE, text=True)
+    try:
+        assert first.stdout is not None and first.stdout.readline().startswith("ready")
+        r = subprocess.run([*base, "--db", str(db), "--duration", "1"], capture_output=True, text=True, timeout=120)
+        assert r.returncode != 0 and "Traceback" not in r.stderr, r.stderr
+        assert "in use by another process" in r.stderr
+    finally:
+        first.terminate()
+        first.wait(30)

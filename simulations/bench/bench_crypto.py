@@ -1,0 +1,183 @@
+"""Cost of the session envelope: ChaCha20-Poly1305 seal/open (protocol.auth, with the freshness and
+replay checks) against the HMAC-SHA256 sign/verify the wire used before, in the same run, per 1 MB
+photo message and per guidance update (with its ~20 kB overlay JPEG).
+
+    python -m simulations.bench bench_crypto
+    python -m simulations.bench.bench_crypto flood [SECONDS]   # the junk flood of issue 17 (not in make bench)
+
+``flood``: a replica peer "bo" and a camera peer "amy" in this process, an attacker process putting
+junk at the highest rate it can (wrong key, right key with garbage bodies; distinct features keys)
+for SECONDS (30); meanwhile amy publishes a photo and asks a look every 2 s. Prints the junk rate,
+the look answered latency (bo's "cannot help", median / max), the photo ingested latency at bo,
+resident memory growth and log growth over the flood.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+import io
+import logging
+import multiprocessing as mp
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from protocol import GuidanceUpdate, PhotoPublished, ReplayGuard, Sealer, encode, open_envelope, session_key
+from protocol.auth import check_fresh
+
+REPEATS = 200
+
+
+def _hmac_sign(key: bytes, body: bytes) -> bytes:
+    return b"HAL1" + hmac.new(key, body, hashlib.sha256).digest() + body
+
+
+def _hmac_verify(key: bytes, data: bytes) -> bytes:
+    tag, body = data[4:36], data[36:]
+    if not hmac.compare_digest(tag, hmac.new(key, body, hashlib.sha256).digest()):
+        raise ValueError("tag")
+    return body
+
+
+def _median_us(f, n: int) -> float:
+    ts = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        f()
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts)) * 1e6
+
+
+def main() -> None:
+    rng = np.random.default_rng(0)
+    key = session_key("bench", "secret")
+    hkey = hashlib.sha256(b"bench-hmac").digest()
+    photo = encode(PhotoPublished("amy", "p1", 1280, 720, b"\xff\xd8" + rng.bytes(1 << 20) + b"\xff\xd9"))
+    update = encode(GuidanceUpdate("r1", "amy", "intermediate", 3, direction=(0.6, 0.8), rotation_deg=12.0,
+                                   point=(100.0, 200.0), confidence=0.7,
+                                   overlay_jpeg=b"\xff\xd8" + rng.bytes(20_000) + b"\xff\xd9"))
+    sealer = Sealer()
+    for name, body in (("1 MB photo", photo), ("guidance update", update)):
+        n = REPEATS if len(body) < 100_000 else REPEATS // 4
+        guard = ReplayGuard()
+        sealed = [sealer.sign(key, body) for _ in range(n)]
+        it = iter(sealed)
+
+        def aead_open(it=it, guard=guard) -> None:
+            env = open_envelope(key, next(it))
+            check_fresh(env)
+            guard.check(env)
+
+        hs = _hmac_sign(hkey, body)
+        t_hs = _median_us(lambda: _hmac_sign(hkey, body), n)  # noqa: B023
+        t_hv = _median_us(lambda: _hmac_verify(hkey, hs), n)  # noqa: B023
+        t_as = _median_us(lambda: sealer.sign(key, body), n)  # noqa: B023
+        t_ao = _median_us(aead_open, n)
+        print(f"{name} ({len(body)} bytes): HMAC sign {t_hs:.0f} us, verify {t_hv:.0f} us | "
+              f"AEAD seal {t_as:.0f} us, open+fresh+replay {t_ao:.0f} us | ratio seal {t_as / t_hs:.2f}x, "
+              f"open {t_ao / t_hv:.2f}x; overhead {len(sealed[0]) - len(body)} bytes (HMAC {len(hs) - len(body)})")
+
+
+def _rss_mb() -> float:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def _attacker(endpoint: str, session: str, secret: str, seconds: float, out: mp.Queue) -> None:
+    """Junk at the highest rate this process manages: half wrong-key, half right-key garbage."""
+    import zenoh
+
+    from peer.net.zenoh_config import make_config
+    from protocol import keys
+
+    z = zenoh.open(make_config("peer", ["tcp/127.0.0.1:0"], [endpoint]))
+    time.sleep(1.0)
+    wrong, right = Sealer(), Sealer()
+    wk, rk = session_key(session, "guess"), session_key(session, secret)
+    junk = b"\x93\x01\x02" * 40
+    n, end = 0, time.monotonic() + seconds
+    while time.monotonic() < end:
+        for _ in range(200):
+            data = wrong.sign(wk, junk) if n % 2 else right.sign(rk, b"\xc1" * 120)
+            z.put(keys.features(session, "junk", f"k{n}"), data)
+            n += 1
+    z.close()
+    out.put(n)
+
+
+def flood(seconds: float = 30.0) -> None:
+    import cv2
+
+    from peer.config import NetworkConfig
+    from peer.net.node import Peer
+    from peer.net.zenoh_config import free_port, make_config
+
+    session, secret = "flood", "s3cret"
+    log_buf = io.StringIO()
+    handler = logging.StreamHandler(log_buf)
+    logging.getLogger("havealook.peer").addHandler(handler)
+    logging.getLogger("havealook.peer").setLevel(logging.INFO)
+    rng = np.random.default_rng(0)
+
+    def image(i: int) -> np.ndarray:
+        small = (np.random.default_rng(i).random((30, 40, 3)) * 255).astype(np.uint8)
+        return cv2.resize(small, (320, 240), interpolation=cv2.INTER_CUBIC)
+
+    seed = f"tcp/127.0.0.1:{free_port()}"
+    wd = Path(tempfile.mkdtemp(prefix="flood"))
+    net = NetworkConfig()
+    with Peer(session, secret, "bo", zconf=make_config("peer", [seed], []), db=wd / "bo.db", net=net) as bo, \
+         Peer(session, secret, "amy", zconf=make_config("peer", ["tcp/127.0.0.1:0"], [seed]), db=wd / "amy.db",
+              net=net) as amy:
+        while "bo" not in amy.present():
+            time.sleep(0.1)
+        amy.publish_photo("warm", image(999))
+        time.sleep(3.0)
+        rss0, log0 = _rss_mb(), len(log_buf.getvalue())
+        ctx = mp.get_context("spawn")
+        out = ctx.Queue()
+        atk = ctx.Process(target=_attacker, args=(seed, session, secret, seconds, out))
+        atk.start()
+        time.sleep(2.0)
+        looks, ingests, k = [], [], 0
+        t_end = time.monotonic() + seconds - 1.0
+        while time.monotonic() < t_end:
+            t0 = time.monotonic()
+            h = amy.look("nobody.x")
+            while "bo" not in h.done and time.monotonic() - t0 < 20:
+                time.sleep(0.005)
+            looks.append(time.monotonic() - t0 if "bo" in h.done else float("inf"))
+            h.close()
+            gid = f"amy.f{k}"
+            t0 = time.monotonic()
+            amy.publish_photo(f"f{k}", image(k))
+            while gid not in bo.ingest_times and time.monotonic() - t0 < 20:
+                time.sleep(0.005)
+            ingests.append(time.monotonic() - t0 if gid in bo.ingest_times else float("inf"))
+            k += 1
+            time.sleep(max(0.0, 2.0 - (looks[-1] + ingests[-1])))
+        atk.join(seconds + 30)
+        sent = out.get(timeout=10)
+        time.sleep(2.0)
+        rss1, log1 = _rss_mb(), len(log_buf.getvalue())
+        c = bo.counters.copy()
+        st = bo.status()
+    del rng
+    print(f"flood {seconds:.0f} s: junk sent {sent} ({sent / seconds:.0f}/s), bo rejected {c['rejected']}, "
+          f"dropped {c['dropped']}, received_keys {st['received_keys']}")
+    print(f"look answered: median {np.median(looks):.3f} s, max {max(looks):.3f} s over {len(looks)} looks")
+    print(f"photo ingested: median {np.median(ingests):.3f} s, max {max(ingests):.3f} s over {len(ingests)} photos")
+    print(f"resident memory growth {rss1 - rss0:+.1f} MB (from {rss0:.0f} MB), log growth {log1 - log0} bytes")
+
+
+if __name__ == "__main__":
+    if len(sys.argv) > 1 and sys.argv[1] == "flood":
+        flood(float(sys.argv[2]) if len(sys.argv) > 2 else 30.0)
+    else:
+        main()
