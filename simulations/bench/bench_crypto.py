@@ -123,7 +123,6 @@ def flood(seconds: float = 30.0) -> None:
     handler = logging.StreamHandler(log_buf)
     logging.getLogger("havealook.peer").addHandler(handler)
     logging.getLogger("havealook.peer").setLevel(logging.INFO)
-    rng = np.random.default_rng(0)
 
     def image(i: int) -> np.ndarray:
         small = (np.random.default_rng(i).random((30, 40, 3)) * 255).astype(np.uint8)
@@ -139,41 +138,55 @@ def flood(seconds: float = 30.0) -> None:
             time.sleep(0.1)
         amy.publish_photo("warm", image(999))
         time.sleep(3.0)
-        rss0, log0 = _rss_mb(), len(log_buf.getvalue())
-        ctx = mp.get_context("spawn")
-        out = ctx.Queue()
+        for attack in (False, True):  # the same loop without junk first: the baseline of the figures
+            _phase(amy, bo, seconds, attack, seed, session, secret, image, log_buf)
+
+
+def _phase(amy, bo, seconds, attack, seed, session, secret, image, log_buf) -> None:  # noqa: ANN001
+    rss0, log0 = _rss_mb(), len(log_buf.getvalue())
+    c0 = bo.counters.copy()
+    ctx = mp.get_context("spawn")
+    out = ctx.Queue()
+    atk = None
+    if attack:
         atk = ctx.Process(target=_attacker, args=(seed, session, secret, seconds, out))
         atk.start()
         time.sleep(2.0)
-        looks, ingests, k = [], [], 0
-        t_end = time.monotonic() + seconds - 1.0
-        while time.monotonic() < t_end:
-            t0 = time.monotonic()
-            h = amy.look("nobody.x")
-            while "bo" not in h.done and time.monotonic() - t0 < 20:
-                time.sleep(0.005)
-            looks.append(time.monotonic() - t0 if "bo" in h.done else float("inf"))
-            h.close()
-            gid = f"amy.f{k}"
-            t0 = time.monotonic()
-            amy.publish_photo(f"f{k}", image(k))
-            while gid not in bo.ingest_times and time.monotonic() - t0 < 20:
-                time.sleep(0.005)
-            ingests.append(time.monotonic() - t0 if gid in bo.ingest_times else float("inf"))
-            k += 1
-            time.sleep(max(0.0, 2.0 - (looks[-1] + ingests[-1])))
+    looks, ingests = [], []
+    t_end = time.monotonic() + seconds - 1.0
+    tag = "a" if attack else "b"
+    k = 0
+    while time.monotonic() < t_end:
+        t0 = time.monotonic()
+        h = amy.look("nobody.x")
+        while "bo" not in h.done and time.monotonic() - t0 < 20:
+            time.sleep(0.005)
+        looks.append(time.monotonic() - t0 if "bo" in h.done else float("inf"))
+        h.close()
+        gid = f"amy.{tag}{k}"
+        t0 = time.monotonic()
+        amy.publish_photo(f"{tag}{k}", image(k + (1000 if attack else 0)))
+        while gid not in bo.ingest_times and time.monotonic() - t0 < 20:
+            time.sleep(0.005)
+        ingests.append(time.monotonic() - t0 if gid in bo.ingest_times else float("inf"))
+        k += 1
+        time.sleep(max(0.0, 2.0 - (looks[-1] + ingests[-1])))
+    sent = 0
+    if atk is not None:
         atk.join(seconds + 30)
         sent = out.get(timeout=10)
-        time.sleep(2.0)
-        rss1, log1 = _rss_mb(), len(log_buf.getvalue())
-        c = bo.counters.copy()
-        st = bo.status()
-    del rng
-    print(f"flood {seconds:.0f} s: junk sent {sent} ({sent / seconds:.0f}/s), bo rejected {c['rejected']}, "
-          f"dropped {c['dropped']}, received_keys {st['received_keys']}")
-    print(f"look answered: median {np.median(looks):.3f} s, max {max(looks):.3f} s over {len(looks)} looks")
-    print(f"photo ingested: median {np.median(ingests):.3f} s, max {max(ingests):.3f} s over {len(ingests)} photos")
-    print(f"resident memory growth {rss1 - rss0:+.1f} MB (from {rss0:.0f} MB), log growth {log1 - log0} bytes")
+    time.sleep(2.0)
+    rss1, log1 = _rss_mb(), len(log_buf.getvalue())
+    c = bo.counters.copy()
+    st = bo.status()
+    name = "flood" if attack else "baseline (no junk)"
+    print(f"{name} {seconds:.0f} s: junk sent {sent} ({sent / seconds:.0f}/s), bo rejected "
+          f"{c['rejected'] - c0['rejected']}, dropped {c['dropped'] - c0['dropped']}, received_keys "
+          f"{st['received_keys']}")
+    print(f"  look answered: median {np.median(looks):.3f} s, max {max(looks):.3f} s over {len(looks)} looks")
+    print(f"  photo ingested: median {np.median(ingests):.3f} s, max {max(ingests):.3f} s over {len(ingests)} photos")
+    print(f"  resident memory growth {rss1 - rss0:+.1f} MB (from {rss0:.0f} MB; two peers in this process), "
+          f"log growth {log1 - log0} bytes", flush=True)
 
 
 if __name__ == "__main__":

@@ -283,3 +283,29 @@ def test_store_errors_are_one_line(tmp_path) -> None:
     finally:
         first.terminate()
         first.wait(30)
+
+
+def test_ghost_of_a_departed_peer_does_not_block_copies(tmp_path) -> None:
+    """Finding 2: a ghost token holding the name of a peer that has left does not stop a late
+    joiner from fetching that peer's photos from a replica's copies (before: 0/2, now 2/2)."""
+    seed = f"tcp/127.0.0.1:{free_port()}"
+    images = [_image(11), _image(12)]
+    with Peer(SESSION + "2", SECRET, "bo", zconf=make_config("peer", [seed], []), db=tmp_path / "bo.db",
+              net=NET) as bo:
+        with Peer(SESSION + "2", SECRET, "gone", zconf=make_config("peer", ["tcp/127.0.0.1:0"], [seed]),
+                  source=_Still(images), db=tmp_path / "gone.db", net=NET) as gone:
+            assert wait_until(lambda: "bo" in gone.present(), 20)
+            gone.publish_source_photos()
+            assert wait_until(lambda: bo.photo_ids() == ["gone.p00", "gone.p01"], 30)
+        assert wait_until(lambda: "gone" not in bo.present(), 20)
+        z = raw_session(seed)
+        try:
+            ghost = z.liveliness().declare_token(keys.peer_token(SESSION + "2", "gone"))
+            time.sleep(0.5)
+            with Peer(SESSION + "2", SECRET, "dee", zconf=make_config("peer", ["tcp/127.0.0.1:0"], [seed]),
+                      db=tmp_path / "dee.db", net=NET) as dee:
+                assert wait_until(lambda: dee.photo_ids() == ["gone.p00", "gone.p01"], 30), dee.status()
+                assert "gone" not in dee.present()
+            ghost.undeclare()
+        finally:
+            z.close()
