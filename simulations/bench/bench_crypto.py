@@ -4,6 +4,7 @@ photo message and per guidance update (with its ~20 kB overlay JPEG).
 
     python -m simulations.bench bench_crypto
     python -m simulations.bench.bench_crypto flood [SECONDS]   # the junk flood of issue 17 (not in make bench)
+    python -m simulations.bench.bench_crypto flood-rss [SECONDS]   # ... memory of one peer alone under it
 
 ``flood``: a replica peer "bo" and a camera peer "amy" in this process, an attacker process putting
 junk at the highest rate it can (wrong key, right key with garbage bodies; distinct features keys)
@@ -189,8 +190,41 @@ def _phase(amy, bo, seconds, attack, seed, session, secret, image, log_buf) -> N
           f"log growth {log1 - log0} bytes", flush=True)
 
 
+def flood_rss(seconds: float = 30.0) -> None:
+    """Resident memory of one replica peer alone (nothing else in the process) under the junk flood:
+    sampled every second, and 3 s after it ended."""
+    from peer.net.node import Peer
+    from peer.net.zenoh_config import free_port, make_config
+
+    seed = f"tcp/127.0.0.1:{free_port()}"
+    log_buf = io.StringIO()
+    logging.getLogger("havealook.peer").addHandler(logging.StreamHandler(log_buf))
+    logging.getLogger("havealook.peer").propagate = False
+    with Peer("flood", "s3cret", "bo", zconf=make_config("peer", [seed], []),
+              db=Path(tempfile.mkdtemp(prefix="floodrss")) / "bo.db") as bo:
+        time.sleep(2.0)
+        rss0, log0 = _rss_mb(), len(log_buf.getvalue())
+        ctx = mp.get_context("spawn")
+        out = ctx.Queue()
+        atk = ctx.Process(target=_attacker, args=(seed, "flood", "s3cret", seconds, out))
+        atk.start()
+        peak = rss0
+        while atk.is_alive():
+            time.sleep(1.0)
+            peak = max(peak, _rss_mb())
+        sent = out.get(timeout=10)
+        time.sleep(3.0)
+        rss1 = _rss_mb()
+        rej = bo.counters.copy()["rejected"]
+    print(f"flood-rss {seconds:.0f} s, one peer alone: junk sent {sent} ({sent / seconds:.0f}/s), rejected {rej}; "
+          f"resident {rss0:.0f} MB -> peak {peak:.0f} MB, {rss1:.0f} MB after ({rss1 - rss0:+.1f} MB); "
+          f"log growth {len(log_buf.getvalue()) - log0} bytes")
+
+
 if __name__ == "__main__":
     if len(sys.argv) > 1 and sys.argv[1] == "flood":
         flood(float(sys.argv[2]) if len(sys.argv) > 2 else 30.0)
+    elif len(sys.argv) > 1 and sys.argv[1] == "flood-rss":
+        flood_rss(float(sys.argv[2]) if len(sys.argv) > 2 else 30.0)
     else:
         main()
