@@ -13,7 +13,7 @@ def add_session_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--secret",
         default=None,
-        help=f"session join secret (default: ${SECRET_ENV}); every message is HMAC-signed with it",
+        help=f"session join secret (default: ${SECRET_ENV}); every message is encrypted and signed with it",
     )
     zenoh_config.add_arguments(p)
 

@@ -2,7 +2,7 @@
 
 A facade that wires the parts together and owns the lifecycle (open/close, threads, presence):
 
-- ``peer.net.wire.Wire``: the signed wire; every put / get / reply / declaration goes through it,
+- ``peer.net.wire.Wire``: the sealed wire; every put / get / reply / declaration goes through it,
   every message received is opened and checked there (forged or malformed: "rejected ...").
 - ``peer.net.replica.Replica``: the peer's own SQLite Store holding every photo of the session
   exactly once (ingest queue and batches, background rebuilds, catch-up, serving copies).
@@ -18,8 +18,9 @@ What the Peer itself does
   NetworkConfig.info_queries_per_s); a token that goes clears the verification. A peer that
   appears is caught up with (its PeerInfo, then the photos it lists that we lack).
 - Sharing: each own photo is published twice with CongestionControl.BLOCK: PhotoFeatures (what
-  replicas ingest) and PhotoPublished (the JPEG). Own photos go through the same sealed bytes
-  into the own replica, so every replica holds bit-identical features. The peer serves its OWN
+  replicas ingest) and PhotoPublished (the JPEG). Own photos go into the own replica as the same
+  encoded message bytes everyone else decodes (kept in ``_own``, sealed afresh for each put or
+  reply: fresh envelopes), so every replica holds bit-identical features. The peer serves its OWN
   photos from queryables (features/<me>/*, photo/<me>/*) and its PeerInfo (info/<me>, also re-put
   as a heartbeat every HEARTBEAT_S) listing its photo ids and the other peers' photos it holds.
   Why not zenoh.ext AdvancedPublisher history: it lives only in the publisher's memory (lost on

@@ -73,6 +73,7 @@ from sofa_store.store import PreparedRebuild, RebuildCancelled
 log = logging.getLogger("havealook.peer")
 
 REFETCH_AFTER_S = 15.0  # a fetch not answered by then may be asked again
+MAX_SERVE_QUEUE = 256  # copy/ queries waiting for the serving thread at most (more: dropped, counted)
 # what a store call may raise on bad input or a broken / closed file (a bug elsewhere still raises)
 STORE_ERRORS = (sqlite3.Error, OSError, ValueError, KeyError)
 # what the rebuild pipeline may raise besides those (numerical failures inside numpy / OpenCV)
@@ -256,6 +257,11 @@ class Replica:
         self._ingest_q.put(("info", info.peer_id, info))
 
     def on_copy_query(self, query: Any) -> None:
+        """A verified copy/ query (the wire checked it); at most MAX_SERVE_QUEUE wait, more are dropped."""
+        if self._serve_q.qsize() >= MAX_SERVE_QUEUE:
+            self.counters.add("dropped")
+            query.drop()
+            return
         self._serve_q.put(query)
 
     def _on_reply(self, kind: str, key: str, payload: bytes) -> None:

@@ -1,4 +1,4 @@
-"""The session's join secret: every message is HMAC-signed with a key derived from it.
+"""The session's join secret: every message is sealed (ChaCha20-Poly1305) with a key derived from it.
 
 It reaches a process through the environment (SECRET_ENV), not the command line, which other
 users of the machine can read; the launcher sets it for the peers it starts.
