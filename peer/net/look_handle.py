@@ -72,9 +72,11 @@ class LookHandle:
         self.peer.cancel_look(self.request_id, reason)
 
     def close(self) -> None:
+        """Stop receiving answers; the peer forgets the handle (its map of looks stays bounded)."""
         if self._subscriber is not None:
             Wire.undeclare(self._subscriber)
             self._subscriber = None
+        self.peer._looks.pop(self.request_id, None)
 
     def summary(self) -> dict[str, Any]:
         return {
