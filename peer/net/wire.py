@@ -192,18 +192,22 @@ class Wire:
             return None
 
     def open(
-        self, key: str, payload: bytes, kind: str, want: type | Any, check: Check | None = None
+        self, key: str, payload: bytes, kind: str, want: type | Any, check: Check | None = None,
+        guard: ReplayGuard | None = None,
     ) -> tuple[Any, list[str]] | None:
         """Verify, decode and check a message against its key: (message, key ids), or None
         (rejected and logged) if anything is wrong. ``check(msg, ids)`` raises ProtocolError for
         what only the caller knows (ids in the message against the key); the replay guard
         remembers the envelope only once everything passed (a valid message first sent on a wrong
-        key is not thereby 'seen')."""
-        r = self.open_full(key, payload, kind, want, check)
+        key is not thereby 'seen'). ``guard``: the consumer's own replay memory, for a second
+        subscriber in this process to the same keys (Zenoh hands each subscriber its own copy of a
+        sample: with one shared guard the second would be refused as a replay); default the wire's."""
+        r = self.open_full(key, payload, kind, want, check, guard)
         return None if r is None else (r[0], r[1])
 
     def open_full(
-        self, key: str, payload: bytes, kind: str, want: type | Any, check: Check | None = None
+        self, key: str, payload: bytes, kind: str, want: type | Any, check: Check | None = None,
+        guard: ReplayGuard | None = None,
     ) -> tuple[Any, list[str], Envelope] | None:
         """As ``open``, with the envelope (its origin: the sender's run, for per-sender limits)."""
         try:
@@ -217,16 +221,17 @@ class Wire:
                 raise ProtocolError(f"a {type(msg).__name__} on a {kind} key")
             if check is not None:
                 check(msg, ids)
-            self.guard.check(env)
+            (self.guard if guard is None else guard).check(env)
             return msg, ids, env
         except ProtocolError as exc:
             self.reject(key, exc)
             return None
 
     def open_sample(
-        self, sample: Any, kind: str, want: type | Any, check: Check | None = None
+        self, sample: Any, kind: str, want: type | Any, check: Check | None = None,
+        guard: ReplayGuard | None = None,
     ) -> tuple[Any, list[str]] | None:
-        return self.open(str(sample.key_expr), sample.payload.to_bytes(), kind, want, check)
+        return self.open(str(sample.key_expr), sample.payload.to_bytes(), kind, want, check, guard)
 
     # --- declarations (undeclared with the session) --------------------------------------------------
 

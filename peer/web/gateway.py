@@ -49,7 +49,7 @@ from peer.web.config import WebConfig
 from peer.web.overlay import primitives
 from peer.web.phone import PhoneGuidance, PhoneMember
 from peer.web.token import join_token, token_ok
-from protocol import Cancelled, GuidanceDone, GuidanceUpdate, LookRequest, ProtocolError, keys
+from protocol import Cancelled, GuidanceDone, GuidanceUpdate, LookRequest, ProtocolError, ReplayGuard, keys
 
 log = logging.getLogger("havealook.web")
 
@@ -122,6 +122,8 @@ class Gateway:
         self.source = source
         self._phones: dict[str, _Phone] = {}
         self._cancelled: set[str] = set()
+        # its own replay memory: the peer's responder opens the same look and cancel samples (wire.open)
+        self._guard = ReplayGuard()
         self._pending_looks: dict[str, LookRequest] = {}  # looks offered to the phones (newest 256)
         self._lock = threading.Lock()
         # CPU work (snaps' features, the tracker, guidance steps) in as many workers as config.cpu_workers.
@@ -398,7 +400,7 @@ class Gateway:
 
     def _on_cancel(self, sample: Any) -> None:
         w = self.peer.wire
-        r = None if w is None else w.open_sample(sample, "cancel", Cancelled)
+        r = None if w is None else w.open_sample(sample, "cancel", Cancelled, guard=self._guard)
         if r is not None:
             with self._lock:
                 self._cancelled.add(r[0].request_id)
@@ -407,7 +409,7 @@ class Gateway:
         """Zenoh thread: a look request of anyone (a phone here included) is offered to every other
         phone of this gateway."""
         w = self.peer.wire
-        r = None if w is None else w.open_sample(sample, "look", LookRequest)
+        r = None if w is None else w.open_sample(sample, "look", LookRequest, guard=self._guard)
         if r is None:
             return
         req = r[0]
