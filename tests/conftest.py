@@ -7,9 +7,15 @@ import os
 # One BLAS thread per process (see peer/__init__.py); set before numpy is imported.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
+from importlib.metadata import entry_points  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import pytest  # noqa: E402
+
+# The scenario fixtures come from the plug-in's pytest11 entry point once the package is installed
+# from this tree; an install made before the plug-in existed lacks that entry point: load it here.
+if not any(ep.value == "simulations.scenario.pytest_plugin" for ep in entry_points(group="pytest11")):
+    pytest_plugins = ["simulations.scenario.pytest_plugin"]
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = ROOT.parent / "shared" / "data"

@@ -1,0 +1,94 @@
+"""pytest plugin (entry point ``pytest11``): scripted multi-peer scenarios as fixtures.
+
+    def test_bob_killed_half_way(phones):
+        s = phones(5, scene="park1")                  # alice, bob, carol, dan, eve: world seats
+        s.wait("complete")
+        s.look("alice")
+        s.when("first_step:bob", lambda: s.kill("bob"))
+        s.join("frank")
+        s.wait("look_done"); s.wait("agree")
+        r = s.results()
+        assert r["successes"] >= 3 and r["false_claims"] == 0
+
+Fixtures
+- ``scenario``: a function ``scenario(**ScenarioConfig fields) -> Scenario`` (opened, in tmp_path);
+  every scenario it made is closed at teardown, every process stopped, also when the test fails.
+- ``phones``: ``phones(n, **config)`` = a scenario with n world peers (PHONE_NAMES) already started,
+  on n + 1 seats (one left for a late joiner).
+On failure the timeline and the last lines of each peer's log are added to the test's report.
+Markers: ``scenario_slow`` (a scenario of more than ~40 s; deselect with -m "not scenario_slow").
+Option: ``--scenario-keep DIR`` keeps every scenario's files (stores, logs, status) under DIR.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import pytest
+
+if TYPE_CHECKING:  # the harness (numpy, OpenCV, Zenoh) is imported when a fixture is used, not at start-up
+    from simulations.scenario.harness import Scenario
+
+PHONE_NAMES = ("alice", "bob", "carol", "dan", "eve", "frank", "grace", "heidi", "ivan", "judy", "mallory",
+               "niaj", "olivia", "peggy", "rupert", "sybil", "trent", "victor", "walter", "zoe")
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    g = parser.getgroup("havealook scenarios")
+    g.addoption("--scenario-keep", default=None, metavar="DIR", help="keep every scenario's files under DIR")
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line("markers", "scenario_slow: a multi-peer scenario that takes more than ~40 s")
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo) -> Iterator[None]:
+    outcome = yield
+    rep = outcome.get_result()
+    made: list[Scenario] = getattr(item, "_havealook_scenarios", [])
+    if rep.failed and made:
+        for s in made:
+            text = [f"{e.t:8.2f} s  {e.kind} {e.peer} {e.detail}" for e in s.timeline]
+            for pid, p in s.procs.items():
+                text += [f"--- {pid} log (last lines) ---", *p.log().splitlines()[-8:]]
+            rep.sections.append((f"scenario {s.session} in {s.workdir}", "\n".join(text)))
+
+
+@pytest.fixture
+def scenario(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Callable[..., Scenario]]:
+    """scenario(**config) -> an open Scenario in tmp_path (closed at teardown, processes stopped)."""
+    made: list[Scenario] = []
+    request.node._havealook_scenarios = made
+    keep = request.config.getoption("--scenario-keep")
+    base = Path(keep) / request.node.name if keep else tmp_path
+
+    from simulations.scenario.config import ScenarioConfig
+    from simulations.scenario.harness import Scenario
+
+    def make(**config: Any) -> Scenario:
+        s = Scenario(base / f"s{len(made)}", ScenarioConfig(**config), name=request.node.name)
+        made.append(s)
+        s.open()
+        return s
+
+    try:
+        yield make
+    finally:
+        for s in made:
+            s.close()
+
+
+@pytest.fixture
+def phones(scenario: Callable[..., Scenario]) -> Callable[..., Scenario]:
+    """phones(n, **config) -> a Scenario with n world peers started (alice, bob, ...) on n + 1 seats."""
+
+    def make(n: int, **config: Any) -> Scenario:
+        config.setdefault("seats", n + 1)
+        s = scenario(**config)
+        s.start_world_peers(PHONE_NAMES[:n])
+        return s
+
+    return make
