@@ -13,8 +13,8 @@
 Fixtures
 - ``scenario``: a function ``scenario(**ScenarioConfig fields) -> Scenario`` (opened, in tmp_path);
   every scenario it made is closed at teardown, every process stopped, also when the test fails.
-- ``phones``: ``phones(n, **config)`` = a scenario with n world peers (PHONE_NAMES) already started,
-  on n + 1 seats (one left for a late joiner).
+- ``phones``: ``phones(n, **config)`` = a scenario with n world peers (PHONE_NAMES, or a list of
+  names) already started on n + 1 seats (one left for a late joiner).
 On failure the timeline and the last lines of each peer's log are added to the test's report.
 Markers: ``scenario_slow`` (a scenario of more than ~40 s; deselect with -m "not scenario_slow").
 Option: ``--scenario-keep DIR`` keeps every scenario's files (stores, logs, status) under DIR.
@@ -22,7 +22,7 @@ Option: ``--scenario-keep DIR`` keeps every scenario's files (stores, logs, stat
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -83,12 +83,14 @@ def scenario(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Callabl
 
 @pytest.fixture
 def phones(scenario: Callable[..., Scenario]) -> Callable[..., Scenario]:
-    """phones(n, **config) -> a Scenario with n world peers started (alice, bob, ...) on n + 1 seats."""
+    """phones(n or [names], **config) -> a Scenario with n world peers started (alice, bob, ... or the
+    names given, on seats 0, 1, ... in that order) on n + 1 seats unless config says seats."""
 
-    def make(n: int, **config: Any) -> Scenario:
-        config.setdefault("seats", n + 1)
+    def make(n: int | Sequence[str], **config: Any) -> Scenario:
+        names = list(PHONE_NAMES[:n]) if isinstance(n, int) else list(n)
+        config.setdefault("seats", len(names) + 1)
         s = scenario(**config)
-        s.start_world_peers(PHONE_NAMES[:n])
+        s.start_world_peers(names)
         return s
 
     return make

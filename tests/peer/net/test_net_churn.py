@@ -12,9 +12,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from _net_util import SECRET, SESSION, lund_photos, write_folder
+from _net_util import lund_photos, write_folder
 
-from peer.net.launch import start_mesh, start_peer, stop_all, wait_until
+from peer.net.launch import wait_until
+from simulations.scenario import Scenario, ScenarioConfig
 
 pytestmark = [pytest.mark.network, pytest.mark.slow, pytest.mark.realdata]
 
@@ -23,39 +24,18 @@ TIMEOUT = 120.0
 
 def test_late_joiner_sigkill_and_comeback(tmp_path, shared_data) -> None:
     imgs = lund_photos(shared_data, list(range(7)))
-    src = {
-        "amy": write_folder(tmp_path / "amy", imgs[0:2], "a"),
-        "bo": write_folder(tmp_path / "bo", imgs[2:4], "b"),
-        "cy": write_folder(tmp_path / "cy", imgs[4:6], "c"),
-        "di": write_folder(tmp_path / "di", imgs[6:7], "d"),
-    }
-    wd = tmp_path / "peers"
-    procs = start_mesh(
-        SESSION,
-        SECRET,
-        wd,
-        [["--photos", str(src["amy"])], ["--photos", str(src["bo"])]],
-        ids=["amy", "bo"],
-        extra_args=["--no-jpegs"],
-    )
-    seed = procs[0].endpoint
-    try:
+    # the scripted-scenario harness: peers as processes (folder sources, --no-jpegs), stopped on any exit
+    with Scenario(tmp_path, ScenarioConfig(max_features=None)) as s:
+        src = {pid: s.photos_spec(pid, write_folder(tmp_path / pid, imgs[a:b], pid[0]))
+               for pid, a, b in (("amy", 0, 2), ("bo", 2, 4), ("cy", 4, 6), ("di", 6, 7))}
+        procs = [s.add(src["amy"]), s.add(src["bo"])]
         first = {"amy.a0", "amy.a1", "bo.b0", "bo.b1"}
         assert wait_until(lambda: all(p.photos() == first for p in procs), TIMEOUT), [
             p.photos() for p in procs
         ]
 
         # A late joiner: everything published before it joined reaches it (catch-up), and its photos reach us.
-        cy = start_peer(
-            SESSION,
-            SECRET,
-            "cy",
-            wd,
-            ["--photos", str(src["cy"])],
-            listen=["tcp/127.0.0.1:0"],
-            connect=[seed],
-            extra_args=["--no-jpegs"],
-        )
+        cy = s.join("cy", spec=src["cy"])
         procs.append(cy)
         second = first | {"cy.c0", "cy.c1"}
         assert wait_until(lambda: all(p.photos() == second for p in procs), TIMEOUT), [
@@ -65,22 +45,13 @@ def test_late_joiner_sigkill_and_comeback(tmp_path, shared_data) -> None:
 
         # SIGKILL bo: the others go on; they keep bo's photos and see it leave.
         bo = procs[1]
-        bo.kill()
+        s.kill("bo")
         assert bo.proc.returncode == -9
         amy = procs[0]
         assert wait_until(
             lambda: "bo" not in amy.status()["present"] and "bo" not in cy.status()["present"], 20
         )
-        di = start_peer(
-            SESSION,
-            SECRET,
-            "di",
-            wd,
-            ["--photos", str(src["di"])],
-            listen=["tcp/127.0.0.1:0"],
-            connect=[seed],
-            extra_args=["--no-jpegs"],
-        )
+        di = s.join("di", spec=src["di"])
         procs.append(di)
         third = second | {"di.d0"}
         assert wait_until(lambda: amy.photos() == third and cy.photos() == third, TIMEOUT), [
@@ -95,21 +66,11 @@ def test_late_joiner_sigkill_and_comeback(tmp_path, shared_data) -> None:
         assert amy.alive() and cy.alive() and di.alive()
 
         # bo comes back with its old store: it catches up with cy's and di's photos.
-        bo2 = start_peer(
-            SESSION,
-            SECRET,
-            "bo",
-            wd,
-            ["--photos", str(src["bo"])],
-            listen=["tcp/127.0.0.1:0"],
-            connect=[seed],
-            extra_args=["--no-jpegs"],
-        )
+        bo2 = s.restart("bo")
         procs[1] = bo2
         assert wait_until(lambda: bo2.photos() == third, TIMEOUT), bo2.photos()
         assert wait_until(lambda: di.photos() == third, TIMEOUT), di.photos()  # and di now gets bo's
-    finally:
-        stop_all(procs)
+    wd = s.peers_dir
     for p in procs:
         assert p.proc.returncode == 0, p.log()[-3000:]
 
