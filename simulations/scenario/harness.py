@@ -49,7 +49,7 @@ from simulations.world import make_world
 log = logging.getLogger("havealook.scenario")
 
 SHARED_DATA = Path(__file__).resolve().parents[3] / "shared" / "data"
-CONDITIONS = ("complete", "agree", "look_done", "present:<peer>", "left:<peer>", "first_step[:<peer>]",
+CONDITIONS = ("complete", "agree", "look_done", "quiet", "present:<peer>", "left:<peer>", "first_step[:<peer>]",
               "done[:<peer>]", "accepted[:<peer>]", "t>=<seconds>")
 
 
@@ -131,13 +131,16 @@ class Scenario:
     """A scripted multi-peer run (see the module docstring); use as a context manager."""
 
     def __init__(self, workdir: str | Path, config: ScenarioConfig = ScenarioConfig(),  # noqa: B008 (frozen)
-                 say: Callable[[str], None] | None = None, name: str = "scenario") -> None:
+                 say: Callable[[str], None] | None = None, name: str = "scenario", session: str | None = None,
+                 secret: str | None = None) -> None:
+        """workdir: the peers' stores, logs and status files go to workdir/peers; session and secret:
+        fresh random ones unless given; say: where the timeline is printed as it happens."""
         self.config = config
         self.name = name
         self.workdir = Path(workdir)
         self.peers_dir = self.workdir / "peers"
-        self.session = f"scn-{secrets.token_hex(4)}"
-        self.secret = secrets.token_hex(16)
+        self.session = session or f"scn-{secrets.token_hex(4)}"
+        self.secret = secret or secrets.token_hex(16)
         self.say = say or (lambda _m: None)
         self.t0 = time.monotonic()
         self.timeline: list[Event] = []
@@ -152,7 +155,7 @@ class Scenario:
         self._seats: int | None = config.seats
         self._world = None
         self._triggers: list[tuple[str, Callable[[], None], str]] = []
-        self._reached: dict[str, float] = {}  # condition -> scenario time it first held
+        self._reached: dict[str, float] = {}  # condition -> scenario time a wait last saw it hold
         self._observer: Peer | None = None
         self.seed_endpoint = ""
         self._closed = False
@@ -353,6 +356,18 @@ class Scenario:
         self.event("hostile", name, f"{mode}, {rate:g} msg/s for {duration_s:g} s")
         return proc
 
+    def _hostile_counts(self) -> dict[str, dict[str, Any]]:
+        """What each hostile member that finished says it sent ({"mode", "sent", "recorded"})."""
+        import json
+
+        out = {}
+        for name in self.hostiles:
+            try:
+                out[name] = json.loads((self.peers_dir / f"{name}.hostile.json").read_text())
+            except (FileNotFoundError, json.JSONDecodeError):  # still running, or stopped before it wrote
+                continue
+        return out
+
     # --- looks -----------------------------------------------------------------------------------
 
     def look(self, owner: str, photo: str | None = None) -> Look:
@@ -425,7 +440,7 @@ class Scenario:
             if not p.alive() and p.peer_id not in self.exit_codes:
                 self.exit_codes[p.peer_id] = p.proc.returncode
                 self.event("exited", p.peer_id, f"exit code {p.proc.returncode} (see {p.log_path.name})")
-        for trig in list(self._triggers):
+        for trig in [] if self._closed else list(self._triggers):
             cond, action, label = trig
             if self._check(cond):
                 self._triggers.remove(trig)
@@ -469,6 +484,8 @@ class Scenario:
             ok = self._complete()
         elif name == "agree":
             ok = self._agree()
+        elif name == "quiet":  # every hostile member has finished sending
+            ok = all(p.poll() is not None for p in self.hostiles.values())
         elif name == "look_done":
             ok = bool(self.looks) and all(not lk.handle.pending() for lk in self.looks)
         elif name in ("present", "left"):
@@ -499,6 +516,7 @@ class Scenario:
             self._poll()
             if self._check(cond):
                 t = self.now()
+                self._reached[cond] = t  # the latest time a wait saw it (after a fault it may be reached again)
                 if cond in ("complete", "agree"):
                     self.event(cond, detail=f"{len(self.published())} photos in {len(self.running())} replicas")
                 return t
@@ -540,7 +558,7 @@ class Scenario:
         if t_agree is not None:
             # from the last change (the last photo published or the last fault) to agreement
             t_pub = last_pub - (time.time() - self.now()) if last_pub else 0.0
-            agree_s = round(t_agree - max([t_pub, *faults]), 2)
+            agree_s = round(t_agree - max([t_pub, *(f for f in faults if f <= t_agree)]), 2)
         r: dict[str, Any] = {
             "session": self.session,
             "peers": len(self.procs),
@@ -563,6 +581,7 @@ class Scenario:
             "peak_rss_mb_max": max(rss) if rss else None,
             "rejected": sum((st.get("counters") or {}).get("rejected", 0) for st in sts),
             "ingest_errors": sum((st.get("counters") or {}).get("ingest_errors", 0) for st in sts),
+            "hostile_sent": sum(h.get("sent", 0) for h in self._hostile_counts().values()),
             "duration_s": round(self.now(), 2),
             "per_responder": answers,
         }

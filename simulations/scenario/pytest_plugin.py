@@ -17,7 +17,8 @@ Fixtures
   names) already started on n + 1 seats (one left for a late joiner).
 On failure the timeline and the last lines of each peer's log are added to the test's report.
 Markers: ``scenario_slow`` (a scenario of more than ~40 s; deselect with -m "not scenario_slow").
-Option: ``--scenario-keep DIR`` keeps every scenario's files (stores, logs, status) under DIR.
+Option: ``--scenario-keep DIR`` keeps every scenario's files (stores, logs, status) under DIR, with
+a report.md of its figures and timeline (its verdict line is the harness's, not the test's).
 """
 
 from __future__ import annotations
@@ -79,6 +80,13 @@ def scenario(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Callabl
     finally:
         for s in made:
             s.close()
+            if keep:  # the figures and the timeline beside the kept files
+                from simulations.scenario.report import write_report
+
+                r = s.results()
+                r.update({"name": request.node.name, "passed": True, "failed": [],
+                          "timeline": [e.as_dict() for e in s.timeline]})
+                write_report(s.workdir / "report.md", r)
 
 
 @pytest.fixture
