@@ -16,17 +16,23 @@ from typing import Any
 from peer.net.launch import PeerProcess, start_mesh, stop_all
 from peer.net.node import Peer
 from peer.net.zenoh_config import make_config
+from simulations.scenario import processes
 
 
 @contextmanager
 def running_mesh(session: str, secret: str, workdir: Path, sources: Sequence[Sequence[str]], ids: Sequence[str],
                  extra_args: Sequence[str] = ()) -> Iterator[list[PeerProcess]]:
-    """The peer processes (one per source argument list), stopped on leaving the block."""
+    """The peer processes (one per source argument list), stopped on leaving the block, and by the
+    scenario harness's process registry at exit or on SIGINT / SIGTERM (simulations.scenario.processes)."""
     procs = start_mesh(session, secret, workdir, sources, ids=ids, extra_args=extra_args)
+    for p in procs:
+        processes.register(p.proc)
     try:
         yield procs
     finally:
         stop_all(procs)
+        for p in procs:
+            processes.forget(p.proc)
 
 
 def join_mesh(procs: Sequence[PeerProcess], session: str, secret: str, peer_id: str, **peer_args: Any) -> Peer:

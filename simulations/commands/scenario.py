@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
 from pathlib import Path
 
@@ -33,6 +34,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from simulations.scenario.scenario_file import run_scenario_file
 
+    # The harness's own observer (a bystander peer) logs every message a hostile member sends it;
+    # the peers' logs and status files keep those figures: here they would drown the timeline.
+    if not getattr(args, "verbose", 0):
+        logging.getLogger("havealook.peer").setLevel(logging.ERROR)
     path = Path(args.file)
     if not path.is_file():
         raise FileNotFoundError(f"no scenario file {path}")
