@@ -80,3 +80,16 @@ def test_example_passes_and_impossible_copy_fails(tmp_path) -> None:
     assert "FAIL: successes >= 99" in r2.stdout
     assert "**FAIL**: successes >= 99" in (tmp_path / "fail" / "report.md").read_text()
     assert _processes_with(res2["session"]) == []
+
+
+def test_expectations_hold_or_fail_on_the_figures() -> None:
+    from simulations.scenario.scenario_file import parse_expectation
+
+    figures = {"successes": 3, "agree_s": 12.5, "false_claims": 0, "agree": True, "look_s": None}
+    assert parse_expectation("successes", ">= 3").check(figures) == (True, 3)
+    assert parse_expectation("agree_s", "<= 10").check(figures) == (False, 12.5)
+    assert parse_expectation("false_claims", "== 0").check(figures) == (True, 0)
+    assert parse_expectation("agree", "== true").check(figures) == (True, True)
+    assert parse_expectation("look_s", "< 60").check(figures) == (False, None)  # never measured: fails
+    assert parse_expectation("nothing", "> 0").check(figures) == (False, None)
+    assert str(parse_expectation("agree_s", "<=10")) == "agree_s <= 10"
