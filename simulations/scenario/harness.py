@@ -487,7 +487,9 @@ class Scenario:
         elif name == "quiet":  # every hostile member has finished sending
             ok = all(p.poll() is not None for p in self.hostiles.values())
         elif name == "look_done":
-            ok = bool(self.looks) and all(not lk.handle.pending() for lk in self.looks)
+            # once finished, a look stays finished (a responder that comes back later, restarted
+            # or resumed, would not answer it again)
+            ok = bool(self.looks) and all(lk.t_finished is not None or not lk.handle.pending() for lk in self.looks)
         elif name in ("present", "left"):
             if not arg:
                 raise ScenarioError(f"condition {cond!r} needs a peer: {name}:<peer>")
