@@ -89,6 +89,12 @@ class Look:
     t_asked: float  # scenario time of the put
     seen: dict[str, set[str]] = field(default_factory=dict)  # event kind -> responders already recorded
     t_finished: float | None = None
+    gone: set[str] = field(default_factory=set)  # responders seen absent since the look (not awaited)
+
+    def pending(self) -> set[str]:
+        """Responders still awaited: expected, not done, never seen absent since the look (one that
+        left, even if it is back, restarted or resumed after its lease ran out, never got it)."""
+        return self.handle.pending() - self.gone - {self.owner} - set(self.handle.done)
 
     def responders(self) -> set[str]:
         return set(self.handle.expected) - {self.owner}
@@ -420,8 +426,13 @@ class Scenario:
     def _poll(self) -> None:
         """Record look answers and presence changes on the timeline; run due triggers."""
         self._refresh_status()
+        present = self._observer.present() if self._observer is not None else set()
         for lk in self.looks:
             h = lk.handle
+            if lk.t_finished is None:
+                for who in sorted(lk.responders() - present - lk.gone - set(h.done)):
+                    lk.gone.add(who)
+                    self.event("not_awaited", who, f"absent since the look at {lk.photo_id}")
             for kind, d in (("accepted", h.first_update_s), ("first_step", h.first_step_s), ("done", h.done)):
                 seen = lk.seen.setdefault(kind, set())
                 for who in sorted(set(d) - seen):
@@ -433,7 +444,7 @@ class Scenario:
                         self.event("done", who, f"{msg.outcome} after {msg.steps} step(s)")
                     else:
                         self.event(kind, who, f"{d[who]:.2f} s after the look")
-            if lk.t_finished is None and not h.pending():
+            if lk.t_finished is None and not lk.pending():
                 lk.t_finished = self.now()
                 self.event("look_done", lk.owner, f"{len(h.done)} answer(s) to {lk.photo_id}")
         for p in self.procs.values():
@@ -489,7 +500,7 @@ class Scenario:
         elif name == "look_done":
             # once finished, a look stays finished (a responder that comes back later, restarted
             # or resumed, would not answer it again)
-            ok = bool(self.looks) and all(lk.t_finished is not None or not lk.handle.pending() for lk in self.looks)
+            ok = bool(self.looks) and all(lk.t_finished is not None or not lk.pending() for lk in self.looks)
         elif name in ("present", "left"):
             if not arg:
                 raise ScenarioError(f"condition {cond!r} needs a peer: {name}:<peer>")
