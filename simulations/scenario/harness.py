@@ -123,6 +123,20 @@ class Look:
         return out
 
 
+def _wait_state(pid: int, stopped: bool, timeout_s: float = 5.0) -> bool:
+    """Wait until process pid is stopped (state T) or not; False after timeout_s (or without /proc)."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        try:
+            state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except (OSError, IndexError):  # gone, or no /proc
+            return False
+        if (state in ("T", "t")) == stopped:
+            return True
+        time.sleep(0.01)
+    return False
+
+
 def _report(detail: str) -> dict[str, Any]:
     import json
 
@@ -324,12 +338,14 @@ class Scenario:
         """SIGSTOP the peer's process group (its sockets stay open, it answers nothing)."""
         p = self.proc(peer_id)
         processes._signal_group(p.proc.pid, signal.SIGSTOP)
+        _wait_state(p.proc.pid, stopped=True)  # the signal is delivered asynchronously
         self.paused.add(peer_id)
         self.event("pause", peer_id, "SIGSTOP")
 
     def resume(self, peer_id: str) -> None:
         p = self.proc(peer_id)
         processes._signal_group(p.proc.pid, signal.SIGCONT)
+        _wait_state(p.proc.pid, stopped=False)
         self.paused.discard(peer_id)
         self.event("resume", peer_id, "SIGCONT")
 

@@ -1,7 +1,7 @@
 """pytest plugin (entry point ``pytest11``): scripted multi-peer scenarios as fixtures.
 
-    def test_bob_killed_half_way(phones):
-        s = phones(5, scene="park1")                  # alice, bob, carol, dan, eve: world seats
+    def test_bob_killed_half_way(phones):             # tests/simulations/test_scenario_phones.py
+        s = phones(5, scene="park1", photos_per_seat=15, max_features=2000)   # alice, bob, ...: seats 0-4
         s.wait("complete")
         s.look("alice")
         s.when("first_step:bob", lambda: s.kill("bob"))
@@ -16,13 +16,15 @@ Fixtures
 - ``phones``: ``phones(n, **config)`` = a scenario with n world peers (PHONE_NAMES, or a list of
   names) already started on n + 1 seats (one left for a late joiner).
 On failure the timeline and the last lines of each peer's log are added to the test's report.
-Markers: ``scenario_slow`` (a scenario of more than ~40 s; deselect with -m "not scenario_slow").
+Markers: ``scenario_slow`` (a scenario of more than ~40 s): skipped unless ``--scenario-slow`` or
+$HAVEALOOK_SCENARIO_SLOW=1 is given.
 Option: ``--scenario-keep DIR`` keeps every scenario's files (stores, logs, status) under DIR, with
 a report.md of its figures and timeline (its verdict line is the harness's, not the test's).
 """
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -32,6 +34,7 @@ import pytest
 if TYPE_CHECKING:  # the harness (numpy, OpenCV, Zenoh) is imported when a fixture is used, not at start-up
     from simulations.scenario.harness import Scenario
 
+SLOW_ENV = "HAVEALOOK_SCENARIO_SLOW"
 PHONE_NAMES = ("alice", "bob", "carol", "dan", "eve", "frank", "grace", "heidi", "ivan", "judy", "mallory",
                "niaj", "olivia", "peggy", "rupert", "sybil", "trent", "victor", "walter", "zoe")
 
@@ -39,6 +42,17 @@ PHONE_NAMES = ("alice", "bob", "carol", "dan", "eve", "frank", "grace", "heidi",
 def pytest_addoption(parser: pytest.Parser) -> None:
     g = parser.getgroup("havealook scenarios")
     g.addoption("--scenario-keep", default=None, metavar="DIR", help="keep every scenario's files under DIR")
+    g.addoption("--scenario-slow", action="store_true", default=False,
+                help=f"run the tests marked scenario_slow (also ${SLOW_ENV}=1); skipped otherwise")
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    if config.getoption("--scenario-slow") or os.environ.get(SLOW_ENV, "") not in ("", "0"):
+        return
+    skip = pytest.mark.skip(reason=f"a slow multi-peer scenario: run with --scenario-slow or {SLOW_ENV}=1")
+    for item in items:
+        if item.get_closest_marker("scenario_slow") is not None:
+            item.add_marker(skip)
 
 
 def pytest_configure(config: pytest.Config) -> None:
