@@ -190,8 +190,8 @@ def test_self_signed_certificate_refused_until_accepted_then_wss_works(tmp_path)
     gw.start()
     try:
         with sync_api.sync_playwright() as pw:
-            browser = pw.chromium.launch(executable_path=CHROMIUM, args=[*BASE_ARGS, "--use-fake-device-for-media-stream",
-                                                                         "--use-fake-ui-for-media-stream"])
+            args = [*BASE_ARGS, "--use-fake-device-for-media-stream", "--use-fake-ui-for-media-stream"]
+            browser = pw.chromium.launch(executable_path=CHROMIUM, args=args)
             try:
                 with pytest.raises(sync_api.Error, match="ERR_CERT"):
                     browser.new_page().goto(gw.url("127.0.0.1"))
