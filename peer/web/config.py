@@ -24,3 +24,5 @@ class WebConfig:
     snap_jpeg_quality: int = 90
     status_heartbeat_s: float = 2.0  # phones' PeerInfo re-put (as the Peer's heartbeat)
     cert_days: int = 825  # validity of the self-signed certificate
+    phone_queue_max: int = 256  # messages waiting to be sent to one phone; more: it stopped reading, it is closed
+    accept_timeout_s: float = 30.0  # a phone offered a look that has not accepted it by then answers "not accepted"

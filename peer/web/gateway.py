@@ -15,8 +15,11 @@ ask "have a look at what I see", ``F`` a guidance frame); text messages are JSON
 ({"type": "accept", "request_id"}, {"type": "stop"}). The gateway answers in JSON text:
 welcome, snapped, look (an incoming look with its thumbnail URL), overlay (one per frame: the
 page sends its next frame only after it, so one frame is in flight), progress (answers to this
-phone's own looks), error. Bad input (not JPEG, too large, too many phones) gets an error
-message or a refusal and one log line; the gateway goes on.
+phone's own looks), look-expired (a look this phone did not accept within accept_timeout_s: the
+gateway answered "not accepted" for it), error. Messages to a phone go through its own bounded
+queue and sender task: a phone that stops reading (its queue of phone_queue_max full) is closed
+with one log line; no sender waits for it, so the other phones go on. Bad input (not JPEG, too
+large, too many phones) gets an error message or a refusal and one log line; the gateway goes on.
 
 Threads: the Peer's (Zenoh, ingest, ...); one asyncio loop thread for the server; CPU work
 (features, guidance) in a small thread pool; one thread per look a phone asked (gathers answers).
@@ -94,6 +97,11 @@ class _Phone:
     guidance: PhoneGuidance | None = None
     busy: bool = False  # a frame is being answered (one in flight)
     looks: dict[str, LookHandle] = field(default_factory=dict)
+    transport: Any = None  # the connection's asyncio transport (aborted when the phone stops reading)
+    out: asyncio.Queue | None = None  # JSON texts waiting for the sender task
+    sender: asyncio.Task | None = None
+    accepted: set[str] = field(default_factory=set)  # request ids this phone accepted
+    stalled: bool = False
 
 
 class Gateway:
@@ -221,7 +229,10 @@ class Gateway:
 
     async def _close_phones(self) -> None:
         for ph in list(self._phones.values()):
-            await ph.ws.close()
+            if ph.stalled and ph.transport is not None:
+                ph.transport.abort()
+            else:
+                await ph.ws.close()
 
     def __enter__(self) -> Gateway:
         self.start()
@@ -300,12 +311,13 @@ class Gateway:
             phone_id = f"{self.gateway_id}-phone-{secrets.token_hex(2)}"
         member = PhoneMember(self.peer, phone_id, self.config)
         member.open()
-        ph = _Phone(member, ws)
+        ph = _Phone(member, ws, transport=request.transport, out=asyncio.Queue(self.config.phone_queue_max))
+        ph.sender = asyncio.get_running_loop().create_task(self._sender(ph))
         with self._lock:
             self._phones[phone_id] = ph
         try:
-            await ws.send_json({"type": "welcome", "phone_id": phone_id, "session": self.session,
-                                "gateway": self.gateway_id})
+            self._enqueue(ph, {"type": "welcome", "phone_id": phone_id, "session": self.session,
+                               "gateway": self.gateway_id})
             async for msg in ws:
                 if msg.type == WSMsgType.BINARY:
                     await self._on_binary(ph, msg.data)
@@ -316,6 +328,8 @@ class Gateway:
         finally:
             with self._lock:
                 self._phones.pop(phone_id, None)
+            if ph.sender is not None:
+                ph.sender.cancel()
             for h in list(ph.looks.values()):
                 h.close()
             if ph.guidance is not None and ph.guidance.outcome is None:
@@ -326,8 +340,33 @@ class Gateway:
         return ws
 
     async def _send(self, ph: _Phone, msg: dict[str, Any]) -> None:
-        if not ph.ws.closed:
-            await ph.ws.send_str(json.dumps(msg))
+        self._enqueue(ph, msg)
+
+    def _enqueue(self, ph: _Phone, msg: dict[str, Any]) -> None:
+        """Loop thread: queue ``msg`` for phone ``ph``'s sender task, never waiting. A full queue means
+        the phone stopped reading: it is closed (its connection aborted) with one log line."""
+        if ph.ws.closed or ph.stalled or ph.out is None:
+            return
+        try:
+            ph.out.put_nowait(json.dumps(msg))
+        except asyncio.QueueFull:
+            ph.stalled = True
+            self._refuse(f"phone {ph.member.phone_id} stopped reading: {ph.out.qsize()} messages queued, closed")
+            if ph.transport is not None:
+                ph.transport.abort()
+
+    async def _sender(self, ph: _Phone) -> None:
+        """Phone ``ph``'s sender task: its queued messages in order (waits while its link is full)."""
+        assert ph.out is not None
+        while True:
+            text = await ph.out.get()
+            if ph.ws.closed:
+                return
+            try:
+                await ph.ws.send_str(text)
+            except ConnectionError as exc:  # the phone went away meanwhile
+                log.debug("phone %s: send failed: %s", ph.member.phone_id, exc)
+                return
 
     async def _on_binary(self, ph: _Phone, data: bytes) -> None:
         tag, body = data[:1], data[1:]
@@ -381,6 +420,7 @@ class Gateway:
             if ph.guidance is not None and ph.guidance.outcome is None:
                 await asyncio.get_running_loop().run_in_executor(self._pool, ph.guidance._finish, "switched look")
             ph.guidance = g
+            ph.accepted.add(req.request_id)
             g.accept()
             await self._send(ph, {"type": "guiding", "request_id": req.request_id, "photo_id": req.photo_id})
         elif kind == "stop":
@@ -421,9 +461,21 @@ class Gateway:
         loop = self._loop
         if loop is None:
             return
-        for ph in list(self._phones.values()):
-            if ph.member.phone_id != req.requester:
-                asyncio.run_coroutine_threadsafe(self._send(ph, msg), loop)
+        offered = [ph for ph in list(self._phones.values()) if ph.member.phone_id != req.requester]
+        for ph in offered:
+            loop.call_soon_threadsafe(self._enqueue, ph, msg)
+        if offered:
+            loop.call_soon_threadsafe(loop.call_later, self.config.accept_timeout_s, self._not_accepted, req, offered)
+
+    def _not_accepted(self, req: LookRequest, offered: list[_Phone]) -> None:
+        """Loop thread, accept_timeout_s after ``req`` was offered: each offered phone still joined
+        that has not accepted it answers "not accepted" (the asker's look completes instead of
+        waiting look_timeout_s for it) and its page is told the look expired."""
+        for ph in offered:
+            if req.request_id in ph.accepted or ph.ws.closed or self._stop.is_set():
+                continue
+            self._pool.submit(ph.member.decline, req, f"not accepted within {self.config.accept_timeout_s:g} s")
+            self._enqueue(ph, {"type": "look-expired", "request_id": req.request_id})
 
     def _ask(self, ph: _Phone, gid: str) -> None:
         """Publish a look request of phone ``ph`` at its photo ``gid``; its answers go to its page."""
@@ -434,9 +486,10 @@ class Gateway:
 
     def _relay(self, ph: _Phone, h: LookHandle) -> None:
         loop = self._loop
+        assert loop is not None, "the server is not running"
         end = time.monotonic() + self.net.look_timeout_s
-        asyncio.run_coroutine_threadsafe(
-            self._send(ph, {"type": "asked", "request_id": h.request_id, "photo_id": h.request.photo_id}), loop)
+        loop.call_soon_threadsafe(
+            self._enqueue, ph, {"type": "asked", "request_id": h.request_id, "photo_id": h.request.photo_id})
         while not self._stop.is_set() and not ph.ws.closed and time.monotonic() < end:
             m = h.next(0.5)
             if m is None:
@@ -448,5 +501,5 @@ class Gateway:
                 out.update(state=m.state, step=m.step, centred=m.centred, rotation_deg=m.rotation_deg)
             elif isinstance(m, GuidanceDone):
                 out.update(state="done", outcome=m.outcome, steps=m.steps, centred=m.centred)
-            asyncio.run_coroutine_threadsafe(self._send(ph, out), loop)
+            loop.call_soon_threadsafe(self._enqueue, ph, out)
         h.close()

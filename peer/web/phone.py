@@ -32,7 +32,7 @@ from peer.net.photos import encode_jpeg, features_message
 from peer.net.responder import ACCEPTED, Responder
 from peer.web.config import WebConfig
 from peer.web.overlay import primitives
-from protocol import GuidanceUpdate, LookRequest, PeerInfo, PhotoPublished, keys
+from protocol import GuidanceDone, GuidanceUpdate, LookRequest, PeerInfo, PhotoPublished, keys
 
 log = logging.getLogger("havealook.web")
 
@@ -99,6 +99,18 @@ class PhoneMember:
                 w.put(keys.info(self.session, self.phone_id), self.info())
             except zenoh.ZError as exc:  # closing
                 log.debug("phone heartbeat: %s", exc)
+
+    def decline(self, req: LookRequest, outcome: str) -> None:
+        """This member's final answer to ``req`` when the phone's user did not take it up."""
+        w = self.peer.wire
+        if w is None:
+            return
+        done = GuidanceDone(req.request_id, self.phone_id, outcome[:500], steps=0, centred=False, timestamp=time.time())
+        try:
+            w.put(keys.answer(self.session, req.request_id, self.phone_id), done)
+        except zenoh.ZError as exc:  # closing
+            log.debug("decline not sent: %s", exc)
+        log.info("phone %s: look %s %s", self.phone_id, req.request_id, outcome)
 
     def snap(self, image: np.ndarray, jpeg: bytes | None = None) -> str:
         """Publish a (H, W, 3) uint8 BGR frame as this member's photo (features computed here, K from

@@ -51,6 +51,7 @@ function onMessage(m) {
                               document.body.dataset.phone = me; document.body.dataset.connected = "yes"; }
   else if (m.type === "snapped") { hint.textContent = "shared " + m.gid; document.body.dataset.snapped = m.gid; }
   else if (m.type === "look") addLook(m);
+  else if (m.type === "look-expired") document.querySelectorAll('#look-list li[data-request="' + m.request_id + '"]').forEach((li) => li.remove());
   else if (m.type === "guiding") { guiding = m.request_id; document.getElementById("stop").hidden = false; sendFrame(); }
   else if (m.type === "overlay") { inFlight = false; lastOverlay = m; draw(); if (m.outcome) endGuiding(m.outcome); else sendFrame(); }
   else if (m.type === "stopped") endGuiding("stopped");

@@ -4,9 +4,13 @@ token, status, a phone as a session member whose snap lands in another peer's st
 from __future__ import annotations
 
 import asyncio
+import base64
 import json
 import logging
+import os
+import socket
 import ssl
+import threading
 import time
 
 import aiohttp
@@ -15,6 +19,9 @@ import numpy as np
 import pytest
 from _web_util import SECRET, SESSION, make_gateway
 
+from peer.config import NetworkConfig
+from peer.net.node import Peer
+from peer.net.zenoh_config import free_port, make_config
 from peer.web.cert import ensure_certificate
 from peer.web.gateway import Gateway
 from peer.web.token import join_token, token_ok
@@ -216,4 +223,110 @@ def test_certificate_is_made_once_and_serves_tls(tmp_path) -> None:
         status, st = asyncio.run(go())
         assert status == 200 and st["session"] == SESSION
     finally:
+        gw.stop()
+
+
+def _stalled_phone(gw: Gateway, n_messages: int) -> socket.socket:
+    """A raw WebSocket client with a tiny receive buffer that sends ``n_messages`` requests, each
+    answered by the gateway ("no such look"), and never reads a byte after the handshake."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    s.connect(("127.0.0.1", gw.port))
+    key = base64.b64encode(os.urandom(16)).decode()
+    s.sendall((f"GET /ws?t={gw.token} HTTP/1.1\r\nHost: 127.0.0.1\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+               f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n\r\n").encode())
+    head = b""
+    while b"\r\n\r\n" not in head:
+        head += s.recv(1)  # the handshake only: the welcome and the rest are never read
+    assert head.startswith(b"HTTP/1.1 101"), head
+    payload = json.dumps({"type": "accept", "request_id": "nope"}).encode()
+    mask = os.urandom(4)
+    frame = bytes([0x81, 0x80 | len(payload)]) + mask + bytes(b ^ mask[i % 4] for i, b in enumerate(payload))
+
+    def pump() -> None:
+        try:
+            for _ in range(n_messages):
+                s.sendall(frame)
+        except OSError:  # closed by the gateway: what the test expects
+            pass
+
+    threading.Thread(target=pump, daemon=True).start()
+    return s
+
+
+def test_a_phone_that_stops_reading_is_closed_and_the_others_go_on(tmp_path, caplog) -> None:
+    gw, _ = make_gateway(tmp_path)
+    gw.start()
+    try:
+        async def go():
+            async with aiohttp.ClientSession() as s:
+                good, good_id = await _phone(s, gw)
+                stalled = _stalled_phone(gw, 200_000)  # ~9 MB of answers it never reads
+                answers = 0
+                for _ in range(50):  # meanwhile the good phone asks and is answered, each time
+                    await good.send_str(json.dumps({"type": "accept", "request_id": "nope"}))
+                    m = json.loads((await good.receive(timeout=10)).data)
+                    answers += m == {"type": "error", "message": "no such look"}
+                dropped = await asyncio.to_thread(_wait, lambda: gw.status()["phones"] == [good_id], 60)
+                await good.send_bytes(b"S" + _textured(3))  # and after: a snap still works
+                ok = json.loads((await good.receive(timeout=60)).data)
+                stalled.close()
+                await good.close()
+                return answers, dropped, ok, good_id
+
+        with caplog.at_level(logging.WARNING, logger="havealook.web"):
+            answers, dropped, ok, good_id = asyncio.run(go())
+        assert answers == 50
+        assert dropped, gw.status()["phones"]
+        assert ok["type"] == "snapped"
+        lines = [r.getMessage() for r in caplog.records if r.name == "havealook.web" and r.levelno >= logging.WARNING]
+        assert sum("stopped reading" in m for m in lines) == 1, lines
+        line = next(m for m in lines if "stopped reading" in m)
+        assert f"{gw.config.phone_queue_max} messages queued" in line and good_id not in line
+    finally:
+        gw.stop()
+
+
+def test_phones_that_do_not_accept_a_look_answer_not_accepted(tmp_path, caplog) -> None:
+    """A Python peer's look completes after accept_timeout_s: the phone that accepted answers for
+    itself, the one that did not is answered for ("not accepted"), the gateway (no camera) says so
+    as a Python peer without a camera does."""
+    gw, ep = make_gateway(tmp_path, accept_timeout_s=1.5)
+    gw.start()
+    net = NetworkConfig()
+    alice = Peer(SESSION, SECRET, "alice", db=tmp_path / "alice.sqlite",
+                 zconf=make_config("peer", [f"tcp/127.0.0.1:{free_port()}"], [ep], net), net=net)
+    alice.open()
+    try:
+        async def go():
+            async with aiohttp.ClientSession() as s:
+                taker, taker_id = await _phone(s, gw)
+                idle, idle_id = await _phone(s, gw)
+                assert await asyncio.to_thread(
+                    _wait, lambda: {"gw", taker_id, idle_id} <= alice.verified_present(), 20)
+                h = alice.look("alice.p0001")
+                offer = json.loads((await taker.receive(timeout=10)).data)
+                offer_idle = json.loads((await idle.receive(timeout=10)).data)
+                await taker.send_str(json.dumps({"type": "accept", "request_id": offer["request_id"]}))
+                guiding = json.loads((await taker.receive(timeout=10)).data)
+                expired = json.loads((await idle.receive(timeout=10)).data)  # after accept_timeout_s
+                t_expired = time.monotonic() - h.t0
+                await taker.send_str(json.dumps({"type": "stop"}))
+                stopped = json.loads((await taker.receive(timeout=10)).data)
+                complete = await asyncio.to_thread(h.wait, 20)
+                await taker.close()
+                await idle.close()
+                return h, offer, offer_idle, guiding, expired, t_expired, stopped, complete, taker_id, idle_id
+
+        h, offer, offer_idle, guiding, expired, t_expired, stopped, complete, taker_id, idle_id = asyncio.run(go())
+        assert offer["type"] == offer_idle["type"] == "look" and offer["request_id"] == h.request_id
+        assert guiding["type"] == "guiding" and stopped["type"] == "stopped"
+        assert expired == {"type": "look-expired", "request_id": h.request_id}
+        assert t_expired >= 1.5
+        assert complete and h.expected == {"gw", taker_id, idle_id}
+        outcomes = {r: d.outcome for r, d in h.done.items()}
+        assert outcomes == {"gw": "cannot help: this peer has no camera", taker_id: "stopped by the user",
+                            idle_id: "not accepted within 1.5 s"}
+    finally:
+        alice.close()
         gw.stop()
