@@ -3,6 +3,8 @@
 - The real getUserMedia path: Chromium's fake camera plays a .y4m rendered from a synthetic world;
   Snap on the page, and the photo is in a Python peer's store, the same image (ground truth:
   the rendered frame).
+- The closed loop: a phone guided to a look (asked by another phone or by a Python peer), and over
+  several pairs with the success count by ground truth.
 """
 
 from __future__ import annotations
@@ -81,90 +83,105 @@ def _case(world, skip: int = 0, n_try: int = 80):
     return cases[skip]
 
 
-@pytest.mark.parametrize("asker", ["phone", "python"])
-def test_closed_loop_a_phone_is_guided_to_a_look(tmp_path, gateway, python_peer, asker) -> None:
-    """A look at Alice's view, asked by phone A (its canvas camera shows that view: "phone") or by
-    a Python peer ("python"); phone B accepts; a simulated user turns B's virtual camera reading
-    only B's overlay (data-state, circle, arrow); success is judged by ground truth: the target
-    projects into the centre region of B's final view. HAVEALOOK_SCREENSHOT=FILE keeps a
-    screenshot of B's page during guidance."""
-    sync_api = require_browser()
+def _guide(sync_api, browser, gateway, python_peer, world, case, asker: str) -> dict:
+    """One closed loop in the browser: a look at Alice's view of ``case`` asked by phone A ("phone")
+    or by the Python peer ("python"); phone B accepts; a simulated user turns B's virtual camera
+    reading only B's overlay (data-state, circle, arrow). Returns {states, hint, progress, handle,
+    bob, start_centred} (``bob``: B's virtual camera at the end, for ground truth). HAVEALOOK_SCREENSHOT=FILE
+    keeps a screenshot of B's page during guidance."""
     from peer.geometry.camera import Camera
     from peer.live.overlay import in_centre_region
     from peer.web.phone import default_K
     from simulations.ground_truth import target_centred
     from simulations.rotating import RotatingCamera
     from simulations.user import rodrigues, turn_along_direction, turn_towards_pixel
+
+    K = default_K(W, H, gateway.config.default_hfov_deg)  # the phone's camera is what the gateway assumes
+    alice = Camera(K, case.alice.R, case.alice.t, W, H)
+    bob = RotatingCamera(world, Camera(K, case.bob.R, case.bob.t, W, H), index=20_000)
+    start_centred = bool(target_centred(bob.camera, case.target))
+    states: list[str] = []
+    pages = []
+    alice_view = world.render(alice, index=0).image
+    for img in (alice_view, bob.frame()):
+        page = browser.new_context(viewport={"width": 412, "height": 760}).new_page()  # a phone's
+        page.add_init_script(CANVAS_CAMERA_INIT)
+        page.goto(gateway.url("127.0.0.1"))
+        page.evaluate(CANVAS_CAMERA_START, [W, H, jpeg_b64(img)])
+        page.wait_for_function("document.body.dataset.connected === 'yes'", timeout=20_000)
+        pages.append(page)
+    pa, pb = pages
+    pa.wait_for_function("document.getElementById('video').videoWidth > 0", timeout=20_000)
+    handle = None
+    if asker == "phone":
+        pa.click("#ask")
+    else:
+        gid = python_peer.publish_photo(f"view{len(python_peer.photo_ids())}", alice_view, K)
+        assert _wait(lambda: gateway.peer.store_replica.has(gid), 30)
+        handle = python_peer.look(gid)
+    pb.wait_for_selector("#look-list li button", timeout=60_000)
+    pb.click("#look-list li button")
+    pb.wait_for_selector("#stop:not([hidden])", timeout=20_000)  # guiding
+    end = time.monotonic() + 150
+    seen = 0
+    while time.monotonic() < end:
+        try:
+            pb.wait_for_function(f"Number(document.getElementById('overlay').dataset.count || 0) > {seen}"
+                                 " || document.getElementById('stop').hidden", timeout=60_000)
+        except sync_api.TimeoutError as exc:
+            raise AssertionError(f"no overlay: B shows {pb.inner_text('#hint')!r}, "
+                                 f"A {pa.inner_text('body')!r}") from exc
+        ended = pb.evaluate("document.getElementById('stop').hidden")  # before reading: no race
+        seen = int(pb.evaluate("document.getElementById('overlay').dataset.count || 0"))
+        ov = json.loads(pb.evaluate("document.getElementById('overlay').dataset.overlay"))
+        states.append(ov["state"])
+        shot = os.environ.get("HAVEALOOK_SCREENSHOT")
+        if shot and ov["state"] == "turn" and ov["circle"] is not None:
+            pb.evaluate("window.scrollTo(0, 0)")
+            pb.screenshot(path=shot)
+        if ov["state"] == "centred":  # only a final answer in the centre region is "centred"
+            assert ov["final"] and ov["circle"] is not None
+            assert in_centre_region(np.array(ov["circle"]), ov["w"], ov["h"])
+        if ended:  # guidance ended (the overlay read is its last)
+            break
+        if ov["state"] == "turn" and ov["circle"] is not None:
+            p = np.array(ov["circle"]) * [W / ov["w"], H / ov["h"]]
+            axis, ang = turn_towards_pixel(K, W, H, p)
+            bob.rotate(rodrigues(axis, min(ang, np.radians(MAX_TURN_DEG))))
+        elif ov["state"] == "turn" and ov["arrow"] is not None:
+            bob.rotate(rodrigues(turn_along_direction(np.array(ov["arrow"])), np.radians(MAX_TURN_DEG)))
+        else:
+            continue  # searching / centred: hold still
+        pb.evaluate("(b) => window.paintCamera(b)", jpeg_b64(bob.frame()))
+        seen += 1  # the overlay of the frame in flight was of the old view: wait for one more
+    hint = pb.inner_text("#hint")
+    progress = pa.evaluate("[...document.querySelectorAll('#progress-list li')].map(li => "
+                           "[li.dataset.responder || '', li.dataset.state])")
+    for page in pages:
+        page.context.close()
+    return {"states": states, "hint": hint, "progress": progress, "handle": handle, "bob": bob,
+            "start_centred": start_centred}
+
+
+@pytest.mark.parametrize("asker", ["phone", "python"])
+def test_closed_loop_a_phone_is_guided_to_a_look(tmp_path, gateway, python_peer, asker) -> None:
+    """A look at Alice's view, asked by phone A (its canvas camera shows that view: "phone") or by
+    a Python peer ("python"); phone B accepts and is guided (``_guide``); success is judged by
+    ground truth: the target projects into the centre region of B's final view."""
+    sync_api = require_browser()
+    from simulations.ground_truth import target_centred
     from simulations.world import make_world
 
     world = make_world("park1", seed=0)
     case = _case(world)
-    K = default_K(W, H, gateway.config.default_hfov_deg)  # the phone's camera is what the gateway assumes
-    alice = Camera(K, case.alice.R, case.alice.t, W, H)
-    bob = RotatingCamera(world, Camera(K, case.bob.R, case.bob.t, W, H), index=20_000)
-    assert not target_centred(bob.camera, case.target)
-    states: list[str] = []
     with sync_api.sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=CHROMIUM, args=BASE_ARGS, headless=True)
         try:
-            pages = []
-            alice_view = world.render(alice, index=0).image
-            for img in (alice_view, bob.frame()):
-                page = browser.new_context(viewport={"width": 412, "height": 760}).new_page()  # a phone's
-                page.add_init_script(CANVAS_CAMERA_INIT)
-                page.goto(gateway.url("127.0.0.1"))
-                page.evaluate(CANVAS_CAMERA_START, [W, H, jpeg_b64(img)])
-                page.wait_for_function("document.body.dataset.connected === 'yes'", timeout=20_000)
-                pages.append(page)
-            pa, pb = pages
-            pa.wait_for_function("document.getElementById('video').videoWidth > 0", timeout=20_000)
-            handle = None
-            if asker == "phone":
-                pa.click("#ask")
-            else:
-                gid = python_peer.publish_photo("view", alice_view, K)
-                assert _wait(lambda: gateway.peer.store_replica.has(gid), 30)
-                handle = python_peer.look(gid)
-            pb.wait_for_selector("#look-list li button", timeout=60_000)
-            pb.click("#look-list li button")
-            pb.wait_for_selector("#stop:not([hidden])", timeout=20_000)  # guiding
-            end = time.monotonic() + 150
-            seen = 0
-            while time.monotonic() < end:
-                try:
-                    pb.wait_for_function(f"Number(document.getElementById('overlay').dataset.count || 0) > {seen}"
-                                         " || document.getElementById('stop').hidden", timeout=60_000)
-                except sync_api.TimeoutError as exc:
-                    raise AssertionError(f"no overlay: B shows {pb.inner_text('#hint')!r}, "
-                                         f"A {pa.inner_text('body')!r}") from exc
-                ended = pb.evaluate("document.getElementById('stop').hidden")  # before reading: no race
-                seen = int(pb.evaluate("document.getElementById('overlay').dataset.count || 0"))
-                ov = json.loads(pb.evaluate("document.getElementById('overlay').dataset.overlay"))
-                states.append(ov["state"])
-                shot = os.environ.get("HAVEALOOK_SCREENSHOT")
-                if shot and ov["state"] == "turn" and ov["circle"] is not None:
-                    pb.evaluate("window.scrollTo(0, 0)")
-                    pb.screenshot(path=shot)
-                if ov["state"] == "centred":  # only a final answer in the centre region is "centred"
-                    assert ov["final"] and ov["circle"] is not None
-                    assert in_centre_region(np.array(ov["circle"]), ov["w"], ov["h"])
-                if ended:  # guidance ended (the overlay read is its last)
-                    break
-                if ov["state"] == "turn" and ov["circle"] is not None:
-                    p = np.array(ov["circle"]) * [W / ov["w"], H / ov["h"]]
-                    axis, ang = turn_towards_pixel(K, W, H, p)
-                    bob.rotate(rodrigues(axis, min(ang, np.radians(MAX_TURN_DEG))))
-                elif ov["state"] == "turn" and ov["arrow"] is not None:
-                    bob.rotate(rodrigues(turn_along_direction(np.array(ov["arrow"])), np.radians(MAX_TURN_DEG)))
-                else:
-                    continue  # searching / centred: hold still
-                pb.evaluate("(b) => window.paintCamera(b)", jpeg_b64(bob.frame()))
-                seen += 1  # the overlay of the frame in flight was of the old view: wait for one more
-            hint = pb.inner_text("#hint")
-            progress = pa.evaluate("[...document.querySelectorAll('#progress-list li')].map(li => "
-                                   "[li.dataset.responder || '', li.dataset.state])")
+            r = _guide(sync_api, browser, gateway, python_peer, world, case, asker)
         finally:
             browser.close()
+    states, hint, progress, handle, bob = r["states"], r["hint"], r["progress"], r["handle"], r["bob"]
+    assert not r["start_centred"]
     print(f"closed loop ({asker}): hint {hint!r}: {len(states)} overlays, states {sorted(set(states))}")
     assert states[-1] == "done", states[-20:]
     assert target_centred(bob.camera, case.target), (states[-5:], bob.camera.project(case.target[None]))
@@ -175,6 +192,49 @@ def test_closed_loop_a_phone_is_guided_to_a_look(tmp_path, gateway, python_peer,
         assert _wait(lambda: any(r.startswith("gw-phone-") for r in handle.done), 30), handle.summary()
         done = {r: d for r, d in handle.done.items() if r.startswith("gw-phone-")}
         assert [d.outcome for d in done.values()] == ["success"], handle.summary()
+
+
+N_PAIRS = 3
+
+
+def test_closed_loop_over_several_pairs_success_by_ground_truth(tmp_path, gateway, python_peer) -> None:
+    """The closed loop over the first N_PAIRS overlapping look cases of park1 (a Python peer asks,
+    a phone is guided), each judged by ground truth: success (claimed and the target centred in
+    B's final view), false claim (success claimed, target not centred), "no overlapping photo"
+    (counted apart), other failures (with their outcome). Prints the counts. Asserts only what
+    must hold whatever the guidance achieves: every run ended, none is a false claim."""
+    sync_api = require_browser()
+    from simulations.ground_truth import target_centred
+    from simulations.world import make_world
+
+    world = make_world("park1", seed=0)
+    rows = []
+    with sync_api.sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=BASE_ARGS, headless=True)
+        try:
+            for i in range(N_PAIRS):
+                case = _case(world, skip=i)
+                r = _guide(sync_api, browser, gateway, python_peer, world, case, "python")
+                h = r["handle"]
+                _wait(lambda h=h: any(x.startswith("gw-phone-") for x in h.done), 30)
+                outcomes = [d.outcome for x, d in h.done.items() if x.startswith("gw-phone-")]
+                outcome = outcomes[0] if outcomes else "no answer"
+                centred = bool(target_centred(r["bob"].camera, case.target))
+                kind = ("success" if outcome == "success" and centred else
+                        "false claim" if outcome == "success" else
+                        "no overlapping photo" if outcome == "no overlapping photo" else "failure")
+                rows.append((i, kind, outcome, centred, len(r["states"]), r["start_centred"]))
+                h.close()
+        finally:
+            browser.close()
+    kinds = ("success", "false claim", "no overlapping photo", "failure")
+    counts = {k: sum(row[1] == k for row in rows) for k in kinds}
+    print(f"closed loop in the browser over {N_PAIRS} pairs: {counts}")
+    for row in rows:
+        print(f"  pair {row[0]}: {row[1]} (outcome {row[2]!r}, target centred by ground truth: {row[3]}, "
+              f"{row[4]} overlays, centred at the start: {row[5]})")
+    assert len(rows) == N_PAIRS
+    assert counts["false claim"] == 0, rows
 
 
 def test_self_signed_certificate_refused_until_accepted_then_wss_works(tmp_path) -> None:
