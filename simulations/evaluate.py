@@ -79,6 +79,21 @@ class PairResult:
     final_camera: dict = field(default_factory=dict)  # ground-truth camera of the final view (Camera.to_json)
     steps_detail: list[dict] = field(default_factory=list)  # per captured view: guidance diagnostics + truth
     guidance_cpu_seconds: float = 0.0  # process CPU of session start + every capture step (one thread)
+    seed: int = 0  # the world seed of this run (world, pairs and user)
+    false_claim: bool = False  # the session claimed success while P_T is not centred by ground truth
+
+    @property
+    def claimed(self) -> bool:
+        """The session itself ended with ``success`` (whatever the ground truth says)."""
+        return self.outcome == "success"
+
+    def verdict(self) -> str:
+        """One-line wording of the outcome: the session's claim beside the ground truth."""
+        if self.success:
+            return "claimed success, centred by ground truth (success)"
+        if self.false_claim:
+            return "claimed success, NOT centred by ground truth (false claim)"
+        return f"{self.outcome}, centred by ground truth: {'yes' if self.centred else 'no'} (failure)"
 
 
 @dataclass
@@ -125,7 +140,59 @@ class SceneResult:
             "occluded_pairs": int(sum(p.occluded for p in self.pairs)),
             "occluded_successes": int(sum(p.success for p in self.pairs if p.occluded)),
             "outcomes": _count([p.outcome for p in self.pairs]),
+            **_claims(aggregate(self.pairs)),
         }
+
+
+# --- rates with intervals --------------------------------------------------------------------
+
+Z95 = 1.959963984540054  # two-sided 95% quantile of the standard normal
+
+
+def wilson_interval(successes: int, runs: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson score interval (lower, upper), both in [0, 1], of a success rate ``successes``/``runs``.
+
+    ``z`` is the normal quantile (default: 95% two-sided). ``runs`` = 0 gives (0, 1): no evidence.
+    Raises ValueError when the counts are not 0 <= successes <= runs.
+    """
+    if runs < 0 or successes < 0 or successes > runs:
+        raise ValueError(f"need 0 <= successes <= runs, got {successes}/{runs}")
+    if runs == 0:
+        return 0.0, 1.0
+    p = successes / runs
+    z2 = z * z
+    denom = 1.0 + z2 / runs
+    centre = (p + z2 / (2 * runs)) / denom
+    half = z / denom * np.sqrt(p * (1 - p) / runs + z2 / (4 * runs * runs))
+    lo, hi = max(0.0, centre - half), min(1.0, centre + half)
+    if successes == 0:
+        lo = 0.0
+    if successes == runs:
+        hi = 1.0
+    return float(lo), float(hi)
+
+
+def _claims(agg: dict) -> dict:
+    return {k: agg[k] for k in ("claimed_successes", "false_claims", "success_ci95")}
+
+
+def _ci(ci) -> str:
+    return f"[{ci[0]:.0%}, {ci[1]:.0%}]"
+
+
+def aggregate(pairs: list[PairResult]) -> dict:
+    """Figures of a set of runs: runs, successes by ground truth, claimed successes, false claims,
+    the success rate (nan when no run) and its 95% Wilson interval [lower, upper]."""
+    n = len(pairs)
+    k = int(sum(p.success for p in pairs))
+    return {
+        "runs": n,
+        "successes": k,
+        "claimed_successes": int(sum(p.claimed for p in pairs)),
+        "false_claims": int(sum(p.false_claim for p in pairs)),
+        "success_rate": k / n if n else float("nan"),
+        "success_ci95": list(wilson_interval(k, n)),
+    }
 
 
 def _count(xs: list[str]) -> dict:
@@ -181,6 +248,8 @@ def run_pair(world, store, pair: Pair, dest_image: np.ndarray, config: EvalConfi
         final_camera=final.to_json(),
         steps_detail=[step_truth(s, X) for s in run.steps],
         guidance_cpu_seconds=cpu[0],
+        seed=config.seed,
+        false_claim=bool(run.outcome == "success" and not centred),
     )
     return res, run
 
@@ -300,7 +369,7 @@ def evaluate_scene(scene: str, out: Path, config: EvalConfig = EvalConfig(), pro
             results.append(res)
             say(
                 f"{scene} pair {pair.index}: rot {pair.rotation_deg:.0f} deg"
-                f"{' occluded' if pair.occluded else ''} -> {res.outcome}, centred={res.centred}, "
+                f"{' occluded' if pair.occluded else ''} (seed {config.seed}) -> {res.verdict()}, "
                 f"views {res.intermediate_views}, {res.guidance_seconds:.1f} s; statuses {res.statuses}"
             )
             if pair.index < config.strips:
@@ -334,28 +403,33 @@ def write_report(results: list[SceneResult], out: Path, config: EvalConfig) -> P
         "supporting set, transfer, planner), without the user's turning or the preview tracker. Dictionary "
         "time is the store build (add every photo + rebuild) from cached features.",
         "",
-        "| scene | photos | success rate | mean intermediate views | guidance compute time (s) "
-        "| dictionary time (s) | > 100 deg ok | occluded ok |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        "Claimed success: the session ended with success; a false claim is a claimed success whose "
+        "target is not centred by ground truth (counted as a failure).",
+        "",
+        "| scene | photos | success (ground truth) | 95% interval | claimed success | false claims "
+        "| mean intermediate views | guidance compute time (s) | dictionary time (s) | > 100 deg ok | occluded ok |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in results:
         s = r.summary()
         lines.append(
             f"| {r.scene} | {r.photos} | {s['successes']}/{s['pairs']} ({s['success_rate']:.0%}) "
+            f"| {_ci(s['success_ci95'])} | {s['claimed_successes']} | {s['false_claims']} "
             f"| {_fmt(s['mean_intermediate_views'])} | {_fmt(s['guidance_seconds_mean'])} "
             f"| {_fmt(r.dictionary_seconds, 1)} | {s['large_successes']}/{s['large_pairs']} "
             f"| {s['occluded_successes']}/{s['occluded_pairs']} |"
         )
     lines += ["", "## Runs", "",
-              "| scene | pair | rotation (deg) | occluded | outcome | P_T centred | success | views "
-              "| final offset (share of W) | guidance (s) | statuses |",
-              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+              "| scene | pair | rotation (deg) | occluded | session outcome | P_T centred (ground truth) "
+              "| success (ground truth) | false claim | views | final offset (share of W) | guidance (s) | statuses |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in results:
         for p in r.pairs:
             lines.append(
                 f"| {p.scene} | {p.index} | {p.rotation_deg:.0f} | {'yes' if p.occluded else ''} "
                 f"| {p.outcome} | {'yes' if p.centred else 'no'} | {'yes' if p.success else 'no'} "
-                f"| {p.intermediate_views} | {_fmt(p.final_offset, 3)} | {p.guidance_seconds:.2f} "
+                f"| {'FALSE CLAIM' if p.false_claim else ''} | {p.intermediate_views} "
+                f"| {_fmt(p.final_offset, 3)} | {p.guidance_seconds:.2f} "
                 f"| {' > '.join(p.statuses)} |"
             )
     lines += ["", "## Figure strips (I^0, I^0 + interface, I^1 + interface, I^m, I_d)", ""]
@@ -398,3 +472,102 @@ def stderr_progress(msg: str) -> None:
 
 def remove_cache(out: Path) -> None:
     shutil.rmtree(Path(out) / "cache", ignore_errors=True)
+
+
+# --- several world seeds ---------------------------------------------------------------------
+
+
+def seed_dir(out: Path, seed: int, seeds: tuple[int, ...]) -> Path:
+    """Folder of one seed's runs: OUT itself for a single seed (as before), OUT/seed<S> otherwise."""
+    return Path(out) if len(seeds) == 1 else Path(out) / f"seed{seed}"
+
+
+def evaluate_seeds(scenes: list[str], out: Path, seeds: tuple[int, ...], config: EvalConfig = EvalConfig(),
+                   progress=None, guidance_config=None) -> dict[int, list[SceneResult]]:
+    """Every scene on each world seed (its own world, pairs and user); {seed: [SceneResult per scene]}.
+
+    One seed writes OUT/report.md exactly as evaluate(); several seeds run into OUT/seed<S>/ (each
+    with its own report.md and results.json), share one photo/feature cache (config.cache_dir, else
+    OUT/cache; entries are per scene and seed) and write the combined OUT/report.md and
+    OUT/results.json (write_seeds_report) after each seed.
+    """
+    if not seeds:
+        raise ValueError("no seeds given")
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"seeds repeat: {list(seeds)}")
+    out = Path(out)
+    cache = config.cache_dir or str(out / "cache")
+    by_seed: dict[int, list[SceneResult]] = {}
+    for seed in seeds:
+        cfg = replace(config, seed=seed, cache_dir=cache if len(seeds) > 1 else config.cache_dir)
+        by_seed[seed] = evaluate(scenes, seed_dir(out, seed, seeds), cfg, progress, guidance_config)
+        if len(seeds) > 1:
+            write_seeds_report(by_seed, out, config)
+    return by_seed
+
+
+def seeds_summary(by_seed: dict[int, list[SceneResult]]) -> dict:
+    """Figures over seeds: per seed (each scene's summary + the seed's overall aggregate), per scene over
+    all seeds (aggregate + per-seed aggregates) and overall (aggregate of every run). See aggregate()."""
+    scenes: list[str] = []
+    for results in by_seed.values():
+        scenes += [r.scene for r in results if r.scene not in scenes]
+    per_seed = [
+        {"seed": seed, "scenes": [{**r.summary(), "seed": seed} for r in results],
+         "overall": aggregate([p for r in results for p in r.pairs])}
+        for seed, results in by_seed.items()
+    ]
+    per_scene = []
+    for scene in scenes:
+        runs = {seed: [p for r in results if r.scene == scene for p in r.pairs] for seed, results in by_seed.items()}
+        per_scene.append({"scene": scene, **aggregate([p for ps in runs.values() for p in ps]),
+                          "per_seed": {str(seed): aggregate(ps) for seed, ps in runs.items()}})
+    everything = [p for results in by_seed.values() for r in results for p in r.pairs]
+    return {"seeds": list(by_seed), "per_seed": per_seed, "per_scene": per_scene, "overall": aggregate(everything)}
+
+
+def _agg_cells(a: dict) -> str:
+    rate = "-" if not a["runs"] else f"{a['success_rate']:.0%}"
+    return (f"{a['successes']}/{a['runs']} ({rate}) | {_ci(a['success_ci95'])} | {a['claimed_successes']} "
+            f"| {a['false_claims']}")
+
+
+def write_seeds_report(by_seed: dict[int, list[SceneResult]], out: Path, config: EvalConfig) -> Path:
+    """OUT/report.md with a table per seed and an overall table (per scene over all seeds + all runs),
+    and OUT/results.json holding seeds_summary(); each seed's runs are in OUT/seed<S>/report.md."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    summ = seeds_summary(by_seed)
+    head = "| scene | success (ground truth) | 95% interval | claimed success | false claims |"
+    rule = "| --- | --- | --- | --- | --- |"
+    lines = [
+        "# Experiment 1 in simulation (paper Table 1) over world seeds",
+        "",
+        f"Seeds {', '.join(str(s) for s in by_seed)}; {config.n_pairs} pairs per scene and seed; each seed is "
+        "its own world, pairs and simulated user. Success (ground truth): the session ended with success and "
+        f"the true projection of P_T lies in the central {CENTRE_FRACTION:.0%} of width and height of the "
+        "final view. Claimed success: the session ended with success; a false claim is a claimed success "
+        "whose target is not centred by ground truth. Intervals: 95% Wilson score intervals.",
+        "",
+    ]
+    for block in summ["per_seed"]:
+        seed = block["seed"]
+        lines += [f"## Seed {seed} (runs: [seed{seed}/report.md](seed{seed}/report.md))", "",
+                  "| scene | photos | success (ground truth) | 95% interval | claimed success | false claims "
+                  "| mean intermediate views |",
+                  "| --- | --- | --- | --- | --- | --- | --- |"]
+        for s in block["scenes"]:
+            a = {**s, "runs": s["pairs"]}
+            lines.append(f"| {s['scene']} | {s['photos']} | {_agg_cells(a)} | {_fmt(s['mean_intermediate_views'])} |")
+        lines += [f"| all | | {_agg_cells(block['overall'])} | |", ""]
+    lines += ["## Overall (every seed)", "", head, rule]
+    for s in summ["per_scene"]:
+        lines.append(f"| {s['scene']} | {_agg_cells(s)} |")
+    lines += [f"| all | {_agg_cells(summ['overall'])} |", ""]
+    report = out / "report.md"
+    report.write_text("\n".join(lines) + "\n")
+    (out / "results.json").write_text(json.dumps(
+        {"config": {"seeds": list(by_seed), "n_pairs": config.n_pairs, "photos": config.photos,
+                    "centre_fraction": CENTRE_FRACTION, "user": asdict(config.user)}, **summ},
+        indent=1, default=float))
+    return report

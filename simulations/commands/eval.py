@@ -1,16 +1,19 @@
 """`havealook eval`: the paper's Experiment 1 (Table 1) in the synthetic worlds, plus baselines.
 
-    havealook eval [--scenes urban1,...,park3] [--pairs 12] [--seed S] [--photos N] --out DIR [--json]
-                   [--baselines homography,sfm] [--real]
+    havealook eval [--scenes urban1,...,park3] [--pairs 12] [--seeds 0,1,2 | 0-4 | --seed S] [--photos N]
+                   --out DIR [--json] [--baselines homography,sfm] [--real]
 
-Progress goes to stderr; the report is DIR/report.md (Table 1, per-run rows, Figure-1 strips);
-with --json the last stdout line is one JSON object with the per-scene figures.
+Progress goes to stderr; the report is DIR/report.md (Table 1, per-run rows, Figure-1 strips); with
+several seeds each seed's runs go to DIR/seed<S>/ and DIR/report.md holds a table per seed and an
+overall one (successes by ground truth, 95% Wilson intervals, claimed successes, false claims).
+With --json the last stdout line is one JSON object with the same figures.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 # `havealook` loads this module for every command: run() imports the evaluation (worlds, guidance,
@@ -38,9 +41,34 @@ def _indices(text: str | None) -> tuple[int, ...] | None:
         raise ValueError(f"--only-pairs takes comma-separated pair numbers, got {text!r}") from None
 
 
+def parse_seeds(text: str) -> tuple[int, ...]:
+    """World seeds (non-negative) from "0,1,2", a range "0-4" (both ends included) or a mix "0-2,7";
+    in the given order. Raises ValueError on anything else, an empty list or a repeated seed."""
+    seeds: list[int] = []
+    for part in (p.strip() for p in str(text).split(",")):
+        m = re.fullmatch(r"(\d+)(?:-(\d+))?", part)
+        if part and (m is None or (m.group(2) is not None and int(m.group(2)) < int(m.group(1)))):
+            raise ValueError(f"--seeds takes seeds like 0,1,2 or a range 0-4, got {text!r}")
+        if m:
+            lo = int(m.group(1))
+            seeds += range(lo, int(m.group(2) or lo) + 1)
+    if not seeds:
+        raise ValueError(f"--seeds is empty: {text!r}")
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"--seeds repeats a seed: {text!r}")
+    return tuple(seeds)
+
+
+def _agg_line(label: str, a: dict) -> str:
+    lo, hi = a["success_ci95"]
+    rate = f"{a['success_rate']:.0%}" if a["runs"] else "-"
+    return (f"{label}: success (ground truth) {a['successes']}/{a['runs']} ({rate}, 95% interval "
+            f"{lo:.0%}-{hi:.0%}), claimed success {a['claimed_successes']}, false claims {a['false_claims']}")
+
+
 def run(args) -> int:
     from simulations.baselines import append_report, run_baselines
-    from simulations.evaluate import EvalConfig, evaluate, stderr_progress, write_report
+    from simulations.evaluate import EvalConfig, evaluate_seeds, seeds_summary, stderr_progress, write_report
     from simulations.real_eval import evaluate_real
     from simulations.user import UserConfig
     from simulations.world import SCENES
@@ -55,15 +83,24 @@ def run(args) -> int:
     unknown = [s for s in scenes if s not in SCENES]
     if unknown:
         raise ValueError(f"unknown scene(s) {', '.join(unknown)}; known: {', '.join(SCENES)}")
+    if args.seeds is not None and args.seed is not None:
+        raise ValueError("give --seeds or --seed, not both")
+    seeds = parse_seeds(args.seeds) if args.seeds is not None else (args.seed if args.seed is not None else 0,)
+    baselines = [b for b in (args.baselines or "").split(",") if b]
+    if len(seeds) > 1 and (baselines or args.skip_table):
+        raise ValueError("--baselines and --skip-table run on one world seed: give a single --seed")
     out = Path(args.out)
-    cfg = EvalConfig(n_pairs=args.pairs, seed=args.seed, photos=args.photos,
+    cfg = EvalConfig(n_pairs=args.pairs, seed=seeds[0], photos=args.photos,
                      user=UserConfig(max_captures=args.max_captures),
                      destination_as_image=args.destination_image, cache_dir=args.cache,
                      only_pairs=_indices(args.only_pairs), reuse_store=args.reuse_store)
-    results = [] if args.skip_table else evaluate(scenes, out, cfg, progress=stderr_progress)
+    by_seed = {} if args.skip_table else evaluate_seeds(scenes, out, seeds, cfg, progress=stderr_progress)
+    results = by_seed.get(seeds[0], [])
     report = out / ("extra.md" if args.skip_table else "report.md")
-    summary = {"scenes": [r.summary() for r in results], "report": str(report)}
-    baselines = [b for b in (args.baselines or "").split(",") if b]
+    summary = {"scenes": [{**r.summary(), "seed": seed} for seed, rs in by_seed.items() for r in rs],
+               "report": str(report)}
+    if by_seed:
+        summary.update(seeds_summary(by_seed))
     if baselines:
         summary["baselines"] = run_baselines(scenes, out, cfg, baselines, progress=stderr_progress,
                                              subset_sizes=[int(v) for v in args.sfm_sizes.split(",") if v])
@@ -72,16 +109,21 @@ def run(args) -> int:
     if args.skip_table:
         out.mkdir(parents=True, exist_ok=True)
         report.write_text("# Baselines and real photos\n")
-    else:
+    elif len(seeds) == 1:
         write_report(results, out, cfg)
     if baselines or args.real:
         append_report(report, summary.get("baselines"), summary.get("real"))
     for s in summary["scenes"]:
         print(
-            f"{s['scene']}: photos {s['photos']}, success {s['successes']}/{s['pairs']} "
-            f"({s['success_rate']:.0%}), mean intermediate views {s['mean_intermediate_views']:.2f}, "
+            f"{s['scene']} seed {s['seed']}: photos {s['photos']}, success {s['successes']}/{s['pairs']} "
+            f"({s['success_rate']:.0%}), claimed success {s['claimed_successes']}, false claims "
+            f"{s['false_claims']}, mean intermediate views {s['mean_intermediate_views']:.2f}, "
             f"guidance {s['guidance_seconds_mean']:.2f} s/run, dictionary {s['dictionary_seconds']:.1f} s"
         )
+    if by_seed:
+        for s in summary["per_scene"]:
+            print(_agg_line(f"{s['scene']} over seeds {','.join(map(str, seeds))}", s))
+        print(_agg_line("overall", summary["overall"]))
     for name, rows in (summary.get("baselines") or {}).items():
         if name == "homography":
             ok = sum(r["success"] for r in rows)
@@ -104,7 +146,9 @@ def register(sub) -> None:
     p = sub.add_parser("eval", help="Experiment 1 (paper Table 1) in the synthetic worlds")
     p.add_argument("--scenes", default=ALL_SCENES, help=f"comma-separated scenes (default {ALL_SCENES})")
     p.add_argument("--pairs", type=int, default=12, help="initial/destination pairs per scene (default 12)")
-    p.add_argument("--seed", type=int, default=0, help="world, pair and user seed (default 0)")
+    p.add_argument("--seed", type=int, default=None, help="one world, pair and user seed (default 0)")
+    p.add_argument("--seeds", default=None,
+                   help="several world seeds: 0,1,2 or a range 0-4; each its own world, pairs and user")
     p.add_argument("--photos", type=int, default=None, help="use only the first N crowd photos (quick runs)")
     p.add_argument("--max-captures", type=int, default=8, help="captures per run before the user stops")
     p.add_argument("--destination-image", action="store_true",
