@@ -25,9 +25,14 @@ import tempfile
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
+import zenoh
 
-from protocol import GuidanceUpdate, PhotoPublished, ReplayGuard, Sealer, encode, open_envelope, session_key
+from peer.config import NetworkConfig
+from peer.net.node import Peer
+from peer.net.zenoh_config import free_port, make_config
+from protocol import GuidanceUpdate, PhotoPublished, ReplayGuard, Sealer, encode, keys, open_envelope, session_key
 from protocol.auth import check_fresh
 
 REPEATS = 200
@@ -92,10 +97,7 @@ def _rss_mb() -> float:
 
 def _attacker(endpoint: str, session: str, secret: str, seconds: float, out: mp.Queue) -> None:
     """Junk at the highest rate this process manages: half wrong-key, half right-key garbage."""
-    import zenoh
 
-    from peer.net.zenoh_config import make_config
-    from protocol import keys
 
     z = zenoh.open(make_config("peer", ["tcp/127.0.0.1:0"], [endpoint]))
     time.sleep(1.0)
@@ -113,11 +115,7 @@ def _attacker(endpoint: str, session: str, secret: str, seconds: float, out: mp.
 
 
 def flood(seconds: float = 30.0) -> None:
-    import cv2
 
-    from peer.config import NetworkConfig
-    from peer.net.node import Peer
-    from peer.net.zenoh_config import free_port, make_config
 
     session, secret = "flood", "s3cret"
     log_buf = io.StringIO()
@@ -193,8 +191,6 @@ def _phase(amy, bo, seconds, attack, seed, session, secret, image, log_buf) -> N
 def flood_rss(seconds: float = 30.0) -> None:
     """Resident memory of one replica peer alone (nothing else in the process) under the junk flood:
     sampled every second, and 3 s after it ended."""
-    from peer.net.node import Peer
-    from peer.net.zenoh_config import free_port, make_config
 
     seed = f"tcp/127.0.0.1:{free_port()}"
     log_buf = io.StringIO()

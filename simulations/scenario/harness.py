@@ -19,7 +19,9 @@ an exception, at exit and on SIGINT / SIGTERM (simulations.scenario.processes).
 
 from __future__ import annotations
 
+import json
 import logging
+import os
 import secrets
 import signal
 import statistics
@@ -138,7 +140,6 @@ def _wait_state(pid: int, stopped: bool, timeout_s: float = 5.0) -> bool:
 
 
 def _report(detail: str) -> dict[str, Any]:
-    import json
 
     try:
         r = json.loads(detail) if detail else {}
@@ -363,7 +364,6 @@ class Scenario:
     def hostile(self, name: str = "mallory", mode: str = "junk", rate: float = 200.0, duration_s: float = 10.0,
                 record_s: float = 5.0) -> subprocess.Popen:
         """Start a hostile member process (simulations.scenario.hostile): junk, forged or replay."""
-        import os
 
         out = self.peers_dir / f"{name}.hostile.json"
         log_path = self.peers_dir / f"{name}.log"
@@ -380,7 +380,6 @@ class Scenario:
 
     def _hostile_counts(self) -> dict[str, dict[str, Any]]:
         """What each hostile member that finished says it sent ({"mode", "sent", "recorded"})."""
-        import json
 
         out = {}
         for name in self.hostiles:
