@@ -4,38 +4,35 @@ Figures: time from the last photo published to every replica holding all N*M pho
 complete = stored, quantised and ranked in its store; agreeing = every replica has finished its
 debounced rebuild and all have the same words and ranks fingerprint); latency from a look
 request to each responder's first update ("accepted", sent before any compute) and to its first
-guidance step, median and worst; answers and successes; peak memory per peer. Used by
-`havealook crowd` and simulations/bench/bench_net.py.
+guidance step, median and worst; answers, claimed successes, successes by ground truth (world
+scenes) and false claims; peak memory per peer. The peers are started, asked and stopped by the
+scenario harness (simulations.scenario; its observer is the bystander that asks). The real photo
+sets are found by simulations.scenario.data.data_dir (--data DIR, $HAVEALOOK_DATA, ../shared/data).
+Used by `havealook crowd` and simulations/bench/bench_net.py.
 """
 
 from __future__ import annotations
 
-import json
 import statistics
 import time
+from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 
 import cv2
 
 from peer.net.launch import wait_until
-from simulations.ground_truth import look_target, score_final_view
-from simulations.mesh import join_mesh, running_mesh
+from simulations.ground_truth import look_target
+from simulations.scenario import PeerSpec, Scenario, ScenarioConfig, ScenarioError
+from simulations.scenario.data import photo_paths
 from simulations.sources import seat_arguments, seat_indices
 from simulations.world import make_world
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
-SESSION = "crowd"
-SECRET = "crowd-secret"
 
-
-def crowd_photos(n: int, size: tuple[int, int] = (480, 360)) -> list:
-    """n overlapping crops (W x H) of the real photo sets at half size, deterministic."""
-    paths = sorted((SHARED / "lund-door" / "images").glob("*.JPG")) + sorted(
-        (SHARED / "herz-jesus-p25" / "images").glob("*")
-    )
-    if not paths:
-        raise ValueError(f"the real-photo crowd needs the photo sets in {SHARED}")
+def crowd_photos(n: int, size: tuple[int, int] = (480, 360), data: str | Path | None = None) -> list:
+    """n overlapping crops (W x H) of the real photo sets (lund-door, herz-jesus-p25 in ``data``,
+    see simulations.scenario.data.data_dir) at half size, deterministic."""
+    paths = photo_paths("lund-door", data) + photo_paths("herz-jesus-p25", data)
     imgs = [cv2.resize(cv2.imread(str(p)), None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA) for p in paths]
     w, h = size
     out = []
@@ -52,7 +49,7 @@ def crowd_photos(n: int, size: tuple[int, int] = (480, 360)) -> list:
 
 
 def crowd_sources(
-    n_peers: int, per_peer: int, wd: Path, scene: str | None, seed: int = 0
+    n_peers: int, per_peer: int, wd: Path, scene: str | None, seed: int = 0, data: str | Path | None = None
 ) -> tuple[list[list[str]], list[list[str]]]:
     """`havealook peer` source arguments for each peer, and the ids of the photos each will share."""
     if scene is not None:
@@ -65,7 +62,7 @@ def crowd_sources(
             srcs.append(seat_arguments(scene, i, n_peers, seed, per_peer))
             ids.append([f"c{j:03d}" for j in idx])
         return srcs, ids
-    photos = crowd_photos(n_peers * per_peer)
+    photos = crowd_photos(n_peers * per_peer, data=data)
     srcs, ids = [], []
     for i in range(n_peers):
         d = wd / f"src{i:02d}"
@@ -86,15 +83,6 @@ def _world_target(world, own: list[str], start: int):
     return order[indices.index(j)], target_X
 
 
-def _world_success(target_X, detail: str) -> bool:
-    """Ground truth for a world responder's final report (its final camera), as the demo scores it."""
-    try:
-        report = json.loads(detail) if detail else {}
-    except ValueError:
-        return False
-    return bool(score_final_view(target_X, report)[0]) if isinstance(report, dict) else False
-
-
 def run_crowd(
     n_peers: int,
     per_peer: int,
@@ -105,6 +93,7 @@ def run_crowd(
     scene: str | None = None,
     seed: int = 0,
     say: Callable[[str], None] | None = None,
+    data: str | Path | None = None,
 ) -> dict:
     """Start the crowd, wait for every replica, ask `looks` look requests, return the figures.
 
@@ -112,13 +101,18 @@ def run_crowd(
     scene given: world seats of that synthetic scene (simulated users turn their cameras).
     """
     say = say or (lambda _m: None)
-    sources, photo_ids = crowd_sources(n_peers, per_peer, wd, scene, seed)
+    sources, photo_ids = crowd_sources(n_peers, per_peer, wd, scene, seed, data)
     ids = [f"peer{i:02d}" for i in range(n_peers)]
     total = n_peers * per_peer
     t_start = time.time()
     result: dict = {"peers": n_peers, "photos_per_peer": per_peer, "max_features": max_features}
-    with running_mesh(SESSION, SECRET, wd / "peers", sources, ids,
-                      extra_args=["--no-jpegs", "--max-features", str(max_features)]) as procs:
+    # peers with --no-jpegs (ScenarioConfig.keep_jpegs False); the harness's observer is the seed and the asker
+    cfg = ScenarioConfig(scene=scene or "park1", seed=seed, seats=n_peers, photos_per_seat=per_peer,
+                         max_features=max_features, look_timeout_s=max(120.0, 20.0 * n_peers))
+    with Scenario(wd, cfg, say=None, name="crowd") as sc:
+        for i, (pid, src) in enumerate(zip(ids, sources, strict=True)):
+            sc.add(PeerSpec(pid, src, i if scene is not None else None, "world" if scene is not None else "photos"))
+        procs = list(sc.procs.values())
         say(f"{n_peers} peers started; waiting for every replica to hold all {total} photos ...")
         ok = wait_until(lambda: all(p.status() and p.status()["n_photos"] == total for p in procs), timeout, 0.5)
         say("replicas complete" if ok else "replicas NOT complete within the timeout")
@@ -168,38 +162,36 @@ def run_crowd(
         rss0 = [s.get("peak_rss_mb") or 0.0 for s in sts]
         result["peak_rss_mb_before_looks_median"] = statistics.median(rss0)
         result["ingest_errors"] = sum(s.get("counters", {}).get("ingest_errors", 0) for s in sts)
-        # Look requests from a bystander (no replica), one at a time.
-        acc, step, answers, successes, expected = [], [], 0, 0, 0
+        # Look requests from the harness's observer (a bystander, no replica), one at a time.
+        acc, step, answers, expected = [], [], 0, 0
         world = None if scene is None else make_world(scene, seed=seed)
-        truth = 0  # world peers: guided to success by ground truth (P_T in the final view's centre region)
-        with join_mesh(procs, SESSION, SECRET, "asker", replica=False) as me:
-            wait_until(lambda: len(me.present()) >= n_peers, 30)
-            for k in range(looks):
-                i = (k * 7) % n_peers
-                own = photo_ids[i]
-                pid = own[(k * 3) % len(own)]
-                target_X = None
-                if world is not None:
-                    pid, target_X = _world_target(world, own, (k * 3) % len(own))
-                target = f"{ids[i]}.{pid}"
-                say(f"look {k + 1}/{looks}: {target}")
-                h = me.look(target)
-                h.wait(timeout=max(120.0, 20.0 * n_peers))
-                if h.pending():
-                    h.cancel("bench timeout")
-                expected += len(h.expected)
-                acc += list(h.first_update_s.values())
-                step += list(h.first_step_s.values())
-                answers += len(h.done)
-                successes += sum(d.success for d in h.done.values())
-                if target_X is not None:
-                    truth += sum(_world_success(target_X, d.detail) for d in h.done.values())
-                h.close()
+        wait_until(lambda: len(sc._present()) >= n_peers, 30)
+        for k in range(looks):
+            i = (k * 7) % n_peers
+            own = photo_ids[i]
+            pid = own[(k * 3) % len(own)]
+            if world is not None:
+                pid, _ = _world_target(world, own, (k * 3) % len(own))
+            say(f"look {k + 1}/{looks}: {ids[i]}.{pid}")
+            lk = sc.look(ids[i], photo=pid)  # a world seat's photo: P_T behind its centre is the ground truth
+            try:
+                sc.wait("look_done", timeout_s=cfg.look_timeout_s)
+            except ScenarioError:
+                lk.handle.cancel("bench timeout")
+            h = lk.handle
+            expected += len(h.expected)
+            acc += list(h.first_update_s.values())
+            step += list(h.first_step_s.values())
+            answers += len(h.done)
+        figures = sc.results()
         result["looks"] = looks
         result["answers"] = f"{answers}/{expected}"
-        result["successes"] = successes
+        # claimed: outcome "success"; by ground truth (world seats only) and false claims: the harness's
+        result["claimed"] = figures["claimed"]
         if world is not None:
-            result["successes_ground_truth"] = truth
+            result["successes_ground_truth"] = figures["successes"]
+            result["false_claims"] = figures["false_claims"]
+        result["outcomes"] = dict(Counter(a["outcome"] or "no answer" for a in figures["per_responder"]))
         for name, v in (("first_update", acc), ("first_step", step)):
             if v:
                 result[f"{name}_median_s"] = statistics.median(v)

@@ -22,5 +22,8 @@ class DemoConfig:
     # SIFT features per shared crowd photo (None: peer.config.FeatureConfig default, 4000). 2000 halves
     # the stores' dictionary builds and quarters the descriptor matching of the guidance sessions
     # (seed 0, 5 peers, load ~20: 155 s instead of 326 s, same 5/5 successes and final offsets);
-    # the responders' own live views keep the default
+    # the responders' own live views keep the default. The one value of `demo` and `crowd` (and the
+    # README): peer/config.py has no shared "features per photo" field on this branch yet (issue 18,
+    # CLI's part); when it lands, this default should read it instead.
     max_features: int | None = 2000
+    keep: bool = False  # False: the peers' stores (peers/*.sqlite) are deleted at the end (logs, status kept)

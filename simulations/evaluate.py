@@ -302,21 +302,23 @@ def _panel(img: np.ndarray | None, label: str, width: int) -> np.ndarray:
     return np.vstack([p, bar])
 
 
-def figure_strip(run: UserRun, dest_image: np.ndarray, width: int = 320) -> np.ndarray:
-    """Figure 1 of the paper: I^0, I^0 + interface, I^1 + interface, I^m, I_d side by side."""
-    def drawn(pair):
-        if pair is None:
-            return None
-        frame, state = pair
-        return draw_overlay(frame, state) if state is not None else frame
+def mark_target(img: np.ndarray, xy: tuple[float, float]) -> np.ndarray:
+    """A copy of img (BGR) with the target pixel xy circled and crossed (red on white, visible on any scene)."""
+    out = img.copy()
+    r = max(8, int(round(0.03 * img.shape[1])))
+    c = (int(round(xy[0])), int(round(xy[1])))
+    for colour, th in (((255, 255, 255), max(3, r // 3)), ((0, 0, 255), max(2, r // 6))):
+        cv2.circle(out, c, r, colour, th, cv2.LINE_AA)
+        cv2.line(out, (c[0] - 2 * r, c[1]), (c[0] - r // 2, c[1]), colour, th, cv2.LINE_AA)
+        cv2.line(out, (c[0] + r // 2, c[1]), (c[0] + 2 * r, c[1]), colour, th, cv2.LINE_AA)
+        cv2.line(out, (c[0], c[1] - 2 * r), (c[0], c[1] - r // 2), colour, th, cv2.LINE_AA)
+        cv2.line(out, (c[0], c[1] + r // 2), (c[0], c[1] + 2 * r), colour, th, cv2.LINE_AA)
+    return out
 
-    panels = [
-        (run.images.get("I0"), "I^0"),
-        (drawn(run.first_overlay), "I^0 + interface"),
-        (drawn(run.second_overlay), "I^1 + interface"),
-        (run.images.get("Im"), "I^m"),
-        (dest_image, "I_d"),
-    ]
+
+def strip_of(panels: list[tuple[np.ndarray | None, str]], width: int = 320) -> np.ndarray:
+    """Panels (BGR image or None, label) side by side, each ``width`` px wide with its label under it;
+    a missing image is a dark panel (callers leave out the panels they have nothing for)."""
     ps = [_panel(img, label, width) for img, label in panels]
     h = max(p.shape[0] for p in ps)
     ps = [np.vstack([p, np.full((h - p.shape[0], width, 3), 255, np.uint8)]) for p in ps]
@@ -325,6 +327,28 @@ def figure_strip(run: UserRun, dest_image: np.ndarray, width: int = 320) -> np.n
     for p in ps[1:]:
         out = np.hstack([out, gap, p])
     return out
+
+
+def figure_strip(run: UserRun, dest_image: np.ndarray, width: int = 320,
+                 target: tuple[float, float] | None = None) -> np.ndarray:
+    """Figure 1 of the paper: I^0, I^0 + interface, I^1 + interface, I^m, I_d side by side, with the
+    target (pixel x, y of I_d; default its centre) marked in I_d. A run that ended at I^0 (success
+    at step 0) has no I^1: its panel is left out rather than drawn blank."""
+    def drawn(pair):
+        if pair is None:
+            return None
+        frame, state = pair
+        return draw_overlay(frame, state) if state is not None else frame
+
+    h_d, w_d = dest_image.shape[:2]
+    xy = target if target is not None else (w_d / 2.0, h_d / 2.0)
+    panels: list[tuple[np.ndarray | None, str]] = [(run.images.get("I0"), "I^0"),
+                                                   (drawn(run.first_overlay), "I^0 + interface")]
+    second = drawn(run.second_overlay) if run.second_overlay is not None else run.images.get("I1")
+    if second is not None:
+        panels.append((second, "I^1 + interface" if run.second_overlay is not None else "I^1"))
+    panels += [(run.images.get("Im"), "I^m"), (mark_target(dest_image, xy), "I_d (target marked)")]
+    return strip_of(panels, width)
 
 
 # --- a scene and the report ------------------------------------------------------------------

@@ -1,12 +1,12 @@
-"""Helpers shared by the network integration tests (tests/peer/net/): real photos for the peers'
-folders, features messages built like a peer builds them, a raw Zenoh session to inject messages."""
+"""Helpers shared by the network integration tests (tests/peer/net/): the session they use, a
+store's fingerprint, a raw Zenoh session to inject messages. Peers, their photo folders and their
+clean-up come from the scenario harness (simulations.scenario)."""
 
 from __future__ import annotations
 
 import hashlib
 from pathlib import Path
 
-import cv2
 import numpy as np
 import zenoh
 
@@ -15,26 +15,6 @@ from sofa_store import Store
 
 SESSION = "itest"
 SECRET = "correct horse battery staple"
-SCALE = 0.4  # lund-door photos are 1296x1936; 0.4 keeps SIFT and the store quick on 2 cores
-
-
-def lund_photos(shared_data: Path, indices: list[int], scale: float = SCALE) -> list[np.ndarray]:
-    """Downscaled lund-door photos (every view overlaps, so the store has multi-view words)."""
-    paths = sorted((shared_data / "lund-door" / "images").glob("*.JPG"))
-    out = []
-    for i in indices:
-        img = cv2.imread(str(paths[i]))
-        out.append(cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA))
-    return out
-
-
-def write_folder(folder: Path, images: list[np.ndarray], prefix: str) -> Path:
-    folder.mkdir(parents=True, exist_ok=True)
-    for i, img in enumerate(images):
-        cv2.imwrite(str(folder / f"{prefix}{i}.jpg"), img, [cv2.IMWRITE_JPEG_QUALITY, 92])
-    return folder
-
-
 def store_fingerprint(db: Path) -> dict:
     """Photo set, word count and a hash of the ranks after a from-scratch rebuild of a replica."""
     store = Store(str(db))

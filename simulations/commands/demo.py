@@ -34,12 +34,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=d.max_features,
         help=f"SIFT features per shared photo (default {d.max_features}; 4000 is the peers' own default)",
     )
+    p.add_argument("--keep", action="store_true", help="keep the peers' stores in OUT/peers (default: deleted)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object on the last line")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from simulations.demo import run_demo
+    from simulations.demo import peer_line, run_demo, total_line
 
     if args.peers < 1:
         raise ValueError("--peers must be at least 1")
@@ -50,12 +51,18 @@ def run(args: argparse.Namespace) -> int:
         out=args.out,
         photos_per_peer=args.photos_per_peer,
         max_features=args.max_features,
+        keep=args.keep,
     )
-    s = run_demo(cfg, say=lambda m: print(m, file=sys.stderr, flush=True))
-    print(
-        f"demo: {s['answers']}/{cfg.peers} answers, {s['successes']} guided to success, "
-        f"{s['total_s']:.0f} s; see {cfg.out}/summary.md"
-    )
+    verbose = getattr(args, "verbose", 0) > 0  # progress (replicas, every guidance step) with -v only
+
+    def say(m: str) -> None:
+        if verbose:
+            print(m, file=sys.stderr, flush=True)
+
+    s = run_demo(cfg, say=say)
+    for a in s["per_peer"]:
+        print(peer_line(a))
+    print(total_line(s, cfg.out))
     if args.json:
         print(json.dumps(s, default=str))
     return 0 if s["answers"] == cfg.peers else 1

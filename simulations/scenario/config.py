@@ -13,7 +13,7 @@ class ScenarioConfig:
     photos_per_seat: int | None = 6  # crowd photos each world seat shares (None: all of its share)
     max_features: int | None = 1000  # SIFT features per shared photo (None: the peers' default, 4000)
     guidance_max_steps: int | None = None  # GuidanceConfig.max_steps of the responders (None: default)
-    real_scale: float = 0.4  # real photo sets (../shared/data) are downscaled by this for folder peers
+    real_scale: float = 0.4  # real photo sets (scenario/data.py) are downscaled by this for folder peers
     keep_jpegs: bool = False  # False: peers run with --no-jpegs (features only, less disk and memory)
     poll_s: float = 0.25  # how often conditions, status files and look answers are polled
     wait_timeout_s: float = 300.0  # default limit of one wait (a condition, a look's answers)
@@ -21,3 +21,6 @@ class ScenarioConfig:
     stop_grace_s: float = 20.0  # SIGTERM, then SIGKILL after this many seconds (per process, at once)
     settle_s: float = 1.0  # after the last action, time given to the status files to catch up
     verbose: int = 1  # -v flags for each `havealook peer` process (its log file)
+    # True: the harness joins the session as "observer" (the seed; asks looks, sees presence);
+    # False: no member of its own (the first peer started is the seed; asks with look(asker=...))
+    observer: bool = True

@@ -11,6 +11,11 @@
 
 The harness process holds the seed (a bystander Peer without a replica listening on a free
 loopback port): every peer connects to it, so any peer may die without cutting the others off.
+With ScenarioConfig(observer=False) there is no such member (a test that must see only its own
+peers in the session): the first peer started listens on the seed endpoint and the others
+connect to it; looks are then asked by a peer of the test's own (``look(..., asker=p)``).
+In-process peers (``Scenario.local``: Peer objects in this process, for a source object or
+configurations of the test's own) join the same session and count in every condition.
 A look is asked by the harness about one peer's photo; the photo's owner is not counted among
 the responders. Each world seat's guidance is judged against the world's ground truth
 (simulations.ground_truth.score_final_view). Every process is stopped on leaving the block, on
@@ -45,12 +50,13 @@ from protocol import GuidanceDone
 from simulations.ground_truth import look_target, score_final_view
 from simulations.scenario import processes
 from simulations.scenario.config import ScenarioConfig
+from simulations.scenario.data import photo_paths, real_photos, write_folder
+from simulations.scenario.local import LocalPeer
 from simulations.sources import seat_arguments, seat_indices
 from simulations.world import make_world
 
 log = logging.getLogger("havealook.scenario")
 
-SHARED_DATA = Path(__file__).resolve().parents[3] / "shared" / "data"
 CONDITIONS = ("complete", "agree", "look_done", "quiet", "present:<peer>", "left:<peer>", "first_step[:<peer>]",
               "done[:<peer>]", "accepted[:<peer>]", "t>=<seconds>")
 
@@ -167,6 +173,8 @@ class Scenario:
         self.timeline: list[Event] = []
         self.specs: dict[str, PeerSpec] = {}
         self.procs: dict[str, PeerProcess] = {}  # the current process of each peer id
+        self.locals: dict[str, LocalPeer] = {}  # in-process peers (Scenario.local)
+        self._seed_owner: str | None = None  # observer=False: the peer listening on the seed endpoint
         self.old_procs: list[PeerProcess] = []  # replaced by a restart
         self.hostiles: dict[str, subprocess.Popen] = {}
         self.paused: set[str] = set()
@@ -195,10 +203,12 @@ class Scenario:
         self.peers_dir.mkdir(parents=True, exist_ok=True)
         self.t0 = time.monotonic()
         self.seed_endpoint = f"tcp/127.0.0.1:{free_port()}"
-        zconf = make_config("peer", [self.seed_endpoint], [])
-        self._observer = Peer(self.session, self.secret, "observer", zconf=zconf, replica=False)
-        self._observer.open()
-        self.event("open", detail=f"session {self.session}, seed {self.seed_endpoint}")
+        if self.config.observer:
+            zconf = make_config("peer", [self.seed_endpoint], [])
+            self._observer = Peer(self.session, self.secret, "observer", zconf=zconf, replica=False)
+            self._observer.open()
+        self.event("open", detail=f"session {self.session}, seed {self.seed_endpoint}"
+                   + ("" if self.config.observer else " (the first peer started)"))
 
     def close(self) -> None:
         """Stop every process (SIGCONT + SIGTERM at once, SIGKILL after the grace), close the observer."""
@@ -208,6 +218,9 @@ class Scenario:
         try:
             for look in self.looks:
                 look.handle.close()
+            self._refresh_status()
+            for lp in reversed(list(self.locals.values())):  # the last joined first, as nested blocks
+                lp.close()
             procs = [p.proc for p in self.procs.values()] + [p.proc for p in self.old_procs]
             procs += list(self.hostiles.values())
             self._refresh_status()
@@ -245,20 +258,24 @@ class Scenario:
     def photos_spec(self, peer_id: str, folder: str | Path) -> PeerSpec:
         return PeerSpec(peer_id, ["--photos", str(folder)], None, "photos")
 
-    def real_spec(self, peer_id: str, photo_set: str, indices: Sequence[int]) -> PeerSpec:
-        """A folder peer sharing photos ``indices`` (in name order) of a real set in ../shared/data,
-        downscaled by config.real_scale into the scenario's folder."""
-        src = SHARED_DATA / photo_set / "images"
-        paths = sorted(p for p in src.glob("*") if p.suffix.lower() in (".jpg", ".jpeg", ".png"))
-        if not paths:
-            raise ScenarioError(f"no photos in {src}")
+    def real_spec(self, peer_id: str, photo_set: str, indices: Sequence[int], prefix: str | None = None,
+                  data: str | Path | None = None) -> PeerSpec:
+        """A folder peer sharing photos ``indices`` (in name order) of a real set (found by
+        simulations.scenario.data.data_dir: ``data``, $HAVEALOOK_DATA, ../shared/data), downscaled
+        by config.real_scale into the scenario's folder; photo ids: the files' names, or
+        ``<prefix><k>`` for the k-th one given."""
+        try:
+            paths = photo_paths(photo_set, data)
+        except FileNotFoundError as exc:
+            raise ScenarioError(str(exc)) from None
+        imgs = real_photos(photo_set, indices, self.config.real_scale, data)
         folder = self.workdir / "sources" / peer_id
-        folder.mkdir(parents=True, exist_ok=True)
-        for i in indices:
-            img = cv2.imread(str(paths[int(i)]))
-            img = cv2.resize(img, None, fx=self.config.real_scale, fy=self.config.real_scale,
-                             interpolation=cv2.INTER_AREA)
-            cv2.imwrite(str(folder / f"{paths[int(i)].stem}.jpg"), img, [cv2.IMWRITE_JPEG_QUALITY, 92])
+        if prefix is not None:
+            write_folder(folder, imgs, prefix)
+        else:
+            folder.mkdir(parents=True, exist_ok=True)
+            for i, img in zip(indices, imgs, strict=True):
+                cv2.imwrite(str(folder / f"{paths[int(i)].stem}.jpg"), img, [cv2.IMWRITE_JPEG_QUALITY, 92])
         return PeerSpec(peer_id, ["--photos", str(folder)], None, "real")
 
     def _extra_args(self) -> list[str]:
@@ -270,15 +287,41 @@ class Scenario:
             extra += ["--guidance", f"max_steps={c.guidance_max_steps}"]
         return extra
 
+    def _links(self, peer_id: str) -> tuple[list[str], list[str]]:
+        """(listen, connect) endpoints of a peer: the seed's own for the first peer without an
+        observer (again when it restarts), else any free port and the seed."""
+        if not self.config.observer and self._seed_owner in (None, peer_id):
+            self._seed_owner = peer_id
+            return [self.seed_endpoint], []
+        return ["tcp/127.0.0.1:0"], [self.seed_endpoint]
+
     def _launch(self, spec: PeerSpec) -> PeerProcess:
+        listen, connect = self._links(spec.peer_id)
         p = start_peer(self.session, self.secret, spec.peer_id, self.peers_dir, spec.source_args,
-                       listen=["tcp/127.0.0.1:0"], connect=[self.seed_endpoint], extra_args=self._extra_args(),
-                       verbose=self.config.verbose)
+                       listen=listen, connect=connect, extra_args=self._extra_args(), verbose=self.config.verbose)
         processes.register(p.proc)
         return p
 
+    def local(self, peer_id: str, db: str | Path | None = None, **peer_args: Any) -> Peer:
+        """An in-process peer (a Peer object, opened) joined to the session over loopback; peer_args
+        go to Peer (source, net, store_config, feature_config, guidance, replica, ...); db: its
+        SQLite file (default: peers/<id>.sqlite; ":memory:" for none). Closed when the scenario ends."""
+        if peer_id in self.procs or peer_id in self.locals:
+            raise ScenarioError(f"peer {peer_id} is already in the scenario")
+        path = self.peers_dir / f"{peer_id}.sqlite" if db is None else db
+        listen, connect = self._links(peer_id)
+        peer = Peer(self.session, self.secret, peer_id, db=path, zconf=make_config("peer", listen, connect),
+                    **peer_args)
+        peer.open()
+        self.locals[peer_id] = LocalPeer(peer_id, peer, None if str(path) == ":memory:" else Path(path))
+        kind = "in-process" + ("" if peer_args.get("replica", True) else ", no replica")
+        self.event("local", peer_id, kind)
+        return peer
+
     def add(self, spec: PeerSpec, kind: str = "start") -> PeerProcess:
         """Start one peer process from its spec."""
+        if spec.peer_id in self.locals:
+            raise ScenarioError(f"peer {spec.peer_id} is an in-process peer")
         if spec.peer_id in self.procs and self.procs[spec.peer_id].alive():
             raise ScenarioError(f"peer {spec.peer_id} is already running")
         self.specs[spec.peer_id] = spec
@@ -308,10 +351,12 @@ class Scenario:
         return self.add(spec, kind="join")
 
     def proc(self, peer_id: str) -> PeerProcess:
+        """The current process of a peer (ScenarioError for an in-process or unknown one)."""
         try:
             return self.procs[peer_id]
         except KeyError:
-            raise ScenarioError(f"no peer {peer_id!r} (peers: {sorted(self.procs)})") from None
+            what = "an in-process peer (faults need a process)" if peer_id in self.locals else "no peer"
+            raise ScenarioError(f"{peer_id!r}: {what} (process peers: {sorted(self.procs)})") from None
 
     # --- faults ---------------------------------------------------------------------------------
 
@@ -391,11 +436,16 @@ class Scenario:
 
     # --- looks -----------------------------------------------------------------------------------
 
-    def look(self, owner: str, photo: str | None = None) -> Look:
+    def look(self, owner: str, photo: str | None = None, asker: Peer | None = None,
+             target: tuple[float, float] | None = None, world_seat: int | None = None) -> Look:
         """Ask "have a look" about a photo of ``owner`` (default: its first photo whose centre sees
-        one static surface, as the demo chooses Alice's; a folder peer: its first photo)."""
-        obs = self._observer_peer()
+        one static surface, as the demo chooses Alice's; a folder peer: its first photo). asker: the
+        Peer that asks (default the observer); target: pixel (x, y) in the photo (None: its centre);
+        world_seat: the seat of an in-process world peer (its photos' ground truth)."""
+        obs = asker if asker is not None else self._observer_peer()
         spec = self.specs.get(owner)
+        if spec is None and owner in self.locals:
+            spec = PeerSpec(owner, [], world_seat, "local")
         if spec is None:
             raise ScenarioError(f"no peer {owner!r}")
         target_X = None
@@ -405,7 +455,7 @@ class Scenario:
             i_d, target_X = look_target(self.world, idx)
             photo = f"c{i_d:03d}"
         elif photo is None:
-            own = (self.last_status.get(owner) or self.proc(owner).status() or {}).get("own") or []
+            own = (self.last_status.get(owner) or self._member(owner).status() or {}).get("own") or []
             if not own:
                 raise ScenarioError(f"peer {owner} has published no photo yet")
             photo = own[0]
@@ -413,16 +463,28 @@ class Scenario:
             cam = self.world.crowd_cameras()[int(photo[1:])]
             target_X = self.world.point_at(cam, np.array([cam.width / 2, cam.height / 2]))
         gid = f"{owner}.{photo}"
-        h = obs.look(gid)
-        lk = Look(h, owner, gid, target_X, self.now())
+        h = obs.look(gid, target=target)
+        lk = Look(h, owner, gid, None if target is not None else target_X, self.now())
         self.looks.append(lk)
         self.event("look", owner, f"{gid}; responders {', '.join(sorted(lk.responders())) or 'none'}")
         return lk
 
     def _observer_peer(self) -> Peer:
         if self._observer is None:
-            raise ScenarioError("the scenario is not open")
+            raise ScenarioError("the scenario has no observer (not open, or observer=False: give asker=)")
         return self._observer
+
+    def _member(self, peer_id: str) -> PeerProcess | LocalPeer:
+        return self.locals[peer_id] if peer_id in self.locals else self.proc(peer_id)
+
+    def _present(self) -> set[str]:
+        """Peers present in the session: as the observer sees it, else as any running peer does."""
+        if self._observer is not None:
+            return self._observer.present()
+        seen: set[str] = set()
+        for p in self.running():
+            seen |= set((self.last_status.get(p.peer_id) or {}).get("present", ()))
+        return seen
 
     # --- conditions and events -----------------------------------------------------------------
 
@@ -433,7 +495,7 @@ class Scenario:
         self._triggers.append((condition, action, label or condition))
 
     def _refresh_status(self) -> None:
-        for pid, p in self.procs.items():
+        for pid, p in [*self.procs.items(), *self.locals.items()]:
             st = p.status()
             if st is not None:
                 self.last_status[pid] = st
@@ -441,7 +503,7 @@ class Scenario:
     def _poll(self) -> None:
         """Record look answers and presence changes on the timeline; run due triggers."""
         self._refresh_status()
-        present = self._observer.present() if self._observer is not None else set()
+        present = self._present()
         for lk in self.looks:
             h = lk.handle
             if lk.t_finished is None:
@@ -473,9 +535,11 @@ class Scenario:
                 self.event("trigger", detail=label)
                 action()
 
-    def running(self) -> list[PeerProcess]:
-        """Peer processes alive and not paused."""
-        return [p for pid, p in self.procs.items() if p.alive() and pid not in self.paused]
+    def running(self) -> list[PeerProcess | LocalPeer]:
+        """Peer processes alive and not paused, and the open in-process peers with a replica."""
+        procs: list[PeerProcess | LocalPeer] = [p for pid, p in self.procs.items()
+                                                if p.alive() and pid not in self.paused]
+        return procs + [lp for lp in self.locals.values() if lp.alive() and lp.peer.replica]
 
     def published(self) -> set[str]:
         """Global ids of every photo any peer published (its own list in its last status)."""
@@ -519,7 +583,7 @@ class Scenario:
         elif name in ("present", "left"):
             if not arg:
                 raise ScenarioError(f"condition {cond!r} needs a peer: {name}:<peer>")
-            here = arg in self._observer_peer().present()
+            here = arg in self._present()
             ok = here if name == "present" else not here
         elif name in ("first_step", "done", "accepted"):
             look = self.looks[-1] if self.looks else None
@@ -534,14 +598,17 @@ class Scenario:
             self._reached[cond] = self.now()
         return ok
 
-    def wait(self, cond: str, timeout_s: float | None = None) -> float:
-        """Wait until ``cond`` holds (polling, recording events, running triggers); returns the
-        scenario time it held; ScenarioError on timeout."""
+    def wait(self, cond: str, timeout_s: float | None = None, on_poll: Callable[[], None] | None = None) -> float:
+        """Wait until ``cond`` holds (polling, recording events, running triggers; ``on_poll`` is
+        called at every poll, e.g. to show progress); returns the scenario time it held;
+        ScenarioError on timeout."""
         limit = self.config.wait_timeout_s if timeout_s is None else timeout_s
         end = time.monotonic() + limit
         self._check(cond)
         while True:
             self._poll()
+            if on_poll is not None:
+                on_poll()
             if self._check(cond):
                 t = self.now()
                 self._reached[cond] = t  # the latest time a wait saw it (after a fault it may be reached again)
@@ -562,7 +629,7 @@ class Scenario:
     def _describe(self) -> str:
         want = len(self.published())
         parts = []
-        for p in self.procs.values():
+        for p in [*self.procs.values(), *self.locals.values()]:
             st = self.last_status.get(p.peer_id) or {}
             state = "dead" if not p.alive() else "paused" if p.peer_id in self.paused else "up"
             fp = (st.get("store_state") or {}).get("fingerprint")
@@ -589,7 +656,7 @@ class Scenario:
             agree_s = round(t_agree - max([t_pub, *(f for f in faults if f <= t_agree)]), 2)
         r: dict[str, Any] = {
             "session": self.session,
-            "peers": len(self.procs),
+            "peers": len(self.procs) + len(self.locals),
             "photos": len(self.published()),
             "looks": len(self.looks),
             "responders": len(answers),

@@ -1,4 +1,5 @@
-"""`havealook demo` end to end, small: Alice (this process) + 1 peer process on loopback Zenoh.
+"""`havealook demo` end to end, small: Alice (this process) + 1 peer process on loopback Zenoh
+(started by the scenario harness).
 
 Checks the summary against a recomputation from the world's ground truth: every peer answered,
 and the success count equals the number of final views whose true projection of P_T (the 3D
@@ -9,12 +10,13 @@ from __future__ import annotations
 
 import json
 
+import cv2
 import numpy as np
 import pytest
 
 from peer.geometry.camera import Camera
 from peer.live.overlay import in_centre_region
-from simulations.demo import DemoConfig, run_demo
+from simulations.demo import DemoConfig, peer_line, run_demo, total_line
 from simulations.world import make_world
 
 pytestmark = pytest.mark.slow
@@ -53,8 +55,19 @@ def test_small_demo_summary_matches_ground_truth(tmp_path):
         assert ok == p["success"]
         successes += ok
     assert s["successes"] == successes
-    # the files the demo promises
+    # claimed successes (the system's word) and false claims are counted apart from the ground truth
+    assert s["claimed"] == sum(p["outcome"] == "success" for p in s["per_peer"])
+    assert s["false_claims"] == sum(p["outcome"] == "success" and not p["success"] for p in s["per_peer"])
+    assert sum(s["outcomes"].values()) == 1
+    # the output: one line per peer and the total
+    assert peer_line(a).startswith(f"bob1: {a['outcome']} after {a['steps']} step(s), ")
+    assert total_line(s, cfg.out).startswith(f"demo: 1/1 answers, {s['claimed']} claimed success, "
+                                             f"{successes} on target by ground truth, {s['false_claims']} false claims")
+    # the files the demo promises; the stores are deleted (no --keep), logs and status stay
     out = tmp_path / "demo"
     assert json.loads((out / "summary.json").read_text())["successes"] == successes
-    assert (out / "strips" / "bob1.png").stat().st_size > 0
+    strip = cv2.imread(str(out / "strips" / "bob1.png"))
+    assert strip is not None and strip.shape[1] > 4 * 320  # I0, a view per step (at least one), Im, Id
     assert "bob1" in (out / "summary.md").read_text()
+    assert not list((out / "peers").glob("*.sqlite")) and (out / "peers" / "bob1.log").is_file()
+    assert (out / "peers" / "bob1.status.json").is_file()

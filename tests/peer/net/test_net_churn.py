@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from _net_util import lund_photos, write_folder
 
 from peer.net.launch import wait_until
 from simulations.scenario import Scenario, ScenarioConfig
@@ -23,10 +22,9 @@ TIMEOUT = 120.0
 
 
 def test_late_joiner_sigkill_and_comeback(tmp_path, shared_data) -> None:
-    imgs = lund_photos(shared_data, list(range(7)))
     # the scripted-scenario harness: peers as processes (folder sources, --no-jpegs), stopped on any exit
     with Scenario(tmp_path, ScenarioConfig(max_features=None)) as s:
-        src = {pid: s.photos_spec(pid, write_folder(tmp_path / pid, imgs[a:b], pid[0]))
+        src = {pid: s.real_spec(pid, "lund-door", range(a, b), pid[0], shared_data)
                for pid, a, b in (("amy", 0, 2), ("bo", 2, 4), ("cy", 4, 6), ("di", 6, 7))}
         procs = [s.add(src["amy"]), s.add(src["bo"])]
         first = {"amy.a0", "amy.a1", "bo.b0", "bo.b1"}

@@ -9,29 +9,25 @@ import subprocess
 import sys
 
 import pytest
-from _net_util import SECRET, SESSION, lund_photos, write_folder
+from _net_util import SECRET, SESSION
 
 from peer.commands.peer import SECRET_ENV
-from peer.net.launch import start_mesh, stop_all, wait_until
+from peer.net.launch import wait_until
+from simulations.scenario import Scenario, ScenarioConfig
 
 pytestmark = [pytest.mark.network, pytest.mark.slow, pytest.mark.realdata]
 
 
 @pytest.fixture(scope="module")
 def pair(tmp_path_factory, shared_data):
-    wd = tmp_path_factory.mktemp("look")
-    imgs = lund_photos(shared_data, [0, 1, 2, 3], scale=0.25)  # small: guidance steps stay quick
-    sources = [
-        ["--photos", str(write_folder(wd / "s0", imgs[:2], "a"))],
-        ["--photos", str(write_folder(wd / "s1", imgs[2:], "b"))],
-    ]
-    procs = start_mesh(SESSION, SECRET, wd / "peers", sources, ids=["amy", "bo"], extra_args=["--no-jpegs"])
-    try:
+    # two folder peers of the harness, nobody else in the session (no observer: `look` expects just them)
+    cfg = ScenarioConfig(max_features=None, real_scale=0.25, observer=False)  # small: guidance steps stay quick
+    with Scenario(tmp_path_factory.mktemp("look"), cfg, session=SESSION, secret=SECRET) as s:
+        procs = [s.add(s.real_spec("amy", "lund-door", [0, 1], "a", shared_data)),
+                 s.add(s.real_spec("bo", "lund-door", [2, 3], "b", shared_data))]
         want = {"amy.a0", "amy.a1", "bo.b0", "bo.b1"}
         assert wait_until(lambda: all(p.photos() == want for p in procs), 120), [p.photos() for p in procs]
         yield procs
-    finally:
-        stop_all(procs)
 
 
 def _look(seed: str, photo: str, *extra: str, secret: str = SECRET) -> subprocess.CompletedProcess:

@@ -13,12 +13,14 @@ import time
 import numpy as np
 import pytest
 import zenoh
-from _net_util import SECRET, SESSION, lund_photos, raw_session, store_fingerprint, write_folder
+from _net_util import SECRET, SESSION, raw_session, store_fingerprint
 
 from peer.features import extract_features
-from peer.net.launch import start_mesh, stop_all, wait_until
+from peer.net.launch import wait_until
 from peer.net.node import features_message
 from protocol import PeerInfo, keys, seal, session_key, sign
+from simulations.scenario import Scenario, ScenarioConfig
+from simulations.scenario.data import real_photos
 
 pytestmark = [pytest.mark.network, pytest.mark.slow, pytest.mark.realdata]
 
@@ -33,21 +35,19 @@ def _put(z, key: str, data: bytes) -> None:
 @pytest.fixture(scope="module")
 def mesh(tmp_path_factory, shared_data):
     wd = tmp_path_factory.mktemp("replication")
-    imgs = lund_photos(shared_data, list(range(3 * N_PER_PEER + 2)), scale=0.3)
-    sources = [
-        ["--photos", str(write_folder(wd / f"src{i}", imgs[i * N_PER_PEER : (i + 1) * N_PER_PEER], "img"))]
-        for i in range(3)
-    ]
-    ids = ["ann", "ben", "cat"]
-    procs = start_mesh(SESSION, SECRET, wd / "peers", sources, ids=ids, extra_args=["--no-jpegs"])
-    try:
-        yield procs, imgs[3 * N_PER_PEER :], wd
-    finally:
-        stop_all(procs)
+    extra = real_photos("lund-door", [3 * N_PER_PEER, 3 * N_PER_PEER + 1], 0.3, shared_data)
+    # three folder peers of the harness and nobody else (no observer): the raw session below is the
+    # only other member
+    with Scenario(wd, ScenarioConfig(max_features=None, real_scale=0.3, observer=False), session=SESSION,
+                  secret=SECRET) as s:
+        for i, pid in enumerate(["ann", "ben", "cat"]):
+            s.add(s.real_spec(pid, "lund-door", range(i * N_PER_PEER, (i + 1) * N_PER_PEER), "img", shared_data))
+        yield s, extra, wd
 
 
 def test_replicas_converge_and_bad_messages_are_dropped(mesh) -> None:
-    procs, extra, wd = mesh
+    s, extra, wd = mesh
+    procs = list(s.procs.values())
     own = {f"{p}.img{i}" for p in ("ann", "ben", "cat") for i in range(N_PER_PEER)}
     ok = wait_until(lambda: all(p.photos() == own for p in procs), TIMEOUT)
     assert ok, [sorted(p.photos()) for p in procs] + [procs[0].log()[-3000:]]
@@ -89,7 +89,7 @@ def test_replicas_converge_and_bad_messages_are_dropped(mesh) -> None:
         assert "rejected message on havealook/itest/features/mal/v: features message for eve.e0" in log
         assert "rejected message on havealook/itest/features/mal/u: a PeerInfo on a features key" in log
         assert not any(g.startswith("mal.") for g in p.photos())
-    stop_all(procs)
+    s.close()  # every peer leaves (SIGTERM)
     assert all(p.proc.returncode == 0 for p in procs), [(p.proc.returncode, p.log()[-2000:]) for p in procs]
 
     prints = [store_fingerprint(p.db) for p in procs]
@@ -114,8 +114,9 @@ def test_replicas_converge_and_bad_messages_are_dropped(mesh) -> None:
 
 def test_replica_features_identical_to_publisher(mesh) -> None:
     """Every replica holds bit-identical features for a photo (the publisher ingests the wire form too)."""
-    procs, _, _ = mesh
-    stop_all(procs)
+    s, _, _ = mesh
+    s.close()
+    procs = list(s.procs.values())
     from sofa_store import Store
 
     stores = [Store(str(p.db)) for p in procs]

@@ -2,7 +2,8 @@
 
 Real Zenoh on 127.0.0.1: an in-process responding Peer with a fixed camera (lund-door photos), a
 bystander asking, and a raw session putting bursts of signed features (synthetic photos) at the
-responder's replica.
+responder's replica. The peers are the scenario harness's in-process ones (Scenario.local), with
+no other member in the session.
 """
 
 from __future__ import annotations
@@ -13,16 +14,17 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import zenoh
-from _net_util import SECRET, SESSION, lund_photos, raw_session
+from _net_util import SECRET, SESSION, raw_session
 
 from peer.config import GuidanceConfig, NetworkConfig
 from peer.guidance import TOO_MANY_STEPS
 from peer.net.launch import wait_until
 from peer.net.node import ACCEPTED, Peer
 from peer.net.photos import features_message
-from peer.net.zenoh_config import free_port, make_config
 from peer.sources.base import ImageSource, SourcePhoto
 from protocol import keys, seal, session_key
+from simulations.scenario import Scenario, ScenarioConfig
+from simulations.scenario.data import real_photos
 from simulations.store_synth import make_scene
 from sofa_store import StoreConfig
 
@@ -52,9 +54,7 @@ class StillSource(ImageSource):
         return self.view
 
 
-def _seed_conf() -> tuple[str, object]:
-    seed = f"tcp/127.0.0.1:{free_port()}"
-    return seed, make_config("peer", [seed], [])
+ALONE = ScenarioConfig(observer=False)  # only the test's own peers in the session
 
 
 def _ready(p: Peer, n: int) -> None:
@@ -106,7 +106,7 @@ def _round(resp: Peer, asker: Peer, z, scene, r: int) -> dict:
     return out
 
 
-def test_a_look_does_not_block_ingest(shared_data) -> None:
+def test_a_look_does_not_block_ingest(shared_data, tmp_path) -> None:
     """A look request whose guidance setup runs while a burst of 100 photos arrives: the replica
     stores the burst at least half as fast as the same burst without a look (the mean of one
     just before and one just after, in the same test).
@@ -117,57 +117,55 @@ def test_a_look_does_not_block_ingest(shared_data) -> None:
     that blocked ingest during its setup would fail every round: the setup takes several times
     longer than the burst (asserted), so a blocked burst is stored at a small share of the rate.
     """
-    imgs = lund_photos(shared_data, list(range(12)))
+    imgs = real_photos("lund-door", range(12), 0.4, shared_data)
     scene = make_scene(n_photos=BURST, n_points=1500, max_features=300, seed=3)
-    seed, conf = _seed_conf()
     src = StillSource(imgs[:11], imgs[11], "l")
     rounds = []
-    with Peer(SESSION, SECRET, "resp", zconf=conf, source=src, net=QUIET_NET, store_config=QUIET_STORE) as resp:
+    with Scenario(tmp_path, ALONE, session=SESSION, secret=SECRET) as s:
+        resp = s.local("resp", db=":memory:", source=src, net=QUIET_NET, store_config=QUIET_STORE)
         resp.publish_source_photos()
         _ready(resp, 11)
-        z = raw_session(seed)
+        z = raw_session(s.seed_endpoint)
         try:
-            with Peer(SESSION, SECRET, "asker", zconf=make_config("peer", ["tcp/127.0.0.1:0"], [seed]),
-                      replica=False) as asker:
-                assert wait_until(lambda: "resp" in asker.present(), 20)
-                time.sleep(0.5)
-                for r in range(ROUNDS):
-                    m = _round(resp, asker, z, scene, r)
-                    assert m["setup_s"] > m["ingest_s"], "the burst was not ingested during the guidance setup"
-                    m["ratio"] = m["during"] / (0.5 * (m["before"] + m["after"]))
-                    rounds.append(m)
-                    if m["ratio"] >= 0.5:
-                        break
+            asker = s.local("asker", db=":memory:", replica=False)
+            assert wait_until(lambda: "resp" in asker.present(), 20)
+            time.sleep(0.5)
+            for r in range(ROUNDS):
+                m = _round(resp, asker, z, scene, r)
+                assert m["setup_s"] > m["ingest_s"], "the burst was not ingested during the guidance setup"
+                m["ratio"] = m["during"] / (0.5 * (m["before"] + m["after"]))
+                rounds.append(m)
+                if m["ratio"] >= 0.5:
+                    break
         finally:
             z.close()
     best = max(m["ratio"] for m in rounds)
     assert best >= 0.5, rounds
 
 
-def test_responder_uses_the_peers_guidance_config(shared_data) -> None:
+def test_responder_uses_the_peers_guidance_config(shared_data, tmp_path) -> None:
     """Two responders with the same camera answer the same look; the one whose GuidanceConfig
     allows no step beyond the first view ends with "too many steps", the other as a static camera."""
-    imgs = lund_photos(shared_data, [0, 1, 2, 3, 4], scale=0.25)
-    seed, conf = _seed_conf()
+    imgs = real_photos("lund-door", range(5), 0.25, shared_data)
     tight = replace(GuidanceConfig(), max_steps=0)
     # the camera shows the destination itself; the target at its top-left: found, not centred
     target = (0.15 * imgs[0].shape[1], 0.15 * imgs[0].shape[0])
-    with Peer(SESSION, SECRET, "ref", zconf=conf, source=StillSource(imgs[:2], imgs[0], "r"), net=QUIET_NET) as ref:
-        with Peer(SESSION, SECRET, "tight", zconf=make_config("peer", ["tcp/127.0.0.1:0"], [seed]),
-                  source=StillSource(imgs[2:], imgs[0], "t"), net=QUIET_NET, guidance=tight) as tp:
-            ref.publish_source_photos()
-            tp.publish_source_photos()
-            for p in (ref, tp):
-                _ready(p, 5)
-            with Peer(SESSION, SECRET, "asker", zconf=make_config("peer", ["tcp/127.0.0.1:0"], [seed]),
-                      replica=False) as asker:
-                assert wait_until(lambda: asker.present() >= {"ref", "tight"}, 20)
-                time.sleep(0.5)
-                h = asker.look("ref.r00", target=target)
-                assert h.wait(120), h.summary()
-                done = dict(h.done)
-                steps = {who: [u.state for u in ups] for who, ups in h.updates.items()}
-                h.close()
+    with Scenario(tmp_path, ALONE, session=SESSION, secret=SECRET) as s:
+        ref = s.local("ref", db=":memory:", source=StillSource(imgs[:2], imgs[0], "r"), net=QUIET_NET)
+        tp = s.local("tight", db=":memory:", source=StillSource(imgs[2:], imgs[0], "t"), net=QUIET_NET,
+                     guidance=tight)
+        ref.publish_source_photos()
+        tp.publish_source_photos()
+        for p in (ref, tp):
+            _ready(p, 5)
+        asker = s.local("asker", db=":memory:", replica=False)
+        assert wait_until(lambda: asker.present() >= {"ref", "tight"}, 20)
+        time.sleep(0.5)
+        h = asker.look("ref.r00", target=target)
+        assert h.wait(120), h.summary()
+        done = dict(h.done)
+        steps = {who: [u.state for u in ups] for who, ups in h.updates.items()}
+        h.close()
     print(f"\noutcomes: {({w: d.outcome for w, d in done.items()})}, updates: {steps}")
     for who in ("ref", "tight"):
         assert steps[who][0] == ACCEPTED and len(steps[who]) == 2, steps  # accepted, then the first step
