@@ -165,7 +165,7 @@ def run_crowd(
         # Look requests from the harness's observer (a bystander, no replica), one at a time.
         acc, step, answers, expected = [], [], 0, 0
         world = None if scene is None else make_world(scene, seed=seed)
-        wait_until(lambda: len(sc._present()) >= n_peers, 30)
+        wait_until(lambda: len(sc.present()) >= n_peers, 30)
         for k in range(looks):
             i = (k * 7) % n_peers
             own = photo_ids[i]
@@ -179,10 +179,11 @@ def run_crowd(
             except ScenarioError:
                 lk.handle.cancel("bench timeout")
             h = lk.handle
-            expected += len(h.expected)
-            acc += list(h.first_update_s.values())
-            step += list(h.first_step_s.values())
-            answers += len(h.done)
+            # responders: every peer present but the photo's owner (its answer is not awaited)
+            expected += len(lk.responders())
+            acc += [v for who, v in h.first_update_s.items() if who != lk.owner]
+            step += [v for who, v in h.first_step_s.items() if who != lk.owner]
+            answers += len(set(h.done) - {lk.owner})
         figures = sc.results()
         result["looks"] = looks
         result["answers"] = f"{answers}/{expected}"

@@ -477,6 +477,10 @@ class Scenario:
     def _member(self, peer_id: str) -> PeerProcess | LocalPeer:
         return self.locals[peer_id] if peer_id in self.locals else self.proc(peer_id)
 
+    def present(self) -> set[str]:
+        """Peers present in the session now (see _present)."""
+        return self._present()
+
     def _present(self) -> set[str]:
         """Peers present in the session: as the observer sees it, else as any running peer does."""
         if self._observer is not None:
