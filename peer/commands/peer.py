@@ -50,6 +50,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seats", type=int, default=None, help="--world: number of seats sharing the crowd photos")
     p.add_argument("--photos-per-peer", type=int, default=None, help="--world: photos this seat shares")
     p.add_argument("--seed", type=int, default=0, help="--world: world and user seed")
+    from peer.sources.options import add_camera_arguments  # --focal/--fov/--cameras/--colmap/--strict (light module)
+
+    add_camera_arguments(p)
     p.add_argument("--db", default=None, help="SQLite file of this peer's store (default: ./<id>.sqlite)")
     p.add_argument("--status", default=None, help="write a JSON status file here (updated as photos arrive)")
     p.add_argument("--duration", type=float, default=None, help="leave after this many seconds")
@@ -72,6 +75,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def make_source(args: argparse.Namespace) -> ImageSource:
     """The image source the options name (--photos, --video or --world and its seat options)."""
+    from peer.sources.options import camera_options
+
     return source_from_options(
         SourceOptions(
             photos=args.photos,
@@ -81,6 +86,7 @@ def make_source(args: argparse.Namespace) -> ImageSource:
             seats=args.seats,
             photos_per_seat=args.photos_per_peer,
             seed=args.seed,
+            **camera_options(args),
         )
     )
 

@@ -54,6 +54,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     i.add_argument("--db", required=True, help="SQLite store file")
     i.add_argument("--json", action="store_true", help="last stdout line: one JSON object of figures")
     i.set_defaults(func=cmd_info)
+    from peer.commands.store_export import register as register_export  # `store export` (light module)
+    register_export(ssub)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
 
@@ -81,17 +83,9 @@ def _progress(i: int, n: int, t0: float, label: str, enabled: bool) -> None:
 
 
 def _find_cameras(photos_dir: Path, given: str | None) -> dict[str, np.ndarray]:
-    cands = [Path(given)] if given else [photos_dir / "cameras.json", photos_dir.parent / "cameras.json"]
-    for c in cands:
-        if c.is_file():
-            try:
-                cams = json.loads(c.read_text())["cameras"]
-                return {name: np.asarray(v["K"], np.float64) for name, v in cams.items()}
-            except (KeyError, TypeError, json.JSONDecodeError) as exc:
-                raise ValueError(f"cannot read cameras file {c}: {exc}") from exc
-        if given:
-            raise FileNotFoundError(f"cameras file not found: {c}")
-    return {}
+    from peer.intrinsics.cameras_json import known_K  # the one cameras.json reader (peer --photos uses it too)
+
+    return known_K(photos_dir, given)
 
 
 def _figures(store: Store) -> dict:
