@@ -34,7 +34,11 @@ def test_read_and_find(tmp_path: Path) -> None:
     [
         ('{"cameras": {"a.jpg": {"K": [[1,0,0],[0,1,0],[0,0,1]]},\n}}', 2, "not valid JSON"),
         ('[1, 2]', 1, '"cameras"'),
-        ('{\n "cameras": {\n  "a.jpg": {"K": [[1,0,0],[0,1,0],[0,0,1]]},\n  "b.jpg": {"R": 1}\n }\n}', 4, "'b.jpg': entry has no K"),
+        (
+            '{\n "cameras": {\n  "a.jpg": {"K": [[1,0,0],[0,1,0],[0,0,1]]},\n  "b.jpg": {"R": 1}\n }\n}',
+            4,
+            "'b.jpg': entry has no K",
+        ),
         ('{"cameras": {\n"a.jpg": {"K": [[1,0],[0,1]]}}}', 2, "K must be 3x3"),
         ('{"cameras": {\n"a.jpg": {"K": [[1,0,0],[0,1,0],[0,0,1]], "R": [[1,0,0],[0,1,0],[0,0,1]]}}}', 2, "R and t"),
         ('{"cameras": {\n\n"a.jpg": {"K": [[1,0,0],[0,1,0],[0,0,1]], "width": -3}}}', 3, "width must be a positive"),

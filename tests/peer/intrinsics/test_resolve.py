@@ -75,7 +75,8 @@ def test_resized_copy_and_other_shape(tmp_path: Path, caplog) -> None:
     caplog.set_level(logging.WARNING)
     other = r.lookup(d / "b.jpg", 300, 300)  # another shape: the COLMAP model passed over, and EXIF (400x300)
     assert other is None
-    assert any("b.jpg: the COLMAP model is for 400x300, the image is 300x300: not used" in rec.getMessage() for rec in caplog.records)
+    want = "b.jpg: the COLMAP model is for 400x300, the image is 300x300: not used"
+    assert any(want in rec.getMessage() for rec in caplog.records)
 
 
 def test_bad_options_and_files(tmp_path: Path) -> None:
