@@ -111,6 +111,15 @@ class FolderSource(ImageSource):
             )
         if not out:
             raise ValueError(f"no readable images in {self.folder}")
+        no_k = sum(p.K is None for p in out)
+        if no_k:
+            log.warning(
+                "%d of %d photos in %s have no intrinsics K: answers give a direction, no turn in degrees "
+                "(give --fov DEG or --focal PX, a cameras.json or a COLMAP model)",
+                no_k,
+                len(out),
+                self.folder,
+            )
         return out
 
     def _live_view(self) -> tuple[Path, np.ndarray]:

@@ -88,6 +88,7 @@ def test_bad_file_is_skipped_with_one_warning(tmp_path: Path, caplog) -> None:
     assert sum("skipping p1.jpg: cannot decode image" in m for m in warned) == 1
     assert sum("skipping p9.jpg: image file is empty" in m for m in warned) == 1
     assert any(m.startswith("2 of 4 photos in") for m in warned)
+    assert any(m.startswith("2 of 2 photos in") and "have no intrinsics K" in m for m in warned)  # said once
     assert src.frame().shape == (60, 80, 3)  # the fixed view falls back to the last readable photo (p2)
     np.testing.assert_array_equal(src.frame(), cv2.imread(str(d / "p2.jpg")))
     with pytest.raises(ValueError, match=r"cannot decode image .*p1\.jpg.*--strict"):
