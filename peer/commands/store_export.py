@@ -60,20 +60,26 @@ def export_photos(db: str | Path) -> tuple[list[Any], list[str]]:
     return out, no_k
 
 
+def _n(k: int, word: str) -> str:
+    return f"{k} {word}" if k == 1 else f"{k} {word}s"
+
+
 def run(args: argparse.Namespace) -> int:
     from peer.intrinsics.colmap_write import write_colmap_text
 
     photos, no_k = export_photos(args.db)
     if not photos:
-        raise ValueError(f"no photo in {args.db} has intrinsics K: nothing to export ({len(no_k)} photos without K)")
+        raise ValueError(
+            f"no photo in {args.db} has intrinsics K: nothing to export ({_n(len(no_k), 'photo')} without K)"
+        )
     counts = write_colmap_text(args.colmap, photos)
     line = (
-        f"exported {counts['images']} photos to {args.colmap}: {counts['cameras']} cameras, "
+        f"exported {_n(counts['images'], 'photo')} to {args.colmap}: {_n(counts['cameras'], 'camera')}, "
         f"{counts['posed']} with pose, {counts['identity']} without (identity written)"
     )
     if no_k:
         shown = ", ".join(no_k[:5]) + (" ..." if len(no_k) > 5 else "")
-        line += f"; {len(no_k)} photos without K not exported: {shown}"
+        line += f"; {_n(len(no_k), 'photo')} without K not exported: {shown}"
     print(line)
     if args.json:
         print(

@@ -95,8 +95,9 @@ def _by_file_name(entries: dict[str, CameraInfo]) -> dict[str, CameraInfo]:
 class IntrinsicsResolver:
     """K (and pose) per photo of one folder, by the precedence in this module's docstring.
 
-    The folder's camera files are read once, here: a malformed file raises IntrinsicsError naming
-    the file and line; a file named in the options that does not exist raises FileNotFoundError."""
+    The folder's camera files are read once, here (none when --focal/--fov is given): a malformed
+    file raises IntrinsicsError naming the file and line; a file named in the options that does not
+    exist raises FileNotFoundError."""
 
     def __init__(
         self,
@@ -105,6 +106,10 @@ class IntrinsicsResolver:
         config: IntrinsicsConfig = IntrinsicsConfig(),
     ) -> None:
         self.photos_dir, self.options, self.config = Path(photos_dir), options, config
+        if options.focal_px is not None or options.fov_deg is not None:  # the option wins: no file is read
+            self.cameras_json_path = self.colmap_path = None
+            self._json, self._colmap = {}, {}
+            return
         cj = Path(options.cameras) if options.cameras else (find_cameras_json(photos_dir) if options.auto else None)
         if options.cameras and not cj.is_file():
             raise FileNotFoundError(f"cameras file not found: {cj}")

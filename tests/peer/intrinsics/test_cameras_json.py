@@ -33,7 +33,7 @@ def test_read_and_find(tmp_path: Path) -> None:
     "text, line, words",
     [
         ('{"cameras": {"a.jpg": {"K": [[1,0,0],[0,1,0],[0,0,1]]},\n}}', 2, "not valid JSON"),
-        ('[1, 2]', 1, '"cameras"'),
+        ("[1, 2]", 1, '"cameras"'),
         (
             '{\n "cameras": {\n  "a.jpg": {"K": [[1,0,0],[0,1,0],[0,0,1]]},\n  "b.jpg": {"R": 1}\n }\n}',
             4,

@@ -47,8 +47,11 @@ def test_35mm_equivalent(tmp_path: Path) -> None:
 @pytest.mark.parametrize("unit, per_mm", [(2, 1 / 25.4), (3, 0.1), (4, 1.0), (None, 1 / 25.4)])
 def test_focal_plane_resolution(tmp_path: Path, unit: int | None, per_mm: float) -> None:
     # 5.6 mm lens; sensor 250 px/mm across x, 240 px/mm across y (non-square on purpose)
-    tags = {"FocalLength": Q(56, 10), "FocalPlaneXResolution": Q(int(250 / per_mm * 100), 100),
-            "FocalPlaneYResolution": Q(int(240 / per_mm * 100), 100)}
+    tags = {
+        "FocalLength": Q(56, 10),
+        "FocalPlaneXResolution": Q(int(250 / per_mm * 100), 100),
+        "FocalPlaneYResolution": Q(int(240 / per_mm * 100), 100),
+    }
     if unit is not None:
         tags["FocalPlaneResolutionUnit"] = unit
     info = read_exif_intrinsics(_jpeg(tmp_path / "b.jpg", (320, 240), **tags))
@@ -57,8 +60,15 @@ def test_focal_plane_resolution(tmp_path: Path, unit: int | None, per_mm: float)
 
 def test_quarter_turn_swaps_size_and_axes(tmp_path: Path) -> None:
     """Orientation 6 (stored landscape, shown portrait): OpenCV decodes it turned, K must fit that."""
-    p = _jpeg(tmp_path / "c.jpg", (320, 240), orientation=6, FocalLength=Q(56, 10),
-              FocalPlaneXResolution=Q(250, 1), FocalPlaneYResolution=Q(240, 1), FocalPlaneResolutionUnit=4)
+    p = _jpeg(
+        tmp_path / "c.jpg",
+        (320, 240),
+        orientation=6,
+        FocalLength=Q(56, 10),
+        FocalPlaneXResolution=Q(250, 1),
+        FocalPlaneYResolution=Q(240, 1),
+        FocalPlaneResolutionUnit=4,
+    )
     h, w = cv2.imread(str(p)).shape[:2]
     assert (w, h) == (240, 320)
     info = read_exif_intrinsics(p)
@@ -68,8 +78,15 @@ def test_quarter_turn_swaps_size_and_axes(tmp_path: Path) -> None:
 
 def test_resized_copy_scales_focal_plane_resolution(tmp_path: Path) -> None:
     """A copy at half the size the camera wrote (PixelXDimension 640): half the focal length in px."""
-    p = _jpeg(tmp_path / "d.jpg", (320, 240), FocalLength=Q(4, 1), FocalPlaneXResolution=Q(200, 1),
-              FocalPlaneResolutionUnit=4, ExifImageWidth=640, ExifImageHeight=480)
+    p = _jpeg(
+        tmp_path / "d.jpg",
+        (320, 240),
+        FocalLength=Q(4, 1),
+        FocalPlaneXResolution=Q(200, 1),
+        FocalPlaneResolutionUnit=4,
+        ExifImageWidth=640,
+        ExifImageHeight=480,
+    )
     np.testing.assert_allclose(read_exif_intrinsics(p).K[0, 0], 4 * 200 / 2)
 
 

@@ -33,8 +33,11 @@ def _folder(tmp_path: Path) -> Path:
     for n in "abc":
         _photo(d / f"{n}.jpg", f35=28)
     _photo(d / "d.jpg")
-    (tmp_path / "cameras.json").write_text(json.dumps(
-        {"cameras": {"a.jpg": {"K": [[111.0, 0, 200], [0, 111, 150], [0, 0, 1]], "width": 400, "height": 300}}}))
+    (tmp_path / "cameras.json").write_text(
+        json.dumps(
+            {"cameras": {"a.jpg": {"K": [[111.0, 0, 200], [0, 111, 150], [0, 0, 1]], "width": 400, "height": 300}}}
+        )
+    )
     sparse = d / "sparse" / "0"
     sparse.mkdir(parents=True)
     (sparse / "cameras.txt").write_text("1 SIMPLE_RADIAL 400 300 222 200 150 0.01\n")
@@ -63,6 +66,8 @@ def test_precedence_and_one_log_line_per_photo(tmp_path: Path, caplog) -> None:
         info = r.lookup(d / f"{n}.jpg", 400, 300)
         assert info.source == "option" and info.K[0, 0] == pytest.approx(200.0) and info.R is None
     assert IntrinsicsResolver(d, IntrinsicsOptions(focal_px=321.0)).lookup(d / "a.jpg", 400, 300).K[0, 0] == 321.0
+    (tmp_path / "cameras.json").write_text("{ broken")  # with an option, no camera file is read
+    assert IntrinsicsResolver(d, IntrinsicsOptions(focal_px=321.0)).cameras_json_path is None
     # auto-detection off: only EXIF is left
     assert IntrinsicsResolver(d, IntrinsicsOptions(auto=False)).lookup(d / "a.jpg", 400, 300).source == "exif"
 

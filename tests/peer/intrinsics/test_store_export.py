@@ -58,7 +58,7 @@ def test_export_then_import_gives_the_same_k_and_poses(tmp_path: Path, capsys) -
     assert main(["store", "export", "--colmap", str(out), "--db", str(tmp_path / "s.db"), "--json"]) == 0
     printed = capsys.readouterr().out.strip().splitlines()
     assert printed[0].startswith(f"exported 3 photos to {out}: 2 cameras, 2 with pose, 1 without (identity written)")
-    assert printed[0].endswith("1 photos without K not exported: d")
+    assert printed[0].endswith("; 1 photo without K not exported: d")
     assert json.loads(printed[-1])["without_K"] == 1
     assert (out / "points3D.txt").read_text().count("\n") == 3  # header only: no points
     cams = (out / "cameras.txt").read_text()
