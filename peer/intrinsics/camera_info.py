@@ -9,7 +9,7 @@ lund-door; OpenCV's pixel-centre convention differs from COLMAP's by 0.5 px, ign
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -37,7 +37,6 @@ class CameraInfo:
     model: str = "PINHOLE"  # COLMAP camera model name of the source (distortion is not applied)
     distortion: tuple[float, ...] = ()  # the model's distortion parameters, kept for reference
     note: str = ""  # how K was made (for the per-photo log line), e.g. "35 mm equivalent 28 mm"
-    extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         K = np.asarray(self.K, np.float64)

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from peer.intrinsics.camera_info import CameraInfo, IntrinsicsError
+from peer.intrinsics.colmap_text import MODELS
 
 NO_PYCOLMAP = (
     "reading a COLMAP binary model (.bin) needs pycolmap: pip install 'havealook[sfm]' "
@@ -60,7 +61,5 @@ def read_colmap_binary(model_dir: str | Path) -> dict[str, CameraInfo]:
 
 def _pinhole_params(model: str) -> int:
     """How many leading PARAMS of a COLMAP model are focal lengths and principal point."""
-    from peer.intrinsics.colmap_text import MODELS
-
     spec = MODELS.get(model)
     return 3 if spec is None else max(spec.fx, spec.fy, spec.cx, spec.cy) + 1

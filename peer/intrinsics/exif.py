@@ -16,12 +16,15 @@ sensor's x and y resolutions.
 
 from __future__ import annotations
 
+import logging
 import math
 from pathlib import Path
 
 from PIL import ExifTags, Image, UnidentifiedImageError
 
 from peer.intrinsics.camera_info import CameraInfo, k_from_focal
+
+log = logging.getLogger("havealook.intrinsics")
 
 DIAGONAL_35MM = math.hypot(36.0, 24.0)  # mm, 43.27
 UNIT_MM = {1: 25.4, 2: 25.4, 3: 10.0, 4: 1.0, 5: 0.001}  # FocalPlaneResolutionUnit -> mm
@@ -47,7 +50,8 @@ def read_exif_intrinsics(path: str | Path) -> CameraInfo | None:
         with Image.open(p) as img:
             w, h = img.size
             exif = img.getexif()
-    except (OSError, UnidentifiedImageError, ValueError):  # not an image Pillow reads: no EXIF to use
+    except (OSError, UnidentifiedImageError, ValueError) as exc:  # not an image Pillow reads: no EXIF to use
+        log.debug("no EXIF from %s: %s", p, exc)
         return None
     sub = exif.get_ifd(ExifTags.IFD.Exif)
     turned = exif.get(_T.Orientation) in (5, 6, 7, 8)
