@@ -22,6 +22,10 @@ from sofa_store.features import DESCRIPTOR_DIM, Features
 IMAGE_SUFFIXES: tuple[str, ...] = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
 
 
+class NoFeatures(ValueError):
+    """A photo in which SIFT finds no keypoint (blank, featureless): it cannot be matched."""
+
+
 def read_image(path: str | os.PathLike) -> np.ndarray:
     """Read a photo as (H, W, 3) uint8 BGR.
 
@@ -38,6 +42,13 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
     if img is None or img.size == 0:
         raise ValueError(f"cannot decode image (corrupt or not an image): {p}")
     return img
+
+
+def require_features(features: Features, what: str) -> Features:
+    """``features`` when it holds at least one keypoint; NoFeatures naming ``what`` otherwise."""
+    if len(features) == 0:
+        raise NoFeatures(f"no features found in {what} (a blank or featureless image cannot be matched)")
+    return features
 
 
 def rootsift_uint8(desc: np.ndarray, scale: float = 510.0) -> np.ndarray:

@@ -16,14 +16,13 @@ import json
 import logging
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import cv2
-import numpy as np
+from peer.cli import UsageError
+from peer.commands import add_target_argument
 
-from peer.features import read_image
-from peer.guidance import GuidanceSession
-from peer.live.overlay import draw_overlay
-from sofa_store import Store
+if TYPE_CHECKING:
+    import numpy as np
 
 log = logging.getLogger(__name__)
 
@@ -33,50 +32,81 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--db", required=True, help="SOFA store (SQLite file from `havealook store build`)")
     p.add_argument("--initial", required=True, help="Bob's current view I0 (image file)")
     p.add_argument("--destination", required=True, help="Alice's view I_d (image file) or a store photo id")
-    p.add_argument("--target", default=None, help="target pixel X,Y in the destination (default: its centre)")
+    add_target_argument(p, "the destination")
     p.add_argument("--K", dest="K", default=None,
                    help="intrinsics of I0: fx,fy,cx,cy or 9 row-major numbers (gives rotation_deg)")
-    p.add_argument("--out", default=None, help="write the initial view with the overlay drawn to this image")
+    p.add_argument("--out", default=None, metavar="IMAGE",
+                   help="write the initial view with the overlay drawn to this image (.png, .jpg, ...)")
     p.add_argument("--json", action="store_true", help="last stdout line: the result as one JSON object")
     p.set_defaults(func=run)
 
 
-def parse_target(s: str | None) -> np.ndarray | None:
+def parse_target(s: str | tuple[float, float] | None) -> np.ndarray | None:
+    """--target as given (the (x, y) of peer.commands.target_type, or its "X,Y" text) -> (2,) px."""
+    import numpy as np  # here, not at the top: keeps `havealook --help` fast
+
     if s is None:
         return None
-    try:
-        v = np.array([float(x) for x in s.split(",")], float)
-    except ValueError:
-        raise ValueError(f"--target must be X,Y (two numbers), got {s!r}") from None
-    if v.shape != (2,) or not np.all(np.isfinite(v)):
-        raise ValueError(f"--target must be X,Y (two finite numbers), got {s!r}")
-    return v
+    if isinstance(s, str):
+        try:
+            from peer.commands import target_type
+
+            s = target_type(s)
+        except argparse.ArgumentTypeError as exc:
+            raise UsageError(f"--target: {exc}") from None
+    return np.array(s, float)
 
 
 def parse_K(s: str | None) -> np.ndarray | None:
+    """--K "fx,fy,cx,cy" or 9 row-major numbers -> (3, 3) intrinsics (px); UsageError otherwise."""
+    import numpy as np  # here, not at the top: keeps `havealook --help` fast
+
     if s is None:
         return None
     try:
         v = [float(x) for x in s.split(",")]
     except ValueError:
-        raise ValueError(f"--K must be fx,fy,cx,cy or 9 numbers, got {s!r}") from None
+        raise UsageError(f"--K must be fx,fy,cx,cy or 9 numbers, got {s!r}") from None
+    if not np.all(np.isfinite(v)):
+        raise UsageError(f"--K must be finite numbers, got {s!r}")
     if len(v) == 4:
         return np.array([[v[0], 0, v[2]], [0, v[1], v[3]], [0, 0, 1.0]])
     if len(v) == 9:
         return np.array(v, float).reshape(3, 3)
-    raise ValueError(f"--K must be fx,fy,cx,cy or 9 numbers, got {len(v)} numbers")
+    raise UsageError(f"--K must be fx,fy,cx,cy or 9 numbers, got {len(v)} numbers")
+
+
+def check_out(out: str | None) -> None:
+    """--out must name an image format OpenCV writes (checked before any work is done)."""
+    import cv2  # here, not at the top: keeps `havealook --help` fast
+
+    if out and not cv2.haveImageWriter(str(out)):
+        raise UsageError(f"--out {out}: no image writer for {Path(out).suffix or 'a name without suffix'!r} "
+                         "(use .png or .jpg)")
+
+
+def check_target(target: np.ndarray | None, width: int, height: int) -> None:
+    """The target pixel must lie in the destination photo (width x height px)."""
+    if target is not None and not (0 <= target[0] <= width and 0 <= target[1] <= height):
+        raise UsageError(f"--target {target[0]:g},{target[1]:g} lies outside the destination photo "
+                         f"({width}x{height} px; 0,0 is its top-left corner)")
 
 
 def draw_result(frame: np.ndarray, state, result) -> np.ndarray:
     """The overlay on a copy of the frame: peer.live's drawing of ``state`` (OverlayState), or a
     minimal one of ``result`` (StepResult) without a state."""
     if state is not None:
+        from peer.live.overlay import draw_overlay  # here, not at the top: keeps `havealook --help` fast
+
         return draw_overlay(frame, state)
     return draw_minimal(frame, result)
 
 
 def draw_minimal(frame: np.ndarray, result) -> np.ndarray:
     """Lines (inliers green, outliers red), a circle at the point or an arrow towards it."""
+    import cv2  # here, not at the top: keeps `havealook --help` fast
+    import numpy as np
+
     out = frame.copy() if frame.ndim == 3 else cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)
     h, w = out.shape[:2]
     for lines, colour in ((result.inlier_lines, (0, 200, 0)), (result.outlier_lines, (0, 0, 230))):
@@ -102,29 +132,51 @@ def draw_minimal(frame: np.ndarray, result) -> np.ndarray:
 
 
 def run(args: argparse.Namespace) -> int:
+    # heavy imports here, not at the top: they keep `havealook --help` fast
+    import cv2
+
+    from peer.features import extract_features, read_image, require_features
+    from peer.guidance import GuidanceSession
+    from sofa_store import Store
+
     db = Path(args.db)
     if not db.is_file():
         raise FileNotFoundError(f"store not found: {db} (build it with `havealook store build`)")
     target = parse_target(args.target)
     K = parse_K(args.K)
+    check_out(args.out)
     frame = read_image(args.initial)
     store = Store(str(db))
     try:
         if Path(args.destination).is_file():
             destination = read_image(args.destination)
+            check_target(target, destination.shape[1], destination.shape[0])
         elif args.destination in store.photo_ids():
             destination = args.destination
+            f = store.features(destination)
+            check_target(target, f.width, f.height)
         else:
             raise FileNotFoundError(f"destination is no image file and no store photo id: {args.destination}")
-        session = GuidanceSession(store, frame, K, destination, target)
+        try:
+            session = GuidanceSession(store, frame, K, destination, target)
+        except ValueError:
+            # a featureless view fails deep inside the matching; say what is wrong with the input
+            for what, img in (("--initial", frame), ("--destination", destination)):
+                if not isinstance(img, str):
+                    require_features(extract_features(img), f"{what} {getattr(args, what[2:])}")
+            raise
         r = session.step_result
         state = session.overlay_state()
     finally:
         store.close()
     if args.out:
         img = draw_result(frame, state, r)
-        if not cv2.imwrite(str(args.out), img):
-            raise ValueError(f"cannot write overlay image: {args.out}")
+        try:
+            ok = cv2.imwrite(str(args.out), img)
+        except cv2.error as exc:
+            raise OSError(f"cannot write overlay image {args.out}: {exc}") from None
+        if not ok:
+            raise OSError(f"cannot write overlay image: {args.out} (does its folder exist?)")
     d = r.to_json()
     d["setup_s"] = round(session.setup_s, 3)
     if r.point is None:

@@ -1,6 +1,6 @@
 """`havealook look`: ask the session "have a look at photo ID" and print the answers as they come.
 
-    havealook look --session S --secret K --photo ID [--target X Y] [--connect E] [--timeout T]
+    havealook look --session S --secret K --photo ID [--target X,Y] [--connect E] [--timeout T]
 
 ID is a global photo id "<peer>.<photo>". The asker keeps no replica; every peer with a camera
 runs guidance and streams its steps; a peer that cannot help says why. Exit 0 when every peer
@@ -17,11 +17,10 @@ import uuid
 from dataclasses import replace
 from pathlib import Path
 
+from peer.commands import add_target_argument
 from peer.commands.session_options import add_session_arguments, secret_of
 from peer.config import NetworkConfig
 from peer.net import zenoh_config
-from peer.net.node import Peer
-from protocol import GuidanceDone, keys
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -33,14 +32,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     add_session_arguments(p)
     p.add_argument("--photo", required=True, help='global photo id "<peer>.<photo>"')
-    p.add_argument(
-        "--target",
-        type=float,
-        nargs=2,
-        default=None,
-        metavar=("X", "Y"),
-        help="target pixel in that photo (default: its centre)",
-    )
+    add_target_argument(p, "that photo")
     p.add_argument("--timeout", type=float, default=NetworkConfig.look_timeout_s, help="seconds to wait")
     p.add_argument("--wait-peers", type=int, default=1, help="wait (up to 10 s) for this many peers first")
     p.add_argument("--out", default=None, help="write the overlay JPEGs here")
@@ -49,6 +41,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def describe(msg, t: float) -> str:
+    from protocol import GuidanceDone  # here, not at the top: keeps `havealook --help` fast
+
     if isinstance(msg, GuidanceDone):
         return (
             f"[{t:6.2f}s] {msg.responder}: done {msg.outcome} steps={msg.steps} "
@@ -63,6 +57,10 @@ def describe(msg, t: float) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    # here, not at the top: they keep `havealook --help` fast
+    from peer.net.node import Peer
+    from protocol import keys
+
     keys.split_global_photo_id(args.photo)
     secret = secret_of(args)
     net = replace(NetworkConfig(), keep_jpegs=False)

@@ -20,15 +20,15 @@ import threading
 import time
 import uuid
 from dataclasses import replace
+from typing import TYPE_CHECKING
 
 from peer.commands.session_options import add_session_arguments, secret_of
 from peer.config import FeatureConfig, GuidanceConfig, NetworkConfig
 from peer.net import zenoh_config
-from peer.net.node import Peer
 from peer.net.secret import SECRET_ENV
-from peer.sources.base import ImageSource
-from peer.sources.options import SourceOptions
-from peer.sources.options import make_source as source_from_options
+
+if TYPE_CHECKING:
+    from peer.sources.base import ImageSource
 
 __all__ = ["SECRET_ENV", "add_session_arguments", "guidance_config", "make_source", "register", "run", "secret_of"]
 
@@ -72,6 +72,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def make_source(args: argparse.Namespace) -> ImageSource:
     """The image source the options name (--photos, --video or --world and its seat options)."""
+    # here, not at the top: the sources import cv2/numpy, and this keeps `havealook --help` fast
+    from peer.sources.options import SourceOptions
+    from peer.sources.options import make_source as source_from_options
+
     return source_from_options(
         SourceOptions(
             photos=args.photos,
@@ -107,6 +111,8 @@ def guidance_config(overrides: list[str]) -> GuidanceConfig:
 
 
 def run(args: argparse.Namespace) -> int:
+    from peer.net.node import Peer  # here, not at the top: keeps `havealook --help` fast
+
     secret = secret_of(args)
     peer_id = args.peer_id or f"p{uuid.uuid4().hex[:8]}"
     net = replace(NetworkConfig(), keep_jpegs=not args.no_jpegs)

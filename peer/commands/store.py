@@ -1,12 +1,14 @@
 """`havealook store`: build a SOFA store from a folder of photos, or describe one.
 
-    havealook store build PHOTOS_DIR --db FILE [--json] [--max-features N] [--t-k T] [--cameras FILE]
+    havealook store build PHOTOS_DIR --db FILE [--json] [--max-features N] [--t-k T] [--cameras FILE] [--strict]
     havealook store info --db FILE [--json]
 
-``build`` extracts SIFT/RootSIFT features of every image in PHOTOS_DIR (progress bar on stderr),
-ingests them (photos already in the store with the same content are skipped), rebuilds the
-dictionary and ranks, and prints a summary. With --json the last stdout line is one JSON object:
-photos, features, words, multi_view_words, build_s (ingest + dictionary + ranks, excluding
+``build`` skips the photos already in the store (same file content: nothing extracted again),
+extracts SIFT/RootSIFT features of the others (a progress bar on stderr), ingests them, rebuilds
+the dictionary and ranks when something was added, and prints a summary. A file that is no image,
+cannot be decoded or has no features is skipped with a warning line (--strict: stop with an error
+instead). With --json the last stdout line is one JSON object: photos, features, words,
+multi_view_words, added, already_stored, skipped, build_s (ingest + dictionary + ranks, excluding
 feature extraction), extract_s, kendall_x, kendall_y and more store figures. If a cameras.json
 (../shared/data format) lies in PHOTOS_DIR or its parent (or is given with --cameras), each
 photo's intrinsics K are stored with it (only K: R and t are never used by the store).
@@ -14,27 +16,28 @@ photo's intrinsics K are stored with it (only K: R and t are never used by the s
 
 from __future__ import annotations
 
-import os
+import argparse
+import dataclasses
+import hashlib
+import json
+import math
+import re
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING
 
-# numpy's OpenBLAS threads spin against each other on a busy 2-core machine (lsqr's vector norms
-# became 100x slower in measurements here); one BLAS thread per process unless the user says so.
-# This module is the first command module peer.cli imports, before anything imports numpy.
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+from peer import logs, progress
+from peer.config import FeatureConfig
 
-import argparse  # noqa: E402
-import dataclasses  # noqa: E402
-import json  # noqa: E402
-import math  # noqa: E402
-import re  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
+if TYPE_CHECKING:
+    import numpy as np
 
-import numpy as np  # noqa: E402
+    from sofa_store import Store
 
-from peer.config import FeatureConfig  # noqa: E402
-from peer.features import IMAGE_SUFFIXES, extract_features, read_image  # noqa: E402
-from sofa_store import Store, StoreConfig  # noqa: E402
+# the same list as peer.features.IMAGE_SUFFIXES (checked by a test), here so that listing a folder
+# needs no cv2/numpy import
+IMAGE_SUFFIXES: tuple[str, ...] = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
+log = logs.status("store")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -44,14 +47,22 @@ def register(sub: argparse._SubParsersAction) -> None:
     b.add_argument("photos_dir", metavar="PHOTOS_DIR", help="folder of images (jpg, png, ...)")
     b.add_argument("--db", required=True, help="SQLite store file (created if missing, else extended)")
     b.add_argument("--json", action="store_true", help="last stdout line: one JSON object of figures")
-    b.add_argument("--max-features", type=int, default=FeatureConfig().max_features, help="SIFT features per photo")
-    b.add_argument("--t-k", type=float, default=StoreConfig().t_k, help="dictionary size factor t_k (k = t_k * w)")
-    b.add_argument("--aggregator", choices=("lsq", "markov"), default=StoreConfig().aggregator)
-    b.add_argument("--cameras", default=None, help="cameras.json with K per file name (default: auto-detect)")
-    b.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    b.add_argument("--max-features", type=int, default=FeatureConfig.max_features, metavar="N",
+                   help="SIFT features per photo (peer.config.FeatureConfig.max_features)")
+    # None: sofa_store's StoreConfig default (importing sofa_store here would make --help slow)
+    b.add_argument("--t-k", type=float, default=None, metavar="T",
+                   help="dictionary size factor t_k, k = t_k * w (default: StoreConfig.t_k, 0.9 in the paper)")
+    b.add_argument("--aggregator", choices=("lsq", "markov"), default=None,
+                   help="SOFA rank aggregation: lsq (sparse least squares) or markov (the paper's chain) "
+                   "(default: StoreConfig.aggregator)")
+    b.add_argument("--cameras", default=None, metavar="FILE",
+                   help="cameras.json with K per file name (default: PHOTOS_DIR/cameras.json or ../cameras.json)")
+    b.add_argument("--strict", action="store_true",
+                   help="stop at the first bad file (no image, undecodable, no features) instead of skipping it")
+    b.add_argument("--no-progress", action="store_true", help="no progress bar on stderr (also with -q)")
     b.set_defaults(func=cmd_build)
     i = ssub.add_parser("info", help="figures of an existing store")
-    i.add_argument("--db", required=True, help="SQLite store file")
+    i.add_argument("--db", required=True, help="SQLite store file (from `havealook store build`)")
     i.add_argument("--json", action="store_true", help="last stdout line: one JSON object of figures")
     i.set_defaults(func=cmd_info)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
@@ -66,21 +77,9 @@ def photo_id_from_name(name: str) -> str:
     return pid
 
 
-def _progress(i: int, n: int, t0: float, label: str, enabled: bool) -> None:
-    if not enabled:
-        return
-    width = 30
-    done = int(width * i / max(n, 1))
-    el = time.perf_counter() - t0
-    eta = el / i * (n - i) if i else float("nan")
-    eta_s = f"{eta:5.1f}s" if math.isfinite(eta) else "  ?  "
-    sys.stderr.write(f"\r{label} [{'#' * done}{'.' * (width - done)}] {i}/{n} {el:5.1f}s eta {eta_s}")
-    if i >= n:
-        sys.stderr.write("\n")
-    sys.stderr.flush()
-
-
 def _find_cameras(photos_dir: Path, given: str | None) -> dict[str, np.ndarray]:
+    import numpy as np  # here, not at the top: keeps `havealook --help` fast
+
     cands = [Path(given)] if given else [photos_dir / "cameras.json", photos_dir.parent / "cameras.json"]
     for c in cands:
         if c.is_file():
@@ -95,11 +94,45 @@ def _find_cameras(photos_dir: Path, given: str | None) -> dict[str, np.ndarray]:
 
 
 def _figures(store: Store) -> dict:
+    """The store's figures with non-finite floats as None (valid JSON)."""
     st = store.stats()
     return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in st.items()}
 
 
+def file_digest(path: Path) -> str:
+    """SHA-256 of a file's bytes (hex): a photo file already stored is known before extraction."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _stored_already(store: Store, stored: set[str], pid: str, name: str, sha: str) -> bool | None:
+    """True: this file is stored under ``pid`` (same SHA-256, or a store built before the SHA was
+    kept that holds ``pid`` from the same file name); None: ``pid`` is free; False: ``pid`` holds
+    another file's photo."""
+    if pid not in stored:
+        return None
+    meta = store.photo_meta(pid) or {}
+    if "sha256" in meta:
+        return meta["sha256"] == sha
+    return meta.get("file", name) == name
+
+
+def _skip(args: argparse.Namespace, name: str, reason: str, skipped: list[dict]) -> None:
+    """A bad file: a warning line and on to the next one (--strict: stop with the error)."""
+    if args.strict:
+        raise ValueError(f"{name}: {reason} (without --strict such a file is skipped)")
+    log.warning("skipped %s: %s", name, reason)
+    skipped.append({"file": name, "reason": reason})
+
+
 def cmd_build(args: argparse.Namespace) -> int:
+    # heavy imports here, not at the top: they keep `havealook --help` fast
+    from peer.features import extract_features, read_image
+    from sofa_store import Store, StoreConfig
+
     photos_dir = Path(args.photos_dir)
     if not photos_dir.is_dir():
         raise FileNotFoundError(f"photo folder not found: {photos_dir}")
@@ -110,30 +143,57 @@ def cmd_build(args: argparse.Namespace) -> int:
     dup = {i for i in ids if ids.count(i) > 1}
     if dup:
         raise ValueError(f"file names give the same photo id: {sorted(dup)}")
+    if args.max_features < 1:
+        raise ValueError(f"--max-features must be at least 1, got {args.max_features}")
     Ks = _find_cameras(photos_dir, args.cameras)
     fcfg = dataclasses.replace(FeatureConfig(), max_features=args.max_features)
-    show = not args.no_progress
-    t0 = time.perf_counter()
-    c0 = time.process_time()
-    feats = []
-    for n, f in enumerate(files):
-        _progress(n, len(files), t0, "features", show)
-        feats.append(extract_features(read_image(f), fcfg))
-    _progress(len(files), len(files), t0, "features", show)
-    extract_s = time.perf_counter() - t0
-    extract_cpu_s = time.process_time() - c0
-    empty = [f.name for f, ft in zip(files, feats, strict=True) if len(ft) == 0]
-    if empty:
-        raise ValueError(f"no features found in: {', '.join(empty)}")
+    base = StoreConfig()
+    cfg = dataclasses.replace(base, t_k=base.t_k if args.t_k is None else args.t_k,
+                              aggregator=args.aggregator or base.aggregator)
+    show = not args.no_progress and args.verbosity >= 0
+    skipped: list[dict] = []
     # ingest everything first, then one rebuild (a build-as-you-go would rebuild repeatedly)
-    cfg = StoreConfig(t_k=args.t_k, aggregator=args.aggregator)
-    t1 = time.perf_counter()
-    c1 = time.process_time()
     store = Store(args.db, dataclasses.replace(cfg, min_photos_to_build=10**9, auto_rebuild=False))
     try:
+        todo = []
+        already = 0
+        stored = set(store.photo_ids())
+        for f, pid in zip(files, ids, strict=True):
+            sha = file_digest(f)
+            known = _stored_already(store, stored, pid, f.name, sha)
+            if known:
+                already += 1
+            elif known is False:
+                _skip(args, f.name, f"photo id {pid!r} is already stored from another file", skipped)
+            else:
+                todo.append((f, pid, sha))
+        if already:
+            log.info("%d of %d photos already stored in %s: not extracted again", already, len(files), args.db)
+        t0 = time.perf_counter()
+        c0 = time.process_time()
+        feats = []
+        for f, pid, sha in progress.bar(todo, desc="features", enabled=show and bool(todo)):
+            try:
+                ft = extract_features(read_image(f), fcfg)
+            except (OSError, ValueError) as exc:  # not an image, truncated, too small
+                _skip(args, f.name, str(exc), skipped)
+                continue
+            if len(ft) == 0:
+                _skip(args, f.name, "no features found (a blank or featureless image)", skipped)
+                continue
+            feats.append((f, pid, sha, ft))
+        extract_s = time.perf_counter() - t0
+        extract_cpu_s = time.process_time() - c0
+        if not feats and not stored:
+            raise ValueError(f"no usable photos in {photos_dir} ({len(skipped)} skipped)")
+        t1 = time.perf_counter()
+        c1 = time.process_time()
         added = 0
-        for f, pid, ft in zip(files, ids, feats, strict=True):
-            added += store.add_photo(pid, ft, K=Ks.get(f.name), meta={"file": f.name})
+        for f, pid, sha, ft in feats:
+            try:
+                added += store.add_photo(pid, ft, K=Ks.get(f.name), meta={"file": f.name, "sha256": sha})
+            except ValueError as exc:  # same id with other content, bad K
+                _skip(args, f.name, str(exc), skipped)
         store.config = cfg
         if added or store.tree is None:
             store.rebuild()
@@ -146,6 +206,8 @@ def cmd_build(args: argparse.Namespace) -> int:
     fig.update(
         {
             "added": added,
+            "already_stored": already,
+            "skipped": skipped,
             "build_s": round(build_s, 3),
             "extract_s": round(extract_s, 3),
             "build_cpu_s": round(build_cpu_s, 3),
@@ -154,8 +216,9 @@ def cmd_build(args: argparse.Namespace) -> int:
         }
     )
     print(
-        f"store {args.db}: {fig['photos']} photos, {fig['features']} features, "
-        f"{fig['multi_view_words']} multi-view words, Kendall x {fig['kendall_x']} y {fig['kendall_y']}; "
+        f"store {args.db}: {fig['photos']} photos ({added} added, {already} already stored, {len(skipped)} "
+        f"skipped), {fig['features']} features, {fig['multi_view_words']} multi-view words, "
+        f"Kendall x {_num(fig['kendall_x'])} y {_num(fig['kendall_y'])}; "
         f"extract {extract_s:.1f} s, build {build_s:.1f} s"
     )
     if args.json:
@@ -163,7 +226,13 @@ def cmd_build(args: argparse.Namespace) -> int:
     return 0
 
 
+def _num(v: float | None) -> str:
+    return "-" if v is None else f"{v:.4f}"
+
+
 def cmd_info(args: argparse.Namespace) -> int:
+    from sofa_store import Store  # here, not at the top: keeps `havealook --help` fast
+
     if not Path(args.db).is_file():
         raise FileNotFoundError(f"store file not found: {args.db}")
     store = Store(args.db)
@@ -176,7 +245,7 @@ def cmd_info(args: argparse.Namespace) -> int:
         store.close()
     print(
         f"store {args.db}: {fig['photos']} photos, {fig['features']} features, {fig['words']} words, "
-        f"{fig['multi_view_words']} multi-view words, Kendall x {fig['kendall_x']} y {fig['kendall_y']}"
+        f"{fig['multi_view_words']} multi-view words, Kendall x {_num(fig['kendall_x'])} y {_num(fig['kendall_y'])}"
     )
     if args.json:
         print(json.dumps(fig, sort_keys=True))

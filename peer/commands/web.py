@@ -21,16 +21,11 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-import segno
-
 from peer.commands.peer import guidance_config
 from peer.commands.session_options import add_session_arguments, secret_of
 from peer.config import NetworkConfig
 from peer.net import zenoh_config
-from peer.sources.options import SourceOptions, make_source
-from peer.web.cert import ensure_certificate
 from peer.web.config import WebConfig
-from peer.web.gateway import Gateway
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -64,6 +59,13 @@ def parse_http(text: str) -> tuple[str, int]:
 
 
 def run(args: argparse.Namespace) -> int:
+    # heavy imports here, not at the top: they keep `havealook --help` fast
+    import segno
+
+    from peer.sources.options import SourceOptions, make_source
+    from peer.web.cert import ensure_certificate
+    from peer.web.gateway import Gateway
+
     secret = secret_of(args)
     host, port = parse_http(args.http)
     if args.plain_http and host not in ("127.0.0.1", "localhost", "::1"):

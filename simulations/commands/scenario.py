@@ -12,6 +12,10 @@ import logging
 import sys
 from pathlib import Path
 
+from peer import logs
+
+log = logs.status("scenario")
+
 # `havealook` loads this module for every command: run() imports the harness only when chosen.
 
 
@@ -26,7 +30,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     r = ssub.add_parser("run", help="run one scenario file")
     r.add_argument("file", metavar="FILE", help="scenario file (.toml)")
     r.add_argument("--out", default=None, help="peers' files and the report (default out/scenarios/<file stem>)")
-    r.add_argument("--quiet", action="store_true", help="do not print the timeline as it happens")
+    # -q (every command's): do not print the timeline as it happens
     r.add_argument("--json", action="store_true", help="print the results as one JSON object on the last line")
     r.set_defaults(func=run)
 
@@ -36,7 +40,7 @@ def run(args: argparse.Namespace) -> int:
 
     # The harness's own observer (a bystander peer) logs every message a hostile member sends it;
     # the peers' logs and status files keep those figures: here they would drown the timeline.
-    if not getattr(args, "verbose", 0):
+    if not getattr(args, "verbose", 0):  # set by peer.cli from -v/-q
         logging.getLogger("havealook.peer").setLevel(logging.ERROR)
     path = Path(args.file)
     if not path.is_file():
@@ -44,8 +48,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("out") / "scenarios" / path.stem
 
     def say(m: str) -> None:
-        if not args.quiet:
-            print(m, file=sys.stderr, flush=True)
+        log.info("%s", m)  # the timeline, as status lines on stderr (-q: none)
 
     r = run_scenario_file(path, out, say=say)
     verdict = "pass" if r["passed"] else "FAIL: " + "; ".join(r["failed"])
@@ -57,15 +60,9 @@ def run(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """`python -m simulations.commands.scenario run FILE` (the same as `havealook scenario run FILE`)."""
-    parser = argparse.ArgumentParser(prog="havealook")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    register(sub)
-    args = parser.parse_args(["scenario", *(sys.argv[1:] if argv is None else argv)])
-    try:
-        return int(args.func(args))
-    except (FileNotFoundError, ValueError) as exc:
-        print(f"havealook scenario: error: {exc}", file=sys.stderr)
-        return 1
+    from peer.cli import main as cli_main  # the same options, errors and logs as `havealook`
+
+    return cli_main(["scenario", *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":

@@ -1,25 +1,28 @@
 """`havealook world ...`: render a synthetic crowd's photos, make contact sheets.
 
-    havealook world render --scene urban1 [--seed S] [--photos N] --out DIR [--sheet]
-    havealook world sheet DIR [--out PNG]
-    havealook world list
+    havealook world render --scene urban1 [--seed S] [--photos N] --out DIR [--sheet] [--json]
+    havealook world sheet DIR [--out PNG] [--json]
+    havealook world list [--json]
 
 `render` writes DIR/images/NNNN.jpg and DIR/cameras.json in the convention of ../shared/data
-(x_pix ~ K (R X + t), R, t world-to-camera), progress on stderr.
+(x_pix ~ K (R X + t), R, t world-to-camera), progress on stderr (none with -q). With --json the
+last stdout line is one JSON object (render: out, scene, seed, photos, sheet; sheet: sheet;
+list: scenes, name -> photo count).
 """
 
 from __future__ import annotations
 
+import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
-import cv2
-import numpy as np
+from peer import logs
 
-# `havealook` loads this module for every command: the world code (scenes, textures, renderer) is
-# imported by the functions that render, only when a world command runs.
+# `havealook` loads this module for every command: cv2, numpy and the world code (scenes,
+# textures, renderer) are imported by the functions that render, only when a world command runs.
+
+log = logs.status("world")
 
 CONVENTION = (
     "x_pix ~ K (R X_world + t); R,t world-to-camera; principal point in pixel coords of the stored image"
@@ -27,7 +30,8 @@ CONVENTION = (
 
 
 def write_photo_set(scene: str, seed: int, photos: int | None, out: Path, quiet: bool = False) -> Path:
-    """Render the first `photos` crowd photos of scene/seed into out (images/ + cameras.json)."""
+    """Render the first `photos` crowd photos of scene/seed into out (images/ + cameras.json);
+    progress as status log lines unless ``quiet``."""
     from simulations.world import SCENES, make_world
 
     if scene not in SCENES:
@@ -37,7 +41,7 @@ def write_photo_set(scene: str, seed: int, photos: int | None, out: Path, quiet:
         raise ValueError(f"--photos must be between 1 and {SCENES[scene]} for {scene}, got {n}")
     t0 = time.perf_counter()
     if not quiet:
-        print(f"building world {scene} (seed {seed}) ...", file=sys.stderr, flush=True)
+        log.info("building world %s (seed %d) ...", scene, seed)
     w = make_world(scene, seed)
     img_dir = out / "images"
     img_dir.mkdir(parents=True, exist_ok=True)
@@ -50,7 +54,7 @@ def write_photo_set(scene: str, seed: int, photos: int | None, out: Path, quiet:
         cams[name] = cam.to_json()
         if not quiet and (i + 1 == n or (i + 1) % 10 == 0 or i < 3):
             dt = (time.perf_counter() - t1) / (i + 1)
-            print(f"  rendered {i + 1}/{n} photos ({dt:.2f} s each)", file=sys.stderr, flush=True)
+            log.info("rendered %d/%d photos (%.2f s each)", i + 1, n, dt)
     meta = {
         "convention": CONVENTION,
         "image_dir": "images",
@@ -59,9 +63,7 @@ def write_photo_set(scene: str, seed: int, photos: int | None, out: Path, quiet:
     }
     (out / "cameras.json").write_text(json.dumps(meta, indent=1))
     if not quiet:
-        print(
-            f"wrote {n} photos and cameras.json to {out} in {time.perf_counter() - t0:.1f} s", file=sys.stderr
-        )
+        log.info("wrote %d photos and cameras.json to %s in %.1f s", n, out, time.perf_counter() - t0)
     return out
 
 
@@ -69,7 +71,12 @@ def contact_sheet(
     folder: Path, out: Path | None = None, cols: int = 6, thumb_w: int = 320, max_photos: int = 48
 ) -> Path:
     """A PNG grid of the photos of a folder with cameras.json (or images/*.jpg), labelled by name."""
+    import cv2  # here, not at the top: keeps `havealook --help` fast
+    import numpy as np
+
     folder = Path(folder)
+    if not folder.is_dir():
+        raise FileNotFoundError(f"folder not found: {folder}")
     meta_path = folder / "cameras.json"
     if meta_path.is_file():
         meta = json.loads(meta_path.read_text())
@@ -106,45 +113,60 @@ def contact_sheet(
     return out
 
 
-def _render(args) -> int:
+def _render(args: argparse.Namespace) -> int:
     out = Path(args.out)
-    write_photo_set(args.scene, args.seed, args.photos, out, quiet=args.quiet)
+    write_photo_set(args.scene, args.seed, args.photos, out, quiet=args.verbosity < 0)
+    sheet = None
     if args.sheet:
-        path = contact_sheet(out)
-        print(f"contact sheet: {path}", file=sys.stderr)
+        sheet = contact_sheet(out)
+        log.info("contact sheet: %s", sheet)
     print(str(out))
+    if args.json:
+        n = len(json.loads((out / "cameras.json").read_text())["cameras"])
+        print(json.dumps({"out": str(out), "scene": args.scene, "seed": args.seed, "photos": n,
+                          "sheet": None if sheet is None else str(sheet)}))
     return 0
 
 
-def _sheet(args) -> int:
+def _sheet(args: argparse.Namespace) -> int:
     path = contact_sheet(Path(args.folder), None if args.out is None else Path(args.out))
     print(str(path))
+    if args.json:
+        print(json.dumps({"sheet": str(path)}))
     return 0
 
 
-def _list(args) -> int:
+def _list(args: argparse.Namespace) -> int:
     from simulations.world import SCENES
 
-    for name, n in SCENES.items():
-        print(f"{name}\t{n} photos")
+    if not args.json:
+        for name, n in SCENES.items():
+            print(f"{name}\t{n} photos")
+    else:
+        print(json.dumps({"scenes": dict(SCENES)}))
     return 0
+
+
+JSON_HELP = "last stdout line: one JSON object of the result"
 
 
 def register(sub) -> None:
     p = sub.add_parser("world", help="synthetic worlds with ground truth: render a crowd's photos")
     wsub = p.add_subparsers(dest="world_command", metavar="ACTION")
     r = wsub.add_parser("render", help="render a scene's crowd photos as JPEG + cameras.json")
-    r.add_argument("--scene", required=True, help="urban1..3 or park1..3")
-    r.add_argument("--seed", type=int, default=0, help="world seed (default 0)")
+    r.add_argument("--scene", required=True, help="urban1..3 or park1..3 (`havealook world list`)")
+    r.add_argument("--seed", type=int, default=0, help="world seed")
     r.add_argument("--photos", type=int, default=None, help="number of photos (default: the scene's crowd)")
     r.add_argument("--out", required=True, help="output folder (images/ and cameras.json)")
     r.add_argument("--sheet", action="store_true", help="also write OUT/sheet.png, a contact sheet")
-    r.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    r.add_argument("--json", action="store_true", help=JSON_HELP)
     r.set_defaults(func=_render)
     s = wsub.add_parser("sheet", help="contact sheet PNG of a folder with cameras.json")
-    s.add_argument("folder")
+    s.add_argument("folder", metavar="FOLDER", help="folder with cameras.json (or images/*.jpg)")
     s.add_argument("--out", default=None, help="PNG path (default FOLDER/sheet.png)")
+    s.add_argument("--json", action="store_true", help=JSON_HELP)
     s.set_defaults(func=_sheet)
     ls = wsub.add_parser("list", help="list the scenes and their photo counts")
+    ls.add_argument("--json", action="store_true", help=JSON_HELP)
     ls.set_defaults(func=_list)
-    p.set_defaults(func=lambda args: p.print_help() or 2)
+    p.set_defaults(func=lambda args: p.print_help() or 2)  # no action given
