@@ -29,6 +29,18 @@ def _is_terminal() -> bool:
         return False
 
 
+def _size() -> tuple[int, int]:
+    """The terminal's (columns, lines); a pty that reports 0 x 0, as a fresh one does: 80 x 24
+    (tqdm would draw nothing)."""
+    import os
+
+    try:
+        size = os.get_terminal_size(sys.stderr.fileno())
+        return size.columns or 80, size.lines or 24
+    except (OSError, ValueError, AttributeError):
+        return 80, 24
+
+
 def _lines(items: Iterable[T], desc: str, total: int | None, unit: str) -> Iterator[T]:
     import logging
     import time
@@ -59,7 +71,9 @@ def bar(items: Iterable[T], *, desc: str, total: int | None = None, unit: str = 
         return
     from tqdm import tqdm  # imported here: keeps `havealook --help` fast
 
-    b = tqdm(items, desc=desc, total=total, unit=unit, file=sys.stderr, dynamic_ncols=True, leave=True)
+    cols, rows = _size()
+
+    b = tqdm(items, desc=desc, total=total, unit=unit, file=sys.stderr, ncols=cols, nrows=rows, leave=True)
     _open.append(b)
     try:
         yield from b

@@ -25,4 +25,5 @@ def target_type(text: str) -> tuple[float, float]:
 def add_target_argument(p: argparse.ArgumentParser, what: str = "the destination") -> None:
     """The one ``--target X,Y`` option of every command that takes a target pixel."""
     p.add_argument("--target", type=target_type, default=None, metavar="X,Y",
-                   help=f"target pixel in {what}, px from its top-left corner (default: its centre)")
+                   help=f"target pixel in {what}, px from its top-left corner (default: its centre; a negative "
+                   "value needs the = form: --target=-5,10)")
