@@ -13,7 +13,10 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class FeatureConfig:
-    max_features: int = 4000  # SIFT keypoints kept per photo (strongest first); herz-jesus gives ~3.8k
+    # THE default of features per photo (SIFT keypoints kept, strongest first) for every command:
+    # store build, peer, web, guide's views, and demo/crowd. herz-jesus gives ~3.8k; guide's measured
+    # accuracy on the real photo sets (lund-door ~1% of the width) is with this value.
+    max_features: int = 4000
     contrast_threshold: float = 0.04  # OpenCV SIFT contrastThreshold (lower -> more, weaker keypoints)
     edge_threshold: float = 10.0  # OpenCV SIFT edgeThreshold (higher -> keeps more edge-like keypoints)
     sigma: float = 1.6  # OpenCV SIFT Gaussian sigma of octave 0

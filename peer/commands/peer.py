@@ -53,7 +53,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--db", default=None, help="SQLite file of this peer's store (default: ./<id>.sqlite)")
     p.add_argument("--status", default=None, help="write a JSON status file here (updated as photos arrive)")
     p.add_argument("--duration", type=float, default=None, help="leave after this many seconds")
-    p.add_argument("--max-features", type=int, default=None, help="SIFT features per own photo (default: config)")
+    p.add_argument("--max-features", type=int, default=FeatureConfig.max_features, metavar="N",
+                   help="SIFT features per own photo (peer.config.FeatureConfig.max_features)")
     p.add_argument(
         "--guidance",
         action="append",

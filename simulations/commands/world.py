@@ -1,6 +1,6 @@
 """`havealook world ...`: render a synthetic crowd's photos, make contact sheets.
 
-    havealook world render --scene urban1 [--seed S] [--photos N] --out DIR [--sheet] [--json]
+    havealook world render --scene urban1 [--seed S] [--count N] --out DIR [--sheet] [--json]
     havealook world sheet DIR [--out PNG] [--json]
     havealook world list [--json]
 
@@ -38,7 +38,7 @@ def write_photo_set(scene: str, seed: int, photos: int | None, out: Path, quiet:
         raise ValueError(f"unknown scene {scene!r}; known scenes: {', '.join(SCENES)}")
     n = SCENES[scene] if photos is None else int(photos)
     if not 1 <= n <= SCENES[scene]:
-        raise ValueError(f"--photos must be between 1 and {SCENES[scene]} for {scene}, got {n}")
+        raise ValueError(f"--count must be between 1 and {SCENES[scene]} for {scene}, got {n}")
     t0 = time.perf_counter()
     if not quiet:
         log.info("building world %s (seed %d) ...", scene, seed)
@@ -115,7 +115,7 @@ def contact_sheet(
 
 def _render(args: argparse.Namespace) -> int:
     out = Path(args.out)
-    write_photo_set(args.scene, args.seed, args.photos, out, quiet=args.verbosity < 0)
+    write_photo_set(args.scene, args.seed, args.count, out, quiet=args.verbosity < 0)
     sheet = None
     if args.sheet:
         sheet = contact_sheet(out)
@@ -156,7 +156,10 @@ def register(sub) -> None:
     r = wsub.add_parser("render", help="render a scene's crowd photos as JPEG + cameras.json")
     r.add_argument("--scene", required=True, help="urban1..3 or park1..3 (`havealook world list`)")
     r.add_argument("--seed", type=int, default=0, help="world seed")
-    r.add_argument("--photos", type=int, default=None, help="number of photos (default: the scene's crowd)")
+    r.add_argument("--count", type=int, default=None, metavar="N",
+                   help="render the first N photos of the crowd (default: all of the scene's crowd)")
+    # the old spelling: --photos names a folder in `peer`/`web`, so a count is --count here
+    r.add_argument("--photos", type=int, dest="count", help=argparse.SUPPRESS)
     r.add_argument("--out", required=True, help="output folder (images/ and cameras.json)")
     r.add_argument("--sheet", action="store_true", help="also write OUT/sheet.png, a contact sheet")
     r.add_argument("--json", action="store_true", help=JSON_HELP)

@@ -180,7 +180,8 @@ def test_progress_bar_on_a_terminal_keeps_warnings_on_their_own_line(tmp_path):
     shown = _visible_lines(b"".join(chunks).decode(errors="replace"))
     assert any(re.match(r"features: +\d+%\|", ln) for ln in shown), shown  # tqdm's bar
     warn = [ln for ln in shown if "WARNING" in ln]
-    assert len(warn) == 1 and re.match(r"^\d{4}-\d\d-\d\d \S+ WARNING havealook.cli.store: skipped view 1b.jpg", warn[0])
+    assert len(warn) == 1
+    assert re.match(r"^\d{4}-\d\d-\d\d \S+ WARNING havealook.cli.store: skipped view 1b.jpg", warn[0])
     assert "3 added" in out.decode()
 
 
