@@ -132,6 +132,12 @@ def draw_minimal(frame: np.ndarray, result) -> np.ndarray:
 
 
 def run(args: argparse.Namespace) -> int:
+    db = Path(args.db)
+    if not db.is_file():
+        raise FileNotFoundError(f"store not found: {db} (build it with `havealook store build`)")
+    target = parse_target(args.target)
+    K = parse_K(args.K)
+    check_out(args.out)
     # heavy imports here, not at the top: they keep `havealook --help` fast
     import cv2
 
@@ -139,12 +145,6 @@ def run(args: argparse.Namespace) -> int:
     from peer.guidance import GuidanceSession
     from sofa_store import Store
 
-    db = Path(args.db)
-    if not db.is_file():
-        raise FileNotFoundError(f"store not found: {db} (build it with `havealook store build`)")
-    target = parse_target(args.target)
-    K = parse_K(args.K)
-    check_out(args.out)
     frame = read_image(args.initial)
     store = Store(str(db))
     try:

@@ -231,10 +231,10 @@ def _num(v: float | None) -> str:
 
 
 def cmd_info(args: argparse.Namespace) -> int:
-    from sofa_store import Store  # here, not at the top: keeps `havealook --help` fast
-
     if not Path(args.db).is_file():
         raise FileNotFoundError(f"store file not found: {args.db}")
+    from sofa_store import Store  # here, not at the top: keeps `havealook --help` fast
+
     store = Store(args.db)
     try:
         fig = _figures(store)

@@ -134,6 +134,9 @@ def test_failure_is_one_line_exit_1_and_json_with_log_json(tmp_path):
     r = _cli("store", "info", "--db", str(missing))
     assert r.returncode == 1 and r.stdout == ""
     assert r.stderr.strip() == f"havealook store info: error: store file not found: {missing}"
+    r = _cli("store", "info", "--db", str(missing), "-v")  # -v: the traceback too, then the same line
+    assert r.returncode == 1 and "Traceback" in r.stderr
+    assert r.stderr.strip().splitlines()[-1] == f"havealook store info: error: store file not found: {missing}"
     r = _cli("store", "info", "--db", str(missing), "--log-json")
     assert r.returncode == 1
     (line,) = r.stderr.strip().splitlines()
