@@ -17,7 +17,7 @@ import json
 import time
 from pathlib import Path
 
-from peer import logs
+from peer import logs, progress
 
 # `havealook` loads this module for every command: cv2, numpy and the world code (scenes,
 # textures, renderer) are imported by the functions that render, only when a world command runs.
@@ -46,15 +46,11 @@ def write_photo_set(scene: str, seed: int, photos: int | None, out: Path, quiet:
     img_dir = out / "images"
     img_dir.mkdir(parents=True, exist_ok=True)
     cams = {}
-    t1 = time.perf_counter()
-    for i in range(n):
+    for i in progress.bar(range(n), desc="rendered", enabled=not quiet):
         data, cam = w.photo_jpeg(i)  # the phone's JPEG bytes: the file decodes exactly to w.photo(i)
         name = f"{i:04d}.jpg"
         (img_dir / name).write_bytes(data)
         cams[name] = cam.to_json()
-        if not quiet and (i + 1 == n or (i + 1) % 10 == 0 or i < 3):
-            dt = (time.perf_counter() - t1) / (i + 1)
-            log.info("rendered %d/%d photos (%.2f s each)", i + 1, n, dt)
     meta = {
         "convention": CONVENTION,
         "image_dir": "images",

@@ -148,3 +148,10 @@ def test_error_message_is_one_line():
     assert error_message(ValueError("bad\n  thing")) == "bad thing"
     assert error_message(TypeError("x")).startswith("unexpected TypeError: x")
     assert "missing.db" in error_message(FileNotFoundError(2, "No such file or directory", "missing.db"))
+
+
+def test_world_list_json_is_the_last_line(capsys):
+    assert main(["world", "list", "--json"]) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    scenes = json.loads(out[-1])["scenes"]
+    assert {"urban1", "park1"} <= set(scenes) and all(n > 0 for n in scenes.values())
