@@ -4,9 +4,21 @@ Pure: no zenoh, cv2 or sqlite here.
 """
 
 from protocol import keys, limits
-from protocol.auth import Envelope, ReplayGuard, Sealer, open_envelope, seal, session_key, sign, unseal, verify
+from protocol.auth import (
+    Envelope,
+    ReplayGuard,
+    Sealer,
+    check_signature,
+    open_envelope,
+    seal,
+    session_key,
+    sign,
+    unseal,
+    verify,
+)
 from protocol.codec import decode, encode
 from protocol.errors import ProtocolError
+from protocol.identity import Identity, Pins, load_or_create
 from protocol.messages import (
     MESSAGE_TYPES,
     PROTOCOL_VERSION,
@@ -23,6 +35,10 @@ from protocol.messages import (
 
 __all__ = [
     "Envelope",
+    "Identity",
+    "Pins",
+    "check_signature",
+    "load_or_create",
     "Query",
     "ReplayGuard",
     "Sealer",

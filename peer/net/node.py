@@ -13,9 +13,13 @@ What the Peer itself does
 - Presence: a liveliness token ``havealook/<s>/peer/<me>``; a liveliness subscriber (with history)
   tells it whose tokens are there and which left (a SIGKILLed peer's token goes within ~10 ms).
   Tokens need no secret: a peer counts as present (``present()``: look expectations, copy
-  fetching) only while its token is there AND a verified PeerInfo from it has arrived since (its
-  heartbeat, or the reply to the info query sent when its token appears, at most
-  NetworkConfig.info_queries_per_s); a token that goes clears the verification. A peer that
+  fetching) only while its token is there AND a PeerInfo signed by the key its id is bound to
+  has arrived since (its heartbeat, or the reply to the info query sent when its token appears,
+  at most NetworkConfig.info_queries_per_s); a token that goes clears the verification. Nobody
+  verified: nobody present (a wrong secret sees an empty session).
+- Identity: the peer's Ed25519 key is kept beside its store (``<db>.key``, 0600, made on first
+  run; a ``:memory:`` store gets a key for the run); every message it sends is signed with it and
+  every id it hears is bound to the first key it accepted under it (peer.net.wire, protocol.identity). A peer that
   appears is caught up with (its PeerInfo, then the photos it lists that we lack).
 - Sharing: each own photo is published twice with CongestionControl.BLOCK: PhotoFeatures (what
   replicas ingest) and PhotoPublished (the JPEG). Own photos go into the own replica as the same
@@ -46,7 +50,7 @@ import os
 import threading
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -69,10 +73,12 @@ from protocol import (
     GuidanceUpdate,
     LookRequest,
     PeerInfo,
+    Identity,
     PhotoPublished,
     ProtocolError,
     encode,
     keys,
+    load_or_create,
     session_key,
 )
 
@@ -108,6 +114,8 @@ class Peer:
         replica: bool = True,
         feature_config: Any = None,
         guidance: GuidanceConfig = DEFAULT_GUIDANCE,
+        identity: Identity | None = None,
+        move_aside_damaged: bool = False,
     ) -> None:
         keys.validate_id(session, "session")
         self.session = session
@@ -118,6 +126,7 @@ class Peer:
         self.net = net
         self.guidance = guidance  # the GuidanceConfig of the sessions this peer runs for look requests
         self.name = name or self.peer_id
+        self.identity = identity  # None: the key file beside the store (open())
         self.status_path = Path(status_path) if status_path else None
         self.store_config = store_config
         self.feature_config = feature_config  # peer.config.FeatureConfig for own photos (None: default)
@@ -148,6 +157,7 @@ class Peer:
             closing=self._closing,
             present=self.verified_present,
             on_tick=self._status_file.write,
+            move_aside_damaged=move_aside_damaged,
         )
         self.wire: Wire | None = None
         self._responder: Responder | None = None
@@ -182,10 +192,23 @@ class Peer:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
+    def key_path(self) -> Path | None:
+        """Where this peer's signing key is kept: ``<db>.key`` (None for a ``:memory:`` store)."""
+        return None if self.db == ":memory:" else Path(self.db + ".key")
+
+    def _load_identity(self) -> Identity:
+        path = self.key_path()
+        if path is None or not path.parent.is_dir():  # no folder: the store says so in one line
+            return Identity()
+        return load_or_create(path)
+
     def open(self) -> None:
+        if self.identity is None:
+            self.identity = self._load_identity()
         self.wire = Wire(
             zenoh.open(self._zconf), self.session, self.key, self.counters, peer_id=self.peer_id,
-            max_skew_s=self.net.max_skew_s,
+            max_skew_s=self.net.max_skew_s, identity=self.identity, sender_rate=self.net.sender_rate,
+            sender_burst=self.net.sender_burst,
         )
         try:
             self._start(self.wire)
@@ -308,19 +331,18 @@ class Peer:
         if self.replica:
             self._replica.on_info(info)
 
-    def _matching_own(self, query: Any, which: int) -> list[tuple[str, bytes]]:
-        """(key, sealed message) of own photos whose features (0) or photo (1) key the query asks for."""
+    def _matching_own(self, query: Any, which: int) -> Iterator[tuple[str, bytes]]:
+        """(key, sealed message) of own photos whose features (0) or photo (1) key the query asks
+        for, one at a time (Wire.reply takes a bounded number)."""
         with self._own_lock:
             own = list(self._own.items())
         keyfn = keys.features if which == 0 else keys.photo
         ke = query.key_expr
-        out = []
         w = self._wire()
         for pid, bodies in own:
             key = keyfn(self.session, self.peer_id, pid)
             if ke.intersects(key):
-                out.append((key, w.seal_body(bodies[which])))  # sealed now: fresh
-        return out
+                yield key, w.seal_body(bodies[which])  # sealed now: fresh
 
     def _heartbeat_loop(self) -> None:
         while not self._closing.wait(HEARTBEAT_S):
@@ -416,12 +438,10 @@ class Peer:
     # --- queries of the local state ---------------------------------------------------------------
 
     def present(self) -> set[str]:
-        """Ids of the other peers present now: liveliness token there and a verified PeerInfo since
-        (``verified_present``). While no peer has verified at all (a wrong secret, or nobody has
-        sent a heartbeat yet), the token holders: the asker of a look then still learns whom it
-        expected and that none answered. One verified peer and ghost tokens no longer count."""
-        with self._present_lock:
-            return (self._present & self._verified) or set(self._present)
+        """Ids of the other peers present now: liveliness token there and a PeerInfo since, signed
+        by the key the id is bound to (``verified_present``). Tokens alone never count: with a
+        wrong secret nobody is present."""
+        return self.verified_present()
 
     def verified_present(self) -> set[str]:
         """Ids of the other peers whose token is there and whose PeerInfo verified since."""
@@ -488,20 +508,33 @@ class Peer:
         return handle
 
     def cancel_look(self, request_id: str, reason: str) -> None:
-        """Ask every responder to stop guidance for one of this peer's requests."""
+        """Ask every responder to stop guidance for one of this peer's requests (as its requester:
+        responders stop only for the member that asked)."""
+        h = self._looks.get(request_id)
+        requester = h.request.requester if h is not None else self.peer_id
         self._wire().put(
             keys.cancel(self.session, request_id),
-            Cancelled(request_id, self.peer_id, reason=reason, timestamp=time.time()),
+            Cancelled(request_id, requester, reason=reason, timestamp=time.time()),
         )
 
     def _on_answer(self, handle: LookHandle, sample: Any) -> None:
         w = self.wire
         if w is None:
             return
-        r = w.open_sample(sample, "answer", GuidanceUpdate | GuidanceDone, _answer_fits)
+
+        key = str(sample.key_expr)
+        r = w.open_full(key, sample.payload.to_bytes(), "answer", GuidanceUpdate | GuidanceDone, _answer_fits)
         if r is None:
             return
-        handle._receive(r[0])
+        msg, _, env = r
+        # Bound to its request: ids inside = ids of its key (checked), the responder id bound to its
+        # signing key (the wire), and the responder was asked: present when the look went out or
+        # since, or this process itself (a member speaking through it: the web gateway's phones).
+        if not (msg.responder in handle.expected or env.signer == w.identity.public
+                or msg.responder in self.verified_present()):
+            w.reject(key, ProtocolError(f"answer from {msg.responder}, who was not asked"))
+            return
+        handle._receive(msg)
 
 
 def _info_fits(info: PeerInfo, ids: list[str]) -> None:

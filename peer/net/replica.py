@@ -21,7 +21,9 @@ What it owns
   in Zenoh's threads). ``held()`` lists them for PeerInfo.held.
 - Catch-up: a PeerInfo listing ids it lacks makes it fetch exactly those (one get per key, again
   after REFETCH_AFTER_S); a photo whose publisher is not present is fetched from one replica
-  that holds it, one at a time. Ingest is idempotent: a copy racing the original changes nothing.
+  that holds it, one at a time. The gets one member's PeerInfos cause are bounded (a token
+  bucket per member, FETCH_RATE / FETCH_BURST): a PeerInfo listing 4,096 photos is not 4,096
+  queries at once. Ingest is idempotent: a copy racing the original changes nothing.
 - Status state: what the status file says about the store (generation, words, fingerprint, ...).
 
 Threads and the lock
@@ -53,7 +55,7 @@ import queue
 import sqlite3
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -67,12 +69,15 @@ from peer.net.wire import Counters, Wire
 from protocol import PeerInfo, PhotoFeatures, PhotoPublished, ProtocolError, decode, keys
 from protocol.limits import MAX_LIST
 from sofa_store import Store, StoreView
+from sofa_store.db import StoreLocked
 from sofa_store.ingest import check_features
 from sofa_store.store import PreparedRebuild, RebuildCancelled
 
 log = logging.getLogger("havealook.peer")
 
 REFETCH_AFTER_S = 15.0  # a fetch not answered by then may be asked again
+FETCH_RATE = 50.0  # gets per second the PeerInfos of one member may cause (catch-up of its photos and copies)
+FETCH_BURST = 512.0  # ... at once (a member joining with a folder of photos); the rest at its next heartbeats
 MAX_SERVE_QUEUE = 256  # copy/ queries waiting for the serving thread at most (more: dropped, counted)
 # what a store call may raise on bad input or a broken / closed file (a bug elsewhere still raises)
 STORE_ERRORS = (sqlite3.Error, OSError, ValueError, KeyError)
@@ -101,6 +106,7 @@ class Replica:
         closing: threading.Event,
         present: Callable[[], set[str]],
         on_tick: Callable[[], None],
+        move_aside_damaged: bool = False,
     ) -> None:
         self.peer_id = peer_id
         self.session = session
@@ -112,6 +118,8 @@ class Replica:
         self._closing = closing
         self._present = present  # ids of the other peers present now
         self._on_tick = on_tick  # called by the ingest thread after each batch and when idle (status)
+        self.move_aside_damaged = move_aside_damaged  # a damaged store is renamed and a new one started
+        self.moved_aside: str | None = None  # where the damaged store went
         self.wire: Wire | None = None  # set by start()
         self._lock = threading.Lock()
         self._ingest_q: queue.Queue = queue.Queue()
@@ -138,6 +146,8 @@ class Replica:
         # ingest thread only
         self._asked: dict[str, float] = {}  # key -> monotonic time a fetch was sent
         self._infos: dict[str, PeerInfo] = {}
+        self._fetch_buckets: dict[str, tuple[float, float]] = {}  # member id -> (tokens, monotonic time)
+        self.fetches = 0  # gets sent for catch-up (photos, features, copies)
         self._last_added = -1e9  # monotonic time photos were last stored (debounce of rebuilds)
         self._last_rebuild_end = -1e9  # monotonic time the last background rebuild ended
         self.rebuilds = 0  # background rebuilds installed
@@ -333,6 +343,20 @@ class Replica:
     # --- ingest thread -----------------------------------------------------------------------------
 
     def _open_store(self) -> Store:
+        """The Store of ``db``; a damaged one (not a locked one) moved aside first when asked."""
+        try:
+            return self._new_store()
+        except StoreLocked:
+            raise
+        except STORE_ERRORS as exc:
+            if not self.move_aside_damaged or self.db == ":memory:" or not os.path.exists(self.db):
+                raise
+            self.moved_aside = move_aside(self.db)
+            log.warning("the store %s was damaged (%s): moved aside to %s; catching up from the network",
+                        self.db, exc, self.moved_aside)
+            return self._new_store()
+
+    def _new_store(self) -> Store:
         if self.store_config is not None:
             return Store(self.db, config=self.store_config)
         return Store(self.db)
@@ -525,10 +549,29 @@ class Replica:
             self._have_jpeg.add(gid)
         self.counters.add("jpegs")
 
+    def _fetch_budget(self, member: str, now: float) -> int:
+        """Gets the PeerInfos of ``member`` may cause now (its token bucket, bounded map)."""
+        tokens, t = self._fetch_buckets.pop(member, (FETCH_BURST, now))
+        tokens = min(FETCH_BURST, tokens + (now - t) * FETCH_RATE)
+        self._fetch_buckets[member] = (tokens, now)
+        while len(self._fetch_buckets) > 4096:
+            del self._fetch_buckets[next(iter(self._fetch_buckets))]
+        return int(tokens)
+
+    def _spend_fetch(self, member: str) -> None:
+        tokens, t = self._fetch_buckets[member]
+        self._fetch_buckets[member] = (tokens - 1.0, t)
+        self.fetches += 1
+
     def _fetch_missing(self, info: PeerInfo) -> None:
-        """Fetch what a PeerInfo lists that this replica lacks (see the module docstring)."""
+        """Fetch what a PeerInfo lists that this replica lacks (see the module docstring), within
+        the gets its sender may cause."""
         assert self.wire is not None
         now = time.monotonic()
+        member = info.peer_id
+        budget = self._fetch_budget(member, now)
+        if len(self._asked) > 16384:  # bounded: what was asked long enough ago may be asked again anyway
+            self._asked = {k: t for k, t in self._asked.items() if now - t < REFETCH_AFTER_S}
         for pid in info.photo_ids:
             gid = keys.global_photo_id(info.peer_id, pid)
             with self._lock:
@@ -538,6 +581,10 @@ class Replica:
             for _, key, have in wanted:
                 if have or self.in_flight(key) or now - self._asked.get(key, -1e9) < REFETCH_AFTER_S:
                     continue
+                if budget <= 0:
+                    return
+                budget -= 1
+                self._spend_fetch(member)
                 self._asked[key] = now
                 self.wire.get(key, self._on_reply, self.net.catchup_timeout_s)
         if not self.net.serve_copies or not info.held:
@@ -553,6 +600,10 @@ class Replica:
             tag = "copy:" + gid  # one replica at a time for a photo, another after REFETCH_AFTER_S
             if now - self._asked.get(tag, -1e9) < REFETCH_AFTER_S:
                 continue
+            if budget <= 0:
+                return
+            budget -= 1
+            self._spend_fetch(member)
             self._asked[tag] = now
             copy_key = keys.copy(self.session, info.peer_id, origin, pid)
             self.wire.get(copy_key, self._on_reply, self.net.catchup_timeout_s)
@@ -637,17 +688,17 @@ class Replica:
             if query is None or self._closing.is_set():
                 return
             try:
-                Wire.reply(query, self._matching_copies(query))
+                self.wire.reply(query, self._matching_copies(query))
             except zenoh.ZError as exc:  # closing, or the querier went away
                 log.debug("copy query not answered: %s", exc)
 
-    def _matching_copies(self, query: Any) -> list[tuple[str, bytes]]:
-        """(copy key, sealed PhotoFeatures rebuilt from the store) of held photos the query asks for."""
+    def _matching_copies(self, query: Any) -> Iterator[tuple[str, bytes]]:
+        """(copy key, sealed PhotoFeatures rebuilt from the store) of held photos the query asks
+        for, one at a time (Wire.reply takes a bounded number)."""
         store, wire = self._store, self.wire
         if store is None or wire is None:
-            return []
+            return
         ke = query.key_expr
-        out = []
         for gid in self.held():
             origin, pid = keys.split_global_photo_id(gid)
             key = keys.copy(self.session, self.peer_id, origin, pid)
@@ -662,8 +713,23 @@ class Replica:
             ts = meta.pop("timestamp", 0.0)
             meta.pop("peer", None)
             meta.pop("photo", None)
-            out.append((key, wire.seal(features_message(origin, pid, feats, K, meta, timestamp=ts))))
-        return out
+            yield key, wire.seal(features_message(origin, pid, feats, K, meta, timestamp=ts))
+
+
+def move_aside(db: str) -> str:
+    """Rename a store file and its SQLite companions (-wal, -shm) to ``<db>.damaged-<UTC time>``;
+    the new name. Its photo folder and key file stay (they are not the store)."""
+    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    dest = f"{db}.damaged-{stamp}"
+    n = 1
+    while os.path.exists(dest):
+        n += 1
+        dest = f"{db}.damaged-{stamp}-{n}"
+    for suffix in ("-wal", "-shm"):
+        if os.path.exists(db + suffix):
+            os.replace(db + suffix, dest + suffix)
+    os.replace(db, dest)
+    return dest
 
 
 def _safe_stats(store: Store) -> dict[str, Any]:

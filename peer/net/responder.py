@@ -3,7 +3,9 @@
 A LookRequest (opened and checked by the wire: authentic, fresh, not replayed) is queued for the
 guidance thread, one at a time, ONCE per request id (NetworkConfig.seen_requests ids remembered;
 a look re-sent under a known id is rejected), at most NetworkConfig.max_pending_looks waiting
-(more: dropped, counted).
+(more: dropped, counted). The wire has bound the look's requester id to its signing key; a
+Cancelled stops a look only when it names that look's requester (and the wire has bound that id
+to the cancel's signer): a member cannot cancel another's look.
 For each: "cannot help" with the reason (no camera, photo not in the store), or an ACCEPTED update
 at once (a guidance step takes seconds), a bounded wait for a due rebuild (so guidance runs on the
 rebuilt dictionary, not the interim one of a burst), then a GuidanceSession built from the peer's
@@ -79,8 +81,8 @@ class Responder:
         self._closing = closing
         self._q: queue.Queue = queue.Queue()  # LookRequests waiting for the guidance thread
         self._lock = threading.Lock()  # guards _cancelled, _seen, _waiting (written from Zenoh's threads)
-        self._cancelled: OrderedDict[str, None] = OrderedDict()  # bounded: net.seen_requests
-        self._seen: OrderedDict[str, None] = OrderedDict()  # request ids queued once (bounded)
+        self._cancelled: OrderedDict[str, str] = OrderedDict()  # request id -> requester that cancelled (bounded)
+        self._seen: OrderedDict[str, str] = OrderedDict()  # request id -> its requester, queued once (bounded)
         self._waiting = 0  # requests in _q
         self._thread = threading.Thread(target=self._loop, name=f"guide-{peer_id}", daemon=True)
 
@@ -107,7 +109,7 @@ class Responder:
             seen = rid in self._seen
             full = self._waiting >= self.net.max_pending_looks
             if not seen and not full:
-                _remember(self._seen, rid, self.net.seen_requests)
+                _remember(self._seen, rid, self.net.seen_requests, requester)
                 self._waiting += 1
         if seen:
             self.wire.reject(str(sample.key_expr), ProtocolError(f"look request {rid} seen already"))
@@ -119,13 +121,23 @@ class Responder:
 
     def on_cancel(self, sample: Any) -> None:
         r = self.wire.open_sample(sample, "cancel", Cancelled, _cancel_fits)
-        if r is not None:
-            with self._lock:
-                _remember(self._cancelled, r[0].request_id, self.net.seen_requests)
+        if r is None:
+            return
+        msg = r[0]
+        with self._lock:
+            asker = self._seen.get(msg.request_id)
+            mine = asker is None or asker == msg.requester  # not seen yet: checked when the look comes
+            if mine:
+                _remember(self._cancelled, msg.request_id, self.net.seen_requests, msg.requester)
+        if not mine:
+            self.wire.reject(str(sample.key_expr),
+                             ProtocolError(f"cancel of {msg.request_id} by {msg.requester}, asked by {asker}"))
 
     def cancelled(self, request_id: str) -> bool:
+        """Whether the member that asked ``request_id`` cancelled it."""
         with self._lock:
-            return request_id in self._cancelled
+            by = self._cancelled.get(request_id)
+            return by is not None and by == self._seen.get(request_id, by)
 
     def check(self, req: LookRequest) -> None:
         """Raise _Stop when ``req`` was cancelled or the peer is closing."""
@@ -306,9 +318,9 @@ def _cancel_fits(msg: Cancelled, ids: list[str]) -> None:
         raise ProtocolError("cancel does not match its key")
 
 
-def _remember(d: OrderedDict[str, None], key: str, bound: int) -> None:
-    """Add ``key`` to an ordered set holding at most ``bound`` (oldest dropped)."""
-    d[key] = None
+def _remember(d: OrderedDict[str, str], key: str, bound: int, value: str) -> None:
+    """Add ``key`` -> ``value`` to an ordered map holding at most ``bound`` (oldest dropped)."""
+    d[key] = value
     d.move_to_end(key)
     while len(d) > bound:
         d.popitem(last=False)

@@ -1,19 +1,25 @@
 """The sealed wire of one peer on one session: the only module that calls Zenoh's put, get, reply
 and declarations.
 
-Every message sent is sealed here (msgpack, then ChaCha20-Poly1305 with the session key, a fresh
-nonce, this run's origin, a sequence and a timestamp: protocol.auth); every message received is
-opened here: authenticated first, then fresh (timestamp window), then not seen before (replay
-guard, which remembers only authenticated envelopes), then decoded and checked against its key
-(the key's kind the one expected, the message of the expected type). Anything else is rejected:
-counted in ``counters["rejected"]`` and logged by ``RejectLog`` ("rejected message on <key>:
-<why>", at most ``reject_log_lines`` lines per interval, the rest counted in one summary line),
-never handed on. The caller checks what only it knows (ids inside the message against ids in the
-key).
+Every message sent is sealed here (msgpack, then signed with this peer's Ed25519 key and sealed
+with ChaCha20-Poly1305 under the session key, with a fresh nonce, this run's origin, a sequence
+and a timestamp: protocol.auth); every message received is opened here, cheapest check first so
+that a flood stays cheap: its key parsed; the AEAD opened (wrong-secret junk ends here); fresh
+(timestamp window); the sender's rate (a token bucket per signing key already bound to a member
+id, one shared bucket for keys not heard from yet); the Ed25519 signature; decoded and checked
+against its key (the key's kind the one expected, the message of the expected type, the caller's
+check of ids inside the message against ids in the key); the id it speaks for (``claimed``)
+bound to its signing key, first seen then fixed (protocol.identity.Pins: a member cannot speak
+under another's id); not seen before (replay guard, which remembers only what passed). Anything
+else is rejected: counted in ``counters["rejected"]`` and logged by ``RejectLog`` ("rejected
+message on <key>: <why>", at most ``reject_log_lines`` lines per interval, the rest counted in
+one summary line), never handed on.
 
-Queries: every get carries a sealed ``Query`` for its selector as payload; a queryable declared
-here hands on only queries whose payload opens, is fresh, unseen and names the queried key
-expression: an outsider's get is answered with nothing (0 bytes for a 24-byte ask).
+Queries: every get carries a sealed, signed ``Query`` for its selector as payload; a queryable
+declared here hands on only queries whose payload opens, is fresh, within its sender's rate,
+signed, unseen and names the queried key expression: an outsider's get is answered with nothing
+(0 bytes for a 24-byte ask). ``reply`` answers one query with at most MAX_REPLY_ITEMS messages
+and MAX_REPLY_BYTES: a reply is a bounded multiple of what was asked.
 
 Zenoh calls the callbacks given here from its own threads: they must be short (verify small
 control messages, enqueue the rest).
@@ -30,18 +36,25 @@ from typing import Any
 
 import zenoh
 
-from protocol import Envelope, ProtocolError, Query, ReplayGuard, Sealer, decode, keys
-from protocol.auth import check_fresh, open_envelope
+from protocol import Envelope, Identity, Pins, ProtocolError, Query, ReplayGuard, Sealer, decode, keys
+from protocol.auth import check_fresh, check_signature, open_envelope
 from protocol.limits import MAX_CLOCK_SKEW_S
 
 log = logging.getLogger("havealook.peer")
 
 REMOTE = zenoh.Locality.REMOTE
 COUNTER_NAMES = ("received", "ingested", "duplicates", "rejected", "jpegs", "ingest_errors", "dropped",
-                 "rejected_queries")
+                 "rejected_queries", "reply_capped")
 Check = Callable[[Any, list[str]], None]  # raises ProtocolError when a message does not fit its key
 REJECT_LOG_INTERVAL_S = 10.0  # RejectLog: one interval
 REJECT_LOG_LINES = 20  # ... at most this many "rejected message" lines per interval, the rest summarised
+NEWCOMER_RATE = 200.0  # messages/s all signing keys not yet bound to an id share (before their signature is checked)
+NEWCOMER_BURST = 1000.0  # ... their bucket size
+MAX_BUCKETS = 4096  # per-key rate buckets kept (least recently used dropped)
+MAX_REPLY_ITEMS = 4  # messages one query is answered with at most (exact keys ask for one)
+MAX_REPLY_BYTES = 8 * 1024 * 1024  # ... and bytes (at least one message is sent)
+# kind -> which id of the key (index) the signer speaks for; cancel: Cancelled.requester
+CLAIMED_ID = {"info": 0, "photo": 0, "features": 0, "copy": 0, "look": 0, "answer": 1}
 
 
 class RejectLog:
@@ -104,7 +117,8 @@ class Wire:
 
     def __init__(
         self, z: zenoh.Session, session: str, key: bytes, counters: Counters, *, peer_id: str = "",
-        max_skew_s: float = MAX_CLOCK_SKEW_S,
+        max_skew_s: float = MAX_CLOCK_SKEW_S, identity: Identity | None = None, sender_rate: float = 400.0,
+        sender_burst: float = 4000.0,
     ) -> None:
         self.z = z
         self.session = session
@@ -112,9 +126,16 @@ class Wire:
         self.counters = counters
         self.peer_id = peer_id
         self.max_skew_s = max_skew_s
-        self.sealer = Sealer()  # this run's origin
+        self.sealer = Sealer(identity=identity)  # this run's origin, signed by the peer's key
+        self.identity = self.sealer.identity
         self.guard = ReplayGuard()
+        self.pins = Pins()  # peer id -> the signing key it is bound to
+        if peer_id:
+            self.pins.pin(peer_id, self.identity.public)  # nobody else speaks as us, to us
         self.rejects = RejectLog()
+        self.sender_rate, self.sender_burst = sender_rate, sender_burst
+        self._rate_lock = threading.Lock()
+        self._buckets: dict[bytes, tuple[float, float]] = {}  # signing key (or b"" for newcomers) -> bucket
         self._decls: list[Any] = []
 
     # --- sending ---------------------------------------------------------------------------------
@@ -159,12 +180,20 @@ class Wire:
             congestion_control=zenoh.CongestionControl.BLOCK,
         )
 
-    @staticmethod
-    def reply(query: Any, answers: Iterable[tuple[str, bytes]]) -> None:
-        """Answer a query with (key, sealed message) pairs, then finalise it."""
+    def reply(self, query: Any, answers: Iterable[tuple[str, bytes]]) -> None:
+        """Answer a query with (key, sealed message) pairs, then finalise it: at most
+        MAX_REPLY_ITEMS messages and MAX_REPLY_BYTES (the first always goes); the rest is not
+        taken from ``answers`` (a generator seals nothing more) and the reply counted in
+        ``counters["reply_capped"]`` (catch-up asks exact keys: one message each)."""
+        n = nbytes = 0
         with query:
             for key, sealed in answers:
+                if n >= MAX_REPLY_ITEMS or (n > 0 and nbytes + len(sealed) > MAX_REPLY_BYTES):
+                    self.counters.add("reply_capped")
+                    break
                 query.reply(key, sealed)
+                n += 1
+                nbytes += len(sealed)
 
     # --- receiving -------------------------------------------------------------------------------
 
@@ -172,16 +201,31 @@ class Wire:
         self.counters.add("rejected")
         self.rejects.note(key, str(exc))
 
-    def open_envelope(self, key: str, payload: bytes) -> Envelope | None:
-        """Authenticate, check freshness and replay: the envelope, or None (rejected)."""
-        try:
-            env = open_envelope(self.key, payload)
-            check_fresh(env, max_skew_s=self.max_skew_s)
-            self.guard.check(env)  # remembers only what authenticated
-            return env
-        except ProtocolError as exc:
-            self.reject(key, exc)
-            return None
+    def _allow(self, signer: bytes) -> bool:
+        """Token bucket of a signing key bound to an id already (``sender_rate``/``sender_burst``);
+        every key not heard from yet shares one bucket (NEWCOMER_RATE/_BURST): a flood under fresh
+        keys costs at most that many signature checks per second."""
+        known = self.pins.known(signer)
+        slot, rate, burst = (signer, self.sender_rate, self.sender_burst) if known else (
+            b"", NEWCOMER_RATE, NEWCOMER_BURST)
+        now = time.monotonic()
+        with self._rate_lock:
+            tokens, t = self._buckets.pop(slot, (burst, now))
+            tokens = min(burst, tokens + (now - t) * rate)
+            ok = tokens >= 1.0
+            self._buckets[slot] = (tokens - 1.0 if ok else tokens, now)  # re-inserted: most recent last
+            while len(self._buckets) > MAX_BUCKETS:
+                del self._buckets[next(iter(self._buckets))]
+        return ok
+
+    def _authentic(self, payload: bytes) -> Envelope:
+        """AEAD, freshness, the signer's rate, then the signature (cheapest first); ProtocolError."""
+        env = open_envelope(self.key, payload)
+        check_fresh(env, max_skew_s=self.max_skew_s)
+        if not self._allow(env.signer):
+            raise ProtocolError(f"sender {env.signer[:8].hex()} over its rate")
+        check_signature(self.key, env)
+        return env
 
     def parse(self, key: str) -> tuple[str, list[str]] | None:
         """(kind, ids) of a key of this session; None (rejected) otherwise."""
@@ -209,18 +253,18 @@ class Wire:
         self, key: str, payload: bytes, kind: str, want: type | Any, check: Check | None = None,
         guard: ReplayGuard | None = None,
     ) -> tuple[Any, list[str], Envelope] | None:
-        """As ``open``, with the envelope (its origin: the sender's run, for per-sender limits)."""
+        """As ``open``, with the envelope (its signer: the sender's key, for per-sender limits)."""
         try:
             k, ids = keys.parse(key, self.session)
             if k != kind:
                 raise ProtocolError(f"expected a {kind} key")
-            env = open_envelope(self.key, payload)
-            check_fresh(env, max_skew_s=self.max_skew_s)
+            env = self._authentic(payload)
             msg = decode(env.body)
             if not isinstance(msg, want):
                 raise ProtocolError(f"a {type(msg).__name__} on a {kind} key")
             if check is not None:
                 check(msg, ids)
+            self.pins.pin(claimed(kind, msg, ids), env.signer)
             (self.guard if guard is None else guard).check(env)
             return msg, ids, env
         except ProtocolError as exc:
@@ -269,12 +313,13 @@ class Wire:
             zb = query.payload
             if zb is None:
                 raise ProtocolError("query is not sealed")
-            env = open_envelope(self.key, zb.to_bytes())
-            check_fresh(env, max_skew_s=self.max_skew_s)
-            self.guard.check(env)
+            env = self._authentic(zb.to_bytes())
             q = decode(env.body)
             if not isinstance(q, Query) or q.selector != ke:
                 raise ProtocolError(f"query payload does not name {ke}")
+            if q.querier:
+                self.pins.pin(q.querier, env.signer)
+            self.guard.check(env)
             return True
         except ProtocolError as exc:
             self.counters.add("rejected_queries")
@@ -317,3 +362,12 @@ class Wire:
             self.z.close()
         except zenoh.ZError as exc:  # closed already
             log.debug("zenoh close: %s", exc)
+
+
+def claimed(kind: str, msg: Any, ids: list[str]) -> str:
+    """The member id a message of ``kind`` speaks for (its signer must own it): the publisher of a
+    photo, the relay of a copy, the peer of an info, the asker of a look, the responder of an
+    answer, the requester named in a cancel."""
+    if kind == "cancel":
+        return str(msg.requester)
+    return ids[CLAIMED_ID[kind]]
