@@ -67,6 +67,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="leave when the process that started this one dies (scripted runs never leak peers)",
     )
     p.add_argument("--no-jpegs", action="store_true", help="do not keep received JPEGs (features only)")
+    p.add_argument("--move-aside-damaged", action="store_true",
+                   help="a damaged --db is renamed to <db>.damaged-<time> and a new one caught up from the network")
     p.set_defaults(func=run)
 
 
@@ -135,6 +137,7 @@ def run(args: argparse.Namespace) -> int:
         status_path=args.status,
         feature_config=fconf,
         guidance=guidance,
+        move_aside_damaged=args.move_aside_damaged,
     ) as peer:
         own = peer.publish_source_photos(should_stop=stop.is_set)
         print(f"ready {peer_id} photos={len(own)} zid={peer.zid()}", flush=True)

@@ -83,11 +83,15 @@ def test_unknown_photo_each_peer_says_why(pair) -> None:
 
 
 def test_wrong_secret_gets_no_answer_and_is_logged(pair) -> None:
+    """A wrong secret: no signed heartbeat opens for the asker, so nobody is present and the look
+    ends with an error and nobody asked (before: the token holders were expected and it waited out
+    its timeout); every peer logs the asker's traffic as rejected."""
     procs = pair
     r = _look(procs[0].endpoint, "amy.a0", "--timeout", "3", secret="not the secret")
-    assert r.returncode == 1  # nobody answered within the timeout
-    assert "answers=0/2" in r.stdout
-    assert wait_until(lambda: all("rejected message on havealook/itest/look/" in p.log() for p in procs), 10)
+    assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
+    assert "error" in r.stderr
+    assert "'amy'" not in r.stdout and "answers=0/2" not in r.stdout  # nobody was expected to answer
+    assert wait_until(lambda: all("rejected message on havealook/itest/" in p.log() for p in procs), 10)
 
 
 def test_bad_photo_id_is_a_clear_error(pair) -> None:

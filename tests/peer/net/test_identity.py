@@ -1,0 +1,257 @@
+"""Members have identities (issue 17, finding 5), over real Zenoh on 127.0.0.1: in-process peers
+"amy" (a camera, six photos) and "bo" (a replica), and a raw Zenoh session playing a hostile
+MEMBER "mal": it knows the session secret (its messages open) but signs with its own Ed25519 key.
+Each test says what the member could do before identities (the finding) and checks it is refused
+now; ground truth: the peers' stores, handles, responders and counters."""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import replace
+
+import cv2
+import numpy as np
+import pytest
+import zenoh
+from _net_util import SECRET, raw_session
+
+from peer.config import NetworkConfig
+from peer.features import extract_features
+from peer.net.launch import wait_until
+from peer.net.node import Peer
+from peer.net.photos import features_message
+from peer.net.replica import FETCH_BURST
+from peer.net.wire import MAX_REPLY_BYTES, MAX_REPLY_ITEMS
+from peer.net.zenoh_config import free_port, make_config
+from peer.sources.base import ImageSource, SourcePhoto
+from protocol import (
+    Cancelled,
+    GuidanceDone,
+    PeerInfo,
+    Query,
+    Sealer,
+    decode,
+    keys,
+    load_or_create,
+    open_envelope,
+    session_key,
+)
+
+pytestmark = [pytest.mark.network]
+
+SESSION = "ident"
+KEY = session_key(SESSION, SECRET)
+NET = replace(NetworkConfig(), look_timeout_s=30.0)
+BLOCK = zenoh.CongestionControl.BLOCK
+
+
+def _image(seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    small = (rng.random((30, 40, 3)) * 255).astype(np.uint8)
+    return cv2.GaussianBlur(cv2.resize(small, (320, 240), interpolation=cv2.INTER_CUBIC), (3, 3), 0)
+
+
+class _Still(ImageSource):
+    kind = "still"
+    live = False
+
+    def __init__(self, images: list[np.ndarray]) -> None:
+        self.images = images
+
+    def photos(self) -> list[SourcePhoto]:
+        return [SourcePhoto(f"p{i:02d}", img) for i, img in enumerate(self.images)]
+
+    def frame(self) -> np.ndarray:
+        return self.images[0]
+
+
+class _Taps:
+    """Every sample a raw subscriber receives (key, payload)."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.samples: list[tuple[str, bytes]] = []
+
+    def __call__(self, s: zenoh.Sample) -> None:
+        with self.lock:
+            self.samples.append((str(s.key_expr), s.payload.to_bytes()))
+
+    def on(self, key: str) -> list[bytes]:
+        with self.lock:
+            return [p for k, p in self.samples if k == key]
+
+
+@pytest.fixture(scope="module")
+def net(tmp_path_factory):
+    wd = tmp_path_factory.mktemp("ident")
+    seed = f"tcp/127.0.0.1:{free_port()}"
+    with Peer(SESSION, SECRET, "amy", zconf=make_config("peer", [seed], []),
+              source=_Still([_image(i) for i in range(6)]), db=wd / "amy.db", net=NET) as amy:
+        z = raw_session(seed)
+        taps = _Taps()
+        z.declare_subscriber(f"havealook/{SESSION}/**", taps)
+        with Peer(SESSION, SECRET, "bo", zconf=make_config("peer", ["tcp/127.0.0.1:0"], [seed]),
+                  db=wd / "bo.db", net=NET) as bo:
+            assert wait_until(lambda: "amy" in bo.present() and "bo" in amy.present(), 20)
+            amy.publish_source_photos()
+            assert wait_until(lambda: len(bo.photo_ids()) == 6, 30), bo.photo_ids()
+            yield {"amy": amy, "bo": bo, "z": z, "taps": taps, "mal": Sealer(), "seed": seed, "wd": wd}
+        z.close()
+
+
+def _rejected(p: Peer) -> int:
+    return p.counters.copy()["rejected"]
+
+
+def test_key_file_made_once_kept_private_and_reused(net, tmp_path) -> None:
+    """Each peer's key is beside its store (0600) and the same key on restart: the id stays bound."""
+    amy, wd = net["amy"], net["wd"]
+    path = wd / "amy.db.key"
+    assert path.stat().st_mode & 0o777 == 0o600
+    assert load_or_create(path).public == amy.identity.public
+    assert amy.wire.identity.public == amy.identity.public
+    (tmp_path / "loose.key").write_bytes(load_or_create(tmp_path / "k").private_pem())
+    (tmp_path / "loose.key").chmod(0o644)
+    with pytest.raises(ValueError, match="readable by others"):
+        load_or_create(tmp_path / "loose.key")
+
+
+def test_publish_under_another_id_is_refused(net) -> None:
+    """Before: a member published features under amy's id first; replicas kept the forgery (first
+    writer wins) and dropped amy's real photo of that id silently. Now the forgery is refused and
+    amy's own photo of that id is stored."""
+    amy, bo, z, mal = net["amy"], net["bo"], net["z"], net["mal"]
+    fake = features_message("amy", "x1", extract_features(_image(77)), None, {})
+    rej0 = _rejected(bo)
+    z.put(keys.features(SESSION, "amy", "x1"), mal.seal(KEY, fake), congestion_control=BLOCK)
+    assert wait_until(lambda: _rejected(bo) > rej0, 10)
+    assert "amy.x1" not in bo.photo_ids()
+    real = _image(78)
+    amy.publish_photo("x1", real)
+    assert wait_until(lambda: "amy.x1" in bo.photo_ids(), 20)
+    view = bo.store_replica.read_view()
+    assert np.array_equal(view.features("amy.x1").descriptors, extract_features(real).descriptors)
+
+
+def test_done_from_a_responder_never_asked_is_refused(net) -> None:
+    """Before: a member sent GuidanceDone "success" under amy's id (and under ids never asked) and
+    the asker took it (its wait() returned at once). Now both are refused; amy's own answer stays."""
+    bo, z, mal = net["bo"], net["z"], net["mal"]
+    h = bo.look("nobody.q", request_id="rqd")
+    assert h.wait(20), h.summary()
+    rej0 = _rejected(bo)
+    end = time.monotonic() + 15
+    while _rejected(bo) < rej0 + 2 and time.monotonic() < end:  # until the route to bo's answer subscriber is up
+        for responder in ("amy", "mal"):
+            z.put(keys.answer(SESSION, "rqd", responder),
+                  mal.seal(KEY, GuidanceDone("rqd", responder, "success", timestamp=time.time())),
+                  congestion_control=BLOCK)
+        time.sleep(0.2)
+    assert _rejected(bo) >= rej0 + 2, bo.counters.copy()
+    assert "mal" not in h.done and h.summary()["successes"] == 0
+    assert h.done["amy"].outcome.startswith("cannot help")
+    h.close()
+
+
+def test_cancel_of_another_members_look_is_refused(net) -> None:
+    """Before: Cancelled.requester was unchecked: anyone cancelled anyone's look. Now a cancel
+    signed by another key under the requester's id, and one naming the canceller itself, are
+    both refused; the requester's own cancel works."""
+    amy, bo, z, mal = net["amy"], net["bo"], net["z"], net["mal"]
+    rej0 = _rejected(amy)
+    h = bo.look("nobody.c", request_id="rqc")
+    assert wait_until(lambda: "amy" in h.done, 20)
+    for requester in ("bo", "mal"):
+        z.put(keys.cancel(SESSION, "rqc"), mal.seal(KEY, Cancelled("rqc", requester, timestamp=time.time())),
+              congestion_control=BLOCK)
+    assert wait_until(lambda: _rejected(amy) >= rej0 + 2, 10), amy.counters.copy()
+    assert not amy._responder.cancelled("rqc")
+    h.cancel("done with it")
+    assert wait_until(lambda: amy._responder.cancelled("rqc"), 10)
+    h.close()
+
+
+def test_peer_info_under_another_id_and_presence_claim_are_refused(net) -> None:
+    """Before: a member sent PeerInfo under amy's id (bo then fetched the photos it listed) and,
+    holding a departed peer's token, made it count as present. Now the PeerInfo is refused (no
+    fetch), and a departed peer's id with a token and an info signed by another key is not present."""
+    bo, z, mal, seed, wd = net["bo"], net["z"], net["mal"], net["seed"], net["wd"]
+    rej0 = _rejected(bo)
+    z.put(keys.info(SESSION, "amy"), mal.seal(KEY, PeerInfo("amy", photo_ids=("ghost1",), timestamp=time.time())),
+          congestion_control=BLOCK)
+    assert wait_until(lambda: _rejected(bo) > rej0, 10)
+    time.sleep(0.5)
+    assert keys.features(SESSION, "amy", "ghost1") not in bo.store_replica._asked
+    with Peer(SESSION, SECRET, "zed", zconf=make_config("peer", ["tcp/127.0.0.1:0"], [seed]),
+              db=wd / "zed.db", net=NET):
+        assert wait_until(lambda: "zed" in bo.present(), 20)
+    assert wait_until(lambda: "zed" not in bo.present(), 20)
+    token = z.liveliness().declare_token(keys.peer_token(SESSION, "zed"))
+    try:
+        rej1 = _rejected(bo)
+        for _ in range(3):
+            z.put(keys.info(SESSION, "zed"), mal.seal(KEY, PeerInfo("zed", timestamp=time.time())),
+                  congestion_control=BLOCK)
+        assert wait_until(lambda: _rejected(bo) >= rej1 + 3, 10)
+        assert "zed" not in bo.present()
+    finally:
+        token.undeclare()
+
+
+def test_absurd_held_list_costs_bounded_queries(net) -> None:
+    """Before: a PeerInfo listing 4,096 held photos of a departed publisher made a replica send
+    4,096 copy queries at once. Now one member's infos cause at most FETCH_BURST gets at once
+    (counted: bo's queries reaching the member's queryable)."""
+    bo, z = net["bo"], net["z"]
+    evil = Sealer()
+    asked: list[str] = []
+    lock = threading.Lock()
+
+    def on_query(q: zenoh.Query) -> None:
+        querier = decode(open_envelope(KEY, q.payload.to_bytes()).body).querier
+        if querier == "bo":  # amy keeps a replica too and asks as well
+            with lock:
+                asked.append(str(q.key_expr))
+        q.drop()
+
+    qa = z.declare_queryable(f"havealook/{SESSION}/copy/hoard/**", on_query)
+    try:
+        held = tuple(f"old.q{i:04d}" for i in range(4096))
+        z.put(keys.info(SESSION, "hoard"), evil.seal(KEY, PeerInfo("hoard", held=held, timestamp=time.time())),
+              congestion_control=BLOCK)
+        assert wait_until(lambda: len(asked) >= 1, 15)
+        time.sleep(2.0)
+        with lock:
+            n = len(asked)
+        assert 0 < n <= FETCH_BURST, n
+    finally:
+        qa.undeclare()
+
+
+def test_replayed_signed_message_is_refused(net) -> None:
+    """A recorded, correctly signed PeerInfo of amy replayed at bo is refused as a replay (signing
+    does not make an old message new)."""
+    bo, z, taps = net["bo"], net["z"], net["taps"]
+    assert wait_until(lambda: len(taps.on(keys.info(SESSION, "amy"))) >= 1, 10)
+    recorded = taps.on(keys.info(SESSION, "amy"))[-1]
+    time.sleep(0.3)
+    rej0 = _rejected(bo)
+    for _ in range(5):
+        z.put(keys.info(SESSION, "amy"), recorded, congestion_control=BLOCK)
+    assert wait_until(lambda: _rejected(bo) >= rej0 + 5, 10)
+
+
+def test_replies_are_bounded(net) -> None:
+    """Finding 1 (amplification): one sealed get on a wildcard of a peer's features or of a
+    replica's copies was answered with every photo (6.2 MB for a 24-byte ask). Now at most
+    MAX_REPLY_ITEMS messages and MAX_REPLY_BYTES per query."""
+    amy, bo, z = net["amy"], net["bo"], net["z"]
+    asker = Sealer()
+    for sel, owner in ((f"havealook/{SESSION}/features/amy/*", amy), (f"havealook/{SESSION}/copy/bo/*/*", bo)):
+        cap0 = owner.counters.copy()["reply_capped"]
+        got = [r.ok.payload.to_bytes() for r in z.get(sel, payload=asker.seal(KEY, Query(sel, "asker")), timeout=10.0)
+               if r.ok is not None]
+        assert len(got) == MAX_REPLY_ITEMS and sum(map(len, got)) <= MAX_REPLY_BYTES, (sel, len(got))
+        assert all(decode(open_envelope(KEY, p).body).peer_id == "amy" for p in got)
+        assert owner.counters.copy()["reply_capped"] == cap0 + 1
