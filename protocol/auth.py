@@ -13,7 +13,8 @@ codec's msgpack bytes. The signature is over SIG_CONTEXT + the session key's tag
 + SHA-256(body), so a signed message is bound to its session, sender run, sequence and time. AAD =
 MAGIC. An outsider sees key names and sizes only. Checks, cheapest first (a flood dies early):
 ``open_envelope`` (AEAD: wrong-secret junk ends here), ``check_fresh``, then the receiver's
-per-sender rate limit (peer.net.wire), then ``check_signature``, then decoding. The key is HKDF-SHA256(secret, info="havealook/session/<session>"), so a message
+per-sender rate limit (peer.net.wire), then ``check_signature``, then decoding. The key is
+HKDF-SHA256(secret, info="havealook/session/<session>"), so a message
 sealed for one session never opens in another with the same secret. Authentication comes first:
 unauthenticated bytes are never parsed. Freshness: ``verify`` refuses a timestamp outside
 +-MAX_CLOCK_SKEW_S of the receiver's clock; replay of a fresh message (same origin and sequence)
@@ -121,7 +122,8 @@ class Sealer:
         pub = self.identity.public
         sig = self.identity.sign(signed_data(key, self.origin, seq, ts, pub, body))
         nonce = os.urandom(NONCE_BYTES)
-        return MAGIC + nonce + self._aead(key).encrypt(nonce, HEADER.pack(self.origin, seq, ts) + pub + sig + body, MAGIC)
+        plain = HEADER.pack(self.origin, seq, ts) + pub + sig + body
+        return MAGIC + nonce + self._aead(key).encrypt(nonce, plain, MAGIC)
 
     def seal(self, key: bytes, msg: Message) -> bytes:
         return self.sign(key, encode(msg))

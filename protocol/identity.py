@@ -38,7 +38,8 @@ class Identity:
 
     def __init__(self, private: Ed25519PrivateKey | None = None) -> None:
         self._private = private if private is not None else Ed25519PrivateKey.generate()
-        self.public = self._private.public_key().public_bytes(serialization.Encoding.Raw, serialization.PublicFormat.Raw)
+        pub = self._private.public_key()
+        self.public = pub.public_bytes(serialization.Encoding.Raw, serialization.PublicFormat.Raw)
 
     def sign(self, data: bytes) -> bytes:
         """The 64-byte Ed25519 signature of ``data``."""

@@ -18,6 +18,7 @@ import io
 import json
 import os
 import sqlite3
+import zipfile
 from collections.abc import Iterator
 from typing import Any
 
@@ -234,6 +235,48 @@ class StoreDB:
     # --- maintenance --------------------------------------------------------------------------
     def integrity_check(self) -> str:
         return str(self.db.execute("PRAGMA integrity_check").fetchone()[0])
+
+    def check_blobs(self) -> list[str]:
+        """Decode every BLOB of the file (what ``integrity_check`` cannot see: SQLite pages may be
+        fine and a blob's bytes not): each photo's arrays (.npy, shapes (n, 2), (n, 128), (n,),
+        (n,), K (3, 3)), its meta JSON and digest, each word row (.npy, (n,) each) and each state
+        blob (.npz). Returns one line per problem, [] when every blob decodes."""
+        problems: list[str] = []
+        want = {"keypoints": (2,), "descriptors": (128,), "scales": (), "angles": ()}
+        cur = self.db.execute("SELECT id, n, keypoints, descriptors, scales, angles, K, meta, digest FROM photos")
+        for pid, n, *blobs, K, meta, digest in cur:
+            for (col, tail), b in zip(want.items(), blobs, strict=True):
+                try:
+                    a = unpack(b)
+                    if a is None or a.shape != (n, *tail):
+                        problems.append(f"photo {pid}: {col} has shape {None if a is None else a.shape}")
+                except (ValueError, OSError, EOFError) as exc:
+                    problems.append(f"photo {pid}: {col} does not decode: {exc}")
+            try:
+                k = unpack(K)
+                if k is not None and k.shape != (3, 3):
+                    problems.append(f"photo {pid}: K has shape {k.shape}")
+                if meta:
+                    json.loads(meta)
+            except (ValueError, OSError, EOFError) as exc:
+                problems.append(f"photo {pid}: K or meta does not decode: {exc}")
+            if not digest:
+                problems.append(f"photo {pid}: no digest")
+        for pid, *blobs in self.db.execute("SELECT id, leaf, dist, ok FROM photo_words"):
+            try:
+                shapes = {getattr(unpack(b), "shape", None) for b in blobs}
+                if len(shapes) != 1:
+                    problems.append(f"word row {pid}: arrays of shapes {sorted(map(str, shapes))}")
+            except (ValueError, OSError, EOFError, AttributeError) as exc:
+                problems.append(f"word row {pid}: does not decode: {exc}")
+        for key, b in self.db.execute("SELECT key, value FROM state"):
+            try:
+                with np.load(io.BytesIO(b), allow_pickle=False) as z:
+                    for name in z.files:
+                        z[name]
+            except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
+                problems.append(f"state {key}: does not decode: {exc}")
+        return problems
 
     def close(self) -> None:
         self.db.close()

@@ -203,7 +203,7 @@ def test_absurd_held_list_costs_bounded_queries(net) -> None:
     """Before: a PeerInfo listing 4,096 held photos of a departed publisher made a replica send
     4,096 copy queries at once. Now one member's infos cause at most FETCH_BURST gets at once
     (counted: bo's queries reaching the member's queryable)."""
-    bo, z = net["bo"], net["z"]
+    z = net["z"]
     evil = Sealer()
     asked: list[str] = []
     lock = threading.Lock()

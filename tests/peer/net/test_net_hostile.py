@@ -309,3 +309,138 @@ def test_ghost_of_a_departed_peer_does_not_block_copies(tmp_path) -> None:
             ghost.undeclare()
         finally:
             z.close()
+
+
+def _corrupt_state_blob(db) -> None:
+    """Flip bytes inside the store's saved SOFA state: SQLite's pages stay valid (integrity_check
+    says ok), the blob does not decode (the finding: BadZipFile on start)."""
+    import sqlite3
+
+    conn = sqlite3.connect(str(db))
+    with conn:
+        (blob,) = conn.execute("SELECT value FROM state WHERE key='sofa'").fetchone()
+        bad = bytes(b ^ 0x5A for b in blob[:64]) + blob[64:]
+        conn.execute("UPDATE state SET value=? WHERE key='sofa'", [bad])
+    conn.close()
+
+
+N_BURST = 24  # photos the publisher of the burst tests shares
+
+
+@pytest.fixture(scope="module")
+def burst(tmp_path_factory):
+    """A publisher process "src" with a folder of 24 photos (a burst for whoever joins)."""
+    from peer.net.launch import start_peer, stop_all
+
+    wd = tmp_path_factory.mktemp("burst")
+    folder = wd / "src-photos"
+    folder.mkdir()
+    for i in range(N_BURST):
+        img = cv2.resize(_image(200 + i), (480, 360), interpolation=cv2.INTER_CUBIC)
+        cv2.imwrite(str(folder / f"s{i:02d}.jpg"), img, [cv2.IMWRITE_JPEG_QUALITY, 92])
+    seed = f"tcp/127.0.0.1:{free_port()}"
+    src = start_peer("burst", SECRET, "src", wd / "peers", ["--photos", str(folder)], listen=[seed],
+                     extra_args=["--no-jpegs"])
+    try:
+        assert wait_until(lambda: len(src.photos()) == N_BURST, 120), src.log()[-2000:]
+        yield {"src": src, "seed": seed, "wd": wd}
+    finally:
+        stop_all([src])
+
+
+def _settled_print(p) -> tuple | None:
+    """(photo set, store fingerprint) of a peer process once its store has settled (rebuilt over
+    every photo), else None."""
+    st = p.status() or {}
+    ss = st.get("store_state", {})
+    if ss.get("unsettled") != 0 or ss.get("rebuilding") or "fingerprint" not in ss:
+        return None
+    return tuple(st["photos"]), ss["fingerprint"]
+
+
+def _want(burst, peer_id: str) -> set[str]:
+    """The photos a joiner's replica must hold: the publisher's N_BURST and its own."""
+    return {f"src.s{i:02d}" for i in range(N_BURST)} | {f"{peer_id}.o"}
+
+
+def _joiner(burst, peer_id: str, *extra: str):
+    from peer.net.launch import start_peer
+
+    own = burst["wd"] / f"{peer_id}-photos"
+    own.mkdir(exist_ok=True)
+    cv2.imwrite(str(own / "o.jpg"), _image(300))
+    return start_peer("burst", SECRET, peer_id, burst["wd"] / "peers", ["--photos", str(own)],
+                      listen=["tcp/127.0.0.1:0"], connect=[burst["seed"]], extra_args=["--no-jpegs", *extra])
+
+
+@pytest.mark.slow
+def test_sigkill_during_a_burst_then_caught_up(burst) -> None:
+    """A replica SIGKILLed while a burst of N_BURST photos is ingesting, restarted on the same store:
+    integrity_check ok, every blob decodes, the same key (so the same id: the publisher takes it
+    back), and it catches up to the publisher's fingerprint."""
+    from peer.net.launch import stop_all
+    from sofa_store.db import StoreDB
+
+    src = burst["src"]
+    vic = _joiner(burst, "vic")
+    try:
+        assert wait_until(lambda: len(vic.photos()) >= 3, 120), vic.log()[-2000:]
+        vic.kill()
+        assert not vic.photos() >= _want(burst, "vic")  # killed mid-burst (the last status it wrote)
+        key_before = (vic.db.parent / "vic.sqlite.key").read_bytes()
+        db = StoreDB(vic.db)
+        try:
+            assert db.integrity_check() == "ok"
+            assert db.check_blobs() == []
+        finally:
+            db.close()
+        vic.status_path.unlink()
+        vic = _joiner(burst, "vic")
+        assert wait_until(lambda: vic.photos() >= _want(burst, "vic"), 120), vic.log()[-2000:]
+        assert wait_until(lambda: "vic" in (src.status() or {}).get("present", []), 30)
+        assert (vic.db.parent / "vic.sqlite.key").read_bytes() == key_before
+        same = wait_until(lambda: _settled_print(vic) is not None and _settled_print(vic) == _settled_print(src), 120)
+        assert same, (vic.status(), src.status())
+    finally:
+        stop_all([vic])
+    assert "is another member's id" not in src.log()
+
+
+@pytest.mark.slow
+def test_damaged_store_moved_aside_and_caught_up(burst) -> None:
+    """Finding 7: a store whose pages are fine but whose state blob is damaged refused to start
+    (BadZipFile). Now: one line naming the damage without the option; with --move-aside-damaged it
+    is renamed to <db>.damaged-<time>, a new store catches up from the network (every photo)."""
+    import subprocess
+    import sys
+
+    from peer.net.launch import stop_all
+    from sofa_store.db import StoreDB
+
+    dam = _joiner(burst, "dam")
+    try:
+        assert wait_until(lambda: dam.photos() >= _want(burst, "dam"), 120), dam.log()[-2000:]
+    finally:
+        stop_all([dam])
+    _corrupt_state_blob(dam.db)
+    db = StoreDB(dam.db)
+    assert db.integrity_check() == "ok" and db.check_blobs()  # SQLite sees nothing, the blob check does
+    db.close()
+    r = subprocess.run([sys.executable, "-m", "peer.cli", "peer", "--session", "burst", "--secret", SECRET,
+                        "--id", "dam", "--db", str(dam.db), "--photos", str(burst["wd"] / "dam-photos"),
+                        "--connect", burst["seed"], "--duration", "1"], capture_output=True, text=True, timeout=120)
+    assert r.returncode != 0 and "Traceback" not in r.stderr and "damaged" in r.stderr, r.stderr
+    dam.status_path.unlink()
+    dam = _joiner(burst, "dam", "--move-aside-damaged")
+    try:
+        assert wait_until(lambda: dam.photos() >= _want(burst, "dam"), 120), dam.log()[-2000:]
+        assert "moved aside" in dam.log()
+    finally:
+        stop_all([dam])
+    aside = list(dam.db.parent.glob("dam.sqlite.damaged-*"))
+    assert len(aside) == 1
+    db = StoreDB(dam.db)
+    try:
+        assert db.integrity_check() == "ok" and db.check_blobs() == [] and db.count_photos() >= N_BURST + 1
+    finally:
+        db.close()
