@@ -5,7 +5,7 @@ Ed25519 signature inside: protocol.auth seal; open + freshness + signature + rep
 
     python -m simulations.bench bench_crypto
     python -m simulations.bench.bench_crypto flood [SECONDS] [RATE]   # the junk flood of issue 17 (not in make bench)
-    python -m simulations.bench.bench_crypto flood-rss [SECONDS]   # ... memory of one peer alone under it
+    python -m simulations.bench.bench_crypto flood-rss [SECONDS] [wrong|member]   # ... memory of one peer alone
 
 ``flood``: a replica peer "bo" and a camera peer "amy" in this process; for SECONDS (30) each:
 no junk (the baseline), then an attacker process putting RATE (10000) junk messages/s on distinct
@@ -226,9 +226,9 @@ def _phase(amy, bo, seconds, rate, attack, seed, session, secret, image, log_buf
           f"log growth {log1 - log0} bytes", flush=True)
 
 
-def flood_rss(seconds: float = 30.0) -> None:
-    """Resident memory of one replica peer alone (nothing else in the process) under the junk flood:
-    sampled every second, and 3 s after it ended."""
+def flood_rss(seconds: float = 30.0, mode: str = "member", rate: float = 10000.0) -> None:
+    """Resident memory of one replica peer alone (nothing else in the process) under the junk flood
+    (``mode`` as ``_attacker``'s): sampled every second, and 3 s after it ended."""
 
     seed = f"tcp/127.0.0.1:{free_port()}"
     log_buf = io.StringIO()
@@ -240,7 +240,7 @@ def flood_rss(seconds: float = 30.0) -> None:
         rss0, log0 = _rss_mb(), len(log_buf.getvalue())
         ctx = mp.get_context("spawn")
         out = ctx.Queue()
-        atk = ctx.Process(target=_attacker, args=(seed, "flood", "s3cret", seconds, 10000.0, "member", out))
+        atk = ctx.Process(target=_attacker, args=(seed, "flood", "s3cret", seconds, rate, mode, out))
         atk.start()
         peak = rss0
         while atk.is_alive():
@@ -250,7 +250,8 @@ def flood_rss(seconds: float = 30.0) -> None:
         time.sleep(3.0)
         rss1 = _rss_mb()
         rej = bo.counters.copy()["rejected"]
-    print(f"flood-rss {seconds:.0f} s, one peer alone: junk sent {sent} ({sent / seconds:.0f}/s), rejected {rej}; "
+    print(f"flood-rss {mode} {seconds:.0f} s, one peer alone: junk sent {sent} ({sent / seconds:.0f}/s), "
+          f"rejected {rej}; "
           f"resident {rss0:.0f} MB -> peak {peak:.0f} MB, {rss1:.0f} MB after ({rss1 - rss0:+.1f} MB); "
           f"log growth {len(log_buf.getvalue()) - log0} bytes")
 
@@ -259,6 +260,6 @@ if __name__ == "__main__":
     if len(sys.argv) > 1 and sys.argv[1] == "flood":
         flood(float(sys.argv[2]) if len(sys.argv) > 2 else 30.0, float(sys.argv[3]) if len(sys.argv) > 3 else 10000.0)
     elif len(sys.argv) > 1 and sys.argv[1] == "flood-rss":
-        flood_rss(float(sys.argv[2]) if len(sys.argv) > 2 else 30.0)
+        flood_rss(float(sys.argv[2]) if len(sys.argv) > 2 else 30.0, sys.argv[3] if len(sys.argv) > 3 else "member")
     else:
         main()
