@@ -17,7 +17,8 @@ KEY = session_key("s1", "secret")
 def _reseal(key: bytes, origin: bytes, seq: int, ts: float, signer: bytes, sig: bytes, body: bytes) -> bytes:
     """What a member can build by hand: any plaintext, sealed with the session key."""
     nonce = os.urandom(12)
-    return MAGIC + nonce + ChaCha20Poly1305(key).encrypt(nonce, HEADER.pack(origin, seq, ts) + signer + sig + body, MAGIC)
+    plain = HEADER.pack(origin, seq, ts) + signer + sig + body
+    return MAGIC + nonce + ChaCha20Poly1305(key).encrypt(nonce, plain, MAGIC)
 
 
 def test_signed_message_verifies_and_names_its_signer() -> None:
