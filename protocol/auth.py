@@ -138,6 +138,8 @@ def open_envelope(key: bytes, data: bytes) -> Envelope:
     data = bytes(data)
     if len(data) > MAX_MESSAGE_BYTES + OVERHEAD:
         raise ProtocolError(f"sealed message is {len(data)} bytes, limit {MAX_MESSAGE_BYTES}")
+    if data.startswith(b"HAL2"):
+        raise ProtocolError("sealed by an older havealook (envelope version 2, unsigned): upgrade every peer")
     if len(data) < OVERHEAD or not data.startswith(MAGIC):
         raise ProtocolError("message has no authentication tag")
     nonce, ct = data[len(MAGIC) : len(MAGIC) + NONCE_BYTES], data[len(MAGIC) + NONCE_BYTES :]

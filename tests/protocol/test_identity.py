@@ -71,3 +71,9 @@ def test_pins_first_seen_then_fixed() -> None:
     pins.pin("bo", b.public)
     pins.pin("cy", b.public)  # bounded: amy (least recently used) forgotten
     assert pins.get("amy") is None and not pins.known(a.public) and pins.known(b.public)
+
+
+def test_an_older_envelope_says_so() -> None:
+    """A peer of the previous version (envelope HAL2, unsigned) is told apart from junk."""
+    with pytest.raises(ProtocolError, match="older havealook"):
+        open_envelope(KEY, b"HAL2" + os.urandom(120))
