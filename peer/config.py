@@ -159,6 +159,9 @@ class NetworkConfig:
     mode: str = "peer"  # Zenoh mode: "peer" (mesh), "client" (phones behind a router), "router"
     listen: tuple[str, ...] = ("tcp/127.0.0.1:0",)  # endpoints to listen on; loopback, any free port
     connect: tuple[str, ...] = ()  # endpoints of seeds/routers to connect to
+    rendezvous: str = "tcp/127.0.0.1:7447"  # with neither --listen nor --connect: the first peer on this
+    #                                         machine listens here, later ones connect to it ("off": none;
+    #                                         env HAVEALOOK_RENDEZVOUS overrides, tests use their own)
     multicast: bool = False  # multicast scouting; off: these machines have no multicast (DESIGN.md)
     gossip: bool = True  # gossip scouting: peers that share only a seed find each other through it
     shared_memory: bool = False  # Zenoh shared-memory transport; off: in a 20-peer loopback mesh it took

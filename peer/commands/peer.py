@@ -2,23 +2,30 @@
 
     havealook peer --session S --secret K [--listen E] [--connect E] [--mode peer|client|router]
                    (--world SCENE --seat N | --photos DIR | --video SRC) [--db FILE]
-                   [--guidance FIELD=VALUE ...]
+                   [--guidance FIELD=VALUE ...] [--json]
 
 It publishes its photos, keeps a replica of everyone's, answers look requests with guidance on
-its camera, and runs until SIGINT/SIGTERM (or --duration seconds). One line on stdout when ready:
-"ready <peer id> photos=<n> zid=<zid>"; logs on stderr.
+its camera, and runs until SIGINT/SIGTERM (or --duration seconds). With neither --listen nor
+--connect, the first peer on this machine listens on the local rendezvous tcp/127.0.0.1:7447 and
+later ones connect to it ($HAVEALOOK_RENDEZVOUS overrides it, "off" disables it). The endpoints
+are logged (stderr) and in the status file. One line on stdout when ready: "ready <peer id>
+photos=<n> zid=<zid>", one when it leaves. --json: JSON lines instead, the first with the
+endpoints, the last the final status.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
+import logging
 import os
 import signal
 import sys
 import threading
 import time
 import uuid
+from collections.abc import Callable
 from dataclasses import replace
 
 from peer.commands.session_options import add_session_arguments, secret_of
@@ -67,7 +74,52 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="leave when the process that started this one dies (scripted runs never leak peers)",
     )
     p.add_argument("--no-jpegs", action="store_true", help="do not keep received JPEGs (features only)")
+    p.add_argument("--json", action="store_true",
+                   help="JSON lines on stdout: the endpoints first, then ready, the final status last")
     p.set_defaults(func=run)
+
+
+CONNECT_WAIT_S = 3.0  # how long a peer waits for a link to each --connect endpoint before it warns
+
+
+def _open_peer(make: Callable[[zenoh_config.NetPlan], Peer], plan: zenoh_config.NetPlan) -> tuple[Peer, zenoh_config.NetPlan]:
+    """Open a Peer on ``plan``; when it was to hold the local rendezvous and another process took
+    the port first (two started at once), it connects to it instead. zenoh.ZError otherwise."""
+    import zenoh  # here, not at the top: keeps `havealook --help` fast
+
+    peer = make(plan)
+    try:
+        peer.open()
+    except zenoh.ZError:
+        if not plan.holds_rendezvous:
+            raise
+        plan = plan.as_joiner()
+        peer = make(plan)
+        peer.open()
+    return peer, plan
+
+
+def _watch(peer: Peer, plan: zenoh_config.NetPlan, check, stop: threading.Event) -> None:
+    """Warn (once each) when a --connect endpoint has no peer behind it, and when the secret does
+    not open the heartbeats of the peers present (a background thread)."""
+    import zenoh  # here, not at the top: keeps `havealook --help` fast
+
+    from peer.net.secret_check import OK, WRONG, wrong_secret_message
+
+    log = logging.getLogger("havealook.net")
+    try:
+        w = peer.wire
+        for e in zenoh_config.unreachable(w.z, plan.connect, CONNECT_WAIT_S) if w is not None else ():
+            log.warning("no peer reachable at %s; is it running? (Zenoh keeps trying in the background)", e)
+        while not stop.is_set():
+            v = check.wait(1.0)
+            if v.state == WRONG:
+                log.warning("%s; this peer and those cannot see each other's photos", wrong_secret_message(peer.session, v))
+                return
+            if v.state == OK:
+                return
+    except zenoh.ZError as exc:  # the session closed meanwhile
+        log.debug("watch: %s", exc)
 
 
 def make_source(args: argparse.Namespace) -> ImageSource:
@@ -107,13 +159,21 @@ def guidance_config(overrides: list[str]) -> GuidanceConfig:
 
 
 def run(args: argparse.Namespace) -> int:
+    import zenoh  # here, not at the top: keeps `havealook --help` fast
+
+    from peer.net.secret_check import SecretCheck
+    from peer.net.status import to_json
+
     secret = secret_of(args)
     peer_id = args.peer_id or f"p{uuid.uuid4().hex[:8]}"
     net = replace(NetworkConfig(), keep_jpegs=not args.no_jpegs)
-    zconf = zenoh_config.config_from_args(args, net)
+    plan = zenoh_config.plan_from_args(args, net, role="serve")
     guidance = guidance_config(args.guidance)
     db = args.db or f"{peer_id}.sqlite"
     stop = threading.Event()
+    net_log = logging.getLogger("havealook.net")
+    if net_log.getEffectiveLevel() > logging.INFO and not getattr(args, "quiet", 0):
+        net_log.setLevel(logging.INFO)  # where it listens is shown by default
 
     def on_signal(signum, _frame) -> None:
         stop.set()
@@ -124,20 +184,43 @@ def run(args: argparse.Namespace) -> int:
     fconf = None
     if args.max_features is not None:
         fconf = replace(FeatureConfig(), max_features=int(args.max_features))
-    with Peer(
-        args.session,
-        secret,
-        peer_id,
-        db=db,
-        source=source,
-        zconf=zconf,
-        net=net,
-        status_path=args.status,
-        feature_config=fconf,
-        guidance=guidance,
-    ) as peer:
+
+    def make(p: zenoh_config.NetPlan) -> Peer:
+        return Peer(
+            args.session,
+            secret,
+            peer_id,
+            db=db,
+            source=source,
+            zconf=p.config(net),
+            net=net,
+            status_path=args.status,
+            feature_config=fconf,
+            guidance=guidance,
+        )
+
+    try:
+        peer, plan = _open_peer(make, plan)
+    except zenoh.ZError as exc:
+        source.close()
+        print(f"havealook peer: error: {zenoh_config.open_error(exc, plan.listen)}", file=sys.stderr, flush=True)
+        return 1
+    try:
+        assert peer.wire is not None
+        net_log.info("peer %s %s", peer_id, plan.describe())
+        if args.json:
+            print(json.dumps({"event": "listening", "peer_id": peer_id, "session": args.session,
+                              "listen": list(plan.listen), "connect": list(plan.connect),
+                              "rendezvous": plan.rendezvous, "holds_rendezvous": plan.holds_rendezvous,
+                              "zid": peer.zid()}), flush=True)
+        check = SecretCheck(args.session, peer.key, peer_id).start(peer.wire.z)
+        watcher = threading.Thread(target=_watch, args=(peer, plan, check, stop), name="net-watch", daemon=True)
+        watcher.start()
         own = peer.publish_source_photos(should_stop=stop.is_set)
-        print(f"ready {peer_id} photos={len(own)} zid={peer.zid()}", flush=True)
+        if args.json:
+            print(json.dumps({"event": "ready", "peer_id": peer_id, "photos": len(own), "zid": peer.zid()}), flush=True)
+        else:
+            print(f"ready {peer_id} photos={len(own)} zid={peer.zid()}", flush=True)
         end = None if args.duration is None else time.monotonic() + args.duration
         parent = os.getppid()
         while not stop.wait(0.2):
@@ -145,7 +228,15 @@ def run(args: argparse.Namespace) -> int:
                 break
             if args.exit_with_parent and os.getppid() != parent:
                 break
-        st = peer.status()
-    print(f"left {peer_id} replica={st['n_photos']} rejected={st['counters']['rejected']}", flush=True)
+        stop.set()
+        check.close()
+        peer.wire.rejects.flush()
+    finally:
+        peer.close()
+    st = peer.status()
+    if args.json:
+        print(to_json({"event": "left", **st}), flush=True)
+    else:
+        print(f"left {peer_id} replica={st['n_photos']} rejected={st['counters']['rejected']}", flush=True)
     sys.stdout.flush()
     return 0

@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from peer.net.secret import SECRET_ENV
-from peer.net.zenoh_config import free_port
+from peer.net.zenoh_config import RENDEZVOUS_ENV, free_port
 
 
 @dataclass
@@ -125,6 +125,7 @@ def start_peer(
     full_env = dict(os.environ)
     full_env.update(env or {})
     full_env[SECRET_ENV] = secret
+    full_env.setdefault(RENDEZVOUS_ENV, "off")  # scripted peers never take the machine's local rendezvous
     full_env.setdefault("PYTHONUNBUFFERED", "1")
     with open(logp, "ab") as log:
         proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=full_env, start_new_session=True)

@@ -61,7 +61,7 @@ from peer.net.replica import Replica
 from peer.net.responder import ACCEPTED, Responder
 from peer.net.status import StatusFile, process_figures
 from peer.net.wire import Counters, Wire
-from peer.net.zenoh_config import make_config
+from peer.net.zenoh_config import endpoints_of, make_config
 from peer.sources.base import ImageSource, SourcePhoto
 from protocol import (
     Cancelled,
@@ -447,6 +447,7 @@ class Peer:
         return {
             "peer_id": self.peer_id,
             "session": self.session,
+            "endpoints": endpoints_of(self._zconf),  # {"listen": [...], "connect": [...]}
             "photos": rep["photos"],
             "n_photos": rep["n_photos"],
             "jpegs": rep["jpegs"],

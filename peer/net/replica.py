@@ -625,8 +625,11 @@ class Replica:
         except STORE_ERRORS as exc:  # a store without a dictionary yet
             log.debug("store state: %s", exc)
             state = {"error": str(exc), "rebuilding": rebuilding, "time": time.time()}
+        stats = self._store_stats  # the "store" block follows the store (it was read only at open and close)
+        if state.get("photos") != stats.get("photos") or state.get("generation") != stats.get("generation"):
+            stats = _safe_stats(store)
         with self._lock:
-            self._store_state = state
+            self._store_state, self._store_stats = state, stats
 
     # --- serving copies (serving thread) ---------------------------------------------------------
 

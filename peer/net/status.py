@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import time
 from collections.abc import Callable
@@ -30,8 +31,35 @@ class StatusFile:
             return
         self._last = now
         tmp = self.path.with_name(self.path.name + ".tmp")
-        tmp.write_text(json.dumps(self.status(), default=str))
+        tmp.write_text(to_json(self.status()))
         os.replace(tmp, self.path)
+
+
+def json_safe(value: Any) -> Any:
+    """``value`` with every non-finite float (NaN, +-inf: not JSON) as None, tuples and sets as
+    lists, numpy scalars as Python numbers, anything else unknown as its str."""
+    if isinstance(value, bool) or value is None or isinstance(value, int | str):
+        return value
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {str(k): json_safe(v) for k, v in value.items()}
+    if isinstance(value, set | frozenset):
+        return [json_safe(v) for v in sorted(value, key=str)]
+    if isinstance(value, list | tuple):
+        return [json_safe(v) for v in value]
+    item = getattr(value, "item", None)  # numpy scalar
+    if callable(item):
+        try:
+            return json_safe(item())
+        except (TypeError, ValueError):
+            pass
+    return str(value)
+
+
+def to_json(status: dict[str, Any]) -> str:
+    """One line of strict JSON (no NaN) for a status dict."""
+    return json.dumps(json_safe(status), allow_nan=False)
 
 
 def peak_rss_mb() -> float | None:

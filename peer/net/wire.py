@@ -40,43 +40,95 @@ REMOTE = zenoh.Locality.REMOTE
 COUNTER_NAMES = ("received", "ingested", "duplicates", "rejected", "jpegs", "ingest_errors", "dropped",
                  "rejected_queries")
 Check = Callable[[Any, list[str]], None]  # raises ProtocolError when a message does not fit its key
-REJECT_LOG_INTERVAL_S = 10.0  # RejectLog: one interval
-REJECT_LOG_LINES = 20  # ... at most this many "rejected message" lines per interval, the rest summarised
+REJECT_LOG_INTERVAL_S = 60.0  # RejectLog: each sender's rejections are logged once per this interval
+REJECT_LOG_LINES = 20  # ... for at most this many senders per interval; the others share one line
+
+
+def reject_sender(key: str, reason: str = "") -> str:
+    """Who a rejected message claims to be from, as its key says ("info/alice" -> "alice"; the
+    answer's responder; "?" when the key names nobody; a refused query's key names whom it asks,
+    not who asks: "an unknown asker"). Unauthenticated: a label for the log only."""
+    if reason.startswith("query refused"):
+        return "an unknown asker"
+    parts = str(key).split("/")
+    kind = parts[2] if len(parts) > 2 else ""
+    i = {"answer": 4, "cancel": -1}.get(kind, 3)
+    return parts[i][:64] if 0 <= i < len(parts) else "?"
 
 
 class RejectLog:
-    """Rejections logged with a bound: the first ``lines`` distinct (key, reason) per interval as
-    WARNING lines; everything after that (or a (key, reason) repeated) only counted, and one
-    summary line per interval gives the counts by key kind and sender chunk. Log growth under a
-    flood is O(lines) per interval, not O(messages)."""
+    """Rejections logged once per sender per interval, with a count: the first rejection of a
+    sender (as its key names it: ``reject_sender``) is one WARNING line at once; its later ones in
+    the interval are only counted, and the next line for it (its next rejection after the interval,
+    or ``flush``) says how many there were. At most ``lines`` senders per interval get lines of
+    their own; the rest (a flood of made-up senders) share one summary line. Log growth under a
+    flood is O(lines) per interval, not O(messages) nor O(senders)."""
 
-    def __init__(self, interval_s: float = REJECT_LOG_INTERVAL_S, lines: int = REJECT_LOG_LINES) -> None:
-        self.interval_s, self.lines = interval_s, lines
+    def __init__(self, interval_s: float = REJECT_LOG_INTERVAL_S, lines: int = REJECT_LOG_LINES,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.interval_s, self.lines, self.clock = interval_s, lines, clock
         self._lock = threading.Lock()
-        self._t0 = time.monotonic()
-        self._logged: set[tuple[str, str]] = set()
-        self._suppressed: Tally = Tally()
+        self._t0 = clock()  # start of the current interval (for the senders without lines)
+        self._senders: dict[str, list[Any]] = {}  # sender -> [last line time, rejections since, last reason]
+        self._others: Tally = Tally()  # senders beyond ``lines`` this interval -> rejections
 
     def note(self, key: str, reason: str) -> None:
-        now = time.monotonic()
-        summary = None
+        now = self.clock()
+        sender = reject_sender(key, reason)
+        lines: list[tuple[str, tuple[Any, ...]]] = []
         with self._lock:
             if now - self._t0 >= self.interval_s:
-                if self._suppressed:
-                    summary = (sum(self._suppressed.values()), now - self._t0, self._suppressed.most_common(5))
-                self._t0, self._logged, self._suppressed = now, set(), Tally()
-            sig = (key, reason.split(":")[0][:60])
-            write = len(self._logged) < self.lines and sig not in self._logged
-            if write:
-                self._logged.add(sig)
+                if self._others:
+                    lines.append(self._others_line(now))
+                self._t0, self._others = now, Tally()
+                # senders whose line is an interval old: their count now (the next line in an interval),
+                # or, quiet since, forgotten (bounded memory)
+                for k, v in list(self._senders.items()):
+                    if now - v[0] < self.interval_s:
+                        continue
+                    if v[1]:
+                        lines.append(("rejected %d more messages from %s in the last %.0f s (last on %s)",
+                                      (v[1], k, now - v[0], v[2])))
+                        v[0], v[1] = now, 0
+                    else:
+                        del self._senders[k]
+            st = self._senders.get(sender)
+            if st is None and len(self._senders) >= self.lines:
+                self._others[sender] += 1
+            elif st is None:
+                self._senders[sender] = [now, 0, f"{key}: {reason}"]
+                lines.append(("rejected message from %s on %s: %s", (sender, key, reason)))
+            elif now - st[0] >= self.interval_s:
+                n = st[1] + 1
+                lines.append(("rejected %d messages from %s in the last %.0f s (last on %s: %s)",
+                              (n, sender, now - st[0], key, reason)))
+                self._senders[sender] = [now, 0, f"{key}: {reason}"]
             else:
-                self._suppressed["/".join(str(key).split("/")[2:4])[:80]] += 1
-        if summary is not None:
-            n, dt, top = summary
-            log.warning("rejected %d more messages in the last %.0f s (not logged one by one; by key: %s)",
-                        n, dt, ", ".join(f"{k} {c}" for k, c in top))
-        if write:
-            log.warning("rejected message on %s: %s", key, reason)
+                st[1] += 1
+                st[2] = f"{key}: {reason}"
+        for fmt, args in lines:
+            log.warning(fmt, *args)
+
+    def _others_line(self, now: float) -> tuple[str, tuple[Any, ...]]:
+        top = self._others.most_common(5)
+        return ("rejected %d messages from %d more senders in the last %.0f s (by sender: %s)",
+                (sum(self._others.values()), len(self._others), now - self._t0,
+                 ", ".join(f"{k} {c}" for k, c in top)))
+
+    def flush(self) -> None:
+        """Log the counts not logged yet (the peer is leaving)."""
+        now = self.clock()
+        with self._lock:
+            pending = [(k, v) for k, v in self._senders.items() if v[1]]
+            lines = [("rejected %d more messages from %s in the last %.0f s (last on %s)",
+                      (v[1], k, now - v[0], v[2])) for k, v in pending]
+            for _, v in pending:
+                v[0], v[1] = now, 0
+            if self._others:
+                lines.append(self._others_line(now))
+                self._others = Tally()
+        for fmt, args in lines:
+            log.warning(fmt, *args)
 
 
 class Counters(dict):
