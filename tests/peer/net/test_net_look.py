@@ -72,22 +72,24 @@ def test_every_peer_answers_a_look(pair) -> None:
             assert d["steps"] == 0
 
 
-def test_unknown_photo_each_peer_says_why(pair) -> None:
+def test_unknown_photo_is_an_error(pair) -> None:
+    """Issue 18: a photo no peer present shares is one error line and exit 1 (it was exit 0 with
+    every peer's "cannot help"), found before anything is asked."""
     procs = pair
     r = _look(procs[0].endpoint, "nobody.x")
-    assert r.returncode == 0, r.stdout + r.stderr
-    out = r.stdout
-    assert "amy: done cannot help: photo nobody.x is not in my store" in out
-    assert "bo: done cannot help: photo nobody.x is not in my store" in out
-    assert "answers=2/2" in out
+    assert r.returncode == 1, r.stdout + r.stderr
+    assert "havealook look: error: photo nobody.x is not shared in session itest" in r.stderr
+    assert "asked" not in r.stdout
 
 
-def test_wrong_secret_gets_no_answer_and_is_logged(pair) -> None:
+def test_wrong_secret_is_found_at_once(pair) -> None:
+    """Issue 18: the asker with the wrong secret says so in one line (from the peers' heartbeats)
+    and exits 1, instead of waiting for the timeout with answers=0/2; no look is published."""
     procs = pair
-    r = _look(procs[0].endpoint, "amy.a0", "--timeout", "3", secret="not the secret")
-    assert r.returncode == 1  # nobody answered within the timeout
-    assert "answers=0/2" in r.stdout
-    assert wait_until(lambda: all("rejected message on havealook/itest/look/" in p.log() for p in procs), 10)
+    r = _look(procs[0].endpoint, "amy.a0", secret="not the secret")
+    assert r.returncode == 1
+    assert "error: the secret does not open the messages of session itest: 2 peers present" in r.stderr
+    assert "asked" not in r.stdout and "not the secret" not in r.stdout + r.stderr
 
 
 def test_bad_photo_id_is_a_clear_error(pair) -> None:
