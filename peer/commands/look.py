@@ -132,7 +132,9 @@ def _wait_for_peers(peer: Peer, args: argparse.Namespace, plan: zenoh_config.Net
                 return 1
         time.sleep(0.05)
     if not peer.verified_present():
-        v = check.wait(max(0.0, start + SECRET_WAIT_S - time.monotonic())) if check.verdict().holders else check.verdict()
+        v = check.verdict()
+        if v.holders:  # tokens there: give their heartbeats up to SECRET_WAIT_S in all to tell
+            v = check.wait(max(0.0, start + SECRET_WAIT_S - time.monotonic()))
         if v.state == WRONG:
             _error(wrong_secret_message(args.session, v))
             return 1

@@ -82,7 +82,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 CONNECT_WAIT_S = 3.0  # how long a peer waits for a link to each --connect endpoint before it warns
 
 
-def _open_peer(make: Callable[[zenoh_config.NetPlan], Peer], plan: zenoh_config.NetPlan) -> tuple[Peer, zenoh_config.NetPlan]:
+def _open_peer(
+    make: Callable[[zenoh_config.NetPlan], Peer], plan: zenoh_config.NetPlan
+) -> tuple[Peer, zenoh_config.NetPlan]:
     """Open a Peer on ``plan``; when it was to hold the local rendezvous and another process took
     the port first (two started at once), it connects to it instead. zenoh.ZError otherwise."""
     import zenoh  # here, not at the top: keeps `havealook --help` fast
@@ -114,7 +116,8 @@ def _watch(peer: Peer, plan: zenoh_config.NetPlan, check, stop: threading.Event)
         while not stop.is_set():
             v = check.wait(1.0)
             if v.state == WRONG:
-                log.warning("%s; this peer and those cannot see each other's photos", wrong_secret_message(peer.session, v))
+                log.warning("%s; this peer and those cannot see each other's photos",
+                            wrong_secret_message(peer.session, v))
                 return
             if v.state == OK:
                 return

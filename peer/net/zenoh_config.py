@@ -194,11 +194,13 @@ def plan(
 ) -> NetPlan:
     """The endpoints of a command. Explicit --listen/--connect are taken as given (port 0 made
     concrete). With neither (and a peer or router): ``role`` "serve" listens on the local
-    rendezvous when its port is free, else connects to it; "join" (an asker) connects to it."""
+    rendezvous when its port is free, else connects to it; "join" (an asker) and a client connect to it."""
     if mode not in MODES:
         raise ValueError(f"--mode must be one of {MODES}, got {mode!r}")
     conn = tuple(_endpoint(e) for e in connect)
-    rv = rendezvous_endpoint(net) if (listen is None and not conn and mode != "client") else None
+    rv = rendezvous_endpoint(net) if (listen is None and not conn) else None
+    if rv is not None and mode == "client":  # a client listens nowhere: it connects to the rendezvous
+        return NetPlan(mode, (), (rv,), rv, False)
     if rv is None:
         lst = tuple(_concrete(_endpoint(e)) for e in (listen if listen is not None else
                                                         (() if mode == "client" else net.listen)))

@@ -41,7 +41,8 @@ def alice(tmp_path_factory, shared_data):
     p = subprocess.Popen(cmd, stdout=open(wd / "alice.out", "w"), stderr=open(wd / "alice.err", "w"), env=env,
                          text=True, start_new_session=True)
     try:
-        assert wait_until(lambda: '"event": "ready"' in (wd / "alice.out").read_text(), 90), (wd / "alice.err").read_text()
+        ready = wait_until(lambda: '"event": "ready"' in (wd / "alice.out").read_text(), 90)
+        assert ready, (wd / "alice.err").read_text()
         yield {"wd": wd, "rv": rv, "env": env}
     finally:
         p.send_signal(signal.SIGTERM)

@@ -75,7 +75,8 @@ def pair(tmp_path_factory, folders):
     bob = _peer(wd, "bob", folders["b"], env)
     try:
         want = {"alice.a0", "bob.b0"}
-        ok = wait_until(lambda: all(set((_status(wd, p) or {}).get("photos", ())) == want for p in ("alice", "bob")), 90)
+        ok = wait_until(lambda: all(set((_status(wd, p) or {}).get("photos", ())) == want
+                                    for p in ("alice", "bob")), 90)
         assert ok, [(wd / f"{p}.err").read_text() for p in ("alice", "bob")]
         yield {"wd": wd, "rv": rv, "env": env, "alice": alice, "bob": bob}
     finally:
@@ -88,7 +89,7 @@ def test_two_peers_meet_with_no_flags_and_say_where_they_listen(pair) -> None:
     first = json.loads((wd / "alice.out").read_text().splitlines()[0])  # --json: the endpoints first
     assert first["event"] == "listening" and first["listen"] == [rv] and first["holds_rendezvous"] is True
     bob_err = (wd / "bob.err").read_text()
-    assert f"INFO havealook.net: peer bob listens on tcp/127.0.0.1:" in bob_err and f"connects to {rv}" in bob_err
+    assert "INFO havealook.net: peer bob listens on tcp/127.0.0.1:" in bob_err and f"connects to {rv}" in bob_err
     st_a, st_b = _status(wd, "alice"), _status(wd, "bob")
     assert st_a["endpoints"] == {"listen": [rv], "connect": []}
     assert st_b["endpoints"]["connect"] == [rv] and st_b["endpoints"]["listen"][0] in bob_err

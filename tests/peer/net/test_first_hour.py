@@ -74,8 +74,9 @@ def test_first_peer_holds_the_rendezvous_later_ones_connect(monkeypatch) -> None
         with zenoh.open(second.config()) as z2:
             assert unreachable(z2, second.connect, 10.0) == []  # it has a link to the first
             assert wait_until(lambda: str(z1.zid()) in {str(z) for z in z2.info.peers_zid()}, 10)
-    # an asker never takes the rendezvous, even when it is free
+    # an asker or a client never takes the rendezvous, even when it is free
     assert plan(role="join").connect == (rv,)
+    assert plan("client").listen == () and plan("client").connect == (rv,)
 
 
 def test_explicit_endpoints_or_off_skip_the_rendezvous(monkeypatch) -> None:
