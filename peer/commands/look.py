@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import math
 import sys
 import time
@@ -167,6 +168,7 @@ def run(args: argparse.Namespace) -> int:
         return 1
     try:
         assert peer.wire is not None
+        peer.wire.rejects.level = logging.INFO  # the asker says what they mean itself (-v shows them)
         check = SecretCheck(args.session, peer.key, me).start(peer.wire.z)
         code = _wait_for_peers(peer, args, plan, check)
         check.close()

@@ -65,8 +65,9 @@ class RejectLog:
     flood is O(lines) per interval, not O(messages) nor O(senders)."""
 
     def __init__(self, interval_s: float = REJECT_LOG_INTERVAL_S, lines: int = REJECT_LOG_LINES,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic, level: int = logging.WARNING) -> None:
         self.interval_s, self.lines, self.clock = interval_s, lines, clock
+        self.level = level  # of its lines (an asker that reports a wrong secret itself: INFO)
         self._lock = threading.Lock()
         self._t0 = clock()  # start of the current interval (for the senders without lines)
         self._senders: dict[str, list[Any]] = {}  # sender -> [last line time, rejections since, last reason]
@@ -107,7 +108,7 @@ class RejectLog:
                 st[1] += 1
                 st[2] = f"{key}: {reason}"
         for fmt, args in lines:
-            log.warning(fmt, *args)
+            log.log(self.level, fmt, *args)
 
     def _others_line(self, now: float) -> tuple[str, tuple[Any, ...]]:
         top = self._others.most_common(5)
@@ -128,7 +129,7 @@ class RejectLog:
                 lines.append(self._others_line(now))
                 self._others = Tally()
         for fmt, args in lines:
-            log.warning(fmt, *args)
+            log.log(self.level, fmt, *args)
 
 
 class Counters(dict):

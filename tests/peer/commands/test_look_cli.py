@@ -66,6 +66,7 @@ def test_wrong_secret_is_one_line_and_exit_1(alice) -> None:
     line = _error_line(r)
     assert line.startswith(f"havealook look: error: the secret does not open the messages of session {SESSION}: "
                            "1 peer present"), line
+    assert r.stderr.strip().splitlines() == [line]  # that one line only (the rejections it saw: -v)
     assert "asked" not in r.stdout  # nothing was asked
     assert SECRET not in r.stderr + r.stdout
 
