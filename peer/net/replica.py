@@ -625,9 +625,13 @@ class Replica:
         except STORE_ERRORS as exc:  # a store without a dictionary yet
             log.debug("store state: %s", exc)
             state = {"error": str(exc), "rebuilding": rebuilding, "time": time.time()}
-        stats = self._store_stats  # the "store" block follows the store (it was read only at open and close)
-        if state.get("photos") != stats.get("photos") or state.get("generation") != stats.get("generation"):
+        # the "store" block follows the store (it was read only at open and close): its figures (Kendall:
+        # ~0.2 s) once per dictionary generation, its photo count always
+        stats = self._store_stats
+        if state.get("generation") != stats.get("generation"):
             stats = _safe_stats(store)
+        elif "photos" in state and state["photos"] != stats.get("photos"):
+            stats = {**stats, "photos": state["photos"]}
         with self._lock:
             self._store_state, self._store_stats = state, stats
 
