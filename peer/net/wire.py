@@ -56,6 +56,12 @@ def reject_sender(key: str, reason: str = "") -> str:
     return parts[i][:64] if 0 <= i < len(parts) else "?"
 
 
+def _reason_class(reason: str) -> str:
+    """What a rejection reason says without its particulars ("authentication failed: wrong ..." ->
+    "authentication failed"), for the counts."""
+    return reason.split(":")[0][:80]
+
+
 class RejectLog:
     """Rejections logged once per sender per interval, with a count: the first rejection of a
     sender (as its key names it: ``reject_sender``) is one WARNING line at once; its later ones in
@@ -70,7 +76,8 @@ class RejectLog:
         self.level = level  # of its lines (an asker that reports a wrong secret itself: INFO)
         self._lock = threading.Lock()
         self._t0 = clock()  # start of the current interval (for the senders without lines)
-        self._senders: dict[str, list[Any]] = {}  # sender -> [last line time, rejections since, last reason]
+        self._senders: dict[str, list[Any]] = {}  # sender -> [last line time, rejections since, last
+        #                                          "key: reason", Tally of the reasons since]
         self._others: Tally = Tally()  # senders beyond ``lines`` this interval -> rejections
 
     def note(self, key: str, reason: str) -> None:
@@ -88,25 +95,23 @@ class RejectLog:
                     if now - v[0] < self.interval_s:
                         continue
                     if v[1]:
-                        lines.append(("rejected %d more messages from %s in the last %.0f s (last on %s)",
-                                      (v[1], k, now - v[0], v[2])))
-                        v[0], v[1] = now, 0
+                        lines.append(self._count_line(k, v, now))
+                        v[0], v[1], v[3] = now, 0, Tally()
                     else:
                         del self._senders[k]
             st = self._senders.get(sender)
             if st is None and len(self._senders) >= self.lines:
                 self._others[sender] += 1
             elif st is None:
-                self._senders[sender] = [now, 0, f"{key}: {reason}"]
+                self._senders[sender] = [now, 0, f"{key}: {reason}", Tally()]
                 lines.append(("rejected message from %s on %s: %s", (sender, key, reason)))
-            elif now - st[0] >= self.interval_s:
-                n = st[1] + 1
-                lines.append(("rejected %d messages from %s in the last %.0f s (last on %s: %s)",
-                              (n, sender, now - st[0], key, reason)))
-                self._senders[sender] = [now, 0, f"{key}: {reason}"]
             else:
                 st[1] += 1
                 st[2] = f"{key}: {reason}"
+                st[3][_reason_class(reason)] += 1
+                if now - st[0] >= self.interval_s:
+                    lines.append(self._count_line(sender, st, now))
+                    st[0], st[1], st[3] = now, 0, Tally()
         for fmt, args in lines:
             log.log(self.level, fmt, *args)
 
@@ -116,15 +121,20 @@ class RejectLog:
                 (sum(self._others.values()), len(self._others), now - self._t0,
                  ", ".join(f"{k} {c}" for k, c in top)))
 
+    @staticmethod
+    def _count_line(sender: str, st: list[Any], now: float) -> tuple[str, tuple[Any, ...]]:
+        reasons = "; ".join(f"{r} x{c}" for r, c in st[3].most_common(5))
+        return ("rejected %d more messages from %s in the last %.0f s (%s; last on %s)",
+                (st[1], sender, now - st[0], reasons, st[2]))
+
     def flush(self) -> None:
         """Log the counts not logged yet (the peer is leaving)."""
         now = self.clock()
         with self._lock:
             pending = [(k, v) for k, v in self._senders.items() if v[1]]
-            lines = [("rejected %d more messages from %s in the last %.0f s (last on %s)",
-                      (v[1], k, now - v[0], v[2])) for k, v in pending]
+            lines = [self._count_line(k, v, now) for k, v in pending]
             for _, v in pending:
-                v[0], v[1] = now, 0
+                v[0], v[1], v[3] = now, 0, Tally()
             if self._others:
                 lines.append(self._others_line(now))
                 self._others = Tally()

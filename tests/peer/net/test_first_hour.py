@@ -140,7 +140,8 @@ def test_reject_log_once_per_sender_per_minute_with_a_count(peer_log) -> None:
     assert peer_log.lines[1].startswith("rejected message from bob on havealook/s/features/bob/p1")
     counted = [ln for ln in peer_log.lines[2:]]
     assert len(counted) == 2 and {ln.split(" from ")[1].split(" ")[0] for ln in counted} == {"alice", "bob"}
-    assert all(ln.startswith("rejected 29 more messages from ") for ln in counted), counted
+    assert all(ln.startswith("rejected 29 more messages from ") and "(authentication failed x29; last on" in ln
+               for ln in counted), counted
     rl.flush()  # the ones at t = 60 s (counted after the lines)
     assert len(peer_log.lines) == 6 and peer_log.lines[-1].startswith("rejected 1 more messages from")
     rl.flush()

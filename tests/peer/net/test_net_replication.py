@@ -80,17 +80,19 @@ def test_replicas_converge_and_bad_messages_are_dropped(mesh) -> None:
         assert wait_until(lambda: all(p.status()["counters"]["duplicates"] >= 6 for p in procs), 20)
         _put(z, keys.features(SESSION, "eve", "e0"), good[0])  # a late duplicate changes nothing
         time.sleep(1.0)
-    for p in procs:
-        log = p.log()
-        assert "rejected message on havealook/itest/features/mal/x: authentication failed" in log
-        assert "rejected message on havealook/itest/features/mal/y: malformed msgpack" in log
-        assert "rejected message on havealook/itest/features/mal/z: authentication failed" in log
-        assert "rejected message on havealook/itest/features/mal/w: message has no authentication tag" in log
-        assert "rejected message on havealook/itest/features/mal/v: features message for eve.e0" in log
-        assert "rejected message on havealook/itest/features/mal/u: a PeerInfo on a features key" in log
-        assert not any(g.startswith("mal.") for g in p.photos())
     stop_all(procs)
     assert all(p.proc.returncode == 0 for p in procs), [(p.proc.returncode, p.log()[-2000:]) for p in procs]
+    for p in procs:
+        log = p.log()
+        # issue 18: once per sender per minute with a count: the first rejection whole, the others
+        # counted by reason (the count line comes at the minute or, here, when the peer leaves)
+        assert "rejected message from mal on havealook/itest/features/mal/x: authentication failed" in log
+        counts = [ln for ln in log.splitlines() if "rejected 5 more messages from mal in the last" in ln]
+        assert len(counts) == 1, log[-3000:]
+        for why in ("authentication failed x1", "malformed msgpack x1", "message has no authentication tag x1",
+                    "features message for eve.e0 on key of mal.v x1", "a PeerInfo on a features key x1"):
+            assert why in counts[0], counts[0]
+        assert not any(g.startswith("mal.") for g in p.photos())
 
     prints = [store_fingerprint(p.db) for p in procs]
     assert prints[0]["photos"] == sorted(want)
