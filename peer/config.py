@@ -200,6 +200,8 @@ class NetworkConfig:
     sender_rate: float = 400.0  # photo/features messages per second one sender (envelope origin) may have
     #                             ingested, token bucket; more: dropped (counted)
     sender_burst: float = 4000.0  # ... bucket size (a peer publishing a folder at once)
+    reject_log_level: str = "WARNING"  # level of the rejection lines (an asker that reports a wrong secret
+    #                                    in one line of its own: INFO, so that line stands alone)
     max_skew_s: float = 120.0  # a message sealed more than this from the receiver's clock is stale
     max_pending_looks: int = 64  # look requests waiting for the guidance thread; more: dropped (counted)
     seen_requests: int = 4096  # request ids remembered (a look runs once per request id; cancels)

@@ -15,8 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
-import math
 import sys
 import time
 import uuid
@@ -144,7 +142,8 @@ def run(args: argparse.Namespace) -> int:
 
     keys.split_global_photo_id(args.photo)
     secret = secret_of(args)
-    net = replace(NetworkConfig(), keep_jpegs=False)
+    # its rejection lines at INFO from the start: the asker says what they mean itself (-v shows them)
+    net = replace(NetworkConfig(), keep_jpegs=False, reject_log_level="INFO")
     plan = zenoh_config.plan_from_args(args, net, role="join")
     out = Path(args.out) if args.out else None
     if out:
@@ -158,7 +157,6 @@ def run(args: argparse.Namespace) -> int:
         return 1
     try:
         assert peer.wire is not None
-        peer.wire.rejects.level = logging.INFO  # the asker says what they mean itself (-v shows them)
         check = SecretCheck(args.session, peer.key, me).start(peer.wire.z)
         code = _wait_for_peers(peer, args, plan, check)
         check.close()

@@ -208,7 +208,7 @@ class Peer:
         self.wire = Wire(
             zenoh.open(self._zconf), self.session, self.key, self.counters, peer_id=self.peer_id,
             max_skew_s=self.net.max_skew_s, identity=self.identity, sender_rate=self.net.sender_rate,
-            sender_burst=self.net.sender_burst,
+            sender_burst=self.net.sender_burst, reject_level=logging.getLevelName(self.net.reject_log_level),
         )
         try:
             self._start(self.wire)

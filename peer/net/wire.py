@@ -181,7 +181,7 @@ class Wire:
     def __init__(
         self, z: zenoh.Session, session: str, key: bytes, counters: Counters, *, peer_id: str = "",
         max_skew_s: float = MAX_CLOCK_SKEW_S, identity: Identity | None = None, sender_rate: float = 400.0,
-        sender_burst: float = 4000.0,
+        sender_burst: float = 4000.0, reject_level: int = logging.WARNING,
     ) -> None:
         self.z = z
         self.session = session
@@ -195,7 +195,7 @@ class Wire:
         self.pins = Pins()  # peer id -> the signing key it is bound to
         if peer_id:
             self.pins.pin(peer_id, self.identity.public)  # nobody else speaks as us, to us
-        self.rejects = RejectLog()
+        self.rejects = RejectLog(level=reject_level)
         self.sender_rate, self.sender_burst = sender_rate, sender_burst
         self._rate_lock = threading.Lock()
         self._buckets: dict[bytes, tuple[float, float]] = {}  # signing key (or b"" for newcomers) -> bucket

@@ -13,12 +13,13 @@ import subprocess
 import sys
 
 import pytest
-from _net_util import SECRET, lund_photos, write_folder
+from _net_util import SECRET
 
 from peer.cli import main
 from peer.net.launch import wait_until
 from peer.net.secret import SECRET_ENV
 from peer.net.zenoh_config import RENDEZVOUS_ENV, free_port
+from simulations.scenario.data import real_photos, write_folder
 
 pytestmark = [pytest.mark.network, pytest.mark.slow, pytest.mark.realdata]
 
@@ -33,7 +34,7 @@ def _env(rendezvous: str, secret: str = SECRET) -> dict[str, str]:
 def alice(tmp_path_factory, shared_data):
     """One peer on the (per-test) local rendezvous with one photo, 259 x 387 pixels."""
     wd = tmp_path_factory.mktemp("look_cli")
-    folder = write_folder(wd / "a", lund_photos(shared_data, [0], scale=0.2), "a")
+    folder = write_folder(wd / "a", real_photos("lund-door", [0], scale=0.2, data=shared_data), "a")
     rv = f"tcp/127.0.0.1:{free_port()}"
     env = _env(rv)
     cmd = [sys.executable, "-m", "peer.cli", "peer", "--session", SESSION, "--id", "alice", "--photos", str(folder),

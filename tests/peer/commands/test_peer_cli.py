@@ -14,12 +14,13 @@ import time
 from pathlib import Path
 
 import pytest
-from _net_util import SECRET, lund_photos, write_folder
+from _net_util import SECRET
 
 from peer.cli import main
 from peer.net.launch import wait_until
 from peer.net.secret import SECRET_ENV
 from peer.net.zenoh_config import RENDEZVOUS_ENV, free_port
+from simulations.scenario.data import real_photos, write_folder
 
 pytestmark = [pytest.mark.network, pytest.mark.slow, pytest.mark.realdata]
 
@@ -60,7 +61,7 @@ def _status(wd: Path, pid: str) -> dict | None:
 @pytest.fixture(scope="module")
 def folders(tmp_path_factory, shared_data) -> dict[str, Path]:
     wd = tmp_path_factory.mktemp("first_hour_photos")
-    imgs = lund_photos(shared_data, [0, 1], scale=0.2)
+    imgs = real_photos("lund-door", [0, 1], scale=0.2, data=shared_data)
     return {"a": write_folder(wd / "a", imgs[:1], "a"), "b": write_folder(wd / "b", imgs[1:], "b")}
 
 
@@ -144,8 +145,6 @@ def test_connect_to_nothing_warns(folders, tmp_path) -> None:
 
 @pytest.mark.parametrize("flag, value", [("--connect", "tcp/localhost"), ("--listen", "tcp/127.0.0.1:70000")])
 def test_bad_endpoint_is_a_usage_error(flag, value, folders, capsys) -> None:
-    with pytest.raises(SystemExit) as exc:
-        main(["peer", "--session", SESSION, "--secret", SECRET, "--photos", str(folders["a"]), flag, value])
-    assert exc.value.code == 2
+    assert main(["peer", "--session", SESSION, "--secret", SECRET, "--photos", str(folders["a"]), flag, value]) == 2
     err = capsys.readouterr().err
     assert f"error: argument {flag}: bad Zenoh endpoint" in err.strip().splitlines()[-1] and "Traceback" not in err
