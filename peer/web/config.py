@@ -14,11 +14,28 @@ class WebConfig:
     tls: bool = True  # False only for loopback tests (localhost is a secure context)
     max_ws_message: int = 2_000_000  # a larger WebSocket message closes that socket (one log line)
     max_frame_px: int = 1280  # a frame or snap wider or taller than this is refused
-    cpu_workers: int = 2  # threads for features, tracker and guidance steps (the machine's cores)
+    cpu_workers: int = 2  # threads for snaps' features and the frames' overlays (decode + tracker)
+    step_workers: int = 1  # threads for guidance steps, shared by every phone (peer.web.steps); with
+    # 2 cores one, so the frame workers keep a core for the overlays
     max_phones: int = 64  # phones connected at once; more are refused (503)
     token_chars: int = 32  # hex characters of the join token
     default_hfov_deg: float = 63.0  # a browser gives no focal length: typical rear camera (26 mm equiv.)
-    capture_every_s: float = 1.5  # guidance: a new step from the preview every this long (as ImageSource.dwell_s)
+    # guidance steps: only when the phone needs one (PhoneGuidance.step_due), never more often than
+    # step_min_interval_s: tracking lost; the tracked final point centred (to claim it); an
+    # intermediate point (the way on) every capture_every_s; a final point that came into view,
+    # or after a turn of step_turn_deg, or step_max_age_s old (a fresher, more precise transfer)
+    capture_every_s: float = 1.5  # an intermediate point: next step after this long (as ImageSource.dwell_s)
+    step_min_interval_s: float = 0.5
+    step_turn_deg: float = 8.0
+    step_max_age_s: float = 6.0
+    # the preview tracker of each phone (overlay of every frame between steps): cheaper than the
+    # default TrackerConfig (640 px, 500 corners), measured 0.33 px max error over a 16 deg pan at
+    # 640x480 against 0.18 px, at ~0.45x the time (/tmp bench of peer.live.tracker, park1)
+    preview_work_width: int = 320
+    preview_max_corners: int = 200
+    preview_min_distance: int = 6  # corner_min_distance at that width
+    preview_redetect_below: int = 130
+    preview_lk_window: int = 11
     max_guidance_steps: int = 12  # captures per look before the phone gives up ("budget")
     thumb_width: int = 240  # px of the thumbnails the page shows
     snap_jpeg_quality: int = 90

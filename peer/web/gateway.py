@@ -22,7 +22,9 @@ with one log line; no sender waits for it, so the other phones go on. Bad input 
 large, too many phones) gets an error message or a refusal and one log line; the gateway goes on.
 
 Threads: the Peer's (Zenoh, ingest, ...); one asyncio loop thread for the server; CPU work
-(features, guidance) in a small thread pool; one thread per look a phone asked (gathers answers).
+(snaps' features, frames' decode and preview tracker) in a small thread pool; guidance steps on a
+StepScheduler shared by every phone (peer.web.steps); one thread per look a phone asked (gathers
+answers).
 """
 
 from __future__ import annotations
@@ -49,8 +51,8 @@ from peer.net.node import Peer
 from peer.sources.base import ImageSource
 from peer.web.cert import server_context
 from peer.web.config import WebConfig
-from peer.web.overlay import primitives
 from peer.web.phone import PhoneGuidance, PhoneMember
+from peer.web.steps import StepScheduler
 from peer.web.token import join_token, token_ok
 from protocol import Cancelled, GuidanceDone, GuidanceUpdate, LookRequest, ProtocolError, ReplayGuard, keys
 
@@ -65,10 +67,15 @@ class BadFrame(ValueError):
     """A frame or snap that is not a JPEG of an acceptable size."""
 
 
-def decode_jpeg(data: bytes, max_px: int) -> np.ndarray:
-    """(H, W, 3) uint8 BGR of JPEG bytes; BadFrame when they are not a JPEG or too large."""
+def check_jpeg_start(data: bytes) -> None:
+    """BadFrame unless the bytes start as a JPEG does (cheap: on the event loop, before decoding)."""
     if len(data) < 4 or data[:2] != b"\xff\xd8":
         raise BadFrame("not a JPEG")
+
+
+def decode_jpeg(data: bytes, max_px: int) -> np.ndarray:
+    """(H, W, 3) uint8 BGR of JPEG bytes; BadFrame when they are not a JPEG or too large."""
+    check_jpeg_start(data)
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
     if img is None:
         raise BadFrame("JPEG does not decode")
@@ -77,15 +84,12 @@ def decode_jpeg(data: bytes, max_px: int) -> np.ndarray:
     return img
 
 
-def _answer_frame(g: PhoneGuidance, img: np.ndarray) -> dict[str, Any]:
-    """The overlay primitives of one guidance frame, the step taken first when it is due; with
-    "compute_ms": the time in the worker (the step included) and "stepped"."""
+def _answer_frame(g: PhoneGuidance, data: bytes, max_px: int) -> dict[str, Any]:
+    """Frame worker: the overlay primitives of one guidance frame (JPEG bytes, decoded here, off the
+    event loop), with "compute_ms": the time in the worker (decode and tracker; a guidance step, when
+    one is due, runs on the StepScheduler, not here). BadFrame when the bytes are not a usable JPEG."""
     t0 = time.perf_counter()
-    prim, due = g.on_frame(img)
-    if due:
-        g.capture(img)
-        prim = primitives(g.last_state, g.K, img.shape[1], img.shape[0], g.outcome)  # the new step's, on its frame
-    prim["stepped"] = bool(due)
+    prim = g.on_frame(decode_jpeg(data, max_px))
     prim["compute_ms"] = round((time.perf_counter() - t0) * 1000, 2)
     return prim
 
@@ -134,12 +138,12 @@ class Gateway:
         self._guard = ReplayGuard()
         self._pending_looks: dict[str, LookRequest] = {}  # looks offered to the phones (newest 256)
         self._lock = threading.Lock()
-        # CPU work (snaps' features, the tracker, guidance steps) in as many workers as config.cpu_workers.
-        # A step is taken inline with the frame it was due on: that frame's overlay waits for it.
-        # (Measured: a separate lane for steps answered frames meanwhile with a stale overlay, and
-        # on 2 cores gave fewer fresh overlays per phone, 37/s against 63/s, bench_web.)
+        # CPU work: snaps' features and frames' overlays (decode + preview tracker) in config.cpu_workers
+        # threads; guidance steps, only when a phone needs one, on one shared pool of
+        # config.step_workers (peer.web.steps: fair across phones, the newest frame wins).
         self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=config.cpu_workers,
                                                            thread_name_prefix="web-cpu")
+        self.steps = StepScheduler(config.step_workers)
         self._loop: asyncio.AbstractEventLoop | None = None
         self._runner: web.AppRunner | None = None
         self._thread: threading.Thread | None = None
@@ -225,6 +229,7 @@ class Gateway:
         if self._thread is not None:
             self._thread.join(10)
         self._pool.shutdown(wait=True, cancel_futures=True)
+        self.steps.close()
         self.peer.close()
 
     async def _close_phones(self) -> None:
@@ -276,6 +281,7 @@ class Gateway:
             "photos": self.peer.store_replica.count(),
             "phones": phones,
             "looks": {"asked": asked, "guiding": guiding},
+            "steps": self.steps.counts(),
             "refused": self.refused,
         }
 
@@ -372,12 +378,16 @@ class Gateway:
         tag, body = data[:1], data[1:]
         loop = asyncio.get_running_loop()
         try:
-            img = decode_jpeg(body, self.config.max_frame_px)
+            check_jpeg_start(body)
         except BadFrame as exc:
-            self._refuse(f"phone {ph.member.phone_id}: {exc}")
-            await self._send(ph, {"type": "error", "message": str(exc), "tag": tag.decode("latin-1")})
+            await self._bad_frame(ph, tag, exc)
             return
         if tag == SNAP or tag == LOOK:
+            try:
+                img = decode_jpeg(body, self.config.max_frame_px)
+            except BadFrame as exc:
+                await self._bad_frame(ph, tag, exc)
+                return
             gid = await loop.run_in_executor(self._pool, ph.member.snap, img, body)
             await self._send(ph, {"type": "snapped", "gid": gid})
             if tag == LOOK:
@@ -392,7 +402,10 @@ class Gateway:
             g = ph.guidance
             t0 = time.perf_counter()
             try:
-                prim = await loop.run_in_executor(self._pool, _answer_frame, g, img)
+                prim = await loop.run_in_executor(self._pool, _answer_frame, g, body, self.config.max_frame_px)
+            except BadFrame as exc:
+                await self._bad_frame(ph, tag, exc)
+                return
             finally:
                 ph.busy = False
             prim.update(type="overlay", request_id=g.req.request_id, steps=g.steps, outcome=g.outcome,
@@ -401,6 +414,10 @@ class Gateway:
         else:
             self._refuse(f"phone {ph.member.phone_id}: unknown message tag {tag!r}")
             await self._send(ph, {"type": "error", "message": "unknown message"})
+
+    async def _bad_frame(self, ph: _Phone, tag: bytes, exc: BadFrame) -> None:
+        self._refuse(f"phone {ph.member.phone_id}: {exc}")
+        await self._send(ph, {"type": "error", "message": str(exc), "tag": tag.decode("latin-1")})
 
     async def _on_text(self, ph: _Phone, text: str) -> None:
         try:
@@ -416,7 +433,7 @@ class Gateway:
                 await self._send(ph, {"type": "error", "message": "no such look"})
                 return
             g = PhoneGuidance(ph.member, req, config=self.config, guidance=self.guidance, net=self.net,
-                              cancelled=self._is_cancelled)
+                              cancelled=self._is_cancelled, steps=self.steps)
             if ph.guidance is not None and ph.guidance.outcome is None:
                 await asyncio.get_running_loop().run_in_executor(self._pool, ph.guidance._finish, "switched look")
             ph.guidance = g

@@ -5,11 +5,14 @@ others), its photos (features computed here, published as that member's, served 
 queryables like any peer's), its PeerInfo (answered and re-put as a heartbeat).
 
 PhoneGuidance: the guidance of one look request on that phone's camera: the phone streams frames,
-each one answered with the overlay (peer.web.overlay primitives). The first frame starts a
-GuidanceSession on the gateway's store view; later frames go through the session's live tracker
-(``feed``) and every ``capture_every_s`` (or as soon as the tracked final point is centred) one
-becomes the next guidance step (``capture``), streamed to the requester as a GuidanceUpdate of
-that member. Runs in a worker thread (CPU-bound), never on the event loop.
+each one answered with the overlay (peer.web.overlay primitives) from the phone's preview tracker:
+the last guidance step's overlay state moved into the frame by the homography from that step's
+view (a few ms, in a frame worker). A guidance step (the first one sets a GuidanceSession up on
+the gateway's store view; later ones ``capture``) is taken only when a frame shows one is needed
+(``step_due``: tracking lost, the final point centred, an intermediate point to go on from, a
+turn since the last step), on the gateway's shared StepScheduler (peer.web.steps: one pool for
+every phone, the newest frame wins), and streamed to the requester as a GuidanceUpdate of that
+member. Never on the event loop.
 """
 
 from __future__ import annotations
@@ -18,20 +21,23 @@ import logging
 import math
 import threading
 import time
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 import zenoh
 
-from peer.config import GuidanceConfig, NetworkConfig
+from peer.config import GuidanceConfig, NetworkConfig, TrackerConfig
 from peer.features import extract_features
 from peer.guidance import GuidanceSession
-from peer.live.overlay import OverlayState
+from peer.live.overlay import OverlayState, in_frame, state_in_frame
+from peer.live.tracker import FrameTracker
 from peer.net.node import Peer
 from peer.net.photos import encode_jpeg, features_message
 from peer.net.responder import ACCEPTED, Responder
 from peer.web.config import WebConfig
 from peer.web.overlay import primitives
+from peer.web.steps import StepScheduler
 from protocol import GuidanceDone, GuidanceUpdate, LookRequest, PeerInfo, PhotoPublished, keys
 
 log = logging.getLogger("havealook.web")
@@ -140,7 +146,14 @@ class PhoneMember:
 
 
 class PhoneGuidance:
-    """Guidance of one accepted look request on one phone's stream of frames (see module doc)."""
+    """Guidance of one accepted look request on one phone's stream of frames (see module doc).
+
+    Every frame is answered from the preview tracker: the last step's overlay state moved into the
+    frame by the homography from that step's view (cheap, in a frame worker). A guidance step (the
+    first one sets the GuidanceSession up) runs only when the frame says one is needed
+    (``step_due``), on the gateway's shared StepScheduler; frames go on being answered meanwhile.
+    Only the step worker touches the GuidanceSession; the frame worker only the preview tracker.
+    """
 
     def __init__(
         self,
@@ -151,6 +164,7 @@ class PhoneGuidance:
         guidance: GuidanceConfig,
         net: NetworkConfig,
         cancelled: Any,
+        steps: StepScheduler,
     ) -> None:
         self.member, self.req, self.config, self.guidance = member, req, config, guidance
         peer = member.peer
@@ -159,40 +173,86 @@ class PhoneGuidance:
         self._answers = Responder(peer.wire, peer.store_replica, None, peer_id=member.phone_id, guidance=guidance,
                                   net=net, closing=threading.Event())
         self._cancelled = cancelled  # request id -> bool
+        self._steps = steps
+        self._tracker_config = preview_tracker_config(config)
         self.session: GuidanceSession | None = None
         self.K: np.ndarray | None = None
         self.size: tuple[int, int] | None = None
-        self.steps = 0
+        self.steps = 0  # guidance steps after the first (setup) one
         self.outcome: str | None = None
         self.last_state: OverlayState | None = None
-        self._last_capture = 0.0
         self.frames = 0
-        self._step_lock = threading.Lock()  # guards _capturing (feed lane and capture lane)
-        self._capturing = False
+        self._lock = threading.Lock()  # guards the fields below (frame worker, step worker, loop)
+        self._ref: tuple[OverlayState, FrameTracker, float, bool] | None = None  # last step: state, tracker, t, in view
+        self._finished = False
+
+    @property
+    def key(self) -> str:
+        return f"{self.member.phone_id}/{self.req.request_id}"
 
     def accept(self) -> None:
         self._answers._put_answer(
             self.req, GuidanceUpdate(self.req.request_id, self.member.phone_id, ACCEPTED, 0, timestamp=time.time())
         )
 
-    def on_frame(self, frame: np.ndarray) -> tuple[dict[str, Any], bool]:
-        """(overlay primitives for this frame (H, W, 3) uint8 BGR, whether this frame is due as the
-        next guidance step: the caller then runs ``capture(frame)`` in its capture lane).
+    # --- frame worker ------------------------------------------------------------------------
 
-        While a capture runs, frames are answered with the last overlay ("capturing": true) without
-        touching the session: overlays keep flowing while a step is computed."""
+    def on_frame(self, frame: np.ndarray) -> dict[str, Any]:
+        """Overlay primitives (peer.web.overlay) for this frame (H, W, 3) uint8 BGR, with "stepping":
+        whether a guidance step waits or runs for this phone. Asks for a step when one is due."""
         h, w = frame.shape[:2]
         self.frames += 1
         if self.outcome is None and self._cancelled(self.req.request_id):
             self._finish("cancelled")
         if self.outcome is not None:
-            return primitives(self.last_state, self.K, w, h, self.outcome), False
-        with self._step_lock:
-            if self._capturing:
-                out = primitives(self.last_state, self.K, w, h, self.outcome)
-                out["capturing"] = True
-                return out, False
-        due = False
+            return dict(primitives(self.last_state, self.K, w, h, self.outcome), stepping=False)
+        with self._lock:
+            ref = self._ref
+        if ref is None or self.size != (w, h):  # first frame, or the phone turned portrait/landscape
+            if ref is not None:
+                log.info("phone %s: frames now %dx%d, guidance starts again", self.member.phone_id, w, h)
+            self._ask(frame)
+            return dict(primitives(None, default_K(w, h, self.config.default_hfov_deg), w, h, None), stepping=True)
+        state0, tracker, t_step, was_in_view = ref
+        H = tracker.update(frame)
+        state = state_in_frame(state0, H, (w, h))
+        self.last_state = state
+        if self.step_due(state, H, time.monotonic() - t_step, was_in_view):
+            self._ask(frame)  # a waiting step of this phone takes this newer frame instead
+        return dict(primitives(state, self.K, w, h, self.outcome), stepping=self._steps.pending(self.key))
+
+    def step_due(self, state: OverlayState, H: np.ndarray | None, age_s: float, was_in_view: bool) -> bool:
+        """Whether this frame should become the next guidance step (WebConfig step_* fields): never
+        before step_min_interval_s since the last step; then when tracking is lost, the final point
+        is centred (only a step claims success), an intermediate point is capture_every_s old, or a
+        final point came into view, the camera turned step_turn_deg, or it is step_max_age_s old."""
+        c = self.config
+        if age_s < c.step_min_interval_s:
+            return False
+        if H is None or state.point is None:
+            return True
+        if not state.final:
+            return age_s >= c.capture_every_s
+        if state.centred:
+            return True
+        w, h = self.size or (0, 0)
+        if not was_in_view and not state.behind and in_frame(state.point, w, h):
+            return True
+        return age_s >= c.step_max_age_s or turn_deg(H, self.K) >= c.step_turn_deg
+
+    def _ask(self, frame: np.ndarray) -> None:
+        self._steps.request(self.key, frame, self._step)
+
+    # --- step worker -------------------------------------------------------------------------
+
+    def _step(self, frame: np.ndarray) -> None:
+        """One guidance step from ``frame`` (the first sets the session up); streamed to the asker;
+        the preview tracker then starts from this frame."""
+        if self.outcome is None:
+            self._take_step(frame)
+
+    def _take_step(self, frame: np.ndarray) -> None:
+        h, w = frame.shape[:2]
         if self.session is None or self.size != (w, h):
             self.size = (w, h)
             self.K = default_K(w, h, self.config.default_hfov_deg)
@@ -200,46 +260,35 @@ class PhoneGuidance:
             view = replica.read_view()
             if view is None or not replica.has(self.req.photo_id):
                 self._finish(f"cannot help: photo {self.req.photo_id} is not in the gateway's store")
-                return primitives(None, self.K, w, h, self.outcome), False
+                return
             self.session = GuidanceSession(view, frame, self.K, self.req.photo_id, target=self.req.target,
                                            config=self.guidance)
-            self._last_capture = time.monotonic()
-            self._answers.send_update(self.req, self.session.step_result, frame, 0, self.session)
-            state = self.session.overlay_state()
+            res = self.session.step_result
+            self._answers.send_update(self.req, res, frame, 0, self.session)
         else:
-            state = self.session.feed(frame)
-            due = time.monotonic() - self._last_capture >= self.config.capture_every_s
-            due = due or (state.centred and state.final)
-        self.last_state = state
-        if self.session.done and self.outcome is None:
-            self._finish(str(self.session.outcome))
-            due = False
-        if due:
-            with self._step_lock:
-                self._capturing = True
-        return primitives(state, self.K, w, h, self.outcome), due
-
-    def capture(self, frame: np.ndarray) -> None:
-        """The next guidance step from ``frame`` (after on_frame said it is due); streamed to the requester."""
-        try:
-            s = self.session
-            if s is None or self.outcome is not None:
-                return
-            res = s.capture(frame)
+            res = self.session.capture(frame)
             self.steps += 1
-            self._last_capture = time.monotonic()
-            self._answers.send_update(self.req, res, frame, self.steps, s)
-            self.last_state = s.overlay_state()
-            if s.done:
-                self._finish(str(s.outcome))
-            elif self.steps >= self.config.max_guidance_steps:
-                self._finish("budget")
-        finally:
-            with self._step_lock:
-                self._capturing = False
+            self._answers.send_update(self.req, res, frame, self.steps, self.session)
+        s = self.session
+        state = s.overlay_state()
+        in_view = state.point is not None and not state.behind and in_frame(state.point, w, h)
+        tracker = FrameTracker(frame, self._tracker_config, K=self.K)
+        with self._lock:
+            self._ref = (state, tracker, time.monotonic(), bool(in_view))
+        self.last_state = state
+        if s.done:
+            self._finish(str(s.outcome))
+        elif self.steps >= self.config.max_guidance_steps:
+            self._finish("budget")
 
     def _finish(self, outcome: str) -> None:
+        """End this guidance with ``outcome`` (once: later calls do nothing); the asker gets the answer."""
+        with self._lock:
+            if self._finished:
+                return
+            self._finished = True
         self.outcome = outcome
+        self._steps.cancel(self.key)
         s = self.session
         res = s.step_result if s is not None else None
         centred = bool(outcome == "success")
@@ -247,3 +296,22 @@ class PhoneGuidance:
                                  support=tuple(getattr(res, "support", ()) or ()))
         log.info("phone %s: look %s ended: %s after %d steps", self.member.phone_id, self.req.request_id, outcome,
                  self.steps)
+
+
+def preview_tracker_config(config: WebConfig) -> TrackerConfig:
+    """The TrackerConfig of a phone's preview tracker (WebConfig preview_* fields)."""
+    return replace(TrackerConfig(), work_width=config.preview_work_width, max_corners=config.preview_max_corners,
+                   corner_min_distance=config.preview_min_distance, redetect_below=config.preview_redetect_below,
+                   lk_window=config.preview_lk_window)
+
+
+def turn_deg(H: np.ndarray, K: np.ndarray | None) -> float:
+    """Degrees of the rotation R = K^-1 H K (H (3, 3) between two frames of one camera centre)."""
+    if K is None:
+        return 0.0
+    R = np.linalg.inv(K) @ np.asarray(H, float) @ K
+    d = np.linalg.det(R)
+    if not d > 0:
+        return 180.0
+    R = R / np.cbrt(d)
+    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))))
