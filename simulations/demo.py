@@ -24,8 +24,10 @@ import shutil
 import time
 from collections import Counter
 from collections.abc import Callable
+from contextlib import ExitStack
 from dataclasses import asdict, replace
 from pathlib import Path
+from tempfile import TemporaryDirectory
 from typing import Any
 
 import cv2
@@ -87,9 +89,12 @@ def total_line(s: dict[str, Any], out: str | Path) -> str:
             f"see {out}/summary.md")
 
 
-def run_demo(cfg: DemoConfig = DemoConfig(), say: Callable[[str], None] = print) -> dict[str, Any]:  # noqa: B008 (frozen)
+def run_demo(cfg: DemoConfig = DemoConfig(), say: Callable[[str], None] = print,  # noqa: B008 (frozen)
+             web: str | None = None, on_web: Callable[[str], None] = print, web_hold_s: float = 0.0) -> dict[str, Any]:
     """Run the whole demo; returns the summary (also written to OUT/summary.json). ``say`` gets the
-    progress lines (the command prints them with -v only)."""
+    progress lines (the command prints them with -v only). ``web`` HOST:PORT: a web gateway joins the
+    session and serves its /session page (every peer's guidance live); ``on_web`` gets its URL; it
+    serves ``web_hold_s`` more seconds after the look."""
     t_start = time.monotonic()
     out = Path(cfg.out)
     for sub in ("peers", "overlays", "strips"):
@@ -106,8 +111,16 @@ def run_demo(cfg: DemoConfig = DemoConfig(), say: Callable[[str], None] = print)
                           max_features=cfg.max_features, observer=False, wait_timeout_s=cfg.converge_timeout_s,
                           look_timeout_s=cfg.look_timeout_s)
     summary: dict[str, Any] = {"config": asdict(cfg)}
-    with Scenario(out, scfg, name="demo", session=cfg.session) as s:
+    with Scenario(out, scfg, name="demo", session=cfg.session) as s, ExitStack() as web_stack:
         s.start_world_peers(ids, seats)
+        if web is not None:
+            from peer.web.gateway import watch_gateway
+
+            web_db = Path(web_stack.enter_context(TemporaryDirectory(prefix="demo-web-"))) / "web.sqlite"
+            gw = watch_gateway(s.session, s.secret, s.seed_endpoint, web, web_db)
+            web_stack.callback(gw.stop)
+            web_stack.callback(time.sleep, web_hold_s)
+            on_web(gw.url().replace("/?t=", "/session?t="))
         alice_src = WorldSource(cfg.scene, seat=cfg.peers, seats=seats, seed=cfg.seed,
                                 photos_per_seat=cfg.photos_per_peer)
         fconf = None if cfg.max_features is None else replace(FeatureConfig(), max_features=int(cfg.max_features))

@@ -7,7 +7,10 @@ Routes (every one needs ``?t=<join token>``; without it: 403 and a one-line reas
 - ``GET /``: the page (peer/web/static/index.html); ``GET /static/<file>``: its JS and CSS.
 - ``GET /api/status``: JSON {session, gateway, peers, photos, phones, looks}.
 - ``GET /api/photos``: the store's photo ids; ``GET /api/photo/<gid>``: a photo's JPEG (thumbnails).
-- ``GET /session``: who is present, the store's photos as a contact sheet, looks in progress.
+- ``GET /session``: who is present, the store's photos as a contact sheet, looks in progress, and
+  every responder's guidance live (its latest step's state and overlay on its preview).
+- ``GET /api/live``: [{responder, request_id, step, state, centred, rotation_deg, outcome, n}] of
+  every look seen (newest 64 responders); ``GET /api/live/<responder>.jpg``: its latest overlay.
 - ``GET /ws``: the phone's WebSocket (a member of the session while it is open).
 
 The phone's WebSocket: binary messages are one tag byte and a JPEG (``S`` snap, ``L`` snap and
@@ -137,6 +140,9 @@ class Gateway:
         # its own replay memory: the peer's responder opens the same look and cancel samples (wire.open)
         self._guard = ReplayGuard()
         self._pending_looks: dict[str, LookRequest] = {}  # looks offered to the phones (newest 256)
+        self._live: dict[str, dict[str, Any]] = {}  # responder -> its latest answer (the session page)
+        self._live_jpeg: dict[str, bytes] = {}  # responder -> its latest overlay JPEG
+        self._live_subs: dict[str, Any] = {}  # request id -> answers subscriber (newest 32 looks)
         self._lock = threading.Lock()
         # CPU work: snaps' features and frames' overlays (decode + preview tracker) in config.cpu_workers
         # threads; guidance steps, only when a phone needs one, on one shared pool of
@@ -203,6 +209,8 @@ class Gateway:
         app.router.add_get("/api/status", self._status)
         app.router.add_get("/api/photo/{gid}", self._photo)
         app.router.add_get("/api/photos", self._photos)
+        app.router.add_get("/api/live", self._live_json)
+        app.router.add_get("/api/live/{responder}.jpg", self._live_image)
         app.router.add_get("/ws", self._ws)
         app.router.add_static("/static/", STATIC)
         self._runner = web.AppRunner(app, access_log=None, handle_signals=False)
@@ -303,6 +311,58 @@ class Gateway:
         if path is None or not path.exists():
             return web.Response(status=404, text="photo not held (yet)\n")
         return web.FileResponse(path, headers={"Content-Type": "image/jpeg"})
+
+    async def _live_json(self, request: web.Request) -> web.StreamResponse:
+        with self._lock:
+            rows = [dict(v) for v in self._live.values()]
+        return web.json_response(sorted(rows, key=lambda r: r["responder"]))
+
+    async def _live_image(self, request: web.Request) -> web.StreamResponse:
+        with self._lock:
+            data = self._live_jpeg.get(request.match_info["responder"])
+        if data is None:
+            return web.Response(status=404, text="no overlay from this responder (yet)\n")
+        return web.Response(body=data, content_type="image/jpeg", headers={"Cache-Control": "no-store"})
+
+    def _watch_answers(self, req: LookRequest) -> None:
+        """Zenoh thread: follow the answers of look ``req`` for the session page's live view."""
+        w = self.peer.wire
+        if w is None:
+            return
+        with self._lock:
+            if req.request_id in self._live_subs:
+                return
+            old = list(self._live_subs)[:-31] if len(self._live_subs) >= 32 else []
+            stale = [self._live_subs.pop(r) for r in old]
+        for sub in stale:
+            type(w).undeclare(sub)
+        sub = w.subscribe(keys.answers(self.session, req.request_id), self._on_answer, keep=False)
+        with self._lock:
+            self._live_subs[req.request_id] = sub
+
+    def _on_answer(self, sample: Any) -> None:
+        w = self.peer.wire
+        r = None if w is None else w.open_sample(sample, "answer", GuidanceUpdate | GuidanceDone, guard=self._guard)
+        if r is None:
+            return
+        m = r[0]
+        with self._lock:
+            row = self._live.get(m.responder)
+            if row is None or row["request_id"] != m.request_id:
+                row = {"responder": m.responder, "request_id": m.request_id, "step": 0, "state": "accepted",
+                       "centred": False, "rotation_deg": None, "outcome": None, "n": 0}
+            row["n"] += 1
+            if isinstance(m, GuidanceUpdate):
+                row.update(step=m.step, state=m.state, centred=bool(m.centred), rotation_deg=m.rotation_deg)
+                if m.overlay_jpeg:
+                    self._live_jpeg[m.responder] = m.overlay_jpeg
+            else:
+                row.update(state="done", outcome=m.outcome, centred=bool(m.centred), step=m.steps)
+            self._live[m.responder] = row
+            while len(self._live) > 64:
+                gone = next(iter(self._live))
+                self._live.pop(gone)
+                self._live_jpeg.pop(gone, None)
 
     # --- the phones' WebSocket ---------------------------------------------------------------------
 
@@ -470,6 +530,7 @@ class Gateway:
         if r is None:
             return
         req = r[0]
+        self._pool.submit(self._watch_answers, req)  # not declared from inside Zenoh's callback
         if len(self._pending_looks) > 256:
             self._pending_looks.pop(next(iter(self._pending_looks)))
         self._pending_looks[req.request_id] = req
@@ -520,3 +581,21 @@ class Gateway:
                 out.update(state="done", outcome=m.outcome, steps=m.steps, centred=m.centred)
             loop.call_soon_threadsafe(self._enqueue, ph, out)
         h.close()
+
+
+def watch_gateway(session: str, secret: str, connect: str, http: str, db: str | os.PathLike) -> Gateway:
+    """A started gateway that joins ``session`` through Zenoh endpoint ``connect`` and serves its
+    /session page (plain http on ``http`` HOST:PORT: the page needs no camera) so a user watches
+    the session's guidance live (`havealook demo --web`). The caller stops it."""
+    from dataclasses import replace
+
+    from peer.net.zenoh_config import make_config
+
+    host, _, port = http.rpartition(":")
+    if not host or not port.isdigit():
+        raise ValueError(f"--web wants HOST:PORT, got {http!r}")
+    cfg = replace(DEFAULT_WEB, tls=False, http_host=host, http_port=int(port))
+    gw = Gateway(session, secret, "web", db=db, zconf=make_config("peer", ["tcp/127.0.0.1:0"], [connect]),
+                 config=cfg)
+    gw.start()
+    return gw

@@ -36,6 +36,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--keep", action="store_true", help="keep the peers' stores in OUT/peers (default: deleted)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object on the last line")
+    p.add_argument("--web", metavar="HOST:PORT", nargs="?", const="127.0.0.1:8444",
+                   help="serve the session page (every peer's guidance live) at http://HOST:PORT/session "
+                   "(default 127.0.0.1:8444); its URL is printed first")
+    p.add_argument("--web-hold", type=float, default=30.0, metavar="S",
+                   help="with --web: keep serving S seconds after the look (default 30)")
     p.set_defaults(func=run)
 
 
@@ -59,7 +64,10 @@ def run(args: argparse.Namespace) -> int:
         if verbose:
             print(m, file=sys.stderr, flush=True)
 
-    s = run_demo(cfg, say=say)
+    def show(url: str) -> None:
+        print(f"watch the demo: {url}", flush=True)
+
+    s = run_demo(cfg, say=say, web=args.web, on_web=show, web_hold_s=args.web_hold)
     for a in s["per_peer"]:
         print(peer_line(a))
     print(total_line(s, cfg.out))
