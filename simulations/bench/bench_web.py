@@ -11,8 +11,9 @@ world's own 52 deg cameras, the earlier case overlapped Alice's view by 0.19 onl
 overlapping photo" (not the aspect ratio: 0.188 at 16:9, 0.194 at 4:3).
 
 Figures printed, per N in (1, 10):
-- round trip frame -> overlay, p50 / p95 ms, and overlays/s per phone (over DURATION_S, from the
-  phone's first overlay);
+- round trip frame -> overlay, p50 / p95 ms, and overlays/s per phone, of guidance overlays (a
+  state from a step, not the "searching" ones before a phone's first step) over DURATION_S from
+  the phone's first guidance overlay;
 - the gateway's compute per frame (compute_ms in each overlay: decode and tracker in its worker);
 - guidance steps taken (the gateway's /api/status) and their median wait in the shared pool;
 - look -> first overlay and -> first guidance overlay (a state from a step) on a phone: median s;
@@ -60,7 +61,7 @@ from simulations.world import make_world
 SESSION, SECRET = "benchweb", "bench secret"
 W, H = 640, 480
 HFOV_DEG = WebConfig().default_hfov_deg  # the frames are rendered with the K the gateway assumes
-DURATION_S = 12.0
+DURATION_S = 16.0
 PHONES = (1, 10)
 
 
@@ -73,7 +74,8 @@ def _frames(n: int = 24) -> tuple[np.ndarray, list[bytes]]:
         a, b = (Camera(K, v.R, v.t, W, H) for v in (c.alice, c.bob))
         return world.overlap(b, a, grid=(16, 12), index=None)
 
-    case = next(c for c in world.look_cases(60, seed=3) if c.angle_deg >= 8.0 and overlap(c) >= 0.22)  # 0.24 (world: 0.29)
+    # the first case of >= 8 deg with 0.22 overlap at this camera: 0.24 (by the world's cameras 0.29)
+    case = next(c for c in world.look_cases(60, seed=3) if c.angle_deg >= 8.0 and overlap(c) >= 0.22)
     alice = world.render(Camera(K, case.alice.R, case.alice.t, W, H), index=0).image
     bob = RotatingCamera(world, Camera(K, case.bob.R, case.bob.t, W, H), index=20_000)
     out = []
@@ -113,7 +115,7 @@ async def _phone(base: str, token: str, frames: list[bytes], t_look: list[float]
                     guided = t - t_look[0]
                 if first is None:
                     first = t - t_look[0]
-                elif m["outcome"] is None:  # overlays of a guidance going on (not after its end)
+                elif m["outcome"] is None and guided is not None:  # guidance overlays (a state from a step)
                     rtts.append(t - t0)
                     comp.append(m["compute_ms"] / 1000)
                 if stop_at and t > stop_at[0]:
@@ -196,7 +198,8 @@ def run_gateway(tree: str | None, alice: np.ndarray, frames: list[bytes]) -> dic
                     r = asyncio.run(_run(n, base, token, peer, gid, frames, gw.pid))
                     rtts = np.concatenate([o["rtts"] for o in r["outs"]]) * 1000
                     comp = np.concatenate([o["comp"] for o in r["outs"]]) * 1000
-                    rates = [len(o["rtts"]) / (DURATION_S - o["first"]) for o in r["outs"] if o["first"] is not None]
+                    rates = [len(o["rtts"]) / (DURATION_S - o["guided"]) for o in r["outs"]
+                             if o.get("guided") is not None]
                     firsts = [o["first"] for o in r["outs"] if o["first"] is not None]
                     guided = [o["guided"] for o in r["outs"] if o.get("guided") is not None]
                     states = Counter(x[0] for o in r["outs"] for x in o["states"])
