@@ -12,14 +12,20 @@ class WebConfig:
     http_host: str = "127.0.0.1"  # a LAN address is the user's explicit choice (--http)
     http_port: int = 8443
     tls: bool = True  # False only for loopback tests (localhost is a secure context)
-    max_ws_message: int = 2_000_000  # a larger WebSocket message closes that socket (one log line)
-    max_frame_px: int = 1280  # a frame or snap wider or taller than this is refused
+    max_ws_message: int = 12_000_000  # a larger WebSocket message closes that socket (one log line); a
+    # phone's photo shared through the page's file input is 2-8 MB
+    max_frame_px: int = 1280  # a frame or snap wider or taller than this is refused; an upload is downscaled to it
+    max_upload_px: int = 8192  # an uploaded photo wider or taller than this is refused
     cpu_workers: int = 2  # threads for snaps' features and the frames' overlays (decode + tracker)
     step_workers: int = 1  # threads for guidance steps, shared by every phone (peer.web.steps); with
     # 2 cores one, so the frame workers keep a core for the overlays
     max_phones: int = 64  # phones connected at once; more are refused (503)
     token_chars: int = 32  # hex characters of the join token
-    default_hfov_deg: float = 63.0  # a browser gives no focal length: typical rear camera (26 mm equiv.)
+    default_hfov_deg: float = 63.0  # a browser gives no focal length: typical rear camera (26 mm equiv.);
+    # an uploaded photo's EXIF focal length wins; a guiding phone's preview refines it (focal_*)
+    focal_min_turn_deg: float = 3.0  # a preview homography joins the focal estimate after this much turn
+    focal_min_homographies: int = 2  # homographies (one per guidance step) before the focal is refined
+    focal_range: tuple[float, float] = (0.4, 2.5)  # accepted estimate / default focal; else kept default
     # guidance steps: only when the phone needs one (PhoneGuidance.step_due), never more often than
     # step_min_interval_s: tracking lost; the tracked final point centred (to claim it); an
     # intermediate point (the way on) every capture_every_s; a final point that came into view,
@@ -29,8 +35,11 @@ class WebConfig:
     step_turn_deg: float = 8.0
     step_max_age_s: float = 6.0
     # the preview tracker of each phone (overlay of every frame between steps): cheaper than the
-    # default TrackerConfig (640 px, 500 corners), measured 0.33 px max error over a 16 deg pan at
-    # 640x480 against 0.18 px, at ~0.45x the time (/tmp bench of peer.live.tracker, park1)
+    # default TrackerConfig (640 px, 500 corners); without K (free homographies, for the focal
+    # estimate). Measured over a 16 deg pan at 640x480 in park1 (3 points against the true H):
+    # 640 px/500 corners with K 0.18 px max error; 320/200 with K 0.33 px, without K 1.54 px (p50 0.38),
+    # at ~0.3-0.45x the time of the default
+
     preview_work_width: int = 320
     preview_max_corners: int = 200
     preview_min_distance: int = 6  # corner_min_distance at that width

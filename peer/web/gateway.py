@@ -14,7 +14,8 @@ Routes (every one needs ``?t=<join token>``; without it: 403 and a one-line reas
 - ``GET /ws``: the phone's WebSocket (a member of the session while it is open).
 
 The phone's WebSocket: binary messages are one tag byte and a JPEG (``S`` snap, ``L`` snap and
-ask "have a look at what I see", ``F`` a guidance frame); text messages are JSON
+ask "have a look at what I see", ``F`` a guidance frame, ``U`` a photo file shared from the page's
+file input: its EXIF focal length gives K, and it is downscaled to max_frame_px); text messages are JSON
 ({"type": "accept", "request_id"}, {"type": "stop"}). The gateway answers in JSON text:
 welcome, snapped, look (an incoming look with its thumbnail URL), overlay (one per frame: the
 page sends its next frame only after it, so one frame is in flight), progress (answers to this
@@ -38,6 +39,7 @@ import json
 import logging
 import os
 import secrets
+import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
@@ -49,6 +51,7 @@ import numpy as np
 from aiohttp import WSMsgType, web
 
 from peer.config import GuidanceConfig, NetworkConfig
+from peer.intrinsics.exif import read_exif_intrinsics
 from peer.net.look_handle import LookHandle
 from peer.net.node import Peer
 from peer.sources.base import ImageSource
@@ -62,7 +65,7 @@ from protocol import Cancelled, GuidanceDone, GuidanceUpdate, LookRequest, Proto
 log = logging.getLogger("havealook.web")
 
 STATIC = Path(__file__).parent / "static"
-SNAP, LOOK, FRAME = b"S", b"L", b"F"
+SNAP, LOOK, FRAME, UPLOAD = b"S", b"L", b"F", b"U"
 DEFAULT_NET, DEFAULT_GUIDANCE, DEFAULT_WEB = NetworkConfig(), GuidanceConfig(), WebConfig()  # frozen
 
 
@@ -85,6 +88,32 @@ def decode_jpeg(data: bytes, max_px: int) -> np.ndarray:
     if max(img.shape[:2]) > max_px:
         raise BadFrame(f"frame {img.shape[1]}x{img.shape[0]} larger than {max_px} px")
     return img
+
+
+def decode_upload(data: bytes, max_px: int, max_upload_px: int) -> tuple[np.ndarray, np.ndarray | None]:
+    """An uploaded photo file (JPEG bytes): ((H, W, 3) uint8 BGR, at most max_px on its longer side,
+    EXIF orientation applied; K (3, 3) px of that image from the file's EXIF focal length, or None
+    when it carries none). BadFrame when it is not a JPEG or larger than max_upload_px."""
+    check_jpeg_start(data)
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if img is None:
+        raise BadFrame("JPEG does not decode")
+    h, w = img.shape[:2]
+    if max(h, w) > max_upload_px:
+        raise BadFrame(f"photo {w}x{h} larger than {max_upload_px} px")
+    with tempfile.NamedTemporaryFile(suffix=".jpg") as f:  # the EXIF reader takes a file
+        f.write(data)
+        f.flush()
+        info = read_exif_intrinsics(f.name)
+    K = None
+    if info is not None and (info.width, info.height) == (w, h):
+        K = np.array(info.K, float)
+    s = min(1.0, max_px / max(h, w))
+    if s < 1.0:
+        img = cv2.resize(img, (max(1, round(w * s)), max(1, round(h * s))), interpolation=cv2.INTER_AREA)
+        if K is not None:  # the project's convention: principal point at (width / 2, height / 2)
+            K = np.diag([img.shape[1] / w, img.shape[0] / h, 1.0]) @ K
+    return img, K
 
 
 def _answer_frame(g: PhoneGuidance, data: bytes, max_px: int) -> dict[str, Any]:
@@ -442,7 +471,16 @@ class Gateway:
         except BadFrame as exc:
             await self._bad_frame(ph, tag, exc)
             return
-        if tag == SNAP or tag == LOOK:
+        if tag == UPLOAD:
+            try:
+                img, K = await loop.run_in_executor(self._pool, decode_upload, body, self.config.max_frame_px,
+                                                    self.config.max_upload_px)
+            except BadFrame as exc:
+                await self._bad_frame(ph, tag, exc)
+                return
+            gid = await loop.run_in_executor(self._pool, ph.member.snap, img, None, K)
+            await self._send(ph, {"type": "snapped", "gid": gid, "exif_focal": K is not None})
+        elif tag == SNAP or tag == LOOK:
             try:
                 img = decode_jpeg(body, self.config.max_frame_px)
             except BadFrame as exc:

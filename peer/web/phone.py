@@ -36,6 +36,7 @@ from peer.net.node import Peer
 from peer.net.photos import encode_jpeg, features_message
 from peer.net.responder import ACCEPTED, Responder
 from peer.web.config import WebConfig
+from peer.web.focal import FocalEstimate, focal_from_rotations
 from peer.web.overlay import primitives
 from peer.web.steps import StepScheduler
 from protocol import GuidanceDone, GuidanceUpdate, LookRequest, PeerInfo, PhotoPublished, keys
@@ -62,6 +63,7 @@ class PhoneMember:
         self._own: dict[str, tuple[bytes, bytes]] = {}  # photo id -> (sealed features, sealed photo)
         self._decls: list[Any] = []
         self._n = 0
+        self.focal_per_width: float | None = None  # f / width refined from this phone's preview (PhoneGuidance)
 
     def open(self) -> None:
         w = self.peer.wire
@@ -118,16 +120,24 @@ class PhoneMember:
             log.debug("decline not sent: %s", exc)
         log.info("phone %s: look %s %s", self.phone_id, req.request_id, outcome)
 
-    def snap(self, image: np.ndarray, jpeg: bytes | None = None) -> str:
-        """Publish a (H, W, 3) uint8 BGR frame as this member's photo (features computed here, K from
-        the default field of view); returns its global id."""
+    def K_for(self, width: int, height: int) -> np.ndarray:
+        """(3, 3) K of this phone's camera at width x height: the focal refined from its preview when
+        there is one (same aspect: f scales with the width), else the default field of view."""
+        if self.focal_per_width is not None:
+            f = self.focal_per_width * width
+            return np.array([[f, 0.0, width / 2.0], [0.0, f, height / 2.0], [0.0, 0.0, 1.0]])
+        return default_K(width, height, self.config.default_hfov_deg)
+
+    def snap(self, image: np.ndarray, jpeg: bytes | None = None, K: np.ndarray | None = None) -> str:
+        """Publish a (H, W, 3) uint8 BGR frame as this member's photo (features computed here; K given
+        (an uploaded photo's EXIF), else ``K_for`` its size); returns its global id."""
         w = self.peer.wire
         assert w is not None, "the gateway's peer is not open"
         with self._lock:
             self._n += 1
             pid = f"snap{self._n:04d}-{int(time.time() * 1000) % 10**8:08d}"
         h, wd = image.shape[:2]
-        K = default_K(wd, h, self.config.default_hfov_deg)
+        K = self.K_for(wd, h) if K is None else np.asarray(K, float)
         feats = extract_features(image, self.peer.feature_config)
         fmsg = features_message(self.phone_id, pid, feats, K, {"source": "browser"})
         data = jpeg if jpeg is not None else encode_jpeg(image, self.config.snap_jpeg_quality)
@@ -184,6 +194,9 @@ class PhoneGuidance:
         self.frames = 0
         self._lock = threading.Lock()  # guards the fields below (frame worker, step worker, loop)
         self._ref: tuple[OverlayState, FrameTracker, float, bool] | None = None  # last step: state, tracker, t, in view
+        self._last_H: np.ndarray | None = None  # preview homography last step's view -> latest frame
+        self._focal_Hs: list[np.ndarray] = []  # one per step: the turn of the preview since the step before
+        self.focal_estimate: FocalEstimate | None = None
         self._finished = False
 
     @property
@@ -215,6 +228,10 @@ class PhoneGuidance:
             return dict(primitives(None, default_K(w, h, self.config.default_hfov_deg), w, h, None), stepping=True)
         state0, tracker, t_step, was_in_view = ref
         H = tracker.update(frame)
+        if H is not None:
+            with self._lock:
+                if self._ref is ref:
+                    self._last_H = H
         state = state_in_frame(state0, H, (w, h))
         self.last_state = state
         if self.step_due(state, H, time.monotonic() - t_step, was_in_view):
@@ -255,7 +272,7 @@ class PhoneGuidance:
         h, w = frame.shape[:2]
         if self.session is None or self.size != (w, h):
             self.size = (w, h)
-            self.K = default_K(w, h, self.config.default_hfov_deg)
+            self.K = self.member.K_for(w, h)  # refined by an earlier look of this phone, if any
             replica = self.member.peer.store_replica
             view = replica.read_view()
             if view is None or not replica.has(self.req.photo_id):
@@ -266,20 +283,45 @@ class PhoneGuidance:
             res = self.session.step_result
             self._answers.send_update(self.req, res, frame, 0, self.session)
         else:
-            res = self.session.capture(frame)
+            self._refine_focal(w, h)
+            res = self.session.capture(frame, K=self.K)
             self.steps += 1
             self._answers.send_update(self.req, res, frame, self.steps, self.session)
         s = self.session
         state = s.overlay_state()
         in_view = state.point is not None and not state.behind and in_frame(state.point, w, h)
-        tracker = FrameTracker(frame, self._tracker_config, K=self.K)
+        # no K: free homographies, so that the focal length can be refined from them (focal_from_rotations)
+        tracker = FrameTracker(frame, self._tracker_config)
         with self._lock:
             self._ref = (state, tracker, time.monotonic(), bool(in_view))
+            self._last_H = None
         self.last_state = state
         if s.done:
             self._finish(str(s.outcome))
         elif self.steps >= self.config.max_guidance_steps:
             self._finish("budget")
+
+    def _refine_focal(self, w: int, h: int) -> None:
+        """Step worker, before a step: the preview's homography since the last step joins the focal
+        estimate (a turn of at least focal_min_turn_deg); with focal_min_homographies of them, a focal
+        length within focal_range of the default becomes this guidance's K (and the phone's snaps')."""
+        c = self.config
+        with self._lock:
+            H = self._last_H
+        if H is None or self.K is None or turn_deg(H, self.K) < c.focal_min_turn_deg:
+            return
+        self._focal_Hs = (self._focal_Hs + [H])[-30:]
+        if len(self._focal_Hs) < c.focal_min_homographies:
+            return
+        f0 = default_K(w, h, c.default_hfov_deg)[0, 0]
+        est = focal_from_rotations(self._focal_Hs, w, h, f0)
+        if est.f is None or not c.focal_range[0] <= est.f / f0 <= c.focal_range[1]:
+            return
+        self.focal_estimate = est
+        self.K = np.array([[est.f, 0.0, w / 2.0], [0.0, est.f, h / 2.0], [0.0, 0.0, 1.0]])
+        self.member.focal_per_width = est.f / w
+        log.debug("phone %s: focal %.1f px from %d preview turns (default %.1f)", self.member.phone_id, est.f,
+                  est.used, f0)
 
     def _finish(self, outcome: str) -> None:
         """End this guidance with ``outcome`` (once: later calls do nothing); the asker gets the answer."""
@@ -299,10 +341,11 @@ class PhoneGuidance:
 
 
 def preview_tracker_config(config: WebConfig) -> TrackerConfig:
-    """The TrackerConfig of a phone's preview tracker (WebConfig preview_* fields)."""
+    """The TrackerConfig of a phone's preview tracker (WebConfig preview_* fields; no self-calibration:
+    its homographies stay free, for peer.web.focal)."""
     return replace(TrackerConfig(), work_width=config.preview_work_width, max_corners=config.preview_max_corners,
                    corner_min_distance=config.preview_min_distance, redetect_below=config.preview_redetect_below,
-                   lk_window=config.preview_lk_window)
+                   lk_window=config.preview_lk_window, self_calibrate=False)
 
 
 def turn_deg(H: np.ndarray, K: np.ndarray | None) -> float:

@@ -12,8 +12,9 @@ overlapping photo" (not the aspect ratio: 0.188 at 16:9, 0.194 at 4:3).
 
 Figures printed, per N in (1, 10):
 - round trip frame -> overlay, p50 / p95 ms, and overlays/s per phone, of guidance overlays (a
-  state from a step, not the "searching" ones before a phone's first step) over DURATION_S from
-  the phone's first guidance overlay;
+  state from a step, not the "searching" ones before a phone's first step) from the phone's first
+  guidance overlay to DURATION_S or to the end of its guidance (the pan leaves the target: a step
+  may find no overlapping photo; how many ended is printed);
 - the gateway's compute per frame (compute_ms in each overlay: decode and tracker in its worker);
 - guidance steps taken (the gateway's /api/status) and their median wait in the shared pool;
 - look -> first overlay and -> first guidance overlay (a state from a step) on a phone: median s;
@@ -99,7 +100,7 @@ async def _phone(base: str, token: str, frames: list[bytes], t_look: list[float]
         await ws.receive()  # welcome
         out["ready"] = True
         rtts, comp = [], []
-        first = guided = None
+        first = guided = last = None
         i = 0
         async for msg in ws:
             m = json.loads(msg.data)
@@ -117,6 +118,7 @@ async def _phone(base: str, token: str, frames: list[bytes], t_look: list[float]
                     first = t - t_look[0]
                 elif m["outcome"] is None and guided is not None:  # guidance overlays (a state from a step)
                     rtts.append(t - t0)
+                    last = t - t_look[0]
                     comp.append(m["compute_ms"] / 1000)
                 if stop_at and t > stop_at[0]:
                     break
@@ -124,7 +126,11 @@ async def _phone(base: str, token: str, frames: list[bytes], t_look: list[float]
                 t0 = time.perf_counter()
                 await ws.send_bytes(b"F" + frames[i % len(frames)])
         await ws.close()
-        out.update(rtts=rtts, comp=comp, first=first, guided=guided)
+        ended = bool(out.get("states")) and out["states"][-1][1] is not None
+        span = None
+        if guided is not None and last is not None:
+            span = (last if ended else DURATION_S) - guided
+        out.update(rtts=rtts, comp=comp, first=first, guided=guided, ended=ended, span=span)
 
 
 async def _run(n: int, base: str, token: str, peer: Peer, gid: str, frames: list[bytes], gw_pid: int) -> dict:
@@ -198,8 +204,9 @@ def run_gateway(tree: str | None, alice: np.ndarray, frames: list[bytes]) -> dic
                     r = asyncio.run(_run(n, base, token, peer, gid, frames, gw.pid))
                     rtts = np.concatenate([o["rtts"] for o in r["outs"]]) * 1000
                     comp = np.concatenate([o["comp"] for o in r["outs"]]) * 1000
-                    rates = [len(o["rtts"]) / (DURATION_S - o["guided"]) for o in r["outs"]
-                             if o.get("guided") is not None]
+                    # over the time each phone's guidance went on (a guidance that ended: until its end)
+                    rates = [len(o["rtts"]) / o["span"] for o in r["outs"] if o.get("span")]
+                    ended = sum(bool(o.get("ended")) for o in r["outs"])
                     firsts = [o["first"] for o in r["outs"] if o["first"] is not None]
                     guided = [o["guided"] for o in r["outs"] if o.get("guided") is not None]
                     states = Counter(x[0] for o in r["outs"] for x in o["states"])
@@ -210,7 +217,8 @@ def run_gateway(tree: str | None, alice: np.ndarray, frames: list[bytes]) -> dic
                     steps = "" if r["steps"] is None else f"; guidance steps {r['steps']} (pool wait p50 {r['wait']} s)"
                     print(f"[{label}] {n:2d} phone(s), load {load:.1f}: round trip p50 {p50:.1f} ms p95 {p95:.1f} ms;"
                           f" gateway compute p50 {c50:.1f} ms; overlays/s per phone min {res[n]['rate_min']:.1f} "
-                          f"median {res[n]['rate_med']:.1f} (total {sum(rates):.1f}){steps}; look -> first overlay "
+                          f"median {res[n]['rate_med']:.1f} (total {sum(rates):.1f}; {ended} guidance(s) ended)"
+                          f"{steps}; look -> first overlay "
                           f"median {np.median(firsts):.2f} s, first guidance overlay "
                           f"{np.median(guided) if guided else float('nan'):.2f} s ({len(guided)}/{n}); gateway VmRSS "
                           f"{r['rss']:.0f} MB ({r['rss'] - rss0:+.0f} MB); states {dict(states)}", flush=True)

@@ -49,7 +49,10 @@ function connect() {
 function onMessage(m) {
   if (m.type === "welcome") { me = m.phone_id; document.getElementById("me").textContent = "you are " + me + " in " + m.session;
                               document.body.dataset.phone = me; document.body.dataset.connected = "yes"; }
-  else if (m.type === "snapped") { hint.textContent = "shared " + m.gid; document.body.dataset.snapped = m.gid; }
+  else if (m.type === "snapped") {
+    hint.textContent = "shared " + m.gid + (m.exif_focal ? " (focal length from its EXIF)" : "");
+    document.body.dataset.snapped = m.gid; document.body.dataset.exifFocal = m.exif_focal ? "yes" : "no";
+  }
   else if (m.type === "look") addLook(m);
   else if (m.type === "look-expired") document.querySelectorAll('#look-list li[data-request="' + m.request_id + '"]').forEach((li) => li.remove());
   else if (m.type === "guiding") { guiding = m.request_id; document.getElementById("stop").hidden = false; sendFrame(); }
@@ -137,6 +140,8 @@ function draw() {
 
 document.getElementById("snap").onclick = async () => { const b = await frameJpeg(SNAP_WIDTH, 0.9); if (b) sendTagged("S", b); };
 document.getElementById("ask").onclick = async () => { const b = await frameJpeg(SNAP_WIDTH, 0.9); if (b) sendTagged("L", b); };
+// a photo file (its EXIF focal length gives the gateway its K; the camera's own frames carry none)
+document.getElementById("upload").onchange = (ev) => { const f = ev.target.files[0]; if (f) sendTagged("U", f); ev.target.value = ""; };
 document.getElementById("stop").onclick = () => ws.send(JSON.stringify({ type: "stop" }));
 window.addEventListener("resize", draw);
 
