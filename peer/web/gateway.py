@@ -7,11 +7,15 @@ Routes (every one needs ``?t=<join token>``; without it: 403 and a one-line reas
 - ``GET /``: the page (peer/web/static/index.html); ``GET /static/<file>``: its JS and CSS.
 - ``GET /api/status``: JSON {session, gateway, peers, photos, phones, looks}.
 - ``GET /api/photos``: the store's photo ids; ``GET /api/photo/<gid>``: a photo's JPEG (thumbnails).
-- ``GET /session``: who is present, the store's photos as a contact sheet, looks in progress.
+- ``GET /session``: who is present, the store's photos as a contact sheet, looks in progress, and
+  every responder's guidance live (its latest step's state and overlay on its preview).
+- ``GET /api/live``: [{responder, request_id, step, state, centred, rotation_deg, outcome, n}] of
+  every look seen (newest 64 responders); ``GET /api/live/<responder>.jpg``: its latest overlay.
 - ``GET /ws``: the phone's WebSocket (a member of the session while it is open).
 
 The phone's WebSocket: binary messages are one tag byte and a JPEG (``S`` snap, ``L`` snap and
-ask "have a look at what I see", ``F`` a guidance frame); text messages are JSON
+ask "have a look at what I see", ``F`` a guidance frame, ``U`` a photo file shared from the page's
+file input: its EXIF focal length gives K, and it is downscaled to max_frame_px); text messages are JSON
 ({"type": "accept", "request_id"}, {"type": "stop"}). The gateway answers in JSON text:
 welcome, snapped, look (an incoming look with its thumbnail URL), overlay (one per frame: the
 page sends its next frame only after it, so one frame is in flight), progress (answers to this
@@ -22,7 +26,9 @@ with one log line; no sender waits for it, so the other phones go on. Bad input 
 large, too many phones) gets an error message or a refusal and one log line; the gateway goes on.
 
 Threads: the Peer's (Zenoh, ingest, ...); one asyncio loop thread for the server; CPU work
-(features, guidance) in a small thread pool; one thread per look a phone asked (gathers answers).
+(snaps' features, frames' decode and preview tracker) in a small thread pool; guidance steps on a
+StepScheduler shared by every phone (peer.web.steps); one thread per look a phone asked (gathers
+answers).
 """
 
 from __future__ import annotations
@@ -33,6 +39,7 @@ import json
 import logging
 import os
 import secrets
+import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
@@ -44,20 +51,21 @@ import numpy as np
 from aiohttp import WSMsgType, web
 
 from peer.config import GuidanceConfig, NetworkConfig
+from peer.intrinsics.exif import read_exif_intrinsics
 from peer.net.look_handle import LookHandle
 from peer.net.node import Peer
 from peer.sources.base import ImageSource
 from peer.web.cert import server_context
 from peer.web.config import WebConfig
-from peer.web.overlay import primitives
 from peer.web.phone import PhoneGuidance, PhoneMember
+from peer.web.steps import StepScheduler
 from peer.web.token import join_token, token_ok
 from protocol import Cancelled, GuidanceDone, GuidanceUpdate, LookRequest, ProtocolError, ReplayGuard, keys
 
 log = logging.getLogger("havealook.web")
 
 STATIC = Path(__file__).parent / "static"
-SNAP, LOOK, FRAME = b"S", b"L", b"F"
+SNAP, LOOK, FRAME, UPLOAD = b"S", b"L", b"F", b"U"
 DEFAULT_NET, DEFAULT_GUIDANCE, DEFAULT_WEB = NetworkConfig(), GuidanceConfig(), WebConfig()  # frozen
 
 
@@ -65,10 +73,15 @@ class BadFrame(ValueError):
     """A frame or snap that is not a JPEG of an acceptable size."""
 
 
-def decode_jpeg(data: bytes, max_px: int) -> np.ndarray:
-    """(H, W, 3) uint8 BGR of JPEG bytes; BadFrame when they are not a JPEG or too large."""
+def check_jpeg_start(data: bytes) -> None:
+    """BadFrame unless the bytes start as a JPEG does (cheap: on the event loop, before decoding)."""
     if len(data) < 4 or data[:2] != b"\xff\xd8":
         raise BadFrame("not a JPEG")
+
+
+def decode_jpeg(data: bytes, max_px: int) -> np.ndarray:
+    """(H, W, 3) uint8 BGR of JPEG bytes; BadFrame when they are not a JPEG or too large."""
+    check_jpeg_start(data)
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
     if img is None:
         raise BadFrame("JPEG does not decode")
@@ -77,15 +90,38 @@ def decode_jpeg(data: bytes, max_px: int) -> np.ndarray:
     return img
 
 
-def _answer_frame(g: PhoneGuidance, img: np.ndarray) -> dict[str, Any]:
-    """The overlay primitives of one guidance frame, the step taken first when it is due; with
-    "compute_ms": the time in the worker (the step included) and "stepped"."""
+def decode_upload(data: bytes, max_px: int, max_upload_px: int) -> tuple[np.ndarray, np.ndarray | None]:
+    """An uploaded photo file (JPEG bytes): ((H, W, 3) uint8 BGR, at most max_px on its longer side,
+    EXIF orientation applied; K (3, 3) px of that image from the file's EXIF focal length, or None
+    when it carries none). BadFrame when it is not a JPEG or larger than max_upload_px."""
+    check_jpeg_start(data)
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if img is None:
+        raise BadFrame("JPEG does not decode")
+    h, w = img.shape[:2]
+    if max(h, w) > max_upload_px:
+        raise BadFrame(f"photo {w}x{h} larger than {max_upload_px} px")
+    with tempfile.NamedTemporaryFile(suffix=".jpg") as f:  # the EXIF reader takes a file
+        f.write(data)
+        f.flush()
+        info = read_exif_intrinsics(f.name)
+    K = None
+    if info is not None and (info.width, info.height) == (w, h):
+        K = np.array(info.K, float)
+    s = min(1.0, max_px / max(h, w))
+    if s < 1.0:
+        img = cv2.resize(img, (max(1, round(w * s)), max(1, round(h * s))), interpolation=cv2.INTER_AREA)
+        if K is not None:  # the project's convention: principal point at (width / 2, height / 2)
+            K = np.diag([img.shape[1] / w, img.shape[0] / h, 1.0]) @ K
+    return img, K
+
+
+def _answer_frame(g: PhoneGuidance, data: bytes, max_px: int) -> dict[str, Any]:
+    """Frame worker: the overlay primitives of one guidance frame (JPEG bytes, decoded here, off the
+    event loop), with "compute_ms": the time in the worker (decode and tracker; a guidance step, when
+    one is due, runs on the StepScheduler, not here). BadFrame when the bytes are not a usable JPEG."""
     t0 = time.perf_counter()
-    prim, due = g.on_frame(img)
-    if due:
-        g.capture(img)
-        prim = primitives(g.last_state, g.K, img.shape[1], img.shape[0], g.outcome)  # the new step's, on its frame
-    prim["stepped"] = bool(due)
+    prim = g.on_frame(decode_jpeg(data, max_px))
     prim["compute_ms"] = round((time.perf_counter() - t0) * 1000, 2)
     return prim
 
@@ -133,13 +169,16 @@ class Gateway:
         # its own replay memory: the peer's responder opens the same look and cancel samples (wire.open)
         self._guard = ReplayGuard()
         self._pending_looks: dict[str, LookRequest] = {}  # looks offered to the phones (newest 256)
+        self._live: dict[str, dict[str, Any]] = {}  # responder -> its latest answer (the session page)
+        self._live_jpeg: dict[str, bytes] = {}  # responder -> its latest overlay JPEG
+        self._live_subs: dict[str, Any] = {}  # request id -> answers subscriber (newest 32 looks)
         self._lock = threading.Lock()
-        # CPU work (snaps' features, the tracker, guidance steps) in as many workers as config.cpu_workers.
-        # A step is taken inline with the frame it was due on: that frame's overlay waits for it.
-        # (Measured: a separate lane for steps answered frames meanwhile with a stale overlay, and
-        # on 2 cores gave fewer fresh overlays per phone, 37/s against 63/s, bench_web.)
+        # CPU work: snaps' features and frames' overlays (decode + preview tracker) in config.cpu_workers
+        # threads; guidance steps, only when a phone needs one, on one shared pool of
+        # config.step_workers (peer.web.steps: fair across phones, the newest frame wins).
         self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=config.cpu_workers,
                                                            thread_name_prefix="web-cpu")
+        self.steps = StepScheduler(config.step_workers)
         self._loop: asyncio.AbstractEventLoop | None = None
         self._runner: web.AppRunner | None = None
         self._thread: threading.Thread | None = None
@@ -199,6 +238,8 @@ class Gateway:
         app.router.add_get("/api/status", self._status)
         app.router.add_get("/api/photo/{gid}", self._photo)
         app.router.add_get("/api/photos", self._photos)
+        app.router.add_get("/api/live", self._live_json)
+        app.router.add_get("/api/live/{responder}.jpg", self._live_image)
         app.router.add_get("/ws", self._ws)
         app.router.add_static("/static/", STATIC)
         self._runner = web.AppRunner(app, access_log=None, handle_signals=False)
@@ -225,6 +266,7 @@ class Gateway:
         if self._thread is not None:
             self._thread.join(10)
         self._pool.shutdown(wait=True, cancel_futures=True)
+        self.steps.close()
         self.peer.close()
 
     async def _close_phones(self) -> None:
@@ -276,6 +318,7 @@ class Gateway:
             "photos": self.peer.store_replica.count(),
             "phones": phones,
             "looks": {"asked": asked, "guiding": guiding},
+            "steps": self.steps.counts(),
             "refused": self.refused,
         }
 
@@ -297,6 +340,58 @@ class Gateway:
         if path is None or not path.exists():
             return web.Response(status=404, text="photo not held (yet)\n")
         return web.FileResponse(path, headers={"Content-Type": "image/jpeg"})
+
+    async def _live_json(self, request: web.Request) -> web.StreamResponse:
+        with self._lock:
+            rows = [dict(v) for v in self._live.values()]
+        return web.json_response(sorted(rows, key=lambda r: r["responder"]))
+
+    async def _live_image(self, request: web.Request) -> web.StreamResponse:
+        with self._lock:
+            data = self._live_jpeg.get(request.match_info["responder"])
+        if data is None:
+            return web.Response(status=404, text="no overlay from this responder (yet)\n")
+        return web.Response(body=data, content_type="image/jpeg", headers={"Cache-Control": "no-store"})
+
+    def _watch_answers(self, req: LookRequest) -> None:
+        """Zenoh thread: follow the answers of look ``req`` for the session page's live view."""
+        w = self.peer.wire
+        if w is None:
+            return
+        with self._lock:
+            if req.request_id in self._live_subs:
+                return
+            old = list(self._live_subs)[:-31] if len(self._live_subs) >= 32 else []
+            stale = [self._live_subs.pop(r) for r in old]
+        for sub in stale:
+            type(w).undeclare(sub)
+        sub = w.subscribe(keys.answers(self.session, req.request_id), self._on_answer, keep=False)
+        with self._lock:
+            self._live_subs[req.request_id] = sub
+
+    def _on_answer(self, sample: Any) -> None:
+        w = self.peer.wire
+        r = None if w is None else w.open_sample(sample, "answer", GuidanceUpdate | GuidanceDone, guard=self._guard)
+        if r is None:
+            return
+        m = r[0]
+        with self._lock:
+            row = self._live.get(m.responder)
+            if row is None or row["request_id"] != m.request_id:
+                row = {"responder": m.responder, "request_id": m.request_id, "step": 0, "state": "accepted",
+                       "centred": False, "rotation_deg": None, "outcome": None, "n": 0}
+            row["n"] += 1
+            if isinstance(m, GuidanceUpdate):
+                row.update(step=m.step, state=m.state, centred=bool(m.centred), rotation_deg=m.rotation_deg)
+                if m.overlay_jpeg:
+                    self._live_jpeg[m.responder] = m.overlay_jpeg
+            else:
+                row.update(state="done", outcome=m.outcome, centred=bool(m.centred), step=m.steps)
+            self._live[m.responder] = row
+            while len(self._live) > 64:
+                gone = next(iter(self._live))
+                self._live.pop(gone)
+                self._live_jpeg.pop(gone, None)
 
     # --- the phones' WebSocket ---------------------------------------------------------------------
 
@@ -372,12 +467,25 @@ class Gateway:
         tag, body = data[:1], data[1:]
         loop = asyncio.get_running_loop()
         try:
-            img = decode_jpeg(body, self.config.max_frame_px)
+            check_jpeg_start(body)
         except BadFrame as exc:
-            self._refuse(f"phone {ph.member.phone_id}: {exc}")
-            await self._send(ph, {"type": "error", "message": str(exc), "tag": tag.decode("latin-1")})
+            await self._bad_frame(ph, tag, exc)
             return
-        if tag == SNAP or tag == LOOK:
+        if tag == UPLOAD:
+            try:
+                img, K = await loop.run_in_executor(self._pool, decode_upload, body, self.config.max_frame_px,
+                                                    self.config.max_upload_px)
+            except BadFrame as exc:
+                await self._bad_frame(ph, tag, exc)
+                return
+            gid = await loop.run_in_executor(self._pool, ph.member.snap, img, None, K)
+            await self._send(ph, {"type": "snapped", "gid": gid, "exif_focal": K is not None})
+        elif tag == SNAP or tag == LOOK:
+            try:
+                img = decode_jpeg(body, self.config.max_frame_px)
+            except BadFrame as exc:
+                await self._bad_frame(ph, tag, exc)
+                return
             gid = await loop.run_in_executor(self._pool, ph.member.snap, img, body)
             await self._send(ph, {"type": "snapped", "gid": gid})
             if tag == LOOK:
@@ -392,7 +500,10 @@ class Gateway:
             g = ph.guidance
             t0 = time.perf_counter()
             try:
-                prim = await loop.run_in_executor(self._pool, _answer_frame, g, img)
+                prim = await loop.run_in_executor(self._pool, _answer_frame, g, body, self.config.max_frame_px)
+            except BadFrame as exc:
+                await self._bad_frame(ph, tag, exc)
+                return
             finally:
                 ph.busy = False
             prim.update(type="overlay", request_id=g.req.request_id, steps=g.steps, outcome=g.outcome,
@@ -401,6 +512,10 @@ class Gateway:
         else:
             self._refuse(f"phone {ph.member.phone_id}: unknown message tag {tag!r}")
             await self._send(ph, {"type": "error", "message": "unknown message"})
+
+    async def _bad_frame(self, ph: _Phone, tag: bytes, exc: BadFrame) -> None:
+        self._refuse(f"phone {ph.member.phone_id}: {exc}")
+        await self._send(ph, {"type": "error", "message": str(exc), "tag": tag.decode("latin-1")})
 
     async def _on_text(self, ph: _Phone, text: str) -> None:
         try:
@@ -416,7 +531,7 @@ class Gateway:
                 await self._send(ph, {"type": "error", "message": "no such look"})
                 return
             g = PhoneGuidance(ph.member, req, config=self.config, guidance=self.guidance, net=self.net,
-                              cancelled=self._is_cancelled)
+                              cancelled=self._is_cancelled, steps=self.steps)
             if ph.guidance is not None and ph.guidance.outcome is None:
                 await asyncio.get_running_loop().run_in_executor(self._pool, ph.guidance._finish, "switched look")
             ph.guidance = g
@@ -453,6 +568,7 @@ class Gateway:
         if r is None:
             return
         req = r[0]
+        self._pool.submit(self._watch_answers, req)  # not declared from inside Zenoh's callback
         if len(self._pending_looks) > 256:
             self._pending_looks.pop(next(iter(self._pending_looks)))
         self._pending_looks[req.request_id] = req
@@ -503,3 +619,21 @@ class Gateway:
                 out.update(state="done", outcome=m.outcome, steps=m.steps, centred=m.centred)
             loop.call_soon_threadsafe(self._enqueue, ph, out)
         h.close()
+
+
+def watch_gateway(session: str, secret: str, connect: str, http: str, db: str | os.PathLike) -> Gateway:
+    """A started gateway that joins ``session`` through Zenoh endpoint ``connect`` and serves its
+    /session page (plain http on ``http`` HOST:PORT: the page needs no camera) so a user watches
+    the session's guidance live (`havealook demo --web`). The caller stops it."""
+    from dataclasses import replace
+
+    from peer.net.zenoh_config import make_config
+
+    host, _, port = http.rpartition(":")
+    if not host or not port.isdigit():
+        raise ValueError(f"--web wants HOST:PORT, got {http!r}")
+    cfg = replace(DEFAULT_WEB, tls=False, http_host=host, http_port=int(port))
+    gw = Gateway(session, secret, "web", db=db, zconf=make_config("peer", ["tcp/127.0.0.1:0"], [connect]),
+                 config=cfg)
+    gw.start()
+    return gw
