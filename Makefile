@@ -22,8 +22,10 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(PY) -m simulations.bench
 
+# ruff over the whole tree, mypy over the packages configured in pyproject.toml ([tool.mypy] files)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
+	$(VENV)/bin/mypy
 
 clean:
 	rm -rf $(VENV) build *.egg-info out

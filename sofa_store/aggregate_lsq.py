@@ -49,8 +49,18 @@ def _robust_sigma(e: np.ndarray) -> float:
     return float(_MAD * np.median(np.abs(e - np.median(e)))) + 1e-6
 
 
-def _fit_photos(word, photo, u, r, w, n_photos, s_old, b_old) -> tuple[np.ndarray, np.ndarray]:
-    """Closed-form weighted line fit u ~ s r + b per photo; keeps the old values when degenerate."""
+def _fit_photos(
+    word: np.ndarray,
+    photo: np.ndarray,
+    u: np.ndarray,
+    r: np.ndarray,
+    w: np.ndarray,
+    n_photos: int,
+    s_old: np.ndarray,
+    b_old: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Closed-form weighted line fit u ~ s r + b per photo; keeps the old values when degenerate.
+    word, photo, u, w: (M,) observations; r: (W,); s_old, b_old: (n_photos,). Returns (s, b)."""
     rv = r[word]
     sw = np.bincount(photo, w, n_photos)
     sr = np.bincount(photo, w * rv, n_photos)
@@ -73,7 +83,16 @@ def _fit_photos(word, photo, u, r, w, n_photos, s_old, b_old) -> tuple[np.ndarra
     return s_new, b_new
 
 
-def _fit_words(word, photo, u, s, b, w, n_words, r_old) -> np.ndarray:
+def _fit_words(
+    word: np.ndarray,
+    photo: np.ndarray,
+    u: np.ndarray,
+    s: np.ndarray,
+    b: np.ndarray,
+    w: np.ndarray,
+    n_words: int,
+    r_old: np.ndarray,
+) -> np.ndarray:
     """Closed-form weighted least squares of each word's coordinate with the photos fixed."""
     sp_ = s[photo]
     num = np.bincount(word, w * sp_ * (u - b[photo]), n_words)
@@ -81,7 +100,17 @@ def _fit_words(word, photo, u, s, b, w, n_words, r_old) -> np.ndarray:
     return np.where(den > 0, num / np.maximum(den, 1e-300), r_old)
 
 
-def _solve_rb(word, photo, u, s, w, n_words, n_photos, x0, iter_lim) -> tuple[np.ndarray, np.ndarray]:
+def _solve_rb(
+    word: np.ndarray,
+    photo: np.ndarray,
+    u: np.ndarray,
+    s: np.ndarray,
+    w: np.ndarray,
+    n_words: int,
+    n_photos: int,
+    x0: np.ndarray | None,
+    iter_lim: int,
+) -> tuple[np.ndarray, np.ndarray]:
     """Weighted least squares for (r, b) with the scales fixed, solved exactly.
 
     The words are eliminated in closed form (each r_w is a weighted mean given the offsets),
@@ -110,7 +139,7 @@ def _solve_rb(word, photo, u, s, w, n_words, n_photos, x0, iter_lim) -> tuple[np
     return r, b
 
 
-def _gauge(r, s, b) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _gauge(r: np.ndarray, s: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Fix the free affine gauge: r has mean 0 and std 1."""
     if len(r) < 2:
         return r, s, b

@@ -19,7 +19,7 @@ import json
 import os
 import sqlite3
 from collections.abc import Iterator
-from typing import Any
+from typing import Any, overload
 
 import numpy as np
 import sqlite_utils
@@ -35,6 +35,10 @@ def pack(a: np.ndarray | None) -> bytes | None:
     return buf.getvalue()
 
 
+@overload
+def unpack(b: bytes) -> np.ndarray: ...
+@overload
+def unpack(b: None) -> None: ...
 def unpack(b: bytes | None) -> np.ndarray | None:
     if b is None:
         return None
@@ -217,14 +221,14 @@ class StoreDB:
             self._write_words(words)
             self._write_state(state)
 
-    def _write_words(self, words) -> None:
+    def _write_words(self, words: dict[str, tuple[int, np.ndarray, np.ndarray, np.ndarray]]) -> None:
         for pid, (gen, leaf, dist, ok) in words.items():
             self.db.execute(
                 "INSERT OR REPLACE INTO photo_words (id, gen, leaf, dist, ok) VALUES (?,?,?,?,?)",
                 [pid, int(gen), pack(leaf), pack(dist), pack(ok)],
             )
 
-    def _write_state(self, state) -> None:
+    def _write_state(self, state: dict[str, bytes | None]) -> None:
         for k, v in state.items():
             if v is None:
                 self.db.execute("DELETE FROM state WHERE key=?", [k])

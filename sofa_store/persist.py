@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import io
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -23,7 +24,7 @@ from sofa_store.vocabulary import VocabTree
 WordRows = dict[str, tuple[int, np.ndarray, np.ndarray, np.ndarray]]
 
 
-def _npz(**arrays) -> bytes:
+def _npz(**arrays: Any) -> bytes:
     buf = io.BytesIO()
     np.savez(buf, **arrays)
     return buf.getvalue()

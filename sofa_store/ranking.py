@@ -36,7 +36,9 @@ def rank_table(ranks: RankState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return np.zeros(0, np.int64), np.zeros(0), np.zeros(0)
     rk = []
     for a in (0, 1):
-        r = ranks.sol[a].r[:W]
+        sol = ranks.sol[a]
+        assert sol is not None  # both axes are fitted together: sol[1] is set when sol[0] is
+        r = sol.r[:W]
         pos = np.empty(W)
         pos[np.lexsort((ranks.wids, r))] = np.arange(W, dtype=np.float64)
         rk.append(pos / max(1, W - 1))

@@ -112,7 +112,7 @@ def prepare(
     d.built_fit = float(np.mean(fits))
     d.recent_fit = []
     words = word_rows_of(d, ids)
-    db_state = {"tree": tree.to_bytes(), "sofa": sofa_bytes(d)}
+    db_state: dict[str, bytes | None] = {"tree": tree.to_bytes(), "sofa": sofa_bytes(d)}
     d.last_build_s = time.perf_counter() - t0
     return PreparedRebuild(base_generation, frozenset(feats), d.freeze(0), words, db_state, d.last_build_s)
 

@@ -71,7 +71,7 @@ def _locked(fn: _F) -> _F:
     """Serialise a writing method: a peer calls the store from network callback threads."""
 
     @wraps(fn)
-    def wrapper(self, *args, **kwargs):
+    def wrapper(self: Store, *args: Any, **kwargs: Any) -> Any:
         with self._lock:
             return fn(self, *args, **kwargs)
 
@@ -379,5 +379,5 @@ class Store:
     def __enter__(self) -> Store:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()

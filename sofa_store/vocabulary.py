@@ -18,6 +18,7 @@ from __future__ import annotations
 import io
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -92,11 +93,11 @@ class VocabTree:
                 node = node * self.K + child
                 continue
             for s in range(0, n, chunk):
-                par = node[s : s + chunk]
-                Cg = C3[par]  # (b, K, D)
+                pars = node[s : s + chunk]
+                Cg = C3[pars]  # (b, K, D)
                 if Cg.dtype != np.float32:
                     Cg = Cg.astype(np.float32)
-                d = N3[par] - 2.0 * np.matmul(Cg, X[s : s + chunk, :, None])[:, :, 0]
+                d = N3[pars] - 2.0 * np.matmul(Cg, X[s : s + chunk, :, None])[:, :, 0]
                 b = np.argmin(d, axis=1)
                 child[s : s + chunk] = b
                 best_d[s : s + chunk] = d[np.arange(len(b)), b]
@@ -105,7 +106,7 @@ class VocabTree:
 
     def to_bytes(self) -> bytes:
         buf = io.BytesIO()
-        arrs = {"K": np.int64(self.K), "depth": np.int64(self.depth), "n_train": np.int64(self.n_train)}
+        arrs: dict[str, Any] = {"K": np.int64(self.K), "depth": np.int64(self.depth), "n_train": np.int64(self.n_train)}
         for lev in range(self.depth):
             arrs[f"c{lev}"] = self.centroids[lev]
             arrs[f"v{lev}"] = self.valid[lev]
@@ -264,8 +265,23 @@ def _kmeans_one(
     return Cg, Vg, lab, np.maximum(dg, 0.0)
 
 
-def _kmeans_batch(X, member_lists, gids, P, K, iters, rng, C, V, child, dist) -> None:
-    """Padded batched k-means of several small groups (each at most P points)."""
+def _kmeans_batch(
+    X: np.ndarray,
+    member_lists: list[np.ndarray],
+    gids: list[int],
+    P: int,
+    K: int,
+    iters: int,
+    rng: np.random.Generator,
+    C: np.ndarray,
+    V: np.ndarray,
+    child: np.ndarray,
+    dist: np.ndarray,
+) -> None:
+    """Padded batched k-means of several small groups (each at most P points).
+    X (n, D) float32; member_lists[i]: row indices of group gids[i]; writes in place the group's
+    centres C (G, K, D) float32 and valid flags V (G, K) bool, and its members' child (n,) int64
+    and squared distance dist (n,) float32."""
     B = len(gids)
     D = X.shape[1]
     Xp = np.zeros((B, P, D), np.float32)
