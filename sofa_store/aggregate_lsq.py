@@ -129,7 +129,8 @@ def _solve_rb(
     d_p = np.bincount(photo, w, n_photos)
     g_w = np.bincount(word, w * sp_ * u, n_words)
     g_p = np.bincount(photo, w * u, n_photos)
-    S = sp.diags(d_p) - B.T @ sp.diags(inv_a) @ B
+    # float64 named: with no observation d_p is bincount's int64 and diags() warns (FutureWarning)
+    S = sp.diags(d_p, dtype=np.float64) - B.T @ sp.diags(inv_a) @ B
     rhs = g_p - B.T @ (inv_a * g_w)
     ridge = 1e-8 * max(1.0, float(d_p.max()) if len(d_p) else 1.0)
     S = (S + sp.identity(n_photos) * ridge).tocsc()

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -73,6 +75,19 @@ def test_lsq_warm_start_for_one_more_photo():
     assert len(inc.r) == W and len(inc.s) == P
     assert discordant_share(inc.r, t) < 0.01
     assert abs(discordant_share(inc.r, t) - discordant_share(full.r, t)) < 0.01
+
+
+def test_lsq_with_no_observation_keeps_identity_photos_and_warns_nothing():
+    # rank cleaning can reject every observation of a store: the solve then sees M = 0 and must give
+    # the neutral photo fits (scale 1, offset 0) without scipy's FutureWarning on an int64 diagonal
+    empty = np.zeros(0, np.int64)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for rounds in (0, 2):
+            sol = lsq.solve(empty, empty, np.zeros(0), 0, 3, rounds=rounds)
+            assert sol.r.shape == (0,)
+            assert sol.s.tolist() == [1.0, 1.0, 1.0] and sol.b.tolist() == [0.0, 0.0, 0.0]
+            assert sol.b.dtype == np.float64
 
 
 def test_vote_matrix_keeps_the_heavier_direction():
