@@ -66,7 +66,7 @@ class PairResult:
     index: int
     rotation_deg: float  # rotation from I^0 to face P_T (ground truth)
     occluded: bool  # P_T hidden from Bob's seat
-    outcome: str  # session outcome: "success" or a failure reason, or the user's "budget"
+    outcome: str  # session outcome: "success" (its claim), any other string (no claim), the user's "budget"
     centred: bool  # ground truth: P_T in the centre region of the final view
     success: bool  # outcome == "success" and centred (the paper's success)
     intermediate_views: int  # views between I^0 and I^m
@@ -88,12 +88,17 @@ class PairResult:
         return self.outcome == "success"
 
     def verdict(self) -> str:
-        """One-line wording of the outcome: the session's claim beside the ground truth."""
+        """One-line wording of the outcome: the session's claim beside the ground truth. Any outcome
+        other than "success" (e.g. "unconfirmed", "budget", an error) is no claim and a failure."""
         if self.success:
             return "claimed success, centred by ground truth (success)"
         if self.false_claim:
             return "claimed success, NOT centred by ground truth (false claim)"
-        return f"{self.outcome}, centred by ground truth: {'yes' if self.centred else 'no'} (failure)"
+        return f"{self.outcome} (no claim), centred by ground truth: {'yes' if self.centred else 'no'} (failure)"
+
+    def name(self) -> str:
+        """The run's name in a summary: scene, world seed and pair number."""
+        return f"{self.scene} seed {self.seed} pair {self.index}"
 
 
 @dataclass
@@ -173,7 +178,8 @@ def wilson_interval(successes: int, runs: int, z: float = Z95) -> tuple[float, f
 
 
 def _claims(agg: dict) -> dict:
-    return {k: agg[k] for k in ("claimed_successes", "false_claims", "success_ci95")}
+    keys = ("claimed_successes", "false_claims", "false_claim_runs", "centred_unclaimed", "success_ci95")
+    return {k: agg[k] for k in keys}
 
 
 def _ci(ci) -> str:
@@ -181,8 +187,10 @@ def _ci(ci) -> str:
 
 
 def aggregate(pairs: list[PairResult]) -> dict:
-    """Figures of a set of runs: runs, successes by ground truth, claimed successes, false claims,
-    the success rate (nan when no run) and its 95% Wilson interval [lower, upper]."""
+    """Figures of a set of runs: runs, successes by ground truth, claimed successes, false claims
+    (claimed, not centred) and the runs that make them (names), runs centred by ground truth without a
+    claim (e.g. "unconfirmed"), the count of each session outcome, the success rate (nan when no run)
+    and its 95% Wilson interval [lower, upper]."""
     n = len(pairs)
     k = int(sum(p.success for p in pairs))
     return {
@@ -190,9 +198,35 @@ def aggregate(pairs: list[PairResult]) -> dict:
         "successes": k,
         "claimed_successes": int(sum(p.claimed for p in pairs)),
         "false_claims": int(sum(p.false_claim for p in pairs)),
+        "false_claim_runs": [p.name() for p in pairs if p.false_claim],
+        "centred_unclaimed": int(sum(p.centred and not p.claimed for p in pairs)),
+        "outcomes": _count([p.outcome for p in pairs]),
         "success_rate": k / n if n else float("nan"),
         "success_ci95": list(wilson_interval(k, n)),
     }
+
+
+def outcome_counts(outcomes: dict[str, int]) -> str:
+    """"success 2, unconfirmed 1": each session outcome and its count, most frequent first."""
+    return ", ".join(f"{k} {v}" for k, v in sorted(outcomes.items(), key=lambda kv: (-kv[1], kv[0]))) or "none"
+
+
+def summary_line(label: str, a: dict) -> str:
+    """One summary line: successes by ground truth (rate, 95% interval) beside what the sessions claimed
+    (claimed successes, false claims), the runs centred without a claim and every session outcome.
+    ``a``: an evaluate.aggregate() dict (or a scene summary with "pairs" as its runs)."""
+    runs = a.get("runs", a.get("pairs", 0))
+    lo, hi = a["success_ci95"]
+    rate = f"{a['successes'] / runs:.0%}" if runs else "-"
+    return (f"{label}: success (ground truth) {a['successes']}/{runs} ({rate}, 95% interval {lo:.0%}-{hi:.0%}), "
+            f"claimed success {a['claimed_successes']}, false claims {a['false_claims']}, centred without a "
+            f"claim {a['centred_unclaimed']}; outcomes {outcome_counts(a['outcomes'])}")
+
+
+def false_claim_lines(pairs: list[PairResult]) -> list[str]:
+    """One line per false claim: the run's name and how far the target is from the centre (ground truth)."""
+    return [f"false claim: {p.name()} (claimed success; by ground truth P_T is {_fmt(p.final_offset, 3)} of the "
+            "width from the centre of the final view)" for p in pairs if p.false_claim]
 
 
 def _count(xs: list[str]) -> dict:
@@ -419,6 +453,10 @@ def write_report(results: list[SceneResult], out: Path, config: EvalConfig) -> P
             f"| {_fmt(r.dictionary_seconds, 1)} | {s['large_successes']}/{s['large_pairs']} "
             f"| {s['occluded_successes']}/{s['occluded_pairs']} |"
         )
+    lines += ["", "Session outcomes (anything but success is no claim): "
+              + "; ".join(f"{r.scene} {outcome_counts(r.summary()['outcomes'])}" for r in results) + "."]
+    named = [line for r in results for line in false_claim_lines(r.pairs)]
+    lines += ["", *(f"- {line}" for line in named)] if named else []
     lines += ["", "## Runs", "",
               "| scene | pair | rotation (deg) | occluded | session outcome | P_T centred (ground truth) "
               "| success (ground truth) | false claim | views | final offset (share of W) | guidance (s) | statuses |",
@@ -564,6 +602,10 @@ def write_seeds_report(by_seed: dict[int, list[SceneResult]], out: Path, config:
     for s in summ["per_scene"]:
         lines.append(f"| {s['scene']} | {_agg_cells(s)} |")
     lines += [f"| all | {_agg_cells(summ['overall'])} |", ""]
+    outcomes = outcome_counts(summ["overall"]["outcomes"])
+    lines += [f"Session outcomes (anything but success is no claim): {outcomes}.", ""]
+    named = [line for results in by_seed.values() for r in results for line in false_claim_lines(r.pairs)]
+    lines += [*(f"- {line}" for line in named), ""] if named else []
     report = out / "report.md"
     report.write_text("\n".join(lines) + "\n")
     (out / "results.json").write_text(json.dumps(

@@ -59,16 +59,17 @@ def parse_seeds(text: str) -> tuple[int, ...]:
     return tuple(seeds)
 
 
-def _agg_line(label: str, a: dict) -> str:
-    lo, hi = a["success_ci95"]
-    rate = f"{a['success_rate']:.0%}" if a["runs"] else "-"
-    return (f"{label}: success (ground truth) {a['successes']}/{a['runs']} ({rate}, 95% interval "
-            f"{lo:.0%}-{hi:.0%}), claimed success {a['claimed_successes']}, false claims {a['false_claims']}")
-
-
 def run(args) -> int:
     from simulations.baselines import append_report, run_baselines
-    from simulations.evaluate import EvalConfig, evaluate_seeds, seeds_summary, stderr_progress, write_report
+    from simulations.evaluate import (
+        EvalConfig,
+        evaluate_seeds,
+        false_claim_lines,
+        seeds_summary,
+        stderr_progress,
+        summary_line,
+        write_report,
+    )
     from simulations.real_eval import evaluate_real
     from simulations.user import UserConfig
     from simulations.world import SCENES
@@ -115,15 +116,18 @@ def run(args) -> int:
         append_report(report, summary.get("baselines"), summary.get("real"))
     for s in summary["scenes"]:
         print(
-            f"{s['scene']} seed {s['seed']}: photos {s['photos']}, success {s['successes']}/{s['pairs']} "
-            f"({s['success_rate']:.0%}), claimed success {s['claimed_successes']}, false claims "
-            f"{s['false_claims']}, mean intermediate views {s['mean_intermediate_views']:.2f}, "
+            summary_line(f"{s['scene']} seed {s['seed']}", s)
+            + f"; photos {s['photos']}, mean intermediate views {s['mean_intermediate_views']:.2f}, "
             f"guidance {s['guidance_seconds_mean']:.2f} s/run, dictionary {s['dictionary_seconds']:.1f} s"
         )
     if by_seed:
-        for s in summary["per_scene"]:
-            print(_agg_line(f"{s['scene']} over seeds {','.join(map(str, seeds))}", s))
-        print(_agg_line("overall", summary["overall"]))
+        if len(seeds) > 1:
+            for s in summary["per_scene"]:
+                print(summary_line(f"{s['scene']} over seeds {','.join(map(str, seeds))}", s))
+        if len(summary["scenes"]) > 1:
+            print(summary_line("overall", summary["overall"]))
+        for line in false_claim_lines([p for rs in by_seed.values() for r in rs for p in r.pairs]):
+            print(line)
     for name, rows in (summary.get("baselines") or {}).items():
         if name == "homography":
             ok = sum(r["success"] for r in rows)

@@ -13,7 +13,14 @@ import pytest
 
 from peer.geometry.camera import Camera
 from simulations.commands.eval import parse_seeds
-from simulations.evaluate import PairResult, aggregate, target_centred, wilson_interval
+from simulations.evaluate import (
+    PairResult,
+    aggregate,
+    false_claim_lines,
+    summary_line,
+    target_centred,
+    wilson_interval,
+)
 from simulations.pairs import Pair
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -61,6 +68,27 @@ def test_aggregate_counts_a_claim_without_ground_truth_as_a_false_claim_not_a_su
     assert runs[0].verdict().startswith("claimed success, centred by ground truth")
     assert "failure" in runs[2].verdict() and "claimed" not in runs[2].verdict()
     assert aggregate([])["runs"] == 0 and aggregate([])["success_ci95"] == [0.0, 1.0]
+
+
+def test_summary_names_false_claims_and_counts_any_outcome_apart_from_claims():
+    # "unconfirmed": the session found the target near the centre but did not claim success
+    runs = [_run("success", True), _run("success", False, seed=2), _run("unconfirmed", True),
+            _run("unconfirmed", False), _run("budget", False)]
+    runs[1].index, runs[1].final_offset = 3, 0.107
+    a = aggregate(runs)
+    assert (a["successes"], a["claimed_successes"], a["false_claims"]) == (1, 2, 1)
+    assert a["outcomes"] == {"success": 2, "unconfirmed": 2, "budget": 1}
+    assert a["centred_unclaimed"] == 1  # the unconfirmed run that was centred: a success not claimed
+    assert a["false_claim_runs"] == ["park1 seed 2 pair 3"]
+    assert runs[2].verdict() == "unconfirmed (no claim), centred by ground truth: yes (failure)"
+    line = summary_line("park1 seed 0", a)
+    assert line.startswith("park1 seed 0: success (ground truth) 1/5 (20%, 95% interval ")
+    assert "claimed success 2, false claims 1, centred without a claim 1" in line
+    assert line.endswith("outcomes success 2, unconfirmed 2, budget 1")
+    assert false_claim_lines(runs) == [
+        "false claim: park1 seed 2 pair 3 (claimed success; by ground truth P_T is 0.107 of the width from the "
+        "centre of the final view)"
+    ]
 
 
 @pytest.mark.slow
