@@ -16,8 +16,12 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(VENV)/bin/havealook demo
 
+# pytest-xdist: one worker per core, a test module's tests on one worker (its module fixtures built
+# once); on the 2-core machines the suite took 0.63x the time of one process. PYTEST_WORKERS=0: one
+# process (no workers), e.g. to debug a test.
+PYTEST_WORKERS ?= auto
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(PYTEST_WORKERS) --dist loadscope
 
 bench: $(STAMP)
 	$(PY) -m simulations.bench
