@@ -103,6 +103,17 @@ class GuidanceConfig:
     check_max_refs: int = 4  # photos holding the target a carried location is checked against, at most
     # --- the session ---
     max_steps: int = 8  # captured views in one session before it stops ("too many steps")
+    # --- evidence before a success claim (peer.guidance.confirm; docs/guidance-notes.md) ---
+    confirm: bool = True  # a final answer in the centre region is confirmed before "success" (else "unconfirmed")
+    confirm_min_f_inliers: int = 15  # view <-> I_d F inliers to look for the target directly (as MatchConfig's F)
+    confirm_window: float = 0.15  # ... its matches within this share of I_d's diagonal of the target map it
+    confirm_min_local: int = 8  # ... at least this many agreeing on the local affine (as target_min_local)
+    confirm_affine_px: float = 4.0  # ... RANSAC threshold of that affine, px (as target_affine_px)
+    confirm_bootstrap: int = 32  # ... resamples of its inliers giving the located target's std
+    confirm_max_sigma: float = 0.02  # ... that std at most this share of the width (a fifth of the region's half)
+    confirm_sigma_k: float = 2.0  # the located target +- this many std inside the centre region: confirmed
+    confirm_min_support: int = 3  # no direct location: this many lines from photos matched to I_d must agree
+    confirm_max_reaims: int = 2  # the target found off the centre: Bob is led there at most this many times
 
 
 # --- live tracker and overlay ---------------------------------------------------------------
@@ -150,6 +161,7 @@ class OverlayConfig:
     point_colour: tuple[int, int, int] = (0, 220, 255)  # BGR yellow: circle and arrow
     centred_colour: tuple[int, int, int] = (0, 255, 0)  # BGR green: circle, box and text once centred
     box_colour: tuple[int, int, int] = (255, 255, 255)  # BGR white: centre region box
+    unconfirmed_colour: tuple[int, int, int] = (0, 140, 255)  # BGR orange: box, point and text of "unconfirmed"
 
 # --- network --------------------------------------------------------------------------------
 

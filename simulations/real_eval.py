@@ -259,3 +259,147 @@ def evaluate_real(folder: Path | None = None, out: Path | None = None, config: R
     doc = {"summary": summary, "cases": [asdict(c) for c in cases], "results": [asdict(r) for r in results]}
     (out / "real.json").write_text(json.dumps(doc, indent=1, default=float))
     return summary
+
+
+# --- the shared guide cases with the session's claims (../shared/tools/guide_cases.py's loop) ----------
+
+
+@dataclass
+class CaseClaims:
+    case: str
+    answered: bool  # the first step's answer is the target itself
+    right_direction: bool  # the first step's point is on the side of the truth (guide_cases.py's rule)
+    closed_error_share: float  # |final estimate - truth| / width after the re-aims (inf: no answer)
+    outcomes: list[str]  # the session's outcome of each step ("" while it went on)
+    false_centred: int  # steps whose session claimed success while the truth is not in the centre region
+    unconfirmed_centred: int  # steps that ended "unconfirmed" while the truth is in the centre region
+
+
+def _store_db(cases: Path, photos: Path, work: Path, case: dict) -> Path:
+    """The case's store as guide_cases.py builds it: `havealook store build` on every photo of the
+    set but Bob's own (or the case's store folder); built once per work folder."""
+    import subprocess
+
+    store = case["store"] or "all_but_" + case["initial_photo"].rsplit(".", 1)[0]
+    src = cases / store
+    if not src.is_dir():
+        src = work / store
+        src.mkdir(exist_ok=True)
+        for f in photos.iterdir():
+            if f.name != case["initial_photo"] and not (src / f.name).exists():
+                (src / f.name).symlink_to(f.resolve())
+    db = work / f"{store}.db"
+    if not db.exists():
+        r = subprocess.run(["havealook", "store", "build", str(src), "--db", str(db), "--json"],
+                           capture_output=True, text=True, check=False)
+        if r.returncode:
+            raise RuntimeError(f"store build failed for {src}: {(r.stderr or r.stdout).strip()[-300:]}")
+    return db
+
+
+def _guide_step(store: Store, dest: np.ndarray, tgt: np.ndarray, img: np.ndarray, truth: np.ndarray,
+                w: int, h: int, gcfg, reencode: bool = True) -> tuple[np.ndarray | None, bool, str, bool]:
+    """One `havealook guide` step in process on crop ``img`` (BGR; JPEG'd as the tool's crops when
+    ``reencode``):
+    (point or None, final, the session's outcome or "", the truth (2,) px in the crop's centre region)."""
+    from peer.live.overlay import in_centre_region
+
+    frame = img
+    if reencode:
+        ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 95])
+        frame = cv2.imdecode(buf, cv2.IMREAD_COLOR) if ok else img
+    s = GuidanceSession(store, frame, None, dest, tgt, config=gcfg)
+    r = s.step_result
+    point = None if r.point is None else np.asarray(r.point, float)
+    return point, bool(r.final), str(s.outcome or ""), in_centre_region(truth, w, h)
+
+
+def _run_case(name: str, store: Store, dest: np.ndarray, tgt: np.ndarray, gt: np.ndarray, off: np.ndarray,
+              A: np.ndarray, first: np.ndarray, size: tuple[int, int], gcfg, reaims: int) -> CaseClaims:
+    """One guide case: the step from Bob's crop ``first`` (at ``off`` in his photo A), then up to
+    ``reaims`` crops of A centred on each answer. ``gt``: the truth in the first crop's pixels."""
+    w, h = size
+    outcomes: list[str] = []
+    false_c = unconf_c = 0
+    answered = right = False
+    est = None
+    o = off
+    img = first
+    for k in range(reaims + 1):
+        point, final, outcome, centred = _guide_step(store, dest, tgt, img, gt + off - o, w, h, gcfg, reencode=k > 0)
+        outcomes.append(outcome)
+        false_c += int(outcome == "success" and not centred)
+        unconf_c += int(outcome == "unconfirmed" and centred)
+        if k == 0:
+            answered = bool(point is not None and final)
+            right = bool(point is not None and right_direction(point, gt, w, h))
+        if point is None:
+            break
+        est = point + o
+        if k == reaims:
+            break
+        o = np.array([int(np.clip(est[0] - w / 2, 0, A.shape[1] - w)), int(np.clip(est[1] - h / 2, 0, A.shape[0] - h))],
+                     float)
+        img = np.ascontiguousarray(A[int(o[1]):int(o[1]) + h, int(o[0]):int(o[0]) + w])
+    err = float("inf") if est is None else float(np.linalg.norm(est - (gt + off)) / w)
+    return CaseClaims(name, answered, right, err, outcomes, false_c, unconf_c)
+
+
+def guide_case_claims(cases: Path, photos: Path, work: Path, guidance_config=None, progress=None,
+                      reaims: int = 4) -> dict:
+    """The shared guide cases (``cases``/case_*/, photos of the set in ``photos``) run the way
+    ../shared/tools/guide_cases.py runs them (one step from Bob's crop, then up to ``reaims``
+    crops of his photo centred on each answer, each a new session as `havealook guide` makes one),
+    in process, recording each session's outcome: how often it claimed success ("centred") while
+    the true projection is outside the centre region of that crop (false centred), and how often
+    it said "unconfirmed" while the truth is inside. Returns the figures; writes claims.json in work."""
+    say = progress or (lambda m: None)
+    cases, photos, work = Path(cases), Path(photos), Path(work)
+    work.mkdir(parents=True, exist_ok=True)
+    gcfg = guidance_config if guidance_config is not None else GuidanceConfig()
+    rows: list[CaseClaims] = []
+    stores: dict[Path, Store] = {}
+    try:
+        for c in sorted(cases.glob("case_*")):
+            case = json.loads((c / "case.json").read_text())
+            w, h = case["initial_size"]
+            gt, tgt = np.array(case["truth"], float), np.array(case["target"], float)
+            db = _store_db(cases, photos, work, case)
+            store = stores.setdefault(db, Store(str(db)))
+            dest = read_image(c / "destination.jpg")
+            A = cv2.imread(str(photos / case["initial_photo"]))
+            first = read_image(c / "initial.jpg")
+            off = np.array(cv2.minMaxLoc(cv2.matchTemplate(A, first, cv2.TM_SQDIFF))[2], float)
+            row = _run_case(c.name, store, dest, tgt, gt, off, A, first, (w, h), gcfg, reaims)
+            rows.append(row)
+            say(f"{cases.parent.name} {c.name}: answered {row.answered}, direction "
+                f"{'right' if row.right_direction else 'wrong'}, closed loop {row.closed_error_share:.3f} W, "
+                f"outcomes {row.outcomes}, false centred {row.false_centred}, "
+                f"unconfirmed centred {row.unconfirmed_centred}")
+    finally:
+        for st in stores.values():
+            st.close()
+    summary = {
+        "set": cases.parent.name, "cases": len(rows),
+        "answered": sum(r.answered for r in rows), "right_direction": sum(r.right_direction for r in rows),
+        "closed_within_10pct": sum(r.closed_error_share <= 0.1 for r in rows),
+        "steps": sum(len(r.outcomes) for r in rows),
+        "claimed_centred": sum(o == "success" for r in rows for o in r.outcomes),
+        "false_centred": sum(r.false_centred for r in rows),
+        "unconfirmed": sum(o == "unconfirmed" for r in rows for o in r.outcomes),
+        "unconfirmed_centred": sum(r.unconfirmed_centred for r in rows),
+        "cases_with_false_centred": sum(r.false_centred > 0 for r in rows),
+    }
+    (work / "claims.json").write_text(json.dumps({"summary": summary, "cases": [asdict(r) for r in rows]},
+                                                 indent=1, default=float))
+    return summary
+
+
+if __name__ == "__main__":  # python -m simulations.real_eval CASES_DIR PHOTOS_DIR WORK_DIR
+    import sys
+
+    logging.basicConfig(level=logging.WARNING)
+    if len(sys.argv) != 4:
+        sys.exit("usage: python -m simulations.real_eval CASES_DIR PHOTOS_DIR WORK_DIR")
+    print(json.dumps(guide_case_claims(*map(Path, sys.argv[1:4]),
+                                       progress=lambda m: print(m, file=sys.stderr, flush=True))))

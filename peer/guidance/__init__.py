@@ -2,7 +2,7 @@
 
 from peer.config import GuidanceConfig
 from peer.guidance.planner import NO_OVERLAP, NO_SUPPORT, StepPlanner, StepResult
-from peer.guidance.session import TOO_MANY_STEPS, GuidanceSession
+from peer.guidance.session import TOO_MANY_STEPS, UNCONFIRMED, GuidanceSession
 
 __all__ = ["GuidanceConfig", "GuidanceSession", "StepPlanner", "StepResult", "NO_OVERLAP", "NO_SUPPORT",
-           "TOO_MANY_STEPS"]
+           "TOO_MANY_STEPS", "UNCONFIRMED"]

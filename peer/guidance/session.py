@@ -8,8 +8,13 @@ frames to move the answer with the live tracker, capture to take the next step.
     s.done, s.outcome        # "success" once the target itself is centred in a captured view
 
 The session ends with success when a captured view has the transferred target in its centre
-region, with a failure reason when a step fails, and with "too many steps" after
-``config.max_steps`` captures (it never loops forever).
+region and that is confirmed by evidence of its own (peer.guidance.confirm: the view matched to
+I_d around the target, or the lines of photos that each found the target from I_d); with
+"unconfirmed" when the target is there by the transfer but no evidence confirms it (the session
+does not claim success); with a failure reason when a step fails, and with "too many steps" after
+``config.max_steps`` captures (it never loops forever). When the evidence finds the target
+elsewhere in the view, that location is the step's answer and Bob is led there (at most
+``config.confirm_max_reaims`` times).
 
 At setup the target is located in I_d's best-overlapping photos and carried on from them (at most
 ``target_propagate_photos``; through the rest of the store when fewer than ``target_sparse_below``
@@ -34,9 +39,12 @@ import numpy as np
 
 from peer.config import GuidanceConfig
 from peer.features import extract_features
+from peer.geometry.fundamental import epipolar_lines
 from peer.geometry.homography import transform_lines, transform_points_h
 from peer.geometry.rotation import axis_angle_to_center
+from peer.guidance.confirm import CONFIRMED, ELSEWHERE, Confirmation, confirm_claim
 from peer.guidance.graph import photo_hops, spread_order, widest_paths, word_hops
+from peer.guidance.link import index_features, match_groups
 from peer.guidance.pair_check import PhotoPairCheck
 from peer.guidance.photos import SessionPhotos
 from peer.guidance.planner import StepPlanner, StepResult
@@ -48,6 +56,7 @@ from sofa_store.features import Features
 log = logging.getLogger(__name__)
 
 TOO_MANY_STEPS = "too many steps"
+UNCONFIRMED = "unconfirmed"  # the target looked centred by the transfer, but no evidence confirmed it
 
 _DEFAULT = GuidanceConfig()
 
@@ -113,6 +122,8 @@ class GuidanceSession:
                 raise ValueError(f"target must be a finite pixel, got {target}")
         self.destination_id = dest_id
         self.target = tgt
+        self._dest = dest  # I_d's features: the final view is matched to them before a success claim
+        self.reaims = 0  # times the confirmation found the target off the centre and led Bob there
         self._photos = SessionPhotos(store, config)
         dw = self._photos.quantize(dest)
         self._carrier, carried_on = self._locate_target(dest, dw, tgt, dest_id)
@@ -227,12 +238,45 @@ class GuidanceSession:
         if res.point is None:
             self.outcome = res.status
         elif res.final and not res.behind and in_centre_region(res.point, w, h):  # a point behind is never centred
-            self.outcome = "success"
-        elif len(self.steps) > self.config.max_steps:
+            res = self._claim(view, res)
+            self.steps[-1] = res
+        if self.outcome is None and len(self.steps) > self.config.max_steps:
             self.outcome = TOO_MANY_STEPS
+        if self.outcome is not None:
+            res.extra["outcome"] = self.outcome
         self._frame = frame
         self._tracker = None
         return res
+
+    def _claim(self, view: Features, res: StepResult) -> StepResult:
+        """A final answer in the centre region: success when confirmed (peer.guidance.confirm);
+        the located target as the step's answer when the evidence finds it elsewhere in the view
+        (Bob turns there; at most ``confirm_max_reaims`` times); otherwise the outcome
+        ``unconfirmed``, no success claimed. Returns the step's result (diagnostics in extra)."""
+        if not self.config.confirm:
+            self.outcome = "success"
+            return res
+        c = self.confirm(view, res)
+        extra = dict(res.extra, confirm=c.to_json())
+        if c.verdict == CONFIRMED:
+            self.outcome = "success"
+            return replace(res, extra=extra)
+        if c.verdict == ELSEWHERE and c.point is not None and self.reaims < self.config.confirm_max_reaims:
+            self.reaims += 1
+            return _moved(res, c.point, c.sigma_px, view, self.K, dict(extra, reaim=self.reaims))
+        self.outcome = UNCONFIRMED
+        return replace(res, status=UNCONFIRMED, extra=dict(extra, outcome=UNCONFIRMED))
+
+    def confirm(self, view: Features, res: StepResult) -> Confirmation:
+        """The evidence on final answer ``res`` of captured ``view`` (peer.guidance.confirm)."""
+        links = self.planner.last_links
+        pts = self._carrier.points()
+        lines = {p: epipolar_lines(links[p].F, np.asarray(pts[p][0], float)[None])[0]
+                 for p in res.support if p in links and p in pts}
+        hops = {p: h for p, (_loc, h) in self._carrier.located.items()}
+        dest = index_features(self._dest, self._photos.coarse())
+        return confirm_claim(view, dest, self.target, lines_by_photo=lines, hops=hops, config=self.config,
+                             groups=match_groups(dest, view, self.config))
 
     def _carry_on(self) -> list[str]:
         """Carry the target on to the store photos the last step linked that do not hold it yet,
@@ -303,10 +347,11 @@ class GuidanceSession:
                        direction=v / n if n > 1e-9 else np.zeros(2), rotation_deg=rot, extra={})
 
     def overlay_state(self) -> OverlayState:
-        """OverlayState of the last captured view."""
+        """OverlayState of the last captured view (``unconfirmed`` once the session ended so)."""
         r = self.steps[-1]
         st = OverlayState(point=r.point, inlier_lines=r.inlier_lines, outlier_lines=r.outlier_lines,
-                          step=len(self.steps) - 1, final=r.final, behind=bool(r.behind))
+                          step=len(self.steps) - 1, final=r.final, behind=bool(r.behind),
+                          unconfirmed=self.outcome == UNCONFIRMED)
         h, w = self._frame.shape[:2]
         return with_frame_status(st, w, h)
 
@@ -323,3 +368,18 @@ class GuidanceSession:
         if self._tracker is None:
             self._tracker = FrameTracker(self._frame, K=self.K)
         return self._tracker.update(np.asarray(frame))
+
+
+def _moved(res: StepResult, p: np.ndarray, sigma_px: float, view: Features, K: np.ndarray | None,
+           extra: dict) -> StepResult:
+    """``res`` with its point moved to p (2,) px of ``view`` (the target located directly there):
+    in_view, direction and rotation recomputed; the supporting set's lines are kept for the drawing."""
+    w, h = int(view.width), int(view.height)
+    p = np.asarray(p, float).reshape(2)
+    c = np.array([w / 2.0, h / 2.0])
+    v = p - c
+    n = float(np.linalg.norm(v))
+    rot = None if K is None else float(axis_angle_to_center(np.asarray(K, float), p, c)[1])
+    return replace(res, point=p, in_view=bool(0 <= p[0] < w and 0 <= p[1] < h), behind=False,
+                   direction=v / n if n > 1e-9 else np.zeros(2), rotation_deg=rot,
+                   sigma_px=float(sigma_px), extra=extra)

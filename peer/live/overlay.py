@@ -3,7 +3,10 @@
 The point p is a circle when it is inside the frame and an arrow from the centre towards it (ending
 near the border) when it is outside or behind the camera; epipolar lines are drawn green (inliers)
 and red (outliers); the centre region is a box, and once p lies in it the state reads
-"centred - capture". The overlay is always drawn on a copy of the frame.
+"centred - capture". A session that found the target near the centre but could not confirm it
+(outcome "unconfirmed", peer.guidance.confirm) shows its own state: never "centred", the box and
+the point in the unconfirmed colour and UNCONFIRMED_TEXT. The overlay is always drawn on a copy
+of the frame.
 
 OverlayState is moved from the captured view into a preview frame by the tracker's homography H
 (state_in_frame): p_j = H p, l_j = H^-T l.
@@ -20,6 +23,7 @@ from peer.config import OverlayConfig
 from peer.geometry.homography import transform_lines, transform_points_h
 
 CENTRED_TEXT = "centred - capture"
+UNCONFIRMED_TEXT = "not confirmed - the target is not found here"
 _DEFAULT = OverlayConfig()  # frozen, shared default
 
 
@@ -45,6 +49,7 @@ class OverlayState:
     behind: bool = False  # the point is behind the camera (> 90 deg away): point is its mirror image
     final: bool = True  # the point is the target P_T itself (False: an intermediate point)
     tracking: bool = True  # False when the tracker lost this frame (the state is the last known one)
+    unconfirmed: bool = False  # the session ended "unconfirmed": the point is not confirmed, never centred
 
     def __post_init__(self) -> None:
         if self.point is not None:
@@ -67,6 +72,7 @@ class OverlayState:
             "behind": bool(self.behind),
             "final": bool(self.final),
             "tracking": bool(self.tracking),
+            "unconfirmed": bool(self.unconfirmed),
         }
 
 
@@ -133,12 +139,16 @@ def with_frame_status(
 ) -> OverlayState:
     """The state with `centred` and a default `status` for a width x height frame.
 
-    Status: CENTRED_TEXT when centred; "rotate to centre the circle" when the point is in the
+    Status: UNCONFIRMED_TEXT (never centred) when the session could not confirm the target;
+    CENTRED_TEXT when centred; "rotate to centre the circle" when the point is in the
     frame; "turn left/right/up/down" when outside; "tracking lost - point back at the last view"
     when the tracker lost the frame; "no point" without a point.
     """
     centred = (not state.behind) and in_centre_region(state.point, width, height, config)
-    if not state.tracking:
+    if state.unconfirmed:
+        status = UNCONFIRMED_TEXT
+        centred = False
+    elif not state.tracking:
         status = "tracking lost - point back at the last view"
         centred = False
     elif state.point is None:
@@ -229,7 +239,8 @@ def draw_overlay(
 
     Lines first (inliers green, outliers red), then the centre region box, then the circle (point
     inside the frame) or the arrow (outside / behind: from the centre towards the point, its tip at
-    the border), then the status text. Green box and circle when state.centred. A state with
+    the border), then the status text. Green box and circle when state.centred, orange
+    (OverlayConfig.unconfirmed_colour) box, circle and text when state.unconfirmed. A state with
     tracking=False (tracker lost) shows only the box and its status.
     """
     frame = np.asarray(frame)
@@ -249,8 +260,10 @@ def draw_overlay(
                 cv2.line(out, seg[0], seg[1], colour, thick, cv2.LINE_AA)
     x0, y0, x1, y1 = centre_region(w, h, config)
     box_colour = config.centred_colour if state.centred else config.box_colour
-    cv2.rectangle(out, (round(x0), round(y0)), (round(x1), round(y1)), box_colour, thick, cv2.LINE_AA)
     colour = config.centred_colour if state.centred else config.point_colour
+    if state.unconfirmed:
+        box_colour = colour = config.unconfirmed_colour
+    cv2.rectangle(out, (round(x0), round(y0)), (round(x1), round(y1)), box_colour, thick, cv2.LINE_AA)
     if not state.tracking:
         pass
     elif state.point is not None and not state.behind and in_frame(state.point, w, h):
@@ -270,6 +283,6 @@ def draw_overlay(
         scale, tt = 0.8 * s * 1.2, max(1, round(2 * s))
         org = (round(12 * s), round(36 * s))
         cv2.putText(out, text, org, cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), tt + 2, cv2.LINE_AA)
-        fg = colour if state.centred else (255, 255, 255)
+        fg = colour if state.centred or state.unconfirmed else (255, 255, 255)
         cv2.putText(out, text, org, cv2.FONT_HERSHEY_SIMPLEX, scale, fg, tt, cv2.LINE_AA)
     return out

@@ -1,0 +1,165 @@
+"""Evidence before a success claim (peer.guidance.confirm), against a synthetic world's ground truth.
+
+urban3 world seed 0 (a tuning seed): Alice's photo 3 is I_d, P_T the scene point behind its centre;
+Bob stands at crowd seat 132 (0.3 m from Alice). Faced exactly at P_T his view is confirmed; turned
+8 deg away the target is found where it truly is, off the centre region; turned 40 deg it is not in
+the view and nothing confirms it. park2 world seed 1: the known false claim of last session (pair 0
+ended "success" 0.107 view widths off), its final camera from the evaluation's results: not
+confirmed. The session ends "unconfirmed" (not "success") on a claim the evidence does not back,
+and the overlay shows that state.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from peer.config import GuidanceConfig
+from peer.features import extract_features
+from peer.geometry.camera import Camera
+from peer.guidance import GuidanceSession
+from peer.guidance.confirm import CONFIRMED, ELSEWHERE, UNCONFIRMED, confirm_claim, judge_point, supports_agree
+from peer.guidance.planner import StepResult
+from peer.live.overlay import UNCONFIRMED_TEXT, draw_overlay, in_centre_region
+from simulations.pairs import face_point
+from simulations.rotating import yaw_pitch
+from simulations.world import jpeg_round_trip, make_world
+
+# park2 seed 1 pair 0: the final camera of the run that claimed success 0.107 view widths off
+PARK2_S1_P0_FINAL = {
+    "K": [[1312.1944586107495, 0.0, 645.5], [0.0, 1312.1944586107495, 355.5], [0.0, 0.0, 1.0]],
+    "R": [[0.3689579846485631, 0.8858361198531555, -0.2813616433126105],
+          [-0.07452167832724953, -0.27355059647914254, -0.9589664178818756],
+          [-0.9264537360404764, 0.37478585876391707, -0.0349146824020022]],
+    "t": [-1.8572430777742583, 2.4213217746865254, -1.7048338313164337], "width": 1280, "height": 720,
+}
+
+
+def _view(world, cam: Camera) -> np.ndarray:
+    return jpeg_round_trip(world.render(cam, index=10_000).image, 88)
+
+
+@pytest.fixture(scope="module")
+def urban():
+    world = make_world("urban3", 0)
+    img_d, cam_d = world.photo(3)
+    t = np.array([cam_d.width / 2.0, cam_d.height / 2.0])
+    X = world.point_at(cam_d, t)
+    bob = face_point(world.crowd_cameras()[132], X)
+    return {"world": world, "dest_img": img_d, "dest": extract_features(img_d), "t": t, "X": X, "bob": bob}
+
+
+def _truth(cam: Camera, X: np.ndarray) -> np.ndarray:
+    px, z = cam.project(X[None])
+    assert z[0] > 0
+    return px[0]
+
+
+def test_a_truly_centred_view_is_confirmed_where_the_target_is(urban):
+    cam = urban["bob"]
+    c = confirm_claim(extract_features(_view(urban["world"], cam)), urban["dest"], urban["t"],
+                      lines_by_photo={}, hops={})
+    assert c.verdict == CONFIRMED and c.how == "destination"
+    assert np.linalg.norm(c.point - _truth(cam, urban["X"])) < 3.0  # px, of a 1280-wide view
+    assert c.sigma_px < 0.02 * cam.width
+
+
+def test_a_view_turned_8_deg_away_finds_the_target_off_the_centre(urban):
+    cam = urban["bob"].rotated(yaw_pitch(8.0))
+    truth = _truth(cam, urban["X"])
+    assert not in_centre_region(truth, cam.width, cam.height)  # ground truth: not centred
+    c = confirm_claim(extract_features(_view(urban["world"], cam)), urban["dest"], urban["t"],
+                      lines_by_photo={}, hops={})
+    assert c.verdict == ELSEWHERE and np.linalg.norm(c.point - truth) < 3.0
+
+
+def test_a_view_turned_40_deg_away_is_not_confirmed(urban):
+    cam = urban["bob"].rotated(yaw_pitch(40.0))
+    c = confirm_claim(extract_features(_view(urban["world"], cam)), urban["dest"], urban["t"],
+                      lines_by_photo={}, hops={})
+    assert c.verdict == UNCONFIRMED and c.point is None and c.reason
+
+
+def test_the_known_false_claim_is_not_confirmed():
+    world = make_world("park2", 1)
+    img_d, cam_d = world.photo(4)  # pair 0's I_d
+    t = np.array([cam_d.width / 2.0, cam_d.height / 2.0])
+    X = world.point_at(cam_d, t)
+    cam = Camera.from_json(PARK2_S1_P0_FINAL)
+    truth = _truth(cam, X)
+    off = np.linalg.norm(truth - [cam.width / 2, cam.height / 2]) / cam.width
+    assert 0.10 < off < 0.115 and not in_centre_region(truth, cam.width, cam.height)  # the geometry of the claim
+    c = confirm_claim(extract_features(_view(world, cam)), extract_features(img_d), t, lines_by_photo={}, hops={})
+    assert c.verdict != CONFIRMED
+
+
+def test_judging_a_point_and_lines_against_the_centre_region():
+    w, h = 1280, 720  # centre region x 512..768, y 288..432
+    assert judge_point(np.array([640.0, 360.0]), 5.0, w, h, 2.0) == CONFIRMED
+    assert judge_point(np.array([762.0, 360.0]), 5.0, w, h, 2.0) == UNCONFIRMED  # within 2 std of the edge
+    assert judge_point(np.array([785.0, 360.0]), 5.0, w, h, 2.0) == ELSEWHERE
+    # three lines through (640, 360) at 0, 60 and 120 deg agree; move one 150 px and they do not
+    normals = [np.array([np.cos(a), np.sin(a)]) for a in np.radians([0.0, 60.0, 120.0])]
+    lines = np.array([[n[0], n[1], -n @ [640.0, 360.0]] for n in normals])
+    assert supports_agree(lines, w, h, 2.0, 3, 6.0)[0] == CONFIRMED
+    bad = lines.copy()
+    bad[2, 2] -= 150.0
+    assert supports_agree(bad, w, h, 2.0, 3, 6.0)[0] == UNCONFIRMED
+    assert supports_agree(lines[:2], w, h, 2.0, 3, 6.0)[0] == UNCONFIRMED  # too few lines
+
+
+@pytest.fixture(scope="module")
+def session_store(urban):
+    from sofa_store import Store, StoreConfig
+
+    world = urban["world"]
+    cams = world.crowd_cameras()
+    d = cams[3].center
+    ids = sorted(range(len(cams)), key=lambda i: np.linalg.norm(cams[i].center - d))[1:9]
+    ids = [i for i in ids if i != 132]
+    store = Store(":memory:", StoreConfig(min_photos_to_build=len(ids)))
+    for i in ids:
+        img, cam = world.photo(i)
+        store.add_photo(f"p{i:04d}", extract_features(img), K=cam.K)
+    yield store
+    store.close()
+
+
+def _claim_at_centre(w: int, h: int) -> StepResult:
+    z = np.zeros((0, 3))
+    return StepResult("ok", np.array([w / 2.0, h / 2.0]), True, True, [], z, z, np.zeros(2), None, 1.0,
+                      sigma_px=1.0)
+
+
+def test_the_session_claims_only_what_the_evidence_confirms(urban, session_store):
+    world, X = urban["world"], urban["X"]
+    cfg = GuidanceConfig()
+    # truly centred: a claim at the centre is confirmed, the outcome is success
+    cam = urban["bob"]
+    frame = _view(world, cam)
+    s = GuidanceSession(session_store, frame, cam.K, urban["dest_img"], tuple(urban["t"]), config=cfg)
+    s.outcome = None
+    r = s._claim(extract_features(frame), _claim_at_centre(cam.width, cam.height))
+    assert s.outcome == "success" and r.extra["confirm"]["verdict"] == CONFIRMED
+    # 40 deg away (P_T not in the view): the same claim ends "unconfirmed", never success
+    cam = urban["bob"].rotated(yaw_pitch(40.0))
+    frame = _view(world, cam)
+    s = GuidanceSession(session_store, frame, cam.K, urban["dest_img"], tuple(urban["t"]), config=cfg)
+    s.outcome = None
+    r = s._claim(extract_features(frame), _claim_at_centre(cam.width, cam.height))
+    s.steps[-1] = r
+    assert s.outcome == "unconfirmed" and r.status == "unconfirmed"
+    st = s.overlay_state()
+    assert st.unconfirmed and not st.centred and st.status == UNCONFIRMED_TEXT
+    assert st.to_json()["unconfirmed"] is True
+    img = draw_overlay(frame, st)
+    assert img.shape == frame.shape and not np.array_equal(img, frame)
+    # 8 deg away: the claim is not made; the target found directly is the answer Bob is led to
+    cam = urban["bob"].rotated(yaw_pitch(8.0))
+    frame = _view(world, cam)
+    s = GuidanceSession(session_store, frame, cam.K, urban["dest_img"], tuple(urban["t"]), config=cfg)
+    s.outcome = None
+    r = s._claim(extract_features(frame), _claim_at_centre(cam.width, cam.height))
+    assert s.outcome is None and r.final and r.extra["reaim"] == 1
+    assert np.linalg.norm(r.point - _truth(cam, X)) < 3.0
+    assert not in_centre_region(r.point, cam.width, cam.height)
