@@ -262,7 +262,7 @@ class Responder:
         try:
             centred = bool(getattr(res, "final", False)) and in_centre_region(
                 None if point is None else np.array(point), w, h
-            )
+            ) and getattr(res, "status", "") != "unconfirmed"  # an unconfirmed claim is never centred
             state = inner.feed(frame)
             overlay = encode_jpeg(draw_overlay(frame, state), self.net.overlay_quality, self.net.overlay_width)
         except (cv2.error, ValueError) as exc:  # overlay is a nicety; guidance still goes on

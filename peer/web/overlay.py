@@ -17,18 +17,21 @@ from peer.geometry.rotation import axis_angle_to_center
 from peer.live.overlay import OverlayState, centre_region, direction_in_frame, in_centre_region, in_frame
 
 SEARCHING, TURN, CENTRED, NO_OVERLAP, DONE = "searching", "turn", "centred", "no-overlap", "done"
-STATES = (SEARCHING, TURN, CENTRED, NO_OVERLAP, DONE)
+UNCONFIRMED = "unconfirmed"  # the session ended "unconfirmed" (peer.guidance.confirm): never centred
+STATES = (SEARCHING, TURN, CENTRED, NO_OVERLAP, DONE, UNCONFIRMED)
 _DEFAULT = OverlayConfig()
 
 
 def data_state(state: OverlayState | None, width: int, height: int, outcome: str | None) -> str:
-    """searching | turn | centred | no-overlap | done for the overlay element.
+    """searching | turn | centred | no-overlap | done | unconfirmed for the overlay element.
 
     done: the session ended with success; no-overlap: it ended without a point (no photo of the
     store overlaps the view) or holds none; centred: final point in the centre region; turn: a
     point to turn to; searching: no state yet or tracking lost."""
     if outcome == "success":
         return DONE
+    if outcome == UNCONFIRMED or (state is not None and state.unconfirmed):
+        return UNCONFIRMED
     if state is None:
         return NO_OVERLAP if outcome is not None else SEARCHING
     if state.point is None:

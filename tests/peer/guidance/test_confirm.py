@@ -152,6 +152,9 @@ def test_the_session_claims_only_what_the_evidence_confirms(urban, session_store
     st = s.overlay_state()
     assert st.unconfirmed and not st.centred and st.status == UNCONFIRMED_TEXT
     assert st.to_json()["unconfirmed"] is True
+    from peer.web.overlay import data_state  # the browser page's state of the same overlay
+
+    assert data_state(st, cam.width, cam.height, s.outcome) == "unconfirmed"
     img = draw_overlay(frame, st)
     assert img.shape == frame.shape and not np.array_equal(img, frame)
     # 8 deg away: the claim is not made; the target found directly is the answer Bob is led to
