@@ -112,7 +112,10 @@ class GuidanceConfig:
     confirm_bootstrap: int = 32  # ... resamples of its inliers giving the located target's std
     confirm_max_sigma: float = 0.02  # ... that std at most this share of the width (a fifth of the region's half)
     confirm_sigma_k: float = 2.0  # the located target +- this many std inside the centre region: confirmed
-    confirm_min_support: int = 3  # no direct location: this many lines from photos matched to I_d must agree
+    confirm_supports: bool = False  # no direct location: agreeing lines of photos matched to I_d confirm. Off: those
+    #                                 photos' locations come from the same kind of local map and share its
+    #                                 depth error along Alice's ray, so their lines (and I_d's) agree on it
+    confirm_min_support: int = 3  # ... this many lines must agree (when on)
     confirm_max_reaims: int = 2  # the target found off the centre: Bob is led there at most this many times
 
 

@@ -10,7 +10,8 @@ rest on that chain:
    around the target in I_d fit a local affine map (RANSAC), the target is mapped into the view
    and snapped onto its epipolar line; its uncertainty is the spread of the same fit over
    bootstrap resamples of those inliers (std along the worst direction, px).
-2. ``supports``: when the view does not place the target by matches around it (another viewpoint
+2. ``supports`` (only with ``confirm_supports``, off by default: see its comment): when the view
+   does not place the target by matches around it (another viewpoint
    or scale, or the target before a farther surface), the epipolar lines of supporting photos that
    each found the target from I_d itself (hop 0, independent matches), and the target's line from
    the view's own F with I_d when there is one, must agree: every crossing of two of them at a
@@ -218,6 +219,8 @@ def confirm_claim(view: Features, dest: Features, target: np.ndarray, *, lines_b
                                     "" if v == CONFIRMED else f"target found {v} in the view", detail)
             reason = f"the direct location's std {fix.sigma_px:.1f} px is too large"
     detail["dest_reason"] = reason
+    if not cfg.confirm_supports:
+        return Confirmation(UNCONFIRMED, "", None, float("inf"), 0, reason, detail)
     own = np.array([lines_by_photo[p] for p in sorted(lines_by_photo) if hops.get(p) == 0], float).reshape(-1, 3)
     if pair is not None:  # the view's own F with I_d: the target's line from I_d itself, independent of them all
         own = np.vstack([own, epipolar_lines(pair.F, t[None])])
