@@ -365,7 +365,9 @@ def guide_case_claims(cases: Path, photos: Path, work: Path, guidance_config=Non
             w, h = case["initial_size"]
             gt, tgt = np.array(case["truth"], float), np.array(case["target"], float)
             db = _store_db(cases, photos, work, case)
-            store = stores.setdefault(db, Store(str(db)))
+            if db not in stores:
+                stores[db] = Store(str(db))
+            store = stores[db]
             dest = read_image(c / "destination.jpg")
             A = cv2.imread(str(photos / case["initial_photo"]))
             first = read_image(c / "initial.jpg")
