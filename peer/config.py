@@ -107,6 +107,7 @@ class GuidanceConfig:
     confirm: bool = True  # a final answer in the centre region is confirmed before "success" (else "unconfirmed")
     confirm_min_f_inliers: int = 15  # view <-> I_d F inliers to look for the target directly (as MatchConfig's F)
     confirm_window: float = 0.3  # ... matches within this share of I_d's diagonal map it (park1 s0 faced 3/6; 0.15: 2)
+    confirm_k_near: int = 24  # ... of them the nearest this many (a window as small as the texture allows)
     confirm_min_local: int = 8  # ... at least this many agreeing on the local affine (as target_min_local)
     confirm_affine_px: float = 4.0  # ... RANSAC threshold of that affine, px (as target_affine_px)
     confirm_bootstrap: int = 32  # ... resamples of its inliers giving the located target's std

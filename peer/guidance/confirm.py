@@ -87,16 +87,17 @@ def _snap(p: np.ndarray, line: np.ndarray) -> np.ndarray:
 
 
 def local_fix(t: np.ndarray, pair: TwoView, *, radius_px: float, min_local: int, affine_px: float,
-              near_px: float, near_k: int, seed: int, bootstrap: int) -> tuple[LocalFix | None, str]:
-    """Map target t (2,) px in I_d (image a of ``pair``) into the view (image b) by the F inliers
-    within ``radius_px`` of it: a RANSAC affine (``affine_px`` px) needing ``min_local`` inliers,
+              near_px: float, near_k: int, seed: int, bootstrap: int, k_near: int = 24) -> tuple[LocalFix | None, str]:
+    """Map target t (2,) px in I_d (image a of ``pair``) into the view (image b) by the ``k_near`` F
+    inliers nearest to it within ``radius_px``: a RANSAC affine (``affine_px`` px) needing ``min_local`` inliers,
     refitted with weights falling with the distance to t, snapped onto t's epipolar line; at
     least ``near_k`` of its inliers within ``near_px`` of the point in the view (not a map
     extrapolated from another depth). Std: ``bootstrap`` resamples of the inliers (seeded).
     Returns (fix or None, reason when None)."""
     t = np.asarray(t, np.float64).reshape(2)
     d = np.linalg.norm(pair.pts_a - t, axis=1)
-    near = np.flatnonzero(d <= radius_px)
+    order = np.argsort(d, kind="stable")
+    near = order[d[order] <= radius_px][:k_near]  # the nearest: a window as small as the texture allows
     if len(near) < min_local:
         return None, f"{len(near)} matches near the target in I_d"
     src = pair.pts_a[near].astype(np.float32)
@@ -210,7 +211,7 @@ def confirm_claim(view: Features, dest: Features, target: np.ndarray, *, lines_b
             t, pair, radius_px=cfg.confirm_window * float(np.hypot(dest.width, dest.height)),
             min_local=cfg.confirm_min_local, affine_px=cfg.confirm_affine_px,
             near_px=cfg.target_near_share * float(np.hypot(w, h)), near_k=cfg.target_near_k,
-            seed=cfg.seed, bootstrap=cfg.confirm_bootstrap)
+            seed=cfg.seed, bootstrap=cfg.confirm_bootstrap, k_near=cfg.confirm_k_near)
         if fix is not None:
             detail.update(dest_sigma_px=round(fix.sigma_px, 2), dest_local=fix.n_local)
             if fix.sigma_px <= cfg.confirm_max_sigma * w:
