@@ -207,13 +207,19 @@ def confirm_claim(view: Features, dest: Features, target: np.ndarray, *, lines_b
     reason = "no F between the view and I_d"
     if pair is not None:
         detail["dest_f_inliers"] = pair.n_inliers
-        fix, reason = local_fix(
-            t, pair, radius_px=cfg.confirm_window * float(np.hypot(dest.width, dest.height)),
-            min_local=cfg.confirm_min_local, affine_px=cfg.confirm_affine_px,
-            near_px=cfg.target_near_share * float(np.hypot(w, h)), near_k=cfg.target_near_k,
-            seed=cfg.seed, bootstrap=cfg.confirm_bootstrap, k_near=cfg.confirm_k_near)
-        if fix is not None:
-            detail.update(dest_sigma_px=round(fix.sigma_px, 2), dest_local=fix.n_local)
+        # the nearest matches first (a window as small as the texture allows: fountain-p11 case 00,
+        # where the whole window's affine is another plane's), then the whole window (park1 seed 0
+        # pairs 0 and 5: the nearest 24 all on one side of the target); each must pass every check
+        for k_near in (cfg.confirm_k_near, len(pair.pts_a)):
+            fix, why = local_fix(
+                t, pair, radius_px=cfg.confirm_window * float(np.hypot(dest.width, dest.height)),
+                min_local=cfg.confirm_min_local, affine_px=cfg.confirm_affine_px,
+                near_px=cfg.target_near_share * float(np.hypot(w, h)), near_k=cfg.target_near_k,
+                seed=cfg.seed, bootstrap=cfg.confirm_bootstrap, k_near=k_near)
+            if fix is None:
+                reason = why
+                continue
+            detail.update(dest_sigma_px=round(fix.sigma_px, 2), dest_local=fix.n_local, dest_k_near=k_near)
             if fix.sigma_px <= cfg.confirm_max_sigma * w:
                 v = judge_point(fix.point, fix.sigma_px, w, h, cfg.confirm_sigma_k)
                 return Confirmation(v, "destination", fix.point, fix.sigma_px, fix.n_local,
