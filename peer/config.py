@@ -106,6 +106,21 @@ class GuidanceConfig:
     check_max_refs: int = 4  # photos holding the target a carried location is checked against, at most
     # --- the session ---
     max_steps: int = 8  # captured views in one session before it stops ("too many steps")
+    # --- evidence before a success claim (peer.guidance.confirm; docs/guidance-notes.md) ---
+    confirm: bool = True  # a final answer in the centre region is confirmed before "success" (else "unconfirmed")
+    confirm_min_f_inliers: int = 15  # view <-> I_d F inliers to look for the target directly (as MatchConfig's F)
+    confirm_window: float = 0.3  # ... matches within this share of I_d's diagonal map it (park1 s0 faced 3/6; 0.15: 2)
+    confirm_k_near: int = 24  # ... of them the nearest this many (a window as small as the texture allows)
+    confirm_min_local: int = 8  # ... at least this many agreeing on the local affine (as target_min_local)
+    confirm_affine_px: float = 4.0  # ... RANSAC threshold of that affine, px (as target_affine_px)
+    confirm_bootstrap: int = 32  # ... resamples of its inliers giving the located target's std
+    confirm_max_sigma: float = 0.02  # ... that std at most this share of the width (a fifth of the region's half)
+    confirm_sigma_k: float = 2.0  # the located target +- this many std inside the centre region: confirmed
+    confirm_supports: bool = False  # no direct location: agreeing lines of photos matched to I_d confirm. Off: those
+    #                                 photos' locations come from the same kind of local map and share its
+    #                                 depth error along Alice's ray, so their lines (and I_d's) agree on it
+    confirm_min_support: int = 3  # ... this many lines must agree (when on)
+    confirm_max_reaims: int = 2  # the target found off the centre: Bob is led there at most this many times
 
 
 # --- live tracker and overlay ---------------------------------------------------------------
@@ -153,6 +168,7 @@ class OverlayConfig:
     point_colour: tuple[int, int, int] = (0, 220, 255)  # BGR yellow: circle and arrow
     centred_colour: tuple[int, int, int] = (0, 255, 0)  # BGR green: circle, box and text once centred
     box_colour: tuple[int, int, int] = (255, 255, 255)  # BGR white: centre region box
+    unconfirmed_colour: tuple[int, int, int] = (0, 140, 255)  # BGR orange: box, point and text of "unconfirmed"
 
 # --- network --------------------------------------------------------------------------------
 
