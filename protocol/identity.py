@@ -12,16 +12,29 @@ its key beside its store (``<db>.key``, made on first run, 0600), so a peer rest
 store keeps its key and the others' pins still fit. What this does not stop: a member that speaks
 first under an id nobody has heard yet owns that id for the receivers that heard it first (see
 README, "A session across several machines").
+
+Photos carry their publisher's own signature of their content (``sign_photo``; fields
+PhotoFeatures.signer / .signature), stored with the photo and sent again with every copy a replica
+serves: a relay's envelope says who relayed it, the content signature who published it. A receiver
+takes a relayed photo only if that signature verifies under the key it has pinned for the publisher
+id; a publisher it has never heard of is pinned from the signed content (trust on first use: the
+first signed photo of an id a receiver sees, from the publisher or any relay, fixes its key there).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
+import json
 import os
 import stat
+import struct
 import threading
 from collections import OrderedDict
 from pathlib import Path
+from typing import Any
 
+import numpy as np
 from cryptography.exceptions import InvalidSignature
 from cryptography.hazmat.primitives import serialization
 from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey, Ed25519PublicKey
@@ -30,6 +43,7 @@ from protocol.errors import ProtocolError
 
 PUBLIC_BYTES = 32
 SIGNATURE_BYTES = 64
+PHOTO_CONTEXT = b"havealook photo content v1\x00"  # prefix of what a publisher signs (photo_statement)
 MAX_PINS = 16384  # peer ids a receiver remembers the key of (least recently used dropped first)
 
 
@@ -85,6 +99,48 @@ def load_or_create(path: str | os.PathLike) -> Identity:
     with os.fdopen(fd, "wb") as f:
         f.write(ident.private_pem())
     return ident
+
+
+def photo_statement(session: str, msg: Any) -> bytes:
+    """What the publisher of a PhotoFeatures signs: PHOTO_CONTEXT + SHA-256 over the session, peer
+    and photo ids, the size, the arrays as stored and sent (keypoints float32, descriptors uint8,
+    scales and angles float16, K float64; little-endian), the timestamp and the meta (sorted JSON);
+    each part length-prefixed. A copy rebuilt from a store gives the same statement."""
+    h = hashlib.sha256()
+
+    def part(b: bytes) -> None:
+        h.update(len(b).to_bytes(8, "little"))
+        h.update(b)
+
+    for text in (session, msg.peer_id, msg.photo_id, f"{int(msg.width)}x{int(msg.height)}"):
+        part(text.encode())
+    for a, dtype in ((msg.keypoints, "<f4"), (msg.descriptors, "u1"), (msg.scales, "<f2"), (msg.angles, "<f2")):
+        part(np.ascontiguousarray(a, dtype=dtype).tobytes())
+    part(b"" if msg.K is None else np.ascontiguousarray(msg.K, dtype="<f8").tobytes())
+    part(struct.pack("<d", float(msg.timestamp)))
+    part(json.dumps(msg.meta, sort_keys=True, separators=(",", ":")).encode())
+    return PHOTO_CONTEXT + h.digest()
+
+
+def sign_photo(identity: Identity, session: str, msg: Any) -> Any:
+    """The PhotoFeatures ``msg`` with ``identity``'s signature of its content (signer, signature)."""
+    return dataclasses.replace(msg, signer=identity.public, signature=identity.sign(photo_statement(session, msg)))
+
+
+def check_photo(session: str, msg: Any, pins: Pins) -> None:
+    """Accept a photo's content signature (ProtocolError saying why not): it must be signed, verify
+    under its signer key, and that key must be the one pinned for its publisher id; an id with no
+    pin yet is pinned to it here (trust on first use)."""
+    gid = f"{msg.peer_id}.{msg.photo_id}"
+    if not msg.signature:
+        raise ProtocolError(f"photo {gid} is not signed by its publisher")
+    pins.check(msg.peer_id, msg.signer)  # before the signature: a known forgery costs no verify
+    try:
+        verify_signature(msg.signer, msg.signature, photo_statement(session, msg))
+    except ProtocolError:
+        raise ProtocolError(f"photo {gid}: its content signature (key {msg.signer[:8].hex()}) "
+                            f"does not verify") from None
+    pins.pin(msg.peer_id, msg.signer)
 
 
 class Pins:

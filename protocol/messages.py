@@ -26,8 +26,10 @@ from protocol.limits import (
     MAX_STRING,
 )
 
-PROTOCOL_VERSION = 3  # 2: PeerInfo.held; 3: Query (sealed gets). Bump on any incompatible change; decoders
-#                      refuse other versions
+PROTOCOL_VERSION = 4  # 2: PeerInfo.held; 3: Query (sealed gets); 4: PhotoFeatures.signer/signature (the
+#                      publisher's content signature). Bump on any incompatible change; decoders refuse other versions
+PUBLIC_KEY_BYTES = 32  # an Ed25519 public key (protocol.identity)
+SIGNATURE_BYTES = 64  # an Ed25519 signature
 
 
 def _set(obj: Any, name: str, value: Any) -> None:
@@ -209,6 +211,10 @@ class PhotoFeatures:
     K: np.ndarray | None = None  # (3, 3) float64 intrinsics, pixels, when known
     timestamp: float = 0.0  # capture time, seconds since the epoch
     meta: dict[str, Any] = field(default_factory=dict)  # small flat scalar metadata for the store
+    # the publisher's signature of the content above (protocol.identity.photo_statement): it travels
+    # with every copy, so a relay cannot vouch for a photo the publisher did not sign; b"" both: unsigned
+    signer: bytes = b""  # the publisher's Ed25519 public key (PUBLIC_KEY_BYTES)
+    signature: bytes = b""  # its signature (SIGNATURE_BYTES)
 
     def __post_init__(self) -> None:
         validate_id(self.peer_id, "peer_id")
@@ -216,6 +222,13 @@ class PhotoFeatures:
         w, h = _size(self.width, self.height)
         _set(self, "width", w)
         _set(self, "height", h)
+        signer = _bytes(self.signer, "signer", PUBLIC_KEY_BYTES)
+        signature = _bytes(self.signature, "signature", SIGNATURE_BYTES)
+        if (len(signer), len(signature)) not in ((0, 0), (PUBLIC_KEY_BYTES, SIGNATURE_BYTES)):
+            raise ProtocolError(f"signer and signature must be {PUBLIC_KEY_BYTES} and {SIGNATURE_BYTES} bytes "
+                                f"(or both empty), got {len(signer)} and {len(signature)}")
+        _set(self, "signer", signer)
+        _set(self, "signature", signature)
         kp = _array(self.keypoints, "keypoints", ("float32",), (None, 2))
         n = len(kp)
         if n > MAX_FEATURES:

@@ -25,7 +25,8 @@ from typing import Any
 import numpy as np
 import sqlite_utils
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: photos.signature (the publisher's content signature; NULL = unsigned)
+SIGNATURE_BLOB_BYTES = 96  # a stored content signature: the publisher's Ed25519 public key (32) + signature (64)
 
 
 def pack(a: np.ndarray | None) -> bytes | None:
@@ -66,6 +67,7 @@ class StoreDB:
     def __init__(self, path: str | os.PathLike) -> None:
         self.path = str(path)
         self._lock_fd: int | None = None
+        self._staged: dict[str, bytes] = {}  # photo id -> signature to write with its row (stage_signatures)
         memory = self.path == ":memory:"
         if not memory:
             d = os.path.dirname(os.path.abspath(self.path))
@@ -101,15 +103,20 @@ class StoreDB:
             row = self.db.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
             if row is None:
                 self.db.execute("INSERT INTO meta (key, value) VALUES ('schema_version', ?)", [str(SCHEMA_VERSION)])
-            elif int(row[0]) != SCHEMA_VERSION:
+            elif int(row[0]) not in (1, SCHEMA_VERSION):
                 raise ValueError(f"store schema version {row[0]} is not supported (this code: {SCHEMA_VERSION})")
             self.db.execute(
                 """CREATE TABLE IF NOT EXISTS photos (
                     id TEXT PRIMARY KEY, seq INTEGER NOT NULL, n INTEGER NOT NULL,
                     width INTEGER NOT NULL, height INTEGER NOT NULL,
                     keypoints BLOB NOT NULL, descriptors BLOB NOT NULL, scales BLOB NOT NULL,
-                    angles BLOB NOT NULL, K BLOB, meta TEXT, digest TEXT NOT NULL)"""
+                    angles BLOB NOT NULL, K BLOB, meta TEXT, digest TEXT NOT NULL, signature BLOB)"""
             )
+            if row is not None and int(row[0]) == 1:  # additive migration: the photos stored so far stay, unsigned
+                cols = {r[1] for r in self.db.execute("PRAGMA table_info(photos)").fetchall()}
+                if "signature" not in cols:
+                    self.db.execute("ALTER TABLE photos ADD COLUMN signature BLOB")
+                self.db.execute("UPDATE meta SET value=? WHERE key='schema_version'", [str(SCHEMA_VERSION)])
             self.db.execute(
                 """CREATE TABLE IF NOT EXISTS photo_words (
                     id TEXT PRIMARY KEY REFERENCES photos(id), gen INTEGER NOT NULL,
@@ -149,6 +156,15 @@ class StoreDB:
                 "digest": r[10],
             }
 
+    def signatures(self) -> dict[str, bytes]:
+        """photo id -> its publisher's content signature (SIGNATURE_BLOB_BYTES) for the signed photos."""
+        cur = self.db.execute("SELECT id, signature FROM photos WHERE signature IS NOT NULL")
+        return {r[0]: bytes(r[1]) for r in cur}
+
+    def unsigned_photos(self) -> int:
+        """Photos stored without a content signature (stored before schema 2, or sent unsigned)."""
+        return int(self.db.execute("SELECT count(*) FROM photos WHERE signature IS NULL").fetchone()[0])
+
     def words(self) -> dict[str, tuple[int, np.ndarray, np.ndarray, np.ndarray]]:
         """photo id -> (dictionary generation, leaf (N,), dist (N,), ok (N,))."""
         cur = self.db.execute("SELECT id, gen, leaf, dist, ok FROM photo_words")
@@ -163,6 +179,18 @@ class StoreDB:
         return 0 if row[0] is None else int(row[0]) + 1
 
     # --- writes (each call one transaction) ---------------------------------------------------
+    def stage_signatures(self, signatures: dict[str, bytes]) -> None:
+        """Content signatures (photo id -> SIGNATURE_BLOB_BYTES) written with those photos' rows
+        by the next ``ingest_many`` (same transaction: a photo is never stored half-signed); the
+        caller stages them just before storing and calls ``clear_staged`` after."""
+        for pid, b in signatures.items():
+            if len(b) != SIGNATURE_BLOB_BYTES:
+                raise ValueError(f"signature of {pid} is {len(b)} bytes, not {SIGNATURE_BLOB_BYTES}")
+        self._staged.update(signatures)
+
+    def clear_staged(self) -> None:
+        self._staged.clear()
+
     def ingest(
         self,
         photo: dict[str, Any],
@@ -183,7 +211,7 @@ class StoreDB:
             for photo in photos:
                 self.db.execute(
                     "INSERT INTO photos (id, seq, n, width, height, keypoints, descriptors, scales, angles, K, "
-                    "meta, digest) VALUES (?,?,?,?,?,?,?,?,?,?,?,?)",
+                    "meta, digest, signature) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?)",
                     [
                         photo["id"],
                         photo["seq"],
@@ -197,6 +225,7 @@ class StoreDB:
                         pack(photo["K"]),
                         None if photo["meta"] is None else json.dumps(photo["meta"], sort_keys=True),
                         photo["digest"],
+                        photo.get("signature", self._staged.get(photo["id"])),
                     ],
                 )
             self._write_words(words)
@@ -243,8 +272,11 @@ class StoreDB:
         blob (.npz). Returns one line per problem, [] when every blob decodes."""
         problems: list[str] = []
         want = {"keypoints": (2,), "descriptors": (128,), "scales": (), "angles": ()}
-        cur = self.db.execute("SELECT id, n, keypoints, descriptors, scales, angles, K, meta, digest FROM photos")
-        for pid, n, *blobs, K, meta, digest in cur:
+        cur = self.db.execute(
+            "SELECT id, n, keypoints, descriptors, scales, angles, K, meta, digest, signature FROM photos")
+        for pid, n, *blobs, K, meta, digest, sig in cur:
+            if sig is not None and len(sig) != SIGNATURE_BLOB_BYTES:
+                problems.append(f"photo {pid}: signature is {len(sig)} bytes, not {SIGNATURE_BLOB_BYTES}")
             for (col, tail), b in zip(want.items(), blobs, strict=True):
                 try:
                     a = unpack(b)

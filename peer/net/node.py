@@ -375,7 +375,7 @@ class Peer:
         img = np.asarray(image)
         feats = features if features is not None else extract_features(img, self.feature_config)
         h, wd = img.shape[:2]
-        fmsg = features_message(self.peer_id, photo_id, feats, K, dict(meta or {}))
+        fmsg = features_message(self.peer_id, photo_id, feats, K, dict(meta or {}), sign=(w.identity, self.session))
         pmsg = PhotoPublished(
             self.peer_id,
             photo_id,

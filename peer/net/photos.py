@@ -5,6 +5,7 @@ Pure conversions (arrays in, arrays or bytes out); no Zenoh.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from typing import Any
 
@@ -12,7 +13,9 @@ import cv2
 import numpy as np
 
 from protocol import PhotoFeatures
+from protocol.identity import Identity, sign_photo
 from protocol.limits import MAX_IMAGE_SIDE
+from protocol.messages import PUBLIC_KEY_BYTES
 from sofa_store.features import Features
 
 
@@ -30,12 +33,15 @@ def encode_jpeg(image: np.ndarray, quality: int, width: int | None = None) -> by
 
 
 def features_message(
-    peer_id: str, photo_id: str, feats: Any, K: np.ndarray | None, meta: dict, timestamp: float | None = None
+    peer_id: str, photo_id: str, feats: Any, K: np.ndarray | None, meta: dict, timestamp: float | None = None,
+    sign: tuple[Identity, str] | None = None,
 ) -> PhotoFeatures:
     """The compact wire form of a sofa_store Features (N keypoints (N, 2) px, descriptors (N, 128)
     uint8; scales/angles as float16: a store holds them as float32 of those float16 values, so a
-    copy rebuilt from a store is the same content). ``timestamp``: wall time s (None: now)."""
-    return PhotoFeatures(
+    copy rebuilt from a store is the same content). ``timestamp``: wall time s (None: now).
+    ``sign``: (the publisher's identity, the session): the publisher signs the content
+    (protocol.identity.sign_photo); None: unsigned."""
+    msg = PhotoFeatures(
         peer_id=peer_id,
         photo_id=photo_id,
         width=int(feats.width),
@@ -48,6 +54,20 @@ def features_message(
         timestamp=time.time() if timestamp is None else float(timestamp),
         meta=meta,
     )
+    return msg if sign is None else sign_photo(sign[0], sign[1], msg)
+
+
+def with_signature(msg: PhotoFeatures, blob: bytes | None) -> PhotoFeatures:
+    """``msg`` carrying a stored content signature (``blob``: signer key + signature, as
+    ``signature_blob`` gives it; None: unsigned, ``msg`` as is)."""
+    if blob is None:
+        return msg
+    return dataclasses.replace(msg, signer=blob[:PUBLIC_KEY_BYTES], signature=blob[PUBLIC_KEY_BYTES:])
+
+
+def signature_blob(msg: PhotoFeatures) -> bytes | None:
+    """A message's content signature as stored with the photo (signer key + signature, 96 bytes), or None."""
+    return msg.signer + msg.signature if msg.signature else None
 
 
 def store_features(msg: PhotoFeatures) -> Features:

@@ -7,7 +7,13 @@ What it owns
   (held or already queued: nothing is decrypted), then, in the Zenoh thread that brought it,
   verified (authentic, fresh, not replayed), decoded and checked against its key; only then is it
   remembered or queued, within bounds (NetworkConfig.ingest_queue_max / _bytes, sender_rate per
-  sender origin: beyond them dropped and counted, anti-entropy fetches it again). The ingest
+  sender origin: beyond them dropped and counted, anti-entropy fetches it again). A copy must
+  carry its publisher's content signature, valid under the key pinned for the publisher id (or
+  pinned by it, trust on first use: protocol.identity.check_photo); a features message from the
+  publisher itself, if signed, must be signed by the key that sealed it; refused ones are counted
+  (``unvouched``) and logged as rejected. The content signature is stored with the photo
+  (sofa_store.db, photos.signature) and served with its copies; photos stored unsigned (older
+  stores, unsigned senders) are kept but neither offered nor served as copies. The ingest
   thread checks the content (sofa_store.ingest.check_features, peer.net.photos.check_jpeg)
   before storing. The photos among one batch taken from the
   queue (up to NetworkConfig.ingest_batch_max messages) go into the store in ONE transaction
@@ -64,9 +70,10 @@ import numpy as np
 import zenoh
 
 from peer.config import NetworkConfig
-from peer.net.photos import check_jpeg, features_message, store_features
+from peer.net.photos import check_jpeg, features_message, signature_blob, store_features, with_signature
 from peer.net.wire import Counters, Wire
 from protocol import PeerInfo, PhotoFeatures, PhotoPublished, ProtocolError, decode, keys
+from protocol.identity import check_photo
 from protocol.limits import MAX_LIST
 from sofa_store import Store, StoreView
 from sofa_store.db import StoreLocked
@@ -132,6 +139,7 @@ class Replica:
         # under _lock
         self._have: set[str] = set()  # global ids in the store
         self._have_jpeg: set[str] = set()
+        self._signatures: dict[str, bytes] = {}  # global id -> its stored content signature (signed photos)
         self._queued: dict[str, int] = {}  # key -> messages for it waiting in the ingest queue
         self._queued_gids: dict[tuple[str, str], int] = {}  # ("photo"|"features", gid) -> queued count
         self._queued_bytes = 0
@@ -213,7 +221,26 @@ class Replica:
         if not self._allow(env.origin):
             self._drop(key, f"sender over its rate ({self.net.sender_rate:.0f} messages/s)")
             return
+        if kind != "photo" and not self._vouched(kind, key, msg, env.signer):
+            return
         self._queue(kind, key, gid, msg, len(payload))
+
+    def _vouched(self, kind: str, key: str, msg: PhotoFeatures, sealer: bytes) -> bool:
+        """Whether a features or copy message's content is its publisher's (module docstring);
+        False: refused, counted and logged."""
+        assert self.wire is not None
+        try:
+            if kind == "features" and not msg.signature:
+                return True  # the publisher itself sealed it (the wire bound its id to that key); stored unsigned
+            if kind == "features" and msg.signer != sealer:
+                raise ProtocolError(f"photo {msg.peer_id}.{msg.photo_id} is signed by key {msg.signer[:8].hex()}, "
+                                    f"sealed by {sealer[:8].hex()}")
+            check_photo(self.session, msg, self.wire.pins)
+        except ProtocolError as exc:
+            self.counters.add("unvouched")
+            self.wire.reject(key, exc)
+            return False
+        return True
 
     def enqueue_local(self, kind: str, key: str, body: bytes) -> None:
         """One of this peer's own photos (its encoded message bytes, as every replica decodes them)."""
@@ -306,7 +333,11 @@ class Replica:
             return sorted(g for g in self._have if not g.startswith(mine))
 
     def held_for_info(self) -> tuple[str, ...]:
-        return tuple(self.held()[:MAX_LIST])
+        """What PeerInfo.held offers: the held photos with their publisher's content signature
+        (a copy of an unsigned one would be refused)."""
+        with self._lock:
+            signed = set(self._signatures)
+        return tuple([g for g in self.held() if g in signed][:MAX_LIST])
 
     def status(self) -> dict[str, Any]:
         """The replica's part of the peer's status."""
@@ -377,6 +408,8 @@ class Replica:
         self._store = store
         try:
             have = set(store.photo_ids())
+            signatures = store.db.signatures()  # the ingest thread owns the store: read before serving starts
+            self._pin_publishers(signatures)
             stats = _safe_stats(store)
             jpegs: set[str] = set()
             if self.jpeg_dir is not None:
@@ -384,6 +417,7 @@ class Replica:
                 jpegs = {p.stem for p in self.jpeg_dir.glob("*.jpg")}
             with self._lock:
                 self._have, self._have_jpeg, self._store_stats = have, jpegs, stats
+                self._signatures = signatures
             self._ready.set()
             self._refresh_store_state(store)
             while True:
@@ -420,6 +454,19 @@ class Replica:
                 self._store_stats = stats
             self._store = None
             store.close()
+
+    def _pin_publishers(self, signatures: dict[str, bytes]) -> None:
+        """Pin the publisher keys of the signed photos in the store (a restarted replica refuses
+        what it refused before); a conflict is logged, the first key found stays."""
+        assert self.wire is not None
+        for gid, blob in signatures.items():
+            origin, _ = keys.split_global_photo_id(gid)
+            if origin == self.peer_id:
+                continue
+            try:
+                self.wire.pins.pin(origin, blob[:32])
+            except ProtocolError as exc:
+                log.warning("stored photo %s: %s", gid, exc)
 
     def _ingest_items(self, store: Store, items: list[tuple[str, str, Any]]) -> None:
         """Handle what the ingest thread took from its queue: control messages one by one, the
@@ -493,12 +540,17 @@ class Replica:
         """Ingest checked photos in one transaction (one by one if one of them is refused)."""
         assert self.wire is not None
         items = []
+        signatures: dict[str, bytes] = {}
         for gid, _, msg in batch:
             meta = dict(msg.meta)
             meta.update({"peer": msg.peer_id, "photo": msg.photo_id, "timestamp": msg.timestamp})
             items.append((gid, store_features(msg), msg.K, meta))
+            blob = signature_blob(msg)
+            if blob is not None:
+                signatures[gid] = blob
         rebuild = None if not self.net.background_rebuild else False
         stored: list[str] = []
+        store.db.stage_signatures(signatures)  # written in the photos' own rows (same transaction)
         try:
             store.add_photos(items, rebuild=rebuild)
             stored = [b[0] for b in batch]
@@ -509,9 +561,12 @@ class Replica:
                     stored.append(gid)
                 except ValueError as exc:  # same id, other content: keep what we have
                     self.wire.reject(key, ProtocolError(f"conflicting content for {gid}: {exc}"))
+        finally:
+            store.db.clear_staged()
         now = time.time()
         with self._lock:
             self._have.update(stored)
+            self._signatures.update({g: signatures[g] for g in stored if g in signatures})
             for gid in stored:
                 self.ingest_times[gid] = now
         self.counters.add("ingested", len(stored))
@@ -699,7 +754,11 @@ class Replica:
         if store is None or wire is None:
             return
         ke = query.key_expr
+        with self._lock:
+            signatures = dict(self._signatures)
         for gid in self.held():
+            if gid not in signatures:  # unsigned: a copy would be refused
+                continue
             origin, pid = keys.split_global_photo_id(gid)
             key = keys.copy(self.session, self.peer_id, origin, pid)
             if not ke.intersects(key):
@@ -713,7 +772,8 @@ class Replica:
             ts = meta.pop("timestamp", 0.0)
             meta.pop("peer", None)
             meta.pop("photo", None)
-            yield key, wire.seal(features_message(origin, pid, feats, K, meta, timestamp=ts))
+            msg = with_signature(features_message(origin, pid, feats, K, meta, timestamp=ts), signatures[gid])
+            yield key, wire.seal(msg)
 
 
 def move_aside(db: str) -> str:

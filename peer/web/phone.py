@@ -123,7 +123,7 @@ class PhoneMember:
         h, wd = image.shape[:2]
         K = default_K(wd, h, self.config.default_hfov_deg)
         feats = extract_features(image, self.peer.feature_config)
-        fmsg = features_message(self.phone_id, pid, feats, K, {"source": "browser"})
+        fmsg = features_message(self.phone_id, pid, feats, K, {"source": "browser"}, sign=(w.identity, self.session))
         data = jpeg if jpeg is not None else encode_jpeg(image, self.config.snap_jpeg_quality)
         pmsg = PhotoPublished(self.phone_id, pid, wd, h, data, K=fmsg.K, timestamp=fmsg.timestamp)
         sf, sp = w.seal(fmsg), w.seal(pmsg)

@@ -6,6 +6,7 @@ now; ground truth: the peers' stores, handles, responders and counters."""
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from dataclasses import replace
@@ -37,6 +38,7 @@ from protocol import (
     open_envelope,
     session_key,
 )
+from sofa_store.db import StoreDB
 
 pytestmark = [pytest.mark.network]
 
@@ -255,3 +257,80 @@ def test_replies_are_bounded(net) -> None:
         assert len(got) == MAX_REPLY_ITEMS and sum(map(len, got)) <= MAX_REPLY_BYTES, (sel, len(got))
         assert all(decode(open_envelope(KEY, p).body).peer_id == "amy" for p in got)
         assert owner.counters.copy()["reply_capped"] == cap0 + 1
+
+
+def test_relayed_copy_needs_its_publishers_signature(tmp_path, caplog) -> None:
+    """Before: a copy was signed by the relay only, so a member serving copies vouched for photos of
+    a peer that had left: a late joiner stored a forged "ava" photo served by mal. Now the
+    publisher signs each photo's content, the signature travels with every copy, and the late joiner
+    refuses a copy under mal's key, one with ava's key but a signature of other content, and an
+    unsigned one; it still gets ava's real photos from the honest relay hal."""
+    session, key = "identcp", session_key("identcp", SECRET)
+    seed = f"tcp/127.0.0.1:{free_port()}"
+    leaf = ["tcp/127.0.0.1:0"]
+    with Peer(session, SECRET, "hal", zconf=make_config("peer", [seed], []), db=tmp_path / "hal.db", net=NET) as hal:
+        with Peer(session, SECRET, "ava", zconf=make_config("peer", leaf, [seed]), db=tmp_path / "ava.db",
+                  source=_Still([_image(i) for i in (10, 11, 12)]), net=NET) as ava:
+            assert wait_until(lambda: "ava" in hal.present(), 20)
+            ava.publish_source_photos()
+            real = [f"ava.p{i:02d}" for i in range(3)]
+            assert wait_until(lambda: set(real) <= set(hal.photo_ids()), 30), hal.photo_ids()
+            ava_key = ava.identity.public
+        assert wait_until(lambda: "ava" not in hal.present(), 20)
+        z, mal = raw_session(seed), Sealer()
+        try:
+            sel = keys.copy(session, "hal", "ava", "p00")
+            got: list[bytes] = []
+            end = time.monotonic() + 20
+            while not got and time.monotonic() < end:  # until the new session's route to hal's queryable is up
+                got = [r.ok.payload.to_bytes() for r in z.get(sel, payload=mal.seal(key, Query(sel, "mal")),
+                                                               timeout=5.0) if r.ok is not None]
+                time.sleep(0.3)
+            assert got, "hal served no copy of ava.p00"
+            genuine = decode(open_envelope(key, got[0]).body)  # hal's copy carries ava's own signature
+            assert genuine.signer == ava_key and len(genuine.signature) == 64
+            f = extract_features(_image(99))
+            forged = {
+                "f0": features_message("ava", "f0", f, None, {}, sign=(mal.identity, session)),  # mal's key
+                "f1": replace(features_message("ava", "f1", f, None, {}), signer=ava_key,
+                              signature=genuine.signature),  # ava's key, her signature of another photo
+                "f2": features_message("ava", "f2", f, None, {}),  # unsigned
+            }
+
+            def serve(q: zenoh.Query) -> None:
+                for pid, msg in forged.items():
+                    k = keys.copy(session, "mal", "ava", pid)
+                    if q.key_expr.intersects(k):
+                        q.reply(k, mal.seal(key, msg))
+                q.drop()
+
+            qa = z.declare_queryable(f"havealook/{session}/copy/mal/**", serve)
+            with Peer(session, SECRET, "lia", zconf=make_config("peer", leaf, [seed]), db=tmp_path / "lia.db",
+                      net=NET) as lia:
+                assert wait_until(lambda: set(real) <= set(lia.photo_ids()), 40), lia.photo_ids()
+                with caplog.at_level(logging.WARNING, logger="havealook"):
+                    end = time.monotonic() + 30
+                    while lia.counters.copy().get("unvouched", 0) < 3 and time.monotonic() < end:
+                        info = PeerInfo("mal", held=tuple(f"ava.{p}" for p in forged), timestamp=time.time())
+                        z.put(keys.info(session, "mal"), mal.seal(key, info), congestion_control=BLOCK)
+                        time.sleep(0.5)
+                    assert lia.counters.copy().get("unvouched", 0) >= 3, lia.counters.copy()
+                    time.sleep(1.0)
+                assert not any(g.startswith("ava.f") for g in lia.photo_ids()), lia.photo_ids()
+                text = caplog.text
+                assert "copy/mal/ava/f0: ava is another member's id" in text
+                assert "copy/mal/ava/f1: photo ava.f1: its content signature" in text
+                assert "copy/mal/ava/f2: photo ava.f2 is not signed by its publisher" in text
+                view = lia.store_replica.read_view()
+                want = hal.store_replica.read_view()
+                for g in real:
+                    assert np.array_equal(view.features(g).descriptors, want.features(g).descriptors)
+                assert set(real) <= set(lia.store_replica._signatures)  # stored signed: lia serves them on
+            qa.undeclare()
+        finally:
+            z.close()
+    sigs = StoreDB(str(tmp_path / "lia.db"))
+    try:
+        assert {g: b[:32] for g, b in sigs.signatures().items() if g in real} == {g: ava_key for g in real}
+    finally:
+        sigs.close()
