@@ -94,6 +94,7 @@ def test_export_errors(tmp_path: Path, capsys) -> None:
     d = _folder(tmp_path)
     (d / "cameras.json").unlink()
     _store(d, tmp_path / "nok.db")
+    capsys.readouterr()  # the build's own lines (a warning that the folder has no K): not the export's
     assert main(["store", "export", "--colmap", str(tmp_path / "m"), "--db", str(tmp_path / "nok.db")]) == 1
     err = capsys.readouterr().err
     assert "no photo in" in err and "has intrinsics K: nothing to export (4 photos without K)" in err

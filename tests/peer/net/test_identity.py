@@ -307,6 +307,10 @@ def test_relayed_copy_needs_its_publishers_signature(tmp_path, caplog) -> None:
             qa = z.declare_queryable(f"havealook/{session}/copy/mal/**", serve)
             with Peer(session, SECRET, "lia", zconf=make_config("peer", leaf, [seed]), db=tmp_path / "lia.db",
                       net=NET) as lia:
+                assert lia.wire is not None
+                # every rejection a line of its own (by default a sender's later ones are only counted,
+                # once a minute), so that each forgery's reason can be checked
+                lia.wire.rejects.interval_s = 0.0
                 assert wait_until(lambda: set(real) <= set(lia.photo_ids()), 40), lia.photo_ids()
                 with caplog.at_level(logging.WARNING, logger="havealook"):
                     end = time.monotonic() + 30

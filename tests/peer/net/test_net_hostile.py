@@ -6,6 +6,7 @@ Ground truth: the photos' own JPEG and descriptor bytes, the counters and stores
 from __future__ import annotations
 
 import logging
+import sqlite3
 import threading
 import time
 from dataclasses import replace
@@ -382,23 +383,48 @@ def test_sigkill_during_a_burst_then_caught_up(burst) -> None:
     from sofa_store.db import StoreDB
 
     src = burst["src"]
-    vic = _joiner(burst, "vic")
+    # Killed mid-burst: the moment its store (read from here, WAL mode) has committed a first photo
+    # of the publisher's N_BURST. That it was still ingesting is read from the store after the kill
+    # (fewer than N_BURST committed); on a quiet machine a joiner can commit the whole burst before
+    # the kill lands, so it is tried again under a new id (a new store), at most five times: the
+    # test always goes on with a replica killed while the burst was ingesting.
+    def committed(p) -> int:  # read-only SQL: the running peer holds the store's lock
+        if not p.db.exists():
+            return 0
+        con = sqlite3.connect(f"file:{p.db}?mode=ro", uri=True, timeout=5)
+        try:
+            return int(con.execute("SELECT count(*) FROM photos WHERE id LIKE 'src.%'").fetchone()[0])
+        except sqlite3.OperationalError:  # the schema is not written yet
+            return 0
+        finally:
+            con.close()
+
+    n = N_BURST
+    for attempt in range(5):
+        name = "vic" if attempt == 0 else f"vic{attempt}"
+        vic = _joiner(burst, name)
+        try:
+            assert wait_until(lambda: committed(vic) >= 1, 120, interval=0.005), vic.log()[-2000:]
+        finally:
+            vic.kill()
+        n = committed(vic)
+        if n < N_BURST:
+            break
+    assert n < N_BURST, "every joiner committed the whole burst before it was killed"
+    print(f"killed with {n} of the {N_BURST} burst photos committed (attempt {attempt + 1})")
     try:
-        assert wait_until(lambda: len(vic.photos()) >= 3, 120), vic.log()[-2000:]
-        vic.kill()
-        assert not vic.photos() >= _want(burst, "vic")  # killed mid-burst (the last status it wrote)
-        key_before = (vic.db.parent / "vic.sqlite.key").read_bytes()
+        key_before = (vic.db.parent / f"{name}.sqlite.key").read_bytes()
         db = StoreDB(vic.db)
         try:
             assert db.integrity_check() == "ok"
             assert db.check_blobs() == []
         finally:
             db.close()
-        vic.status_path.unlink()
-        vic = _joiner(burst, "vic")
-        assert wait_until(lambda: vic.photos() >= _want(burst, "vic"), 120), vic.log()[-2000:]
-        assert wait_until(lambda: "vic" in (src.status() or {}).get("present", []), 30)
-        assert (vic.db.parent / "vic.sqlite.key").read_bytes() == key_before
+        vic.status_path.unlink(missing_ok=True)
+        vic = _joiner(burst, name)
+        assert wait_until(lambda: vic.photos() >= _want(burst, name), 120), vic.log()[-2000:]
+        assert wait_until(lambda: name in (src.status() or {}).get("present", []), 30)
+        assert (vic.db.parent / f"{name}.sqlite.key").read_bytes() == key_before
         same = wait_until(lambda: _settled_print(vic) is not None and _settled_print(vic) == _settled_print(src), 120)
         assert same, (vic.status(), src.status())
     finally:
