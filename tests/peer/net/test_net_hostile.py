@@ -404,7 +404,7 @@ def test_sigkill_during_a_burst_then_caught_up(burst) -> None:
         name = "vic" if attempt == 0 else f"vic{attempt}"
         vic = _joiner(burst, name)
         try:
-            assert wait_until(lambda: committed(vic) >= 1, 120, interval=0.005), vic.log()[-2000:]
+            assert wait_until(lambda v=vic: committed(v) >= 1, 120, interval=0.005), vic.log()[-2000:]
         finally:
             vic.kill()
         n = committed(vic)
