@@ -506,7 +506,9 @@ class Gateway:
                 return
             finally:
                 ph.busy = False
-            prim.update(type="overlay", request_id=g.req.request_id, steps=g.steps, outcome=g.outcome,
+            # the outcome on_frame drew with (prim["outcome"]), not g.outcome now: they differ when the
+            # step worker ended the guidance during this frame, and the page ends on this message
+            prim.update(type="overlay", request_id=g.req.request_id, steps=g.steps,
                         gateway_ms=round((time.perf_counter() - t0) * 1000, 1))
             await self._send(ph, prim)
         else:

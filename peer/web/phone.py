@@ -217,15 +217,17 @@ class PhoneGuidance:
         self.frames += 1
         if self.outcome is None and self._cancelled(self.req.request_id):
             self._finish("cancelled")
-        if self.outcome is not None:
-            return dict(primitives(self.last_state, self.K, w, h, self.outcome), stepping=False)
+        outcome = self.outcome
+        if outcome is not None:
+            return dict(primitives(self.last_state, self.K, w, h, outcome), stepping=False, outcome=outcome)
         with self._lock:
             ref = self._ref
         if ref is None or self.size != (w, h):  # first frame, or the phone turned portrait/landscape
             if ref is not None:
                 log.info("phone %s: frames now %dx%d, guidance starts again", self.member.phone_id, w, h)
             self._ask(frame)
-            return dict(primitives(None, default_K(w, h, self.config.default_hfov_deg), w, h, None), stepping=True)
+            return dict(primitives(None, default_K(w, h, self.config.default_hfov_deg), w, h, None), stepping=True,
+                        outcome=None)
         state0, tracker, t_step, was_in_view = ref
         H = tracker.update(frame)
         if H is not None:
@@ -236,7 +238,10 @@ class PhoneGuidance:
         self.last_state = state
         if self.step_due(state, H, time.monotonic() - t_step, was_in_view):
             self._ask(frame)  # a waiting step of this phone takes this newer frame instead
-        return dict(primitives(state, self.K, w, h, self.outcome), stepping=self._steps.pending(self.key))
+        # one read of the outcome for the drawing and the message: the step worker may end the
+        # guidance meanwhile, and an overlay that ends it must show how (done), not the frame's state
+        outcome = self.outcome
+        return dict(primitives(state, self.K, w, h, outcome), stepping=self._steps.pending(self.key), outcome=outcome)
 
     def step_due(self, state: OverlayState, H: np.ndarray | None, age_s: float, was_in_view: bool) -> bool:
         """Whether this frame should become the next guidance step (WebConfig step_* fields): never
