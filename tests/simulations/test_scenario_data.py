@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from peer.net.launch import wait_until
 from simulations.scenario import Scenario, ScenarioConfig, ScenarioError
 from simulations.scenario.data import DATA_ENV, data_dir, real_photos, write_folder
 
@@ -54,7 +55,8 @@ def test_in_process_peers_join_and_refuse_process_faults(tmp_path) -> None:
         a = s.local("ann", db=":memory:")
         b = s.local("ben", db=":memory:")
         s.wait("present:ann", timeout_s=30)  # seen by ben (no observer: the peers' own view)
-        assert a.wire is not None and "ben" in b.present() | a.present()
+        # and ben by ann: presence needs a verified heartbeat each way, which comes up to 2 s apart
+        assert a.wire is not None and wait_until(lambda: "ben" in a.present(), 30), (a.present(), b.present())
         with pytest.raises(ScenarioError, match="in-process peer"):
             s.kill("ann")
         with pytest.raises(ScenarioError, match="already in the scenario"):
