@@ -11,11 +11,10 @@ import threading
 import time
 from dataclasses import replace
 
-import cv2
 import numpy as np
 import pytest
 import zenoh
-from _net_util import SECRET, raw_session
+from _net_util import SECRET, SampleTap, StillSource, noise_image, raw_session
 
 from peer.config import NetworkConfig
 from peer.features import extract_features
@@ -25,7 +24,6 @@ from peer.net.photos import features_message
 from peer.net.replica import FETCH_BURST
 from peer.net.wire import MAX_REPLY_BYTES, MAX_REPLY_ITEMS
 from peer.net.zenoh_config import free_port, make_config
-from peer.sources.base import ImageSource, SourcePhoto
 from protocol import (
     Cancelled,
     GuidanceDone,
@@ -48,40 +46,7 @@ NET = replace(NetworkConfig(), look_timeout_s=30.0)
 BLOCK = zenoh.CongestionControl.BLOCK
 
 
-def _image(seed: int) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    small = (rng.random((30, 40, 3)) * 255).astype(np.uint8)
-    return cv2.GaussianBlur(cv2.resize(small, (320, 240), interpolation=cv2.INTER_CUBIC), (3, 3), 0)
 
-
-class _Still(ImageSource):
-    kind = "still"
-    live = False
-
-    def __init__(self, images: list[np.ndarray]) -> None:
-        self.images = images
-
-    def photos(self) -> list[SourcePhoto]:
-        return [SourcePhoto(f"p{i:02d}", img) for i, img in enumerate(self.images)]
-
-    def frame(self) -> np.ndarray:
-        return self.images[0]
-
-
-class _Taps:
-    """Every sample a raw subscriber receives (key, payload)."""
-
-    def __init__(self) -> None:
-        self.lock = threading.Lock()
-        self.samples: list[tuple[str, bytes]] = []
-
-    def __call__(self, s: zenoh.Sample) -> None:
-        with self.lock:
-            self.samples.append((str(s.key_expr), s.payload.to_bytes()))
-
-    def on(self, key: str) -> list[bytes]:
-        with self.lock:
-            return [p for k, p in self.samples if k == key]
 
 
 @pytest.fixture(scope="module")
@@ -89,9 +54,9 @@ def net(tmp_path_factory):
     wd = tmp_path_factory.mktemp("ident")
     seed = f"tcp/127.0.0.1:{free_port()}"
     with Peer(SESSION, SECRET, "amy", zconf=make_config("peer", [seed], []),
-              source=_Still([_image(i) for i in range(6)]), db=wd / "amy.db", net=NET) as amy:
+              source=StillSource([noise_image(i) for i in range(6)]), db=wd / "amy.db", net=NET) as amy:
         z = raw_session(seed)
-        taps = _Taps()
+        taps = SampleTap()
         z.declare_subscriber(f"havealook/{SESSION}/**", taps)
         with Peer(SESSION, SECRET, "bo", zconf=make_config("peer", ["tcp/127.0.0.1:0"], [seed]),
                   db=wd / "bo.db", net=NET) as bo:
@@ -124,12 +89,12 @@ def test_publish_under_another_id_is_refused(net) -> None:
     writer wins) and dropped amy's real photo of that id silently. Now the forgery is refused and
     amy's own photo of that id is stored."""
     amy, bo, z, mal = net["amy"], net["bo"], net["z"], net["mal"]
-    fake = features_message("amy", "x1", extract_features(_image(77)), None, {})
+    fake = features_message("amy", "x1", extract_features(noise_image(77)), None, {})
     rej0 = _rejected(bo)
     z.put(keys.features(SESSION, "amy", "x1"), mal.seal(KEY, fake), congestion_control=BLOCK)
     assert wait_until(lambda: _rejected(bo) > rej0, 10)
     assert "amy.x1" not in bo.photo_ids()
-    real = _image(78)
+    real = noise_image(78)
     amy.publish_photo("x1", real)
     assert wait_until(lambda: "amy.x1" in bo.photo_ids(), 20)
     view = bo.store_replica.read_view()
@@ -270,7 +235,7 @@ def test_relayed_copy_needs_its_publishers_signature(tmp_path, caplog) -> None:
     leaf = ["tcp/127.0.0.1:0"]
     with Peer(session, SECRET, "hal", zconf=make_config("peer", [seed], []), db=tmp_path / "hal.db", net=NET) as hal:
         with Peer(session, SECRET, "ava", zconf=make_config("peer", leaf, [seed]), db=tmp_path / "ava.db",
-                  source=_Still([_image(i) for i in (10, 11, 12)]), net=NET) as ava:
+                  source=StillSource([noise_image(i) for i in (10, 11, 12)]), net=NET) as ava:
             assert wait_until(lambda: "ava" in hal.present(), 20)
             ava.publish_source_photos()
             real = [f"ava.p{i:02d}" for i in range(3)]
@@ -289,7 +254,7 @@ def test_relayed_copy_needs_its_publishers_signature(tmp_path, caplog) -> None:
             assert got, "hal served no copy of ava.p00"
             genuine = decode(open_envelope(key, got[0]).body)  # hal's copy carries ava's own signature
             assert genuine.signer == ava_key and len(genuine.signature) == 64
-            f = extract_features(_image(99))
+            f = extract_features(noise_image(99))
             forged = {
                 "f0": features_message("ava", "f0", f, None, {}, sign=(mal.identity, session)),  # mal's key
                 "f1": replace(features_message("ava", "f1", f, None, {}), signer=ava_key,

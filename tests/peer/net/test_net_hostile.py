@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import logging
 import sqlite3
-import threading
 import time
 from dataclasses import replace
 
@@ -15,7 +14,7 @@ import cv2
 import numpy as np
 import pytest
 import zenoh
-from _net_util import SECRET, raw_session
+from _net_util import SECRET, SampleTap, StillSource, noise_image, raw_session
 
 from peer.config import NetworkConfig
 from peer.features import extract_features
@@ -24,7 +23,6 @@ from peer.net.node import Peer
 from peer.net.photos import encode_jpeg, features_message
 from peer.net.wire import REJECT_LOG_LINES
 from peer.net.zenoh_config import free_port, make_config
-from peer.sources.base import ImageSource, SourcePhoto
 from protocol import GuidanceDone, LookRequest, PhotoPublished, Query, Sealer, decode, keys, open_envelope, session_key
 
 pytestmark = [pytest.mark.network]
@@ -34,41 +32,7 @@ KEY = session_key(SESSION, SECRET)
 NET = replace(NetworkConfig(), look_timeout_s=30.0)
 
 
-def _image(seed: int) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    small = (rng.random((30, 40, 3)) * 255).astype(np.uint8)
-    img = cv2.resize(small, (320, 240), interpolation=cv2.INTER_CUBIC)
-    return cv2.GaussianBlur(img, (3, 3), 0)
 
-
-class _Still(ImageSource):
-    kind = "still"
-    live = False
-
-    def __init__(self, images: list[np.ndarray]) -> None:
-        self.images = images
-
-    def photos(self) -> list[SourcePhoto]:
-        return [SourcePhoto(f"p{i:02d}", img) for i, img in enumerate(self.images)]
-
-    def frame(self) -> np.ndarray:
-        return self.images[0]
-
-
-class _Recorder:
-    """Every sample the outsider's subscriber on havealook/** receives."""
-
-    def __init__(self) -> None:
-        self.lock = threading.Lock()
-        self.samples: list[tuple[str, bytes]] = []
-
-    def __call__(self, s: zenoh.Sample) -> None:
-        with self.lock:
-            self.samples.append((str(s.key_expr), s.payload.to_bytes()))
-
-    def all(self) -> list[tuple[str, bytes]]:
-        with self.lock:
-            return list(self.samples)
 
 
 class _RejectCount(logging.Handler):
@@ -85,11 +49,11 @@ class _RejectCount(logging.Handler):
 def net(tmp_path_factory):
     wd = tmp_path_factory.mktemp("hostile")
     seed = f"tcp/127.0.0.1:{free_port()}"
-    images = [_image(1), _image(2)]
-    with Peer(SESSION, SECRET, "amy", zconf=make_config("peer", [seed], []), source=_Still(images),
+    images = [noise_image(1), noise_image(2)]
+    with Peer(SESSION, SECRET, "amy", zconf=make_config("peer", [seed], []), source=StillSource(images),
               db=wd / "amy.db", net=NET) as amy:
         z = raw_session(seed)
-        rec = _Recorder()
+        rec = SampleTap()
         z.declare_subscriber("havealook/**", rec)
         with Peer(SESSION, SECRET, "bo", zconf=make_config("peer", ["tcp/127.0.0.1:0"], [seed]),
                   db=wd / "bo.db", net=NET) as bo:
@@ -131,7 +95,7 @@ def test_outsider_reads_nothing_and_gets_nothing(net) -> None:
     assert len(ok) == 1 and decode(open_envelope(KEY, ok[0].payload.to_bytes()).body).peer_id == "amy"
 
 
-def _dones(rec: _Recorder, rid: str, responder: str) -> int:
+def _dones(rec: SampleTap, rid: str, responder: str) -> int:
     n = 0
     for k, p in rec.all():
         if k == keys.answer(SESSION, rid, responder):
@@ -266,7 +230,7 @@ def test_store_errors_are_one_line(tmp_path) -> None:
 
     photos = tmp_path / "ph"
     photos.mkdir()
-    cv2.imwrite(str(photos / "a.jpg"), _image(5))
+    cv2.imwrite(str(photos / "a.jpg"), noise_image(5))
     bad = tmp_path / "bad.db"
     bad.write_bytes(b"garbage!" * 8)
     base = [sys.executable, "-m", "peer.cli", "peer", "--session", "s1", "--secret", "k", "--id", "a",
@@ -290,11 +254,11 @@ def test_ghost_of_a_departed_peer_does_not_block_copies(tmp_path) -> None:
     """Finding 2: a ghost token holding the name of a peer that has left does not stop a late
     joiner from fetching that peer's photos from a replica's copies (before: 0/2, now 2/2)."""
     seed = f"tcp/127.0.0.1:{free_port()}"
-    images = [_image(11), _image(12)]
+    images = [noise_image(11), noise_image(12)]
     with Peer(SESSION + "2", SECRET, "bo", zconf=make_config("peer", [seed], []), db=tmp_path / "bo.db",
               net=NET) as bo:
         with Peer(SESSION + "2", SECRET, "gone", zconf=make_config("peer", ["tcp/127.0.0.1:0"], [seed]),
-                  source=_Still(images), db=tmp_path / "gone.db", net=NET) as gone:
+                  source=StillSource(images), db=tmp_path / "gone.db", net=NET) as gone:
             assert wait_until(lambda: "bo" in gone.present(), 20)
             gone.publish_source_photos()
             assert wait_until(lambda: bo.photo_ids() == ["gone.p00", "gone.p01"], 30)
@@ -337,7 +301,7 @@ def burst(tmp_path_factory):
     folder = wd / "src-photos"
     folder.mkdir()
     for i in range(N_BURST):
-        img = cv2.resize(_image(200 + i), (480, 360), interpolation=cv2.INTER_CUBIC)
+        img = cv2.resize(noise_image(200 + i), (480, 360), interpolation=cv2.INTER_CUBIC)
         cv2.imwrite(str(folder / f"s{i:02d}.jpg"), img, [cv2.IMWRITE_JPEG_QUALITY, 92])
     seed = f"tcp/127.0.0.1:{free_port()}"
     src = start_peer("burst", SECRET, "src", wd / "peers", ["--photos", str(folder)], listen=[seed],
@@ -369,7 +333,7 @@ def _joiner(burst, peer_id: str, *extra: str):
 
     own = burst["wd"] / f"{peer_id}-photos"
     own.mkdir(exist_ok=True)
-    cv2.imwrite(str(own / "o.jpg"), _image(300))
+    cv2.imwrite(str(own / "o.jpg"), noise_image(300))
     return start_peer("burst", SECRET, peer_id, burst["wd"] / "peers", ["--photos", str(own)],
                       listen=["tcp/127.0.0.1:0"], connect=[burst["seed"]], extra_args=["--no-jpegs", *extra])
 
