@@ -392,9 +392,11 @@ class Peer:
             keys.features(self.session, self.peer_id, photo_id),
             keys.photo(self.session, self.peer_id, photo_id),
         )
-        self._replica.enqueue_local("features", fkey, bf)  # own replica: same bytes as everyone else's
+        # The JPEG first: one ingest thread takes them in order, so a photo listed in the store
+        # has its JPEG on disk (a page asking /api/photo/<id> for a listed id gets it).
         if self.jpeg_dir is not None:
             self._replica.enqueue_local("photo", pkey, bp)
+        self._replica.enqueue_local("features", fkey, bf)  # own replica: same bytes as everyone else's
         w.put(fkey, sealed=w.seal_body(bf))
         w.put(pkey, sealed=w.seal_body(bp))
         return keys.global_photo_id(self.peer_id, photo_id)

@@ -146,9 +146,9 @@ class PhoneMember:
         with self._lock:
             self._own[pid] = (sf, sp)
         fkey, pkey = keys.features(self.session, self.phone_id, pid), keys.photo(self.session, self.phone_id, pid)
-        self.peer.ingest_local(fkey, sf)
-        if self.peer.jpeg_dir is not None:
+        if self.peer.jpeg_dir is not None:  # the JPEG first: a listed id's thumbnail is then on disk
             self.peer.ingest_local(pkey, sp, "photo")
+        self.peer.ingest_local(fkey, sf)
         w.put(fkey, sealed=sf)
         w.put(pkey, sealed=sp)
         self.heartbeat()
