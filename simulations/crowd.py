@@ -9,20 +9,27 @@ scenes) and false claims; peak memory per peer. The peers are started, asked and
 scenario harness (simulations.scenario; its observer is the bystander that asks). The real photo
 sets are found by simulations.scenario.data.data_dir (--data DIR, $HAVEALOOK_DATA, ../shared/data).
 Used by `havealook crowd` and simulations/bench/bench_net.py.
+
+By default the responders are world seats (simulations.sources.WorldSource): cameras that turn,
+held by simulated users who follow the overlay, judged by ground truth (P_T in the centre region of
+the final view). An event's network: ``routers`` Zenoh routers with the peers as their clients
+(simulations.routers), and venue Wi-Fi between each client and its router (``link``,
+simulations.link_relay).
 """
 
 from __future__ import annotations
 
 import statistics
 import time
-from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 
 import cv2
 
+from peer.guidance.planner import NO_OVERLAP
 from peer.net.launch import wait_until
 from simulations.ground_truth import look_target
+from simulations.link_relay import LinkConfig
 from simulations.scenario import PeerSpec, Scenario, ScenarioConfig, ScenarioError
 from simulations.scenario.data import photo_paths
 from simulations.sources import seat_arguments, seat_indices
@@ -74,6 +81,57 @@ def crowd_sources(
     return srcs, ids
 
 
+def count_outcomes(per_responder: list[dict]) -> dict:
+    """Outcomes of every responder's answer (Look.answers() rows: "outcome", "claimed", "success"),
+    counted apart: {"answers", "no_answer", "claimed" (outcome "success"), "successes_ground_truth"
+    (P_T centred in the final view, whatever was said), "false_claims" (claimed, not true),
+    "missed" (true, not claimed), "unjudged" (no ground truth), "unconfirmed", "no_overlap",
+    "failures" (any other outcome), "by_outcome": {outcome: {"n", "true", "false", "unjudged"}}}.
+    Any outcome string counts; a responder that did not answer is "no answer"."""
+    out = {"answers": 0, "no_answer": 0, "claimed": 0, "successes_ground_truth": 0, "false_claims": 0,
+           "missed": 0, "unjudged": 0, "unconfirmed": 0, "no_overlap": 0, "failures": 0}
+    by: dict[str, dict[str, int]] = {}
+    for a in per_responder:
+        outcome = a.get("outcome")
+        truth = a.get("success")  # True / False by ground truth, None: not judged
+        row = by.setdefault(str(outcome) if outcome is not None else "no answer",
+                            {"n": 0, "true": 0, "false": 0, "unjudged": 0})
+        row["n"] += 1
+        row["true" if truth is True else "false" if truth is False else "unjudged"] += 1
+        if outcome is None:
+            out["no_answer"] += 1
+            continue
+        out["answers"] += 1
+        claimed = outcome == "success"
+        out["claimed"] += claimed
+        out["successes_ground_truth"] += truth is True
+        out["false_claims"] += claimed and truth is False
+        out["missed"] += (not claimed) and truth is True
+        out["unjudged"] += truth is None
+        if not claimed:
+            key = "unconfirmed" if outcome == "unconfirmed" else "no_overlap" if outcome == NO_OVERLAP else "failures"
+            out[key] += 1
+    out["by_outcome"] = dict(sorted(by.items()))
+    return out
+
+
+def sum_rebuilds(statuses: list[dict]) -> dict | None:
+    """The sum over peers of each status's "rebuilds" object ({"computed", "installed_shared",
+    "published"}: counts of dictionary rebuilds, added to the status by the shared-rebuild work);
+    None when no status has one (older peers), and a status without one adds nothing."""
+    total: dict[str, int] = {}
+    seen = 0
+    for st in statuses:
+        rb = st.get("rebuilds")
+        if not isinstance(rb, dict):
+            continue
+        seen += 1
+        for k, v in rb.items():
+            if isinstance(v, int | float) and not isinstance(v, bool):
+                total[k] = total.get(k, 0) + int(v)
+    return dict(total, peers_reporting=seen) if seen else None
+
+
 def _world_target(world, own: list[str], start: int):
     """(photo id, P_T) for a look at a world peer's photo: from ``start`` on, its first photo whose
     centre sees one static surface (as the demo chooses Alice's photo), P_T the 3D point behind it."""
@@ -94,26 +152,42 @@ def run_crowd(
     seed: int = 0,
     say: Callable[[str], None] | None = None,
     data: str | Path | None = None,
+    routers: int = 0,
+    link: LinkConfig | None = None,
+    look_timeout_s: float | None = None,
 ) -> dict:
     """Start the crowd, wait for every replica, ask `looks` look requests, return the figures.
 
     scene None: folder peers with crops of the real photo sets (fixed views, one guidance step);
-    scene given: world seats of that synthetic scene (simulated users turn their cameras).
+    scene given: world seats of that synthetic scene (simulated users turn their cameras; a seat
+    shares at most its share of the scene's photos, so fewer than per_peer when the crowd is large).
+    routers > 0: that many routers, the peers their clients (round robin); link: delay and loss
+    between each client and its router (needs routers). look_timeout_s: how long one look's answers
+    are awaited (default max(120, 20 s per peer)).
     """
     say = say or (lambda _m: None)
+    link = link or LinkConfig()
     sources, photo_ids = crowd_sources(n_peers, per_peer, wd, scene, seed, data)
     ids = [f"peer{i:02d}" for i in range(n_peers)]
-    total = n_peers * per_peer
+    total = sum(len(x) for x in photo_ids)
     t_start = time.time()
-    result: dict = {"peers": n_peers, "photos_per_peer": per_peer, "max_features": max_features}
+    result: dict = {"peers": n_peers, "photos_per_peer": per_peer, "photos": total, "max_features": max_features,
+                    "responders": "world seats (turning cameras, simulated users)" if scene is not None
+                    else "photo folders (fixed views)", "scene": scene or "real",
+                    "routers": routers, "link": link.describe() if routers else "mesh (no routers)"}
     # peers with --no-jpegs (ScenarioConfig.keep_jpegs False); the harness's observer is the seed and the asker
     cfg = ScenarioConfig(scene=scene or "park1", seed=seed, seats=n_peers, photos_per_seat=per_peer,
-                         max_features=max_features, look_timeout_s=max(120.0, 20.0 * n_peers))
+                         max_features=max_features,
+                         look_timeout_s=look_timeout_s if look_timeout_s is not None else max(120.0, 20.0 * n_peers),
+                         routers=routers, link_delay_ms=link.delay_ms, link_loss=link.loss,
+                         link_stall_ms=link.stall_ms)
     with Scenario(wd, cfg, say=None, name="crowd") as sc:
         for i, (pid, src) in enumerate(zip(ids, sources, strict=True)):
             sc.add(PeerSpec(pid, src, i if scene is not None else None, "world" if scene is not None else "photos"))
         procs = list(sc.procs.values())
-        say(f"{n_peers} peers started; waiting for every replica to hold all {total} photos ...")
+        where = f"clients of {routers} router(s)" if routers else "a mesh"
+        say(f"{n_peers} peers started ({where}; link: {result['link']}); "
+            f"waiting for every replica to hold all {total} photos ...")
         ok = wait_until(lambda: all(p.status() and p.status()["n_photos"] == total for p in procs), timeout, 0.5)
         say("replicas complete" if ok else "replicas NOT complete within the timeout")
         sts = [p.status() or {} for p in procs]
@@ -187,12 +261,17 @@ def run_crowd(
         figures = sc.results()
         result["looks"] = looks
         result["answers"] = f"{answers}/{expected}"
-        # claimed: outcome "success"; by ground truth (world seats only) and false claims: the harness's
-        result["claimed"] = figures["claimed"]
+        counts = count_outcomes(figures["per_responder"])
+        # claimed (outcome "success"), by ground truth (world seats only) and false claims, kept apart
+        result["claimed"] = counts["claimed"]
         if world is not None:
-            result["successes_ground_truth"] = figures["successes"]
-            result["false_claims"] = figures["false_claims"]
-        result["outcomes"] = dict(Counter(a["outcome"] or "no answer" for a in figures["per_responder"]))
+            result["successes_ground_truth"] = counts["successes_ground_truth"]
+            result["false_claims"] = counts["false_claims"]
+            result["missed"] = counts["missed"]
+        for key in ("unconfirmed", "no_overlap", "failures", "no_answer"):
+            result[key] = counts[key]
+        result["outcomes"] = {k: v["n"] for k, v in counts["by_outcome"].items()}
+        result["outcomes_by_truth"] = counts["by_outcome"]
         for name, v in (("first_update", acc), ("first_step", step)):
             if v:
                 result[f"{name}_median_s"] = statistics.median(v)
@@ -207,5 +286,9 @@ def run_crowd(
         pss = [s.get("pss_mb") or 0.0 for s in sts]
         result["pss_mb_end_median"] = statistics.median(pss)
         result["pss_mb_end_sum"] = sum(pss)
+        # rebuilds computed / installed from a shared one / published, summed over the peers (absent: None)
+        result["rebuilds"] = sum_rebuilds(sts)
+        if sc.relay is not None:
+            result["link_stats"] = sc.relay.stats()
     result["exit_codes"] = sorted({p.proc.returncode for p in procs})
     return result

@@ -24,3 +24,12 @@ class ScenarioConfig:
     # True: the harness joins the session as "observer" (the seed; asks looks, sees presence);
     # False: no member of its own (the first peer started is the seed; asks with look(asker=...))
     observer: bool = True
+    # an event's network: routers > 0 starts that many Zenoh routers on loopback (simulations.routers),
+    # connected to each other; the peers are then clients spread over them (round robin) and the
+    # observer a client of router 0. 0: a mesh of peers around the seed, as before
+    routers: int = 0
+    # venue Wi-Fi between each client peer and its router (simulations.link_relay, a user-space relay:
+    # this kernel has no netem): one-way delay, per-segment loss and what a lost segment costs
+    link_delay_ms: float = 0.0
+    link_loss: float = 0.0
+    link_stall_ms: float = 200.0  # Linux's minimum retransmission timeout

@@ -34,7 +34,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -48,6 +48,8 @@ from peer.net.secret import SECRET_ENV
 from peer.net.zenoh_config import free_port, make_config
 from protocol import GuidanceDone
 from simulations.ground_truth import look_target, score_final_view
+from simulations.link_relay import LinkConfig, RelayProcess, start_relay
+from simulations.routers import RouterProcess, start_routers, stop_routers
 from simulations.scenario import processes
 from simulations.scenario.config import ScenarioConfig
 from simulations.scenario.data import photo_paths, real_photos, write_folder
@@ -187,6 +189,9 @@ class Scenario:
         self._reached: dict[str, float] = {}  # condition -> scenario time a wait last saw it hold
         self._observer: Peer | None = None
         self.seed_endpoint = ""
+        self.routers: list[RouterProcess] = []  # config.routers > 0: the routers the peers are clients of
+        self.relay: RelayProcess | None = None  # config.link_*: the venue Wi-Fi relay in front of them
+        self.router_of: dict[str, int] = {}  # peer id -> index of the router it is a client of
         self._closed = False
 
     # --- lifecycle -------------------------------------------------------------------------------
@@ -203,12 +208,40 @@ class Scenario:
         self.peers_dir.mkdir(parents=True, exist_ok=True)
         self.t0 = time.monotonic()
         self.seed_endpoint = f"tcp/127.0.0.1:{free_port()}"
+        try:
+            self._open_network()
+        except BaseException:
+            if self.relay is not None:
+                self.relay.stop()
+            stop_routers(self.routers)
+            raise
         if self.config.observer:
-            zconf = make_config("peer", [self.seed_endpoint], [])
+            if self.routers:  # a client of router 0, directly (the bystander is not behind venue Wi-Fi)
+                zconf = make_config("client", [], [self.seed_endpoint])
+            else:
+                zconf = make_config("peer", [self.seed_endpoint], [])
             self._observer = Peer(self.session, self.secret, "observer", zconf=zconf, replica=False)
             self._observer.open()
         self.event("open", detail=f"session {self.session}, seed {self.seed_endpoint}"
                    + ("" if self.config.observer else " (the first peer started)"))
+
+    def _open_network(self) -> None:
+        """Routers and the link relay (config.routers, config.link_*), tracked like the peers."""
+        c = self.config
+        if c.routers > 0:
+            self.routers = start_routers(c.routers, self.peers_dir)
+            for r in self.routers:
+                processes.register(r.proc)
+            self.seed_endpoint = self.routers[0].endpoint
+            self.event("routers", detail=", ".join(r.endpoint for r in self.routers))
+            link = self.link
+            if link.active():
+                self.relay = start_relay([r.endpoint for r in self.routers], link, self.peers_dir)
+                processes.register(self.relay.proc)
+                self.event("link", detail=f"{link.describe()}: relay "
+                           + ", ".join(f"{v} -> {k}" for k, v in self.relay.endpoints.items()))
+        elif self.link.active():
+            raise ScenarioError("link delay/loss stand between phones and routers: it needs routers > 0")
 
     def close(self) -> None:
         """Stop every process (SIGCONT + SIGTERM at once, SIGKILL after the grace), close the observer."""
@@ -232,6 +265,12 @@ class Scenario:
             if self._observer is not None:
                 self._observer.close()
                 self._observer = None
+            if self.relay is not None:
+                self.relay.stop()
+                processes.forget(self.relay.proc)
+            stop_routers(self.routers)
+            for r in self.routers:
+                processes.forget(r.proc)
 
     def now(self) -> float:
         """Seconds since the scenario started."""
@@ -287,18 +326,31 @@ class Scenario:
             extra += ["--guidance", f"max_steps={c.guidance_max_steps}"]
         return extra
 
-    def _links(self, peer_id: str) -> tuple[list[str], list[str]]:
-        """(listen, connect) endpoints of a peer: the seed's own for the first peer without an
-        observer (again when it restarts), else any free port and the seed."""
+    @property
+    def link(self) -> LinkConfig:
+        """The venue Wi-Fi between client peers and routers (config.link_*)."""
+        c = self.config
+        return LinkConfig(c.link_delay_ms, c.link_loss, c.link_stall_ms, c.seed)
+
+    def _links(self, peer_id: str) -> tuple[str, list[str], list[str]]:
+        """(Zenoh mode, listen, connect) of a peer. With routers: a client of router i % N (i: the
+        order in which peer ids first joined; the same router again on a restart), through the link
+        relay when there is one. Else the seed's own endpoint for the first peer without an observer
+        (again when it restarts), else any free port and the seed."""
+        if self.routers:
+            k = self.router_of.setdefault(peer_id, len(self.router_of) % len(self.routers))
+            ep = self.routers[k].endpoint
+            return "client", [], [self.relay.endpoints[ep] if self.relay is not None else ep]
         if not self.config.observer and self._seed_owner in (None, peer_id):
             self._seed_owner = peer_id
-            return [self.seed_endpoint], []
-        return ["tcp/127.0.0.1:0"], [self.seed_endpoint]
+            return "peer", [self.seed_endpoint], []
+        return "peer", ["tcp/127.0.0.1:0"], [self.seed_endpoint]
 
     def _launch(self, spec: PeerSpec) -> PeerProcess:
-        listen, connect = self._links(spec.peer_id)
+        mode, listen, connect = self._links(spec.peer_id)
         p = start_peer(self.session, self.secret, spec.peer_id, self.peers_dir, spec.source_args,
-                       listen=listen, connect=connect, extra_args=self._extra_args(), verbose=self.config.verbose)
+                       listen=listen, connect=connect, mode=mode, extra_args=self._extra_args(),
+                       verbose=self.config.verbose)
         processes.register(p.proc)
         return p
 
@@ -309,8 +361,8 @@ class Scenario:
         if peer_id in self.procs or peer_id in self.locals:
             raise ScenarioError(f"peer {peer_id} is already in the scenario")
         path = self.peers_dir / f"{peer_id}.sqlite" if db is None else db
-        listen, connect = self._links(peer_id)
-        peer = Peer(self.session, self.secret, peer_id, db=path, zconf=make_config("peer", listen, connect),
+        mode, listen, connect = self._links(peer_id)
+        peer = Peer(self.session, self.secret, peer_id, db=path, zconf=make_config(mode, listen, connect),
                     **peer_args)
         peer.open()
         self.locals[peer_id] = LocalPeer(peer_id, peer, None if str(path) == ":memory:" else Path(path))
@@ -682,6 +734,9 @@ class Scenario:
             "ingest_errors": sum((st.get("counters") or {}).get("ingest_errors", 0) for st in sts),
             "hostile_sent": sum(h.get("sent", 0) for h in self._hostile_counts().values()),
             "duration_s": round(self.now(), 2),
+            "routers": len(self.routers),
+            "link": asdict(self.link) if self.routers and self.link.active() else None,
+            "link_stats": self.relay.stats() if self.relay is not None else None,
             "per_responder": answers,
         }
         return r
