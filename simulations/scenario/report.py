@@ -7,7 +7,8 @@ from typing import Any
 
 FIGURES = ("peers", "photos", "looks", "responders", "answers", "claimed", "judged", "successes", "false_claims",
            "complete_s", "agree", "agree_s", "first_update_median_s", "first_update_worst_s", "look_s",
-           "peak_rss_mb_median", "peak_rss_mb_max", "hostile_sent", "rejected", "ingest_errors", "duration_s")
+           "peak_rss_mb_median", "peak_rss_mb_max", "hostile_sent", "rejected", "ingest_errors", "routers", "link",
+           "duration_s")
 
 
 def _fmt(v: Any) -> str:
