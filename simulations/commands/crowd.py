@@ -94,6 +94,8 @@ def run(args: argparse.Namespace) -> int:
         for photo_set in ("lund-door", "herz-jesus-p25"):  # FileNotFoundError: a one-line error, exit 1
             data_dir(args.data, photo_set)
     else:
+        if args.data is not None:
+            raise ValueError(f"--data is where the real photo sets are, for --scene real (not --scene {scene})")
         from simulations.world import SCENES
 
         if scene not in SCENES:

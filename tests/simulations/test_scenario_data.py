@@ -44,10 +44,15 @@ def test_crowd_without_the_photo_sets_is_a_one_line_error(tmp_path, monkeypatch,
     from peer.cli import main
 
     monkeypatch.delenv(DATA_ENV, raising=False)
-    assert main(["crowd", "--data", str(tmp_path / "none")]) == 1
+    # the photo-folder crowd (--scene real) needs the real sets; the default world crowd does not read --data
+    assert main(["crowd", "--scene", "real", "--data", str(tmp_path / "none")]) == 1
     assert capsys.readouterr().err.strip().splitlines() == [
         f"havealook crowd: error: photo set 'lund-door' not found; looked in {tmp_path / 'none'} (--data): "
         f"give --data DIR or set ${DATA_ENV}"]
+    # --data with a world scene (the default) is refused in one line, before any peer starts
+    assert main(["crowd", "--data", str(tmp_path / "none")]) != 0
+    assert capsys.readouterr().err.strip().splitlines() == [
+        "havealook crowd: error: --data is where the real photo sets are, for --scene real (not --scene urban3)"]
 
 
 def test_in_process_peers_join_and_refuse_process_faults(tmp_path) -> None:
