@@ -69,13 +69,27 @@ class PhoneMember:
         w = self.peer.wire
         assert w is not None, "the gateway's peer is not open"
         s, me = self.session, self.phone_id
-        self._decls.append(w.z.declare_queryable(keys.features_all(s, me), lambda q: w.reply(q, self._matching(q, 0))))
-        self._decls.append(w.z.declare_queryable(keys.photos(s, me), lambda q: w.reply(q, self._matching(q, 1))))
+        self._decls.append(self._queryable(keys.features_all(s, me), lambda q: w.reply(q, self._matching(q, 0))))
+        self._decls.append(self._queryable(keys.photos(s, me), lambda q: w.reply(q, self._matching(q, 1))))
         self._decls.append(
-            w.z.declare_queryable(keys.info(s, me), lambda q: w.reply(q, [(keys.info(s, me), w.seal(self.info()))]))
+            self._queryable(keys.info(s, me), lambda q: w.reply(q, [(keys.info(s, me), w.seal(self.info()))]))
         )
         self._decls.append(w.z.liveliness().declare_token(keys.peer_token(s, me)))
         log.info("phone %s joined session %s", me, s)
+
+    def _queryable(self, keyexpr: str, callback: Any) -> Any:
+        """A queryable of this member whose callback sees verified queries only, as a Peer's
+        (Wire.verify_query: a sealed, fresh, unseen Query of a member naming the key expression;
+        anything else is dropped unanswered, counted and logged). Declared here, not with
+        Wire.queryable, so that it is undeclared when the phone leaves, not kept until the gateway closes."""
+        w = self.peer.wire
+        assert w is not None, "the gateway's peer is not open"
+
+        def guarded(query: Any) -> None:
+            if w.verify_query(query):
+                callback(query)
+
+        return w.z.declare_queryable(keyexpr, guarded)
 
     def close(self) -> None:
         for d in self._decls:

@@ -330,3 +330,52 @@ def test_phones_that_do_not_accept_a_look_answer_not_accepted(tmp_path, caplog) 
     finally:
         alice.close()
         gw.stop()
+
+
+def test_phone_queryables_answer_verified_queries_only(gateway) -> None:
+    """A phone member's queryables (its photos, features, info; served by the gateway) answer an
+    outsider's get (no payload, a Query sealed with a guessed secret's key, a member's Query naming
+    another key) with nothing, and a member's sealed Query naming what it asks with the photo."""
+    from _net_util import raw_session
+
+    from protocol import PhotoPublished, Query, Sealer, decode, keys, open_envelope, session_key
+
+    jpeg = _textured(4)
+
+    async def go():
+        async with aiohttp.ClientSession() as s:
+            ws, pid = await _phone(s, gateway)
+            await ws.send_bytes(b"S" + jpeg)
+            snapped = json.loads((await ws.receive(timeout=60)).data)
+            z = raw_session(gateway.endpoint)
+
+            def get(selector: str, payload: bytes | None) -> list[bytes]:
+                return [r.ok.payload.to_bytes() for r in z.get(selector, payload=payload, timeout=3.0)
+                        if r.ok is not None]
+
+            rejected0 = gateway.peer.counters.copy()["rejected_queries"]
+            try:
+                sel = f"havealook/{SESSION}/photo/{pid}/**"
+                key = session_key(SESSION, SECRET)
+                ok: list[bytes] = []
+                end = time.monotonic() + 20
+                while not ok and time.monotonic() < end:  # until the route to the phone's queryable is up
+                    ok = await asyncio.to_thread(get, sel, Sealer().seal(key, Query(sel)))
+                refused = []
+                for ask in (sel, f"havealook/{SESSION}/features/{pid}/**", f"havealook/{SESSION}/info/{pid}"):
+                    for payload in (None, Sealer().seal(session_key(SESSION, "guess"), Query(ask)),
+                                    Sealer().seal(key, Query(f"havealook/{SESSION}/info/nobody"))):
+                        refused += await asyncio.to_thread(get, ask, payload)
+            finally:
+                z.close()
+            await ws.close()
+            return snapped, refused, ok, key, rejected0
+
+    snapped, refused, ok, key, rejected0 = asyncio.run(go())
+    assert snapped["type"] == "snapped"
+    assert sum(map(len, refused)) == 0
+    assert gateway.peer.counters.copy()["rejected_queries"] >= rejected0 + 9
+    assert len(ok) == 1
+    msg = decode(open_envelope(key, ok[0]).body)
+    assert isinstance(msg, PhotoPublished) and msg.jpeg == jpeg
+    assert keys.global_photo_id(msg.peer_id, msg.photo_id) == snapped["gid"]
