@@ -29,6 +29,7 @@ from peer.config import TrackerConfig
 from peer.geometry.homography import find_homography, normalize_homography, reprojection_errors
 
 _DEFAULT = TrackerConfig()  # frozen, shared default
+_EYE = np.eye(3)
 
 
 def _kabsch(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -89,7 +90,8 @@ class FrameTracker:
         if not ok or frame.shape[0] < 16 or frame.shape[1] < 16:
             raise ValueError(f"a frame must be (H, W) or (H, W, 3) uint8, at least 16 px, got "
                              f"{frame.shape} {frame.dtype}")
-        if hasattr(self, "width") and frame.shape[:2] != (self.height, self.width):
+        if hasattr(self, "width") and frame.shape[:2] != (self.height, self.width) and not (
+                frame.ndim == 2 and frame.shape == (self._work_size[1], self._work_size[0])):
             raise ValueError(f"frame size {frame.shape[1]}x{frame.shape[0]} differs from the reference "
                              f"{self.width}x{self.height}")
         return frame
@@ -260,8 +262,18 @@ class FrameTracker:
 
     # --- API ----------------------------------------------------------------------------------
 
+    @property
+    def work_size(self) -> tuple[int, int]:
+        """(width, height) px of the grey frames the tracker works on (TrackerConfig.work_width)."""
+        return self._work_size
+
     def update(self, frame: np.ndarray) -> np.ndarray | None:
-        """H (3, 3) mapping reference pixels to this frame's pixels (full size, det 1), or None if lost."""
+        """H (3, 3) mapping reference pixels to this frame's pixels (full size, det 1), or None if lost.
+
+        frame: a full-size frame as the reference, or the same view already grey at ``work_size``
+        ((h, w) uint8, downscaled as cv2.resize INTER_AREA or a JPEG decoded at a reduced scale
+        would: pixel centres (x + 0.5) s - 0.5), which skips the conversion and the downscale.
+        """
         grey = self._prepare(self._check(frame))
         self.frames += 1
         c = self.config
@@ -269,7 +281,7 @@ class FrameTracker:
         guesses = []
         if len(self._key_pts) >= c.min_inliers:
             # initial guesses: the last frame's motion repeated (steady pans), then no motion
-            if not np.allclose(self._H_vel, np.eye(3), atol=1e-9):
+            if np.abs(self._H_vel - _EYE).max() > 1e-9:
                 guesses.append(cv2.perspectiveTransform(
                     self._key_pts[None], self._H_vel @ self._H_key_cur)[0].astype(np.float32))
             guesses.append(self._cur_pts)

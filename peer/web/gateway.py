@@ -57,6 +57,7 @@ from peer.net.node import Peer
 from peer.sources.base import ImageSource
 from peer.web.cert import server_context
 from peer.web.config import WebConfig
+from peer.web.frames import BadFrame, check_jpeg_start, decode_jpeg
 from peer.web.phone import PhoneGuidance, PhoneMember
 from peer.web.steps import StepScheduler
 from peer.web.token import join_token, token_ok
@@ -67,27 +68,6 @@ log = logging.getLogger("havealook.web")
 STATIC = Path(__file__).parent / "static"
 SNAP, LOOK, FRAME, UPLOAD = b"S", b"L", b"F", b"U"
 DEFAULT_NET, DEFAULT_GUIDANCE, DEFAULT_WEB = NetworkConfig(), GuidanceConfig(), WebConfig()  # frozen
-
-
-class BadFrame(ValueError):
-    """A frame or snap that is not a JPEG of an acceptable size."""
-
-
-def check_jpeg_start(data: bytes) -> None:
-    """BadFrame unless the bytes start as a JPEG does (cheap: on the event loop, before decoding)."""
-    if len(data) < 4 or data[:2] != b"\xff\xd8":
-        raise BadFrame("not a JPEG")
-
-
-def decode_jpeg(data: bytes, max_px: int) -> np.ndarray:
-    """(H, W, 3) uint8 BGR of JPEG bytes; BadFrame when they are not a JPEG or too large."""
-    check_jpeg_start(data)
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
-    if img is None:
-        raise BadFrame("JPEG does not decode")
-    if max(img.shape[:2]) > max_px:
-        raise BadFrame(f"frame {img.shape[1]}x{img.shape[0]} larger than {max_px} px")
-    return img
 
 
 def decode_upload(data: bytes, max_px: int, max_upload_px: int) -> tuple[np.ndarray, np.ndarray | None]:
@@ -118,10 +98,11 @@ def decode_upload(data: bytes, max_px: int, max_upload_px: int) -> tuple[np.ndar
 
 def _answer_frame(g: PhoneGuidance, data: bytes, max_px: int) -> dict[str, Any]:
     """Frame worker: the overlay primitives of one guidance frame (JPEG bytes, decoded here, off the
-    event loop), with "compute_ms": the time in the worker (decode and tracker; a guidance step, when
-    one is due, runs on the StepScheduler, not here). BadFrame when the bytes are not a usable JPEG."""
+    event loop: PhoneGuidance.on_jpeg), with "compute_ms": the time in the worker (decode and tracker;
+    a guidance step, when one is due, runs on the StepScheduler, not here). BadFrame when the bytes
+    are not a usable JPEG."""
     t0 = time.perf_counter()
-    prim = g.on_frame(decode_jpeg(data, max_px))
+    prim = g.on_jpeg(data, max_px)
     prim["compute_ms"] = round((time.perf_counter() - t0) * 1000, 2)
     return prim
 

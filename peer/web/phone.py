@@ -37,6 +37,7 @@ from peer.net.photos import encode_jpeg, features_message
 from peer.net.responder import ACCEPTED, Responder
 from peer.web.config import WebConfig
 from peer.web.focal import FocalEstimate, focal_from_rotations
+from peer.web.frames import decode_grey_for, decode_jpeg
 from peer.web.overlay import primitives
 from peer.web.steps import StepScheduler
 from protocol import GuidanceDone, GuidanceUpdate, LookRequest, PeerInfo, PhotoPublished, keys
@@ -224,6 +225,25 @@ class PhoneGuidance:
 
     # --- frame worker ------------------------------------------------------------------------
 
+    def on_jpeg(self, data: bytes, max_px: int) -> dict[str, Any]:
+        """``on_frame`` of a JPEG frame (frame worker). While the preview tracker follows a step's view,
+        the JPEG is decoded straight to the tracker's small grey frame (peer.web.frames.decode_grey_for:
+        ~0.4x the full decode, no colour conversion, no downscale); a step due is given the JPEG, and
+        the step worker decodes it in full. The first frame, a frame of another size (the phone turned)
+        and frames after the end are decoded in full. BadFrame when the bytes are no usable JPEG."""
+        with self._lock:
+            ref = self._ref
+        size = self.size
+        if ref is not None and size is not None and self.outcome is None:
+            grey = decode_grey_for(data, size, ref[1].work_size)
+            if grey is not None:
+                self.frames += 1
+                if self._cancelled(self.req.request_id):
+                    self._finish("cancelled")
+                    return self._ended(*size)
+                return self._follow(ref, grey, size, data, max_px)
+        return self.on_frame(decode_jpeg(data, max_px))
+
     def on_frame(self, frame: np.ndarray) -> dict[str, Any]:
         """Overlay primitives (peer.web.overlay) for this frame (H, W, 3) uint8 BGR, with "stepping":
         whether a guidance step waits or runs for this phone. Asks for a step when one is due."""
@@ -231,9 +251,8 @@ class PhoneGuidance:
         self.frames += 1
         if self.outcome is None and self._cancelled(self.req.request_id):
             self._finish("cancelled")
-        outcome = self.outcome
-        if outcome is not None:
-            return dict(primitives(self.last_state, self.K, w, h, outcome), stepping=False, outcome=outcome)
+        if self.outcome is not None:
+            return self._ended(w, h)
         with self._lock:
             ref = self._ref
         if ref is None or self.size != (w, h):  # first frame, or the phone turned portrait/landscape
@@ -242,8 +261,20 @@ class PhoneGuidance:
             self._ask(frame)
             return dict(primitives(None, default_K(w, h, self.config.default_hfov_deg), w, h, None), stepping=True,
                         outcome=None)
+        return self._follow(ref, frame, (w, h), frame, 0)
+
+    def _ended(self, w: int, h: int) -> dict[str, Any]:
+        outcome = self.outcome
+        return dict(primitives(self.last_state, self.K, w, h, outcome), stepping=False, outcome=outcome)
+
+    def _follow(self, ref: tuple[OverlayState, FrameTracker, float, bool], view: np.ndarray, size: tuple[int, int],
+                step_input: np.ndarray | bytes, max_px: int) -> dict[str, Any]:
+        """The overlay of a frame the tracker follows: ``view`` is the full frame or its grey at the
+        tracker's work size; ``step_input`` what a step due is given (the frame, or its JPEG bytes,
+        decoded in full up to max_px by the step worker)."""
+        w, h = size
         state0, tracker, t_step, was_in_view = ref
-        H = tracker.update(frame)
+        H = tracker.update(view)
         if H is not None:
             with self._lock:
                 if self._ref is ref:
@@ -251,7 +282,11 @@ class PhoneGuidance:
         state = state_in_frame(state0, H, (w, h))
         self.last_state = state
         if self.step_due(state, H, time.monotonic() - t_step, was_in_view):
-            self._ask(frame)  # a waiting step of this phone takes this newer frame instead
+            # a waiting step of this phone takes this newer frame instead
+            if isinstance(step_input, bytes):
+                self._steps.request(self.key, step_input, lambda data: self._step(decode_jpeg(data, max_px)))
+            else:
+                self._ask(step_input)
         # one read of the outcome for the drawing and the message: the step worker may end the
         # guidance meanwhile, and an overlay that ends it must show how (done), not the frame's state
         outcome = self.outcome

@@ -27,7 +27,7 @@ import numpy as np
 
 log = logging.getLogger("havealook.web")
 
-StepFn = Callable[[np.ndarray], None]
+StepFn = Callable[[Any], None]  # called with the frame given to request (an image or its JPEG bytes)
 
 
 @dataclass
@@ -47,7 +47,7 @@ class StepScheduler:
         if workers < 1:
             raise ValueError(f"step workers must be >= 1, got {workers}")
         self._cond = threading.Condition()
-        self._waiting: OrderedDict[Any, tuple[np.ndarray, StepFn, float]] = OrderedDict()  # key -> (frame, fn, t)
+        self._waiting: OrderedDict[Any, tuple[Any, StepFn, float]] = OrderedDict()  # key -> (frame, fn, t)
         self._running: set[Any] = set()
         self._closed = False
         self.stats = StepStats()
@@ -55,7 +55,7 @@ class StepScheduler:
         for t in self._threads:
             t.start()
 
-    def request(self, key: Any, frame: np.ndarray, fn: StepFn) -> bool:
+    def request(self, key: Any, frame: Any, fn: StepFn) -> bool:
         """Ask for ``fn(frame)`` to run on a step worker for phone ``key``; whether it is (now) waiting.
         While a step of ``key`` waits, its frame is replaced by this one (its place in the queue kept);
         while one runs, nothing is asked (that step's result decides whether another is due)."""
@@ -103,7 +103,7 @@ class StepScheduler:
         for t in self._threads:
             t.join(timeout_s)
 
-    def _next(self) -> tuple[Any, np.ndarray, StepFn, float] | None:
+    def _next(self) -> tuple[Any, Any, StepFn, float] | None:
         """Under the lock: the oldest waiting phone's step (a key never waits while it runs)."""
         if not self._waiting:
             return None
