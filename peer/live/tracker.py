@@ -267,12 +267,15 @@ class FrameTracker:
         """(width, height) px of the grey frames the tracker works on (TrackerConfig.work_width)."""
         return self._work_size
 
-    def update(self, frame: np.ndarray) -> np.ndarray | None:
+    def update(self, frame: np.ndarray, guess: np.ndarray | None = None) -> np.ndarray | None:
         """H (3, 3) mapping reference pixels to this frame's pixels (full size, det 1), or None if lost.
 
         frame: a full-size frame as the reference, or the same view already grey at ``work_size``
         ((h, w) uint8, downscaled as cv2.resize INTER_AREA or a JPEG decoded at a reduced scale
         would: pixel centres (x + 0.5) s - 0.5), which skips the conversion and the downscale.
+        guess: an optional prediction of that H (3, 3), full px (e.g. from the phone's rotation
+        sensor: K R K^-1); it is tried first as KLT's starting point (a fast turn then stays tracked),
+        and only the image decides the H returned.
         """
         grey = self._prepare(self._check(frame))
         self.frames += 1
@@ -285,6 +288,9 @@ class FrameTracker:
                 guesses.append(cv2.perspectiveTransform(
                     self._key_pts[None], self._H_vel @ self._H_key_cur)[0].astype(np.float32))
             guesses.append(self._cur_pts)
+            if guess is not None:
+                H_kc_guess = self._S @ np.asarray(guess, float) @ self._S_inv @ np.linalg.inv(self._H_ref_key)
+                guesses.insert(0, cv2.perspectiveTransform(self._key_pts[None], H_kc_guess)[0].astype(np.float32))
         for init in guesses:
             nxt, ok = self._track(grey, init, self._key_pts)
             if ok.sum() >= c.min_inliers:

@@ -45,6 +45,11 @@ class WebConfig:
     preview_min_distance: int = 6  # corner_min_distance at that width
     preview_redetect_below: int = 130
     preview_lk_window: int = 11
+    # the phone's rotation (DeviceOrientation, sent with each frame): seeds the preview tracker and
+    # carries the overlay while it is lost; ignored for a guidance once it disagrees with the image
+    # by more than orientation_max_disagree_deg on orientation_distrust_after frames in a row
+    orientation_max_disagree_deg: float = 4.0
+    orientation_distrust_after: int = 8
     max_guidance_steps: int = 12  # captures per look before the phone gives up ("budget")
     thumb_width: int = 240  # px of the thumbnails the page shows
     snap_jpeg_quality: int = 90

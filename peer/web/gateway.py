@@ -14,7 +14,9 @@ Routes (every one needs ``?t=<join token>``; without it: 403 and a one-line reas
 - ``GET /ws``: the phone's WebSocket (a member of the session while it is open).
 
 The phone's WebSocket: binary messages are one tag byte and a JPEG (``S`` snap, ``L`` snap and
-ask "have a look at what I see", ``F`` a guidance frame, ``U`` a photo file shared from the page's
+ask "have a look at what I see", ``F`` a guidance frame, ``R`` a guidance frame with the phone's
+rotation: 4 little-endian float32 alpha, beta, gamma, screen angle in degrees (DeviceOrientation,
+peer.web.orientation) before the JPEG, ``U`` a photo file shared from the page's
 file input: its EXIF focal length gives K, and it is downscaled to max_frame_px); text messages are JSON
 ({"type": "accept", "request_id"}, {"type": "stop"}). The gateway answers in JSON text:
 welcome, snapped, look (an incoming look with its thumbnail URL), overlay (one per frame: the
@@ -39,6 +41,7 @@ import json
 import logging
 import os
 import secrets
+import struct
 import tempfile
 import threading
 import time
@@ -58,6 +61,7 @@ from peer.sources.base import ImageSource
 from peer.web.cert import server_context
 from peer.web.config import WebConfig
 from peer.web.frames import BadFrame, check_jpeg_start, decode_jpeg
+from peer.web.orientation import check_orientation
 from peer.web.phone import PhoneGuidance, PhoneMember
 from peer.web.steps import StepScheduler
 from peer.web.token import join_token, token_ok
@@ -66,7 +70,8 @@ from protocol import Cancelled, GuidanceDone, GuidanceUpdate, LookRequest, Proto
 log = logging.getLogger("havealook.web")
 
 STATIC = Path(__file__).parent / "static"
-SNAP, LOOK, FRAME, UPLOAD = b"S", b"L", b"F", b"U"
+SNAP, LOOK, FRAME, UPLOAD, ROTATED = b"S", b"L", b"F", b"U", b"R"
+ORIENTATION = struct.Struct("<4f")  # alpha, beta, gamma, screen angle (degrees) before an R frame's JPEG
 DEFAULT_NET, DEFAULT_GUIDANCE, DEFAULT_WEB = NetworkConfig(), GuidanceConfig(), WebConfig()  # frozen
 
 
@@ -96,13 +101,14 @@ def decode_upload(data: bytes, max_px: int, max_upload_px: int) -> tuple[np.ndar
     return img, K
 
 
-def _answer_frame(g: PhoneGuidance, data: bytes, max_px: int) -> dict[str, Any]:
+def _answer_frame(g: PhoneGuidance, data: bytes, max_px: int,
+                  orientation: tuple[float, ...] | None = None) -> dict[str, Any]:
     """Frame worker: the overlay primitives of one guidance frame (JPEG bytes, decoded here, off the
     event loop: PhoneGuidance.on_jpeg), with "compute_ms": the time in the worker (decode and tracker;
     a guidance step, when one is due, runs on the StepScheduler, not here). BadFrame when the bytes
     are not a usable JPEG."""
     t0 = time.perf_counter()
-    prim = g.on_jpeg(data, max_px)
+    prim = g.on_jpeg(data, max_px, orientation)
     prim["compute_ms"] = round((time.perf_counter() - t0) * 1000, 2)
     return prim
 
@@ -447,6 +453,16 @@ class Gateway:
     async def _on_binary(self, ph: _Phone, data: bytes) -> None:
         tag, body = data[:1], data[1:]
         loop = asyncio.get_running_loop()
+        orientation = None
+        if tag == ROTATED:  # a guidance frame with the phone's rotation when it was taken
+            try:
+                if len(body) < ORIENTATION.size:
+                    raise ValueError("no orientation before the JPEG")
+                orientation = check_orientation(ORIENTATION.unpack(body[:ORIENTATION.size]))
+            except ValueError as exc:
+                await self._bad_frame(ph, tag, BadFrame(str(exc)))
+                return
+            tag, body = FRAME, body[ORIENTATION.size:]
         try:
             check_jpeg_start(body)
         except BadFrame as exc:
@@ -481,7 +497,8 @@ class Gateway:
             g = ph.guidance
             t0 = time.perf_counter()
             try:
-                prim = await loop.run_in_executor(self._pool, _answer_frame, g, body, self.config.max_frame_px)
+                prim = await loop.run_in_executor(self._pool, _answer_frame, g, body, self.config.max_frame_px,
+                                                  orientation)
             except BadFrame as exc:
                 await self._bad_frame(ph, tag, exc)
                 return

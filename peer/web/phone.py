@@ -38,6 +38,7 @@ from peer.net.responder import ACCEPTED, Responder
 from peer.web.config import WebConfig
 from peer.web.focal import FocalEstimate, focal_from_rotations
 from peer.web.frames import decode_grey_for, decode_jpeg
+from peer.web.orientation import camera_to_earth, predicted_homography
 from peer.web.overlay import primitives
 from peer.web.steps import StepScheduler
 from protocol import GuidanceDone, GuidanceUpdate, LookRequest, PeerInfo, PhotoPublished, keys
@@ -208,11 +209,17 @@ class PhoneGuidance:
         self.last_state: OverlayState | None = None
         self.frames = 0
         self._lock = threading.Lock()  # guards the fields below (frame worker, step worker, loop)
-        self._ref: tuple[OverlayState, FrameTracker, float, bool] | None = None  # last step: state, tracker, t, in view
+        # last step: state, tracker, t, in view, its camera -> earth rotation from the phone's sensor (or None)
+        self._ref: tuple[OverlayState, FrameTracker, float, bool, np.ndarray | None] | None = None
         self._last_H: np.ndarray | None = None  # preview homography last step's view -> latest frame
         self._focal_Hs: list[np.ndarray] = []  # one per step: the turn of the preview since the step before
         self.focal_estimate: FocalEstimate | None = None
         self._finished = False
+        # the phone's rotation sensor (frames sent with DeviceOrientation, peer.web.orientation)
+        self.orientation_frames = 0  # frames that came with the phone's rotation
+        self.orientation_carried = 0  # frames the tracker lost, drawn with the rotation's homography instead
+        self.orientation_ok = True  # False once the sensor disagreed with the image too often (then ignored)
+        self._orient_disagree = 0  # consecutive frames where it disagreed
 
     @property
     def key(self) -> str:
@@ -225,12 +232,14 @@ class PhoneGuidance:
 
     # --- frame worker ------------------------------------------------------------------------
 
-    def on_jpeg(self, data: bytes, max_px: int) -> dict[str, Any]:
+    def on_jpeg(self, data: bytes, max_px: int, orientation: tuple[float, ...] | None = None) -> dict[str, Any]:
         """``on_frame`` of a JPEG frame (frame worker). While the preview tracker follows a step's view,
         the JPEG is decoded straight to the tracker's small grey frame (peer.web.frames.decode_grey_for:
         ~0.4x the full decode, no colour conversion, no downscale); a step due is given the JPEG, and
         the step worker decodes it in full. The first frame, a frame of another size (the phone turned)
-        and frames after the end are decoded in full. BadFrame when the bytes are no usable JPEG."""
+        and frames after the end are decoded in full. BadFrame when the bytes are no usable JPEG.
+        orientation: the phone's (alpha, beta, gamma, screen angle) degrees when the frame was taken
+        (peer.web.orientation), or None."""
         with self._lock:
             ref = self._ref
         size = self.size
@@ -241,12 +250,13 @@ class PhoneGuidance:
                 if self._cancelled(self.req.request_id):
                     self._finish("cancelled")
                     return self._ended(*size)
-                return self._follow(ref, grey, size, data, max_px)
-        return self.on_frame(decode_jpeg(data, max_px))
+                return self._follow(ref, grey, size, data, max_px, orientation)
+        return self.on_frame(decode_jpeg(data, max_px), orientation)
 
-    def on_frame(self, frame: np.ndarray) -> dict[str, Any]:
+    def on_frame(self, frame: np.ndarray, orientation: tuple[float, ...] | None = None) -> dict[str, Any]:
         """Overlay primitives (peer.web.overlay) for this frame (H, W, 3) uint8 BGR, with "stepping":
-        whether a guidance step waits or runs for this phone. Asks for a step when one is due."""
+        whether a guidance step waits or runs for this phone. Asks for a step when one is due.
+        orientation: as in ``on_jpeg``."""
         h, w = frame.shape[:2]
         self.frames += 1
         if self.outcome is None and self._cancelled(self.req.request_id):
@@ -258,39 +268,80 @@ class PhoneGuidance:
         if ref is None or self.size != (w, h):  # first frame, or the phone turned portrait/landscape
             if ref is not None:
                 log.info("phone %s: frames now %dx%d, guidance starts again", self.member.phone_id, w, h)
-            self._ask(frame)
+            self._ask(frame, self._rotation(orientation))
             return dict(primitives(None, default_K(w, h, self.config.default_hfov_deg), w, h, None), stepping=True,
-                        outcome=None)
-        return self._follow(ref, frame, (w, h), frame, 0)
+                        outcome=None, orientation=self._orientation_status(orientation))
+        return self._follow(ref, frame, (w, h), frame, 0, orientation)
 
     def _ended(self, w: int, h: int) -> dict[str, Any]:
         outcome = self.outcome
         return dict(primitives(self.last_state, self.K, w, h, outcome), stepping=False, outcome=outcome)
 
-    def _follow(self, ref: tuple[OverlayState, FrameTracker, float, bool], view: np.ndarray, size: tuple[int, int],
-                step_input: np.ndarray | bytes, max_px: int) -> dict[str, Any]:
+    def _rotation(self, orientation: tuple[float, ...] | None) -> np.ndarray | None:
+        """The camera -> earth rotation (3, 3) of a frame's orientation, None without one (or once
+        the sensor is no longer trusted)."""
+        if orientation is None:
+            return None
+        self.orientation_frames += 1
+        return camera_to_earth(*orientation[:4]) if self.orientation_ok else None
+
+    def _orientation_status(self, orientation: tuple[float, ...] | None) -> str | None:
+        """What the overlay says about the phone's rotation: None (not sent), "used" or "ignored"."""
+        return None if orientation is None else "used" if self.orientation_ok else "ignored"
+
+    def _follow(self, ref: tuple[OverlayState, FrameTracker, float, bool, np.ndarray | None], view: np.ndarray,
+                size: tuple[int, int], step_input: np.ndarray | bytes, max_px: int,
+                orientation: tuple[float, ...] | None = None) -> dict[str, Any]:
         """The overlay of a frame the tracker follows: ``view`` is the full frame or its grey at the
         tracker's work size; ``step_input`` what a step due is given (the frame, or its JPEG bytes,
-        decoded in full up to max_px by the step worker)."""
+        decoded in full up to max_px by the step worker). With the phone's rotation for this frame
+        and for the step's, the homography of the turn between them (K R K^-1) seeds the tracker,
+        and carries the overlay while the tracker has lost the view (a step is still asked then)."""
         w, h = size
-        state0, tracker, t_step, was_in_view = ref
-        H = tracker.update(view)
+        state0, tracker, t_step, was_in_view, R_ref = ref
+        Rwc = self._rotation(orientation)
+        guess = None
+        if Rwc is not None and R_ref is not None and self.K is not None:
+            guess = predicted_homography(self.K, R_ref, Rwc)
+        H = tracker.update(view, guess)
         if H is not None:
             with self._lock:
                 if self._ref is ref:
                     self._last_H = H
-        state = state_in_frame(state0, H, (w, h))
+        H_draw = H
+        if guess is not None and H is not None:
+            self._check_sensor(guess, H)
+        elif guess is not None:
+            H_draw = guess
+            self.orientation_carried += 1
+        state = state_in_frame(state0, H_draw, (w, h))
         self.last_state = state
         if self.step_due(state, H, time.monotonic() - t_step, was_in_view):
             # a waiting step of this phone takes this newer frame instead
             if isinstance(step_input, bytes):
-                self._steps.request(self.key, step_input, lambda data: self._step(decode_jpeg(data, max_px)))
+                self._steps.request(self.key, (step_input, Rwc),
+                                    lambda item: self._step(decode_jpeg(item[0], max_px), item[1]))
             else:
-                self._ask(step_input)
+                self._ask(step_input, Rwc)
         # one read of the outcome for the drawing and the message: the step worker may end the
         # guidance meanwhile, and an overlay that ends it must show how (done), not the frame's state
         outcome = self.outcome
-        return dict(primitives(state, self.K, w, h, outcome), stepping=self._steps.pending(self.key), outcome=outcome)
+        return dict(primitives(state, self.K, w, h, outcome), stepping=self._steps.pending(self.key), outcome=outcome,
+                    orientation=self._orientation_status(orientation))
+
+    def _check_sensor(self, guess: np.ndarray, H: np.ndarray) -> None:
+        """The rotation sensor against the image: a frame whose predicted turn differs from the
+        tracked one by more than orientation_max_disagree_deg counts; orientation_distrust_after
+        such frames in a row and the sensor is ignored for this guidance (one log line)."""
+        c = self.config
+        if turn_deg(np.linalg.inv(guess) @ H, self.K) <= c.orientation_max_disagree_deg:
+            self._orient_disagree = 0
+            return
+        self._orient_disagree += 1
+        if self._orient_disagree >= c.orientation_distrust_after and self.orientation_ok:
+            self.orientation_ok = False
+            log.info("phone %s: its rotation sensor disagrees with the camera (%d frames in a row): ignored",
+                     self.member.phone_id, self._orient_disagree)
 
     def step_due(self, state: OverlayState, H: np.ndarray | None, age_s: float, was_in_view: bool) -> bool:
         """Whether this frame should become the next guidance step (WebConfig step_* fields): never
@@ -311,18 +362,18 @@ class PhoneGuidance:
             return True
         return age_s >= c.step_max_age_s or turn_deg(H, self.K) >= c.step_turn_deg
 
-    def _ask(self, frame: np.ndarray) -> None:
-        self._steps.request(self.key, frame, self._step)
+    def _ask(self, frame: np.ndarray, Rwc: np.ndarray | None = None) -> None:
+        self._steps.request(self.key, (frame, Rwc), lambda item: self._step(*item))
 
     # --- step worker -------------------------------------------------------------------------
 
-    def _step(self, frame: np.ndarray) -> None:
+    def _step(self, frame: np.ndarray, Rwc: np.ndarray | None = None) -> None:
         """One guidance step from ``frame`` (the first sets the session up); streamed to the asker;
-        the preview tracker then starts from this frame."""
+        the preview tracker then starts from this frame (Rwc: its camera -> earth rotation, or None)."""
         if self.outcome is None:
-            self._take_step(frame)
+            self._take_step(frame, Rwc)
 
-    def _take_step(self, frame: np.ndarray) -> None:
+    def _take_step(self, frame: np.ndarray, Rwc: np.ndarray | None = None) -> None:
         h, w = frame.shape[:2]
         if self.session is None or self.size != (w, h):
             self.size = (w, h)
@@ -347,7 +398,7 @@ class PhoneGuidance:
         # no K: free homographies, so that the focal length can be refined from them (focal_from_rotations)
         tracker = FrameTracker(frame, self._tracker_config)
         with self._lock:
-            self._ref = (state, tracker, time.monotonic(), bool(in_view))
+            self._ref = (state, tracker, time.monotonic(), bool(in_view), Rwc)
             self._last_H = None
         self.last_state = state
         if s.done:

@@ -10,16 +10,62 @@ const canvas = document.getElementById("overlay");
 const hint = document.getElementById("hint");
 const grab = document.createElement("canvas");
 let ws = null, guiding = null, inFlight = false, lastOverlay = null, me = "";
+let orientation = null, orientationAsked = false;  // the phone's latest [alpha, beta, gamma] (deviceorientation)
 
 function url(path) { return path + (path.includes("?") ? "&" : "?") + "t=" + encodeURIComponent(token); }
 
 async function startCamera() {
   // window.haveALookStream: a test (or an embedding page) may give its own MediaStream
-  const stream = window.haveALookStream ||
-    await navigator.mediaDevices.getUserMedia({ video: { facingMode: { ideal: "environment" },
-                                                         width: { ideal: 1280 }, height: { ideal: 720 } }, audio: false });
+  let stream = window.haveALookStream;
+  if (!stream) {
+    if (!window.isSecureContext || !navigator.mediaDevices || !navigator.mediaDevices.getUserMedia) {
+      throw new Error("this page is not a secure context (https), so the browser gives it no camera: "
+                      + "open the https link and accept the gateway's certificate");
+    }
+    try {
+      stream = await navigator.mediaDevices.getUserMedia({ video: { facingMode: { ideal: "environment" },
+                                                                    width: { ideal: 1280 }, height: { ideal: 720 } }, audio: false });
+    } catch (e) {
+      const why = e && e.name === "NotAllowedError" ? "the camera was refused: allow it for this site in the browser's settings and reload"
+                : e && e.name === "NotFoundError" ? "no camera found" : (e && e.message) || String(e);
+      document.body.dataset.camera = "refused";
+      throw new Error(why);
+    }
+  }
   video.srcObject = stream;
+  document.body.dataset.camera = "yes";
   await video.play().catch(() => {});
+}
+
+// The phone's rotation, sent with each guidance frame: the gateway predicts the frame-to-frame
+// homography from it (K R K^-1) to seed its tracker and carry the overlay. iOS asks the user's
+// permission (DeviceOrientationEvent.requestPermission, only from a tap): asked on "Guide me".
+function onOrientation(e) {
+  if (e.alpha == null || e.beta == null || e.gamma == null) return;   // no sensor (desktop)
+  orientation = [e.alpha, e.beta, e.gamma];
+  document.body.dataset.orientation = "yes";
+}
+
+async function askOrientation() {
+  if (orientationAsked) return;
+  orientationAsked = true;
+  const D = window.DeviceOrientationEvent;
+  if (!D) { document.body.dataset.orientation = "unsupported"; return; }
+  if (typeof D.requestPermission === "function") {                    // iOS 13+
+    try {
+      if (await D.requestPermission() !== "granted") throw new Error("denied");
+    } catch (e) {
+      document.body.dataset.orientation = "refused";
+      hint.textContent = "motion sensors refused: guidance goes on from the camera alone";
+      return;
+    }
+  }
+  window.addEventListener("deviceorientation", onOrientation);
+}
+
+function screenAngle() {
+  const a = (screen.orientation && screen.orientation.angle) || window.orientation || 0;
+  return ((a % 360) + 360) % 360;
 }
 
 function frameJpeg(width, quality) {
@@ -68,7 +114,17 @@ async function sendFrame() {
   const blob = await frameJpeg(FRAME_WIDTH, FRAME_QUALITY);
   if (!blob) { setTimeout(sendFrame, 50); return; }
   inFlight = true;                 // one frame in flight: the next goes after its overlay
-  await sendTagged("F", blob);
+  if (orientation) await sendRotated(blob, orientation); else await sendTagged("F", blob);
+}
+
+async function sendRotated(blob, o) {  // "R", alpha beta gamma screen-angle as float32 LE, the JPEG
+  const body = new Uint8Array(await blob.arrayBuffer());
+  const msg = new Uint8Array(1 + 16 + body.length);
+  msg[0] = "R".charCodeAt(0);
+  const dv = new DataView(msg.buffer);
+  [o[0], o[1], o[2], screenAngle()].forEach((v, i) => dv.setFloat32(1 + 4 * i, v, true));
+  msg.set(body, 17);
+  ws.send(msg);
 }
 
 function endGuiding(outcome) {
@@ -82,7 +138,9 @@ function addLook(m) {
   li.innerHTML = '<img alt="what they see"><span></span><button class="accept" type="button">Guide me</button>';
   li.querySelector("img").src = m.thumb;
   li.querySelector("span").textContent = m.requester;
-  li.querySelector("button").onclick = () => ws.send(JSON.stringify({ type: "accept", request_id: m.request_id }));
+  li.querySelector("button").onclick = () => {        // a tap: iOS may ask for the motion sensors here
+    askOrientation().finally(() => ws.send(JSON.stringify({ type: "accept", request_id: m.request_id })));
+  };
   document.getElementById("look-list").prepend(li);
 }
 
@@ -110,7 +168,8 @@ function draw() {
   canvas.dataset.count = String(Number(canvas.dataset.count || 0) + 1);  // overlays drawn (tests wait on it)
   canvas.dataset.rotation = m.rotation_deg == null ? "" : m.rotation_deg.toFixed(1);
   canvas.dataset.overlay = JSON.stringify({ circle: m.circle, arrow: m.arrow, w: m.w, h: m.h, state: m.state,
-                                            rotation_deg: m.rotation_deg, final: m.final });
+                                            rotation_deg: m.rotation_deg, final: m.final,
+                                            orientation: m.orientation || null });
   hint.textContent = m.text + (m.rotation_deg != null && m.state !== "done" ? " - " + m.rotation_deg.toFixed(0) + " deg to go" : "");
   const sx = canvas.width / m.w, sy = canvas.height / m.h;
   const line = (l, colour) => {       // a x + b y + c = 0 clipped to the frame

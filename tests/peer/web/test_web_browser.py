@@ -23,6 +23,7 @@ from _browser_util import (
     CHROMIUM,
     jpeg_b64,
     require_browser,
+    sensor_angles,
     write_y4m,
 )
 
@@ -83,12 +84,17 @@ def _case(world, skip: int = 0, n_try: int = 80):
     return cases[skip]
 
 
-def _guide(sync_api, browser, gateway, python_peer, world, case, asker: str) -> dict:
+def _guide(sync_api, browser, gateway, python_peer, world, case, asker: str, *, orientation: bool = False,
+           max_turn_deg: float | None = None, seed: int = 0) -> dict:
     """One closed loop in the browser: a look at Alice's view of ``case`` asked by phone A ("phone")
     or by the Python peer ("python"); phone B accepts; a simulated user turns B's virtual camera
-    reading only B's overlay (data-state, circle, arrow). Returns {states, hint, progress, handle,
-    bob, start_centred} (``bob``: B's virtual camera at the end, for ground truth). HAVEALOOK_SCREENSHOT=FILE
-    keeps a screenshot of B's page during guidance."""
+    reading only B's overlay (data-state, circle, arrow), at most max_turn_deg per overlay it acts
+    on (default MAX_TURN_DEG). orientation: B's page also gets deviceorientation events of its
+    virtual camera's rotation (``sensor_angles``, 0.5 deg noise of ``seed``), in step with its frames.
+    Returns {states, hint, progress, handle, bob, start_centred, turns, errors, orientation}
+    (``bob``: B's virtual camera at the end, for ground truth; ``errors``: px at 640 between each
+    overlay's circle and the target's true projection in the frame it was drawn for; ``orientation``:
+    the overlays' orientation field). HAVEALOOK_SCREENSHOT=FILE keeps a screenshot of B's page during guidance."""
     from peer.geometry.camera import Camera
     from peer.live.overlay import in_centre_region
     from peer.web.phone import default_K
@@ -97,6 +103,8 @@ def _guide(sync_api, browser, gateway, python_peer, world, case, asker: str) -> 
     from simulations.user import rodrigues, turn_along_direction, turn_towards_pixel
 
     K = default_K(W, H, gateway.config.default_hfov_deg)  # the phone's camera is what the gateway assumes
+    max_turn = MAX_TURN_DEG if max_turn_deg is None else max_turn_deg
+    rng = np.random.default_rng(seed)
     alice = Camera(K, case.alice.R, case.alice.t, W, H)
     bob = RotatingCamera(world, Camera(K, case.bob.R, case.bob.t, W, H), index=20_000)
     start_centred = bool(target_centred(bob.camera, case.target))
@@ -122,8 +130,13 @@ def _guide(sync_api, browser, gateway, python_peer, world, case, asker: str) -> 
     pb.wait_for_selector("#look-list li button", timeout=60_000)
     pb.click("#look-list li button")
     pb.wait_for_selector("#stop:not([hidden])", timeout=20_000)  # guiding
+    if orientation:
+        pb.evaluate("(a) => window.dispatchEvent(new DeviceOrientationEvent('deviceorientation', "
+                    "{alpha: a[0], beta: a[1], gamma: a[2], absolute: false}))", sensor_angles(bob.camera.R, rng))
+        pb.wait_for_function("document.body.dataset.orientation === 'yes'", timeout=20_000)
     end = time.monotonic() + 150
     seen = 0
+    turns, errors, orient = 0, [], []
     while time.monotonic() < end:
         try:
             pb.wait_for_function(f"Number(document.getElementById('overlay').dataset.count || 0) > {seen}"
@@ -135,6 +148,11 @@ def _guide(sync_api, browser, gateway, python_peer, world, case, asker: str) -> 
         seen = int(pb.evaluate("document.getElementById('overlay').dataset.count || 0"))
         ov = json.loads(pb.evaluate("document.getElementById('overlay').dataset.overlay"))
         states.append(ov["state"])
+        orient.append(ov.get("orientation"))
+        if ov["circle"] is not None and ov["state"] in ("turn", "centred"):  # against the true projection
+            uv, z = bob.camera.project(case.target[None])
+            if z[0] > 0:
+                errors.append(float(np.linalg.norm(np.array(ov["circle"]) * [W / ov["w"], H / ov["h"]] - uv[0])))
         shot = os.environ.get("HAVEALOOK_SCREENSHOT")
         if shot and ov["state"] == "turn" and ov["circle"] is not None:
             pb.evaluate("window.scrollTo(0, 0)")
@@ -147,20 +165,24 @@ def _guide(sync_api, browser, gateway, python_peer, world, case, asker: str) -> 
         if ov["state"] == "turn" and ov["circle"] is not None:
             p = np.array(ov["circle"]) * [W / ov["w"], H / ov["h"]]
             axis, ang = turn_towards_pixel(K, W, H, p)
-            bob.rotate(rodrigues(axis, min(ang, np.radians(MAX_TURN_DEG))))
+            bob.rotate(rodrigues(axis, min(ang, np.radians(max_turn))))
         elif ov["state"] == "turn" and ov["arrow"] is not None:
-            bob.rotate(rodrigues(turn_along_direction(np.array(ov["arrow"])), np.radians(MAX_TURN_DEG)))
+            bob.rotate(rodrigues(turn_along_direction(np.array(ov["arrow"])), np.radians(max_turn)))
         else:
             continue  # searching / centred: hold still
-        pb.evaluate("(b) => window.paintCamera(b)", jpeg_b64(bob.frame()))
-        seen += 1  # the overlay of the frame in flight was of the old view: wait for one more
+        turns += 1
+        angles = sensor_angles(bob.camera.R, rng) if orientation else None
+        pb.evaluate("([b, a]) => window.paintCamera(b, a)", [jpeg_b64(bob.frame()), angles])
+        # the page's video shows the new view now: the frame in flight may be of the old one, so the
+        # overlay read next is the one after it (of a frame grabbed after this point)
+        seen = int(pb.evaluate("document.getElementById('overlay').dataset.count || 0")) + 1
     hint = pb.inner_text("#hint")
     progress = pa.evaluate("[...document.querySelectorAll('#progress-list li')].map(li => "
                            "[li.dataset.responder || '', li.dataset.state])")
     for page in pages:
         page.context.close()
     return {"states": states, "hint": hint, "progress": progress, "handle": handle, "bob": bob,
-            "start_centred": start_centred}
+            "start_centred": start_centred, "turns": turns, "errors": errors, "orientation": orient}
 
 
 @pytest.mark.parametrize("asker", ["phone", "python"])
@@ -235,6 +257,84 @@ def test_closed_loop_over_several_pairs_success_by_ground_truth(tmp_path, gatewa
               f"{row[4]} overlays, centred at the start: {row[5]})")
     assert len(rows) == N_PAIRS
     assert counts["false claim"] == 0, rows
+
+
+def test_closed_loop_with_the_phones_rotation_sensor(tmp_path, gateway, python_peer) -> None:
+    """The closed loop of the first pair with deviceorientation events of B's virtual camera (0.5 deg
+    noise) and a quicker user (10 deg per overlay): the page sends its rotation with each frame, the
+    gateway uses it (every guidance overlay says "used"), and B is guided to success judged by ground
+    truth (the target in the centre region of its final view)."""
+    sync_api = require_browser()
+    from simulations.ground_truth import target_centred
+    from simulations.world import make_world
+
+    world = make_world("park1", seed=0)
+    case = _case(world)
+    with sync_api.sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=BASE_ARGS, headless=True)
+        try:
+            r = _guide(sync_api, browser, gateway, python_peer, world, case, "python", orientation=True,
+                       max_turn_deg=10.0)
+        finally:
+            browser.close()
+    h = r["handle"]
+    _wait(lambda: any(x.startswith("gw-phone-") for x in h.done), 30)
+    outcomes = [d.outcome for x, d in h.done.items() if x.startswith("gw-phone-")]
+    h.close()
+    guided = [o for o, s in zip(r["orientation"], r["states"], strict=True) if s in ("turn", "centred")]
+    print(f"closed loop with orientation: {outcomes}, {len(r['states'])} overlays, {r['turns']} turns, "
+          f"overlay error p50 {np.median(r['errors']) if r['errors'] else float('nan'):.1f} px")
+    assert guided and all(o == "used" for o in guided), r["orientation"]
+    assert outcomes == ["success"], (outcomes, r["states"][-10:])
+    assert target_centred(r["bob"].camera, case.target)
+
+
+@pytest.mark.skipif(not os.environ.get("HAVEALOOK_WEB_ORIENTATION_PAIRS"),
+                    reason="a measurement (minutes): set HAVEALOOK_WEB_ORIENTATION_PAIRS=N to run it")
+@pytest.mark.parametrize("max_turn", [6.0, 12.0])
+def test_what_the_rotation_sensor_buys(tmp_path, gateway, python_peer, max_turn) -> None:
+    """Measurement: the first N overlapping pairs of park1, each guided with and without the phone's
+    rotation, at max_turn degrees per overlay; per run success by ground truth, overlays and user
+    turns to the end, overlay error (circle vs the target's true projection). Prints a table; asserts
+    no false claim."""
+    sync_api = require_browser()
+    from simulations.ground_truth import target_centred
+    from simulations.world import make_world
+
+    n = int(os.environ["HAVEALOOK_WEB_ORIENTATION_PAIRS"])
+    world = make_world("park1", seed=0)
+    rows = []
+    with sync_api.sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=BASE_ARGS, headless=True)
+        try:
+            for i in range(n):
+                case = _case(world, skip=i)
+                for orient in (False, True):
+                    r = _guide(sync_api, browser, gateway, python_peer, world, case, "python", orientation=orient,
+                               max_turn_deg=max_turn, seed=i)
+                    h = r["handle"]
+                    _wait(lambda h=h: any(x.startswith("gw-phone-") for x in h.done), 30)
+                    outcomes = [d.outcome for x, d in h.done.items() if x.startswith("gw-phone-")]
+                    h.close()
+                    centred = bool(target_centred(r["bob"].camera, case.target))
+                    rows.append((i, orient, outcomes[0] if outcomes else "no answer", centred, len(r["states"]),
+                                 r["turns"], r["errors"]))
+        finally:
+            browser.close()
+    print(f"\nrotation sensor, park1, {n} pairs, {max_turn:g} deg per overlay:")
+    for orient in (False, True):
+        rs = [x for x in rows if x[1] == orient]
+        ok = [x for x in rs if x[2] == "success" and x[3]]
+        errs = np.concatenate([x[6] for x in rs if x[6]]) if any(x[6] for x in rs) else np.array([np.nan])
+        print(f"  {'with' if orient else 'without'} orientation: success by ground truth {len(ok)}/{len(rs)}, "
+              f"false claims {sum(x[2] == 'success' and not x[3] for x in rs)}; overlays to the end median "
+              f"{np.median([x[4] for x in rs]):.0f}, turns median {np.median([x[5] for x in rs]):.0f} "
+              f"(successes: overlays {[x[4] for x in ok]}, turns {[x[5] for x in ok]}); overlay error p50 "
+              f"{np.nanmedian(errs):.1f} px p90 {np.nanpercentile(errs, 90):.1f} px")
+        for x in rs:
+            print(f"    pair {x[0]}: {x[2]!r}, centred by ground truth {x[3]}, {x[4]} overlays, {x[5]} turns, "
+                  f"error p50 {np.median(x[6]) if x[6] else float('nan'):.1f} px")
+    assert not any(x[2] == "success" and not x[3] for x in rows), rows
 
 
 def test_self_signed_certificate_refused_until_accepted_then_wss_works(tmp_path) -> None:
