@@ -379,3 +379,31 @@ def test_phone_queryables_answer_verified_queries_only(gateway) -> None:
     msg = decode(open_envelope(key, ok[0]).body)
     assert isinstance(msg, PhotoPublished) and msg.jpeg == jpeg
     assert keys.global_photo_id(msg.peer_id, msg.photo_id) == snapped["gid"]
+
+
+def test_a_frame_with_a_bad_orientation_is_refused_and_the_phone_goes_on(gateway, caplog) -> None:
+    """An R frame (the phone's rotation before the JPEG) with NaN, out-of-range angles or too few
+    bytes gets an error and one log line each; a good one reaches the frame path (no look accepted)."""
+    import struct
+
+    jpeg = _textured(5)
+
+    async def go():
+        async with aiohttp.ClientSession() as s:
+            ws, _ = await _phone(s, gateway)
+            out = []
+            for head in (struct.pack("<4f", float("nan"), 0, 0, 0), struct.pack("<4f", 10, 20, 95, 0), b"\x00" * 7,
+                         struct.pack("<4f", 10, 80, -5, 90)):
+                await ws.send_bytes(b"R" + head + (jpeg if len(head) == 16 else b""))
+                out.append(json.loads((await ws.receive(timeout=20)).data))
+            await ws.close()
+            return out
+
+    with caplog.at_level(logging.WARNING, logger="havealook.web"):
+        nan, far, short, good = asyncio.run(go())
+    assert nan["type"] == "error" and nan["tag"] == "R" and "finite" in nan["message"]
+    assert far["type"] == "error" and "out of range" in far["message"]
+    assert short["type"] == "error" and "no orientation" in short["message"]
+    assert good == {"type": "error", "message": "no look accepted"}
+    lines = [r.getMessage() for r in caplog.records if r.name == "havealook.web" and r.levelno >= logging.WARNING]
+    assert sum("orientation" in m for m in lines) == 3, lines
