@@ -177,12 +177,14 @@ def _guide(sync_api, browser, gateway, python_peer, world, case, asker: str, *, 
         # overlay read next is the one after it (of a frame grabbed after this point)
         seen = int(pb.evaluate("document.getElementById('overlay').dataset.count || 0")) + 1
     hint = pb.inner_text("#hint")
+    phone_b = pb.evaluate("document.body.dataset.phone")
     progress = pa.evaluate("[...document.querySelectorAll('#progress-list li')].map(li => "
                            "[li.dataset.responder || '', li.dataset.state])")
     for page in pages:
         page.context.close()
     return {"states": states, "hint": hint, "progress": progress, "handle": handle, "bob": bob,
-            "start_centred": start_centred, "turns": turns, "errors": errors, "orientation": orient}
+            "start_centred": start_centred, "turns": turns, "errors": errors, "orientation": orient,
+            "phone_b": phone_b}
 
 
 @pytest.mark.parametrize("asker", ["phone", "python"])
@@ -211,9 +213,9 @@ def test_closed_loop_a_phone_is_guided_to_a_look(tmp_path, gateway, python_peer,
         phone_b = [r for r, s in progress if r.startswith("gw-phone-")]
         assert phone_b and dict(progress)[phone_b[0]] == "success", progress
     else:  # the Python asker got B's answers as from any peer
-        assert _wait(lambda: any(r.startswith("gw-phone-") for r in handle.done), 30), handle.summary()
-        done = {r: d for r, d in handle.done.items() if r.startswith("gw-phone-")}
-        assert [d.outcome for d in done.values()] == ["success"], handle.summary()
+        b = r["phone_b"]  # B's answer (phone A, offered the look too, answers "not accepted" after 30 s)
+        assert _wait(lambda: b in handle.done, 30), handle.summary()
+        assert handle.done[b].outcome == "success", handle.summary()
 
 
 N_PAIRS = 3
@@ -237,10 +239,9 @@ def test_closed_loop_over_several_pairs_success_by_ground_truth(tmp_path, gatewa
             for i in range(N_PAIRS):
                 case = _case(world, skip=i)
                 r = _guide(sync_api, browser, gateway, python_peer, world, case, "python")
-                h = r["handle"]
-                _wait(lambda h=h: any(x.startswith("gw-phone-") for x in h.done), 30)
-                outcomes = [d.outcome for x, d in h.done.items() if x.startswith("gw-phone-")]
-                outcome = outcomes[0] if outcomes else "no answer"
+                h, b = r["handle"], r["phone_b"]
+                _wait(lambda h=h, b=b: b in h.done, 30)
+                outcome = h.done[b].outcome if b in h.done else "no answer"  # B's (A declines the look)
                 centred = bool(target_centred(r["bob"].camera, case.target))
                 kind = ("success" if outcome == "success" and centred else
                         "false claim" if outcome == "success" else
@@ -277,9 +278,9 @@ def test_closed_loop_with_the_phones_rotation_sensor(tmp_path, gateway, python_p
                        max_turn_deg=10.0)
         finally:
             browser.close()
-    h = r["handle"]
-    _wait(lambda: any(x.startswith("gw-phone-") for x in h.done), 30)
-    outcomes = [d.outcome for x, d in h.done.items() if x.startswith("gw-phone-")]
+    h, b = r["handle"], r["phone_b"]
+    _wait(lambda: b in h.done, 30)
+    outcomes = [h.done[b].outcome] if b in h.done else []  # B's (phone A, offered the look too, declines)
     h.close()
     guided = [o for o, s in zip(r["orientation"], r["states"], strict=True) if s in ("turn", "centred")]
     print(f"closed loop with orientation: {outcomes}, {len(r['states'])} overlays, {r['turns']} turns, "
@@ -314,9 +315,9 @@ def test_what_the_rotation_sensor_buys(tmp_path, gateway, python_peer, max_turn)
                 for orient in (False, True):
                     r = _guide(sync_api, browser, gateway, python_peer, world, case, "python", orientation=orient,
                                max_turn_deg=max_turn, seed=i)
-                    h = r["handle"]
-                    _wait(lambda h=h: any(x.startswith("gw-phone-") for x in h.done), 30)
-                    outcomes = [d.outcome for x, d in h.done.items() if x.startswith("gw-phone-")]
+                    h, b = r["handle"], r["phone_b"]
+                    _wait(lambda h=h, b=b: b in h.done, 30)
+                    outcomes = [h.done[b].outcome] if b in h.done else []
                     h.close()
                     centred = bool(target_centred(r["bob"].camera, case.target))
                     rows.append((i, orient, outcomes[0] if outcomes else "no answer", centred, len(r["states"]),
