@@ -205,7 +205,8 @@ def run_gateway(tree: str | None, alice: np.ndarray, frames: list[bytes]) -> dic
                     rtts = np.concatenate([o["rtts"] for o in r["outs"]]) * 1000
                     comp = np.concatenate([o["comp"] for o in r["outs"]]) * 1000
                     # over the time each phone's guidance went on (a guidance that ended: until its end)
-                    rates = [len(o["rtts"]) / o["span"] for o in r["outs"] if o.get("span")]
+                    # (a guidance that ended at its first guidance overlay has no span: not a rate)
+                    rates = [len(o["rtts"]) / o["span"] for o in r["outs"] if o.get("span") and o["span"] > 0]
                     ended = sum(bool(o.get("ended")) for o in r["outs"])
                     firsts = [o["first"] for o in r["outs"] if o["first"] is not None]
                     guided = [o["guided"] for o in r["outs"] if o.get("guided") is not None]
