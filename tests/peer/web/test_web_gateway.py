@@ -330,3 +330,80 @@ def test_phones_that_do_not_accept_a_look_answer_not_accepted(tmp_path, caplog) 
     finally:
         alice.close()
         gw.stop()
+
+
+def test_phone_queryables_answer_verified_queries_only(gateway) -> None:
+    """A phone member's queryables (its photos, features, info; served by the gateway) answer an
+    outsider's get (no payload, a Query sealed with a guessed secret's key, a member's Query naming
+    another key) with nothing, and a member's sealed Query naming what it asks with the photo."""
+    from _net_util import raw_session
+
+    from protocol import PhotoPublished, Query, Sealer, decode, keys, open_envelope, session_key
+
+    jpeg = _textured(4)
+
+    async def go():
+        async with aiohttp.ClientSession() as s:
+            ws, pid = await _phone(s, gateway)
+            await ws.send_bytes(b"S" + jpeg)
+            snapped = json.loads((await ws.receive(timeout=60)).data)
+            z = raw_session(gateway.endpoint)
+
+            def get(selector: str, payload: bytes | None) -> list[bytes]:
+                return [r.ok.payload.to_bytes() for r in z.get(selector, payload=payload, timeout=3.0)
+                        if r.ok is not None]
+
+            rejected0 = gateway.peer.counters.copy()["rejected_queries"]
+            try:
+                sel = f"havealook/{SESSION}/photo/{pid}/**"
+                key = session_key(SESSION, SECRET)
+                ok: list[bytes] = []
+                end = time.monotonic() + 20
+                while not ok and time.monotonic() < end:  # until the route to the phone's queryable is up
+                    ok = await asyncio.to_thread(get, sel, Sealer().seal(key, Query(sel)))
+                refused = []
+                for ask in (sel, f"havealook/{SESSION}/features/{pid}/**", f"havealook/{SESSION}/info/{pid}"):
+                    for payload in (None, Sealer().seal(session_key(SESSION, "guess"), Query(ask)),
+                                    Sealer().seal(key, Query(f"havealook/{SESSION}/info/nobody"))):
+                        refused += await asyncio.to_thread(get, ask, payload)
+            finally:
+                z.close()
+            await ws.close()
+            return snapped, refused, ok, key, rejected0
+
+    snapped, refused, ok, key, rejected0 = asyncio.run(go())
+    assert snapped["type"] == "snapped"
+    assert sum(map(len, refused)) == 0
+    assert gateway.peer.counters.copy()["rejected_queries"] >= rejected0 + 9
+    assert len(ok) == 1
+    msg = decode(open_envelope(key, ok[0]).body)
+    assert isinstance(msg, PhotoPublished) and msg.jpeg == jpeg
+    assert keys.global_photo_id(msg.peer_id, msg.photo_id) == snapped["gid"]
+
+
+def test_a_frame_with_a_bad_orientation_is_refused_and_the_phone_goes_on(gateway, caplog) -> None:
+    """An R frame (the phone's rotation before the JPEG) with NaN, out-of-range angles or too few
+    bytes gets an error and one log line each; a good one reaches the frame path (no look accepted)."""
+    import struct
+
+    jpeg = _textured(5)
+
+    async def go():
+        async with aiohttp.ClientSession() as s:
+            ws, _ = await _phone(s, gateway)
+            out = []
+            for head in (struct.pack("<4f", float("nan"), 0, 0, 0), struct.pack("<4f", 10, 20, 95, 0), b"\x00" * 7,
+                         struct.pack("<4f", 10, 80, -5, 90)):
+                await ws.send_bytes(b"R" + head + (jpeg if len(head) == 16 else b""))
+                out.append(json.loads((await ws.receive(timeout=20)).data))
+            await ws.close()
+            return out
+
+    with caplog.at_level(logging.WARNING, logger="havealook.web"):
+        nan, far, short, good = asyncio.run(go())
+    assert nan["type"] == "error" and nan["tag"] == "R" and "finite" in nan["message"]
+    assert far["type"] == "error" and "out of range" in far["message"]
+    assert short["type"] == "error" and "no orientation" in short["message"]
+    assert good == {"type": "error", "message": "no look accepted"}
+    lines = [r.getMessage() for r in caplog.records if r.name == "havealook.web" and r.levelno >= logging.WARNING]
+    assert sum("orientation" in m for m in lines) == 3, lines
