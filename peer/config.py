@@ -224,3 +224,19 @@ class NetworkConfig:
     info_queries_per_s: float = 20.0  # PeerInfo queries on presence tokens appearing, at most (token bucket)
     guidance_nice: int = 10  # the guidance thread's CPU niceness added to the process's (Linux, per
     #                          thread; 0: as the process): ingest keeps the CPU during a long setup
+    shared_rebuild: bool = True  # rebuild once, share the result: the lowest id among the replicas holding
+    #                              the same photos computes a rebuild, the others fetch, check and install it
+    #                              (peer.net.shared_rebuild); off: every replica computes its own
+    shared_wait_s: float = 10.0  # a replica waits this long for the builder's generation before computing
+    #                              its own (the fallback) ...
+    shared_wait_per_photo_s: float = 0.25  # ... plus this per photo of the set (a 200-photo rebuild of 800
+    #                                        features each took 8 s alone on these machines: 60 s leaves room)
+    shared_elect_s: float = 3.0  # a peer with fewer photos whose set changed this recently is catching up:
+    #                              still a candidate builder (it holds the set in a moment)
+    shared_fetch_timeout_s: float = 30.0  # how long the parts of an offered generation may take to arrive
+    shared_spot_photos: int = 3  # own photos re-quantised with a received tree (the spot check)
+    shared_spot_tolerance: float = 0.02  # share of their words that may differ (sofa_store.generation_wire:
+    #                                      ~0.1% land on a sibling leaf, bridges re-word a few; forgeries most)
+    generation_part_bytes: int = 4 * 1024 * 1024  # a shared generation travels in parts of this size (each a
+    #                                               signed message, fragmented by Zenoh like a photo)
+    generation_compress_level: int = 1  # zlib level of a shared generation (1: the word rows shrink ~4x; 0: none)

@@ -11,6 +11,10 @@ Layout (every chunk after the session is an id in [A-Za-z0-9_-]):
     havealook/<session>/look/<requester>/<request>   LookRequest
     havealook/<session>/answer/<request>/<responder> GuidanceUpdate / GuidanceDone
     havealook/<session>/cancel/<request>             Cancelled
+    havealook/<session>/set/<peer>                   SetState (the photo set a replica holds, the
+                                                     generation it can share; put with the heartbeat)
+    havealook/<session>/gen/<builder>/<part>         GenerationPart of the builder's shared rebuild
+                                                     (queried, never put)
 
 A photo's id in a store replica is global: "<peer>.<photo>" ('.' never occurs in an id, so the
 split is unambiguous).
@@ -116,13 +120,32 @@ def cancels(session: str) -> str:
     return _key(session, "cancel") + "/*"
 
 
+def set_state(session: str, peer: str) -> str:
+    return _key(session, "set", (peer, "peer id"))
+
+
+def set_states(session: str) -> str:
+    return _key(session, "set") + "/*"
+
+
+def generation_part(session: str, builder: str, part: int) -> str:
+    """Key of part ``part`` (0-based) of the generation ``builder`` shares (queried, never put)."""
+    return _key(session, "gen", (builder, "peer id"), (str(int(part)), "part"))
+
+
+def generation_parts(session: str, builder: str) -> str:
+    """Everything ``builder`` shares of its generation (its queryable)."""
+    return _key(session, "gen", (builder, "peer id")) + "/*"
+
+
 def parse(key: str, session: str) -> tuple[str, list[str]]:
     """Split a concrete key of ``session`` into (kind, [ids]); ProtocolError if it is not one of ours."""
     parts = str(key).split("/")
     if len(parts) < 4 or parts[0] != ROOT or parts[1] != session:
         raise ProtocolError(f"key {key!r} is not in session {session!r}")
     kind, ids = parts[2], parts[3:]
-    arity = {"peer": 1, "info": 1, "photo": 2, "features": 2, "copy": 3, "look": 2, "answer": 2, "cancel": 1}
+    arity = {"peer": 1, "info": 1, "photo": 2, "features": 2, "copy": 3, "look": 2, "answer": 2, "cancel": 1,
+             "set": 1, "gen": 2}
     if kind not in arity:
         raise ProtocolError(f"unknown key kind {kind!r} in {key!r}")
     if len(ids) != arity[kind]:

@@ -20,3 +20,6 @@ MAX_STEPS = 10_000  # guidance step counter
 MAX_CLOCK_SKEW_S = 120.0  # a sealed message's timestamp may differ this much from the receiver's clock
 REPLAY_WINDOW = 4096  # sequences per sender remembered below its latest (older ones: stale)
 MAX_ORIGINS = 16384  # senders (origins) a receiver's replay guard remembers (least recent dropped)
+MAX_GENERATION_PART_BYTES = 4 * 1024 * 1024  # one part of a shared dictionary generation (GenerationPart.chunk)
+MAX_GENERATION_PARTS = 64  # parts of one generation at most (~256 MiB compressed: a 2,000-photo store fits)
+MAX_GENERATION_BYTES = 1024 * 1024 * 1024  # a generation's content once decompressed (zip-bomb bound)

@@ -18,6 +18,8 @@ from protocol.errors import ProtocolError
 from protocol.keys import split_global_photo_id, validate_id
 from protocol.limits import (
     MAX_FEATURES,
+    MAX_GENERATION_PART_BYTES,
+    MAX_GENERATION_PARTS,
     MAX_IMAGE_SIDE,
     MAX_JPEG_BYTES,
     MAX_LIST,
@@ -360,9 +362,77 @@ class Query:
         _set(self, "querier", _str(self.querier, "querier", 64))
 
 
-Message = Query | PeerInfo | PhotoPublished | PhotoFeatures | LookRequest | GuidanceUpdate | GuidanceDone | Cancelled
+def _hex(v: Any, what: str, max_len: int = 64) -> str:
+    """A lowercase hex digest ("" allowed: none)."""
+    v = _str(v, what, max_len)
+    if any(ch not in "0123456789abcdef" for ch in v):
+        raise ProtocolError(f"{what} must be lowercase hex, got {v!r:.80}")
+    return v
+
+
+@dataclass(frozen=True)
+class SetState:
+    """What a replica holds and can share (put with the heartbeat and when its photo set changes):
+    the builder of a shared rebuild is elected from these (peer.net.shared_rebuild)."""
+
+    KIND: ClassVar[str] = "set_state"
+    peer_id: str  # the replica's peer id
+    photo_set: str = ""  # fingerprint of the photo set it holds (sofa_store.generation_wire.photo_set_fingerprint)
+    photos: int = 0  # photos in that set
+    built_set: str = ""  # photo set of the generation it serves on gen/<it>/<part> ("" none)
+    parts: int = 0  # ... in this many parts
+    digest: str = ""  # ... sha256 of their concatenation
+    building: bool = False  # it is computing a rebuild now (the others wait for it)
+    timestamp: float = 0.0  # seconds since the epoch, sender's clock
+
+    def __post_init__(self) -> None:
+        validate_id(self.peer_id, "peer_id")
+        _set(self, "photo_set", _hex(self.photo_set, "photo_set"))
+        _set(self, "photos", _int(self.photos, "photos", 0, 10**9))
+        _set(self, "built_set", _hex(self.built_set, "built_set"))
+        _set(self, "parts", _int(self.parts, "parts", 0, MAX_GENERATION_PARTS))
+        _set(self, "digest", _hex(self.digest, "digest"))
+        if bool(self.built_set) != (self.parts > 0) or bool(self.built_set) != bool(self.digest):
+            raise ProtocolError("built_set, parts and digest go together (all set or none)")
+        _set(self, "building", _bool(self.building, "building"))
+        _set(self, "timestamp", _float(self.timestamp, "timestamp"))
+
+
+@dataclass(frozen=True, eq=False)
+class GenerationPart:
+    """One part of a rebuilt dictionary generation shared by its builder (the bytes of
+    sofa_store.generation_wire, split in parts of at most MAX_GENERATION_PART_BYTES)."""
+
+    KIND: ClassVar[str] = "generation_part"
+    builder: str  # peer id of the replica that computed it
+    photo_set: str  # fingerprint of the photo set it was built from
+    digest: str  # sha256 of all the parts' chunks concatenated
+    index: int  # 0-based part number
+    parts: int  # number of parts
+    chunk: bytes  # this part's bytes
+    base_generation: int = 0  # the builder's store generation it was prepared from
+    fingerprint: str = ""  # the store fingerprint once installed (Store.fingerprint)
+    photos: int = 0  # photos in the set
+    timestamp: float = 0.0  # seconds since the epoch, sender's clock
+
+    def __post_init__(self) -> None:
+        validate_id(self.builder, "builder")
+        _set(self, "photo_set", _hex(self.photo_set, "photo_set"))
+        _set(self, "digest", _hex(self.digest, "digest"))
+        _set(self, "parts", _int(self.parts, "parts", 1, MAX_GENERATION_PARTS))
+        _set(self, "index", _int(self.index, "index", 0, self.parts - 1))
+        _set(self, "chunk", _bytes(self.chunk, "chunk", MAX_GENERATION_PART_BYTES))
+        _set(self, "base_generation", _int(self.base_generation, "base_generation", 0, 2**62))
+        _set(self, "fingerprint", _hex(self.fingerprint, "fingerprint"))
+        _set(self, "photos", _int(self.photos, "photos", 0, 10**9))
+        _set(self, "timestamp", _float(self.timestamp, "timestamp"))
+
+
+Message = (Query | PeerInfo | PhotoPublished | PhotoFeatures | LookRequest | GuidanceUpdate | GuidanceDone | Cancelled
+           | SetState | GenerationPart)
 
 MESSAGE_TYPES: dict[str, type] = {
     t.KIND: t
-    for t in (Query, PeerInfo, PhotoPublished, PhotoFeatures, LookRequest, GuidanceUpdate, GuidanceDone, Cancelled)
+    for t in (Query, PeerInfo, PhotoPublished, PhotoFeatures, LookRequest, GuidanceUpdate, GuidanceDone, Cancelled,
+              SetState, GenerationPart)
 }

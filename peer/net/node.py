@@ -237,6 +237,9 @@ class Peer:
         w.queryable(keys.info(s, me), lambda q: w.reply(q, [(keys.info(s, me), w.seal(self.info()))]))
         if serve_copies:
             w.queryable(keys.copies(s, me), self._replica.on_copy_query)
+        if self.replica and self.net.shared_rebuild:  # rebuild once, share the result (peer.net.shared_rebuild)
+            w.subscribe_raw(keys.set_states(s), self._replica.on_set_state, remote_only=True)
+            w.queryable(keys.generation_parts(s, me), lambda q: self._replica.shared.on_query(w, q))
         if self.jpeg_dir is not None:
             w.subscribe_raw(keys.photos(s), lambda k, p: self._replica.enqueue("photo", k, p), remote_only=True)
         w.presence(keys.peer_tokens(s), self._on_presence)
@@ -294,6 +297,8 @@ class Peer:
             if not present:
                 self._verified.discard(pid)
         log.info("peer %s %s", pid, "token appeared" if present else "left")
+        if present and self.replica:
+            self._replica.announce()  # a newcomer learns at once which photo set each replica holds
         # Ask who it is (a verified PeerInfo makes it present and lists its photos), within a rate.
         if present and self._take_info_token():
             w = self.wire
@@ -350,6 +355,8 @@ class Peer:
                 self._wire().put(keys.info(self.session, self.peer_id), self.info())
             except (zenoh.ZError, RuntimeError) as exc:  # session closing
                 log.debug("heartbeat: %s", exc)
+            if self.replica:
+                self._replica.announce()  # the photo set it holds, the generation it shares
             # An own photo whose ingest failed (a store error) is retried like anyone else's.
             with self._own_lock:
                 own = list(self._own.items())
@@ -483,6 +490,7 @@ class Peer:
             "last_ingest_time": rep["last_ingest_time"],
             "received_keys": rep["received_keys"],
             "last_receive_time": rep["last_receive_time"],
+            "rebuilds": rep["rebuilds"],  # {"computed", "installed_shared", "published"}: shared rebuilds
             **process_figures(),
         }
 

@@ -55,6 +55,7 @@ Threads and the lock
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 import queue
@@ -71,12 +72,15 @@ import zenoh
 
 from peer.config import NetworkConfig
 from peer.net.photos import check_jpeg, features_message, signature_blob, store_features, with_signature
+from peer.net.shared_rebuild import Plan, SharedRebuild
 from peer.net.wire import Counters, Wire
 from protocol import PeerInfo, PhotoFeatures, PhotoPublished, ProtocolError, decode, keys
 from protocol.identity import check_photo
 from protocol.limits import MAX_LIST
+from protocol.messages import SetState
 from sofa_store import Store, StoreView
 from sofa_store.db import StoreLocked
+from sofa_store.generation_wire import GenerationRejected, photo_set_fingerprint
 from sofa_store.ingest import check_features
 from sofa_store.store import PreparedRebuild, RebuildCancelled
 
@@ -160,6 +164,7 @@ class Replica:
         self._last_rebuild_end = -1e9  # monotonic time the last background rebuild ended
         self.rebuilds = 0  # background rebuilds installed
         self._rebuild_thread: threading.Thread | None = None
+        self.shared = SharedRebuild(peer_id, session, net, present)  # rebuild once, share the result
 
     # --- lifecycle ---------------------------------------------------------------------------------
 
@@ -351,6 +356,7 @@ class Replica:
                 "last_ingest_time": max(self.ingest_times.values(), default=None),
                 "received_keys": len(self._seen_keys),
                 "last_receive_time": self.last_receive_time,
+                "rebuilds": self.shared.figures(),
             }
 
     # --- for the responder ---------------------------------------------------------------------------
@@ -369,7 +375,7 @@ class Replica:
         store = self._store
         with self._lock:
             rebuilding = self._rebuilding
-        return rebuilding or (store is not None and store.rebuild_due())
+        return rebuilding or self.shared.waiting() or (store is not None and store.rebuild_due())
 
     # --- ingest thread -----------------------------------------------------------------------------
 
@@ -426,6 +432,7 @@ class Replica:
                 try:
                     item = self._ingest_q.get(timeout=self.net.status_interval_s)
                 except queue.Empty:
+                    self._announce()  # a change held back by the announce gap
                     self._maybe_rebuild(store)
                     self._on_tick()
                     continue
@@ -489,6 +496,8 @@ class Replica:
                 try:
                     if kind == "rebuilt":
                         self._install_rebuild(store, payload)
+                    elif kind == "nudge":
+                        pass  # a peer offers a generation: the rebuild scheduling below looks at it now
                     else:
                         self._ingest_one(store, kind, key, payload)
                 except (*STORE_ERRORS, zenoh.ZError) as exc:  # one bad item must not stop the replica
@@ -551,6 +560,13 @@ class Replica:
         rebuild = None if not self.net.background_rebuild else False
         stored: list[str] = []
         store.db.stage_signatures(signatures)  # written in the photos' own rows (same transaction)
+        # sharing rebuilds: a store without a dictionary yet among peers that hold photos does not build
+        # its first one inside add_photos (a late joiner's catch-up would compute the whole set): the
+        # rebuild scheduling fetches the builder's generation or computes it in the background
+        config = store.config
+        others_hold = self.shared.peers_hold_photos() or any(i.photo_ids or i.held for i in self._infos.values())
+        if store.tree is None and self.net.shared_rebuild and others_hold:
+            store.config = dataclasses.replace(config, min_photos_to_build=1 << 30)
         try:
             store.add_photos(items, rebuild=rebuild)
             stored = [b[0] for b in batch]
@@ -563,6 +579,7 @@ class Replica:
                     self.wire.reject(key, ProtocolError(f"conflicting content for {gid}: {exc}"))
         finally:
             store.db.clear_staged()
+            store.config = config
         now = time.time()
         with self._lock:
             self._have.update(stored)
@@ -680,26 +697,57 @@ class Replica:
             last = store.last_build_s if np.isfinite(store.last_build_s) else 0.0
             if now - self._last_rebuild_end < self.net.settle_gap_factor * last:
                 return
+        plan = self.shared.plan()
+        if plan.action == "wait":
+            return
+        self.shared.done_waiting()
         with self._lock:
             self._rebuilding = True
         self._refresh_store_state(store)
         # not a daemon: a thread killed inside OpenCV at interpreter exit aborts the process; close()
         # cancels it (between stages) and joins it
-        t = threading.Thread(target=self._rebuild_worker, args=(store,), name=f"rebuild-{self.peer_id}")
+        t = threading.Thread(target=self._rebuild_worker, args=(store, plan), name=f"rebuild-{self.peer_id}")
         self._rebuild_thread = t
         t.start()
 
-    def _rebuild_worker(self, store: Store) -> None:
+    def _rebuild_worker(self, store: Store, plan: Plan) -> None:
+        """Fetch the generation ``plan`` offers (checked) or compute one, hand it to the ingest
+        thread; a computed one is then published (peer.net.shared_rebuild)."""
+        if plan.action == "fetch" and self.wire is not None:
+            t0 = time.perf_counter()
+            try:
+                rb = self.shared.fetch(self.wire, plan, store.snapshot(), self._closing)
+                self._ingest_q.put(("rebuilt", "", (rb, True)))
+                log.info("fetched and checked %s's generation of %d photos in %.2f s", plan.builder, len(rb.ids),
+                         time.perf_counter() - t0)
+                return
+            except (GenerationRejected, TimeoutError) as exc:  # one line (RejectLog); computed here instead
+                self.shared.refuse(plan)
+                self.counters.add("rejected")
+                self.wire.rejects.note(keys.generation_parts(self.session, plan.builder), f"generation refused: {exc}")
         rb = None
+        self.shared.building = True
+        self._announce(force=True)
         try:
             rb = store.prepare_rebuild(cancel=self._closing.is_set)
+            self.shared.count("computed")
         except RebuildCancelled:
             return
         except REBUILD_ERRORS as exc:
             log.exception("rebuild failed: %s", exc)
-        self._ingest_q.put(("rebuilt", "", rb))
+        finally:
+            self.shared.building = False
+        self._ingest_q.put(("rebuilt", "", (rb, False)))
+        if rb is not None and self.net.shared_rebuild and rb.state.tree is not None:
+            try:
+                n = self.shared.publish(rb, store.config, photo_set_fingerprint(rb.state.photos))
+                log.info("sharing the generation of %d photos (%d bytes)", len(rb.ids), n)
+            except (ValueError, ProtocolError) as exc:  # a generation over the limits is not shared
+                log.warning("generation not shared: %s", exc)
+        self._announce(force=True)
 
-    def _install_rebuild(self, store: Store, rb: PreparedRebuild | None) -> None:
+    def _install_rebuild(self, store: Store, item: tuple[PreparedRebuild | None, bool]) -> None:
+        rb, shared = item
         with self._lock:
             self._rebuilding = False
         self._last_rebuild_end = time.monotonic()
@@ -708,11 +756,48 @@ class Replica:
         ok = store.install_rebuild(rb)  # a guidance session keeps its own view meanwhile
         if ok:
             self.rebuilds += 1
-            log.info("rebuilt the dictionary of %d photos in %.2f s", len(rb.ids), rb.seconds)
+            if shared:
+                self.shared.count("installed_shared")
+            log.info("%s the dictionary of %d photos (%.2f s)", "installed a shared" if shared else "rebuilt",
+                     len(rb.ids), rb.seconds)
         self._refresh_store_state(store)
 
+    # --- sharing rebuilds: announcements (peer.net.shared_rebuild) --------------------------------
+
+    def on_set_state(self, key: str, payload: bytes) -> None:
+        """A SetState from the wire (Zenoh threads): verified, remembered; an offer re-plans now."""
+        w = self.wire
+        if w is None:
+            return
+
+        def fits(st: SetState, ids: list[str]) -> None:
+            if st.peer_id != ids[0]:
+                raise ProtocolError("set state does not match its key")
+
+        r = w.open(key, payload, "set", SetState, fits)
+        if r is not None and self.shared.on_state(r[0]):
+            self._ingest_q.put(("nudge", "", None))
+
+    def _announce(self, force: bool = False) -> None:
+        """Put this replica's SetState if it changed (or ``force``: the heartbeat)."""
+        w = self.wire
+        st = self.shared.due_announce(force) if self.net.shared_rebuild else None
+        if w is None or st is None or not st.photo_set:
+            return
+        try:
+            w.put(keys.set_state(self.session, self.peer_id), st)
+        except zenoh.ZError as exc:  # closing
+            log.debug("set state not announced: %s", exc)
+
+    def announce(self) -> None:
+        """The heartbeat's re-put of the SetState (any thread)."""
+        self._announce(force=True)
+
     def _refresh_store_state(self, store: Store) -> None:
-        """What the status file says about the store (cheap: no Kendall figures)."""
+        """What the status file says about the store (cheap: no Kendall figures); the photo set
+        announced to the other replicas."""
+        self.shared.set_photos(store.snapshot())
+        self._announce()
         with self._lock:
             rebuilding = self._rebuilding
         try:

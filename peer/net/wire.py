@@ -52,7 +52,7 @@ MAX_BUCKETS = 4096  # per-key rate buckets kept (least recently used dropped)
 MAX_REPLY_ITEMS = 4  # messages one query is answered with at most (exact keys ask for one)
 MAX_REPLY_BYTES = 8 * 1024 * 1024  # ... and bytes (at least one message is sent)
 # kind -> which id of the key (index) the signer speaks for; cancel: Cancelled.requester
-CLAIMED_ID = {"info": 0, "photo": 0, "features": 0, "copy": 0, "look": 0, "answer": 1}
+CLAIMED_ID = {"info": 0, "photo": 0, "features": 0, "copy": 0, "look": 0, "answer": 1, "set": 0, "gen": 0}
 REJECT_LOG_INTERVAL_S = 60.0  # RejectLog: each sender's rejections are logged once per this interval
 REJECT_LOG_LINES = 20  # ... for at most this many senders per interval; the others share one line
 
