@@ -231,6 +231,8 @@ class NetworkConfig:
     #                              its own (the fallback) ...
     shared_wait_per_photo_s: float = 0.25  # ... plus this per photo of the set (a 200-photo rebuild of 800
     #                                        features each took 8 s alone on these machines: 60 s leaves room)
+    shared_wait_cap_factor: float = 10.0  # ... that wait restarts while the builder says it is computing (its
+    #                                       progress), up to this many times the limit in all
     shared_elect_s: float = 3.0  # a peer with fewer photos whose set changed this recently is catching up:
     #                              still a candidate builder (it holds the set in a moment)
     shared_fetch_timeout_s: float = 30.0  # how long the parts of an offered generation may take to arrive

@@ -34,6 +34,8 @@ from peer.config import FeatureConfig, GuidanceConfig, NetworkConfig
 from peer.net import zenoh_config
 from peer.net.secret import SECRET_ENV
 
+SHARED_REBUILD_ENV = "HAVEALOOK_SHARED_REBUILD"  # "off": NetworkConfig.shared_rebuild False (a crowd's baseline)
+
 if TYPE_CHECKING:
     from peer.net.node import Peer
     from peer.sources.base import ImageSource
@@ -79,6 +81,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="leave when the process that started this one dies (scripted runs never leak peers)",
     )
     p.add_argument("--no-jpegs", action="store_true", help="do not keep received JPEGs (features only)")
+    p.add_argument("--no-shared-rebuild", action="store_true",
+                   help="compute every dictionary rebuild here instead of installing the one a peer shares "
+                   f"(also ${SHARED_REBUILD_ENV}=off)")
     p.add_argument("--move-aside-damaged", action="store_true",
                    help="a damaged --db is renamed to <db>.damaged-<time> and a new one caught up from the network")
     p.add_argument("--json", action="store_true",
@@ -182,7 +187,8 @@ def run(args: argparse.Namespace) -> int:
 
     secret = secret_of(args)
     peer_id = args.peer_id or f"p{uuid.uuid4().hex[:8]}"
-    net = replace(NetworkConfig(), keep_jpegs=not args.no_jpegs)
+    shared = not args.no_shared_rebuild and os.environ.get(SHARED_REBUILD_ENV, "on") != "off"
+    net = replace(NetworkConfig(), keep_jpegs=not args.no_jpegs, shared_rebuild=shared)
     plan = zenoh_config.plan_from_args(args, net, role="serve")
     guidance = guidance_config(args.guidance)
     db = args.db or f"{peer_id}.sqlite"

@@ -729,9 +729,13 @@ class Replica:
         self.shared.building = True
         self._announce(force=True)
         try:
-            rb = store.prepare_rebuild(cancel=self._closing.is_set)
+            rb = store.prepare_rebuild(cancel=lambda: self._closing.is_set() or self._stale(store, plan))
             self.shared.count("computed")
         except RebuildCancelled:
+            if not self._closing.is_set():  # its set grew: planned again after the debounce
+                log.info("rebuild of %d photos cancelled: more photos came (sharing: the others wait for "
+                         "the whole set)", plan.photos)
+                self._ingest_q.put(("rebuilt", "", (None, False)))
             return
         except REBUILD_ERRORS as exc:
             log.exception("rebuild failed: %s", exc)
@@ -745,6 +749,10 @@ class Replica:
             except (ValueError, ProtocolError) as exc:  # a generation over the limits is not shared
                 log.warning("generation not shared: %s", exc)
         self._announce(force=True)
+
+    def _stale(self, store: Store, plan: Plan) -> bool:
+        """Sharing: a rebuild being computed for others is of no use to them once the set grew."""
+        return self.net.shared_rebuild and plan.photos > 0 and len(store) > plan.photos
 
     def _install_rebuild(self, store: Store, item: tuple[PreparedRebuild | None, bool]) -> None:
         rb, shared = item
@@ -810,6 +818,7 @@ class Replica:
                 "unsettled": int(store.unsettled()),
                 "rebuilding": rebuilding,
                 "rebuilds": self.rebuilds,
+                "shared_generation_bytes": self.shared.published_bytes,  # the last one it served (0: none)
                 "last_build_s": float(store.last_build_s) if np.isfinite(store.last_build_s) else None,
                 "time": time.time(),
             }

@@ -64,6 +64,7 @@ class Plan:
     action: str
     builder: str = ""
     offer: SetState | None = None
+    photos: int = 0  # photos of the set when planned (a computed rebuild is cancelled when it grows)
 
 
 class SharedRebuild:
@@ -80,11 +81,13 @@ class SharedRebuild:
         #                                                            time it came, ... its photo set last changed)
         self._served: tuple[str, str, list[bytes]] | None = None  # (photo set, digest, encoded parts)
         self.building = False
+        self.published_bytes = 0  # size of the last generation served (compressed), bytes
         self.counts = {"computed": 0, "installed_shared": 0, "published": 0, "rejected_shared": 0}
         # ingest thread only
         self.photo_set = ""  # fingerprint of the photo set the store holds now
         self.photos = 0
-        self._wait: tuple[str, float] | None = None  # (photo set, monotonic time waiting for it began)
+        self._wait: tuple[str, float, float] | None = None  # (photo set, monotonic time waiting for it began,
+        #                                                    ... the builder was last seen computing)
         self._refused: set[tuple[str, str]] = set()  # (builder, digest) whose generation failed its check
         self._announced = ("", -1e9)  # (what was announced, monotonic time)
 
@@ -152,7 +155,7 @@ class SharedRebuild:
     def plan(self) -> Plan:
         """What to do about a rebuild of the current photo set (module docstring)."""
         if not self.net.shared_rebuild:
-            return Plan("compute")
+            return Plan("compute", photos=self.photos)
         f = self.photo_set
         fresh = self._fresh()
         states = {p: st for p, (st, _) in fresh.items()}
@@ -168,14 +171,19 @@ class SharedRebuild:
         builder = building[0] if building else min(
             [self.peer_id] + [p for p, st in states.items() if st.photo_set == f] + catching)
         if builder == self.peer_id:
-            return Plan("compute")
+            return Plan("compute", photos=self.photos)
         if self._wait is None or self._wait[0] != f:
-            self._wait = (f, now)
+            self._wait = (f, now, now)
             log.debug("waiting for %s to rebuild the set %s (%d photos)", builder, f, self.photos)
-        if now - self._wait[1] >= self.wait_limit_s():
-            log.info("no generation from %s for the set %s within %.1f s: computing it here",
-                     builder, f, self.wait_limit_s())
-            return Plan("compute")
+        st = states.get(builder)
+        if st is not None and st.building:  # its progress: computing (this set or the one before it)
+            self._wait = (f, self._wait[1], now)
+        limit = self.wait_limit_s()
+        since_busy, since_start = now - self._wait[2], now - self._wait[1]
+        if since_busy >= limit or since_start >= self.net.shared_wait_cap_factor * limit:
+            log.info("no generation from %s for the set %s within %.1f s (%.1f s since it said it was computing): "
+                     "computing it here", builder, f, since_start, since_busy)
+            return Plan("compute", photos=self.photos)
         return Plan("wait", builder)
 
     def waiting(self) -> bool:
@@ -268,6 +276,7 @@ class SharedRebuild:
         with self._lock:
             self._served = (photo_set, digest, bodies)
             self.counts["published"] += 1
+            self.published_bytes = len(data)
         return len(data)
 
     def on_query(self, wire: Any, query: Any) -> None:

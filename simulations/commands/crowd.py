@@ -44,11 +44,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--timeout", type=float, default=900.0, help="seconds to wait for the replicas (default 900)")
     p.add_argument("--out", default=None, help="keep the peers' stores, logs and status here (default: temporary)")
     p.add_argument("--json", action="store_true", help="print the figures as one JSON object on the last line")
+    p.add_argument("--no-shared-rebuild", action="store_true",
+                   help="every peer computes its own rebuilds (the baseline of shared rebuilds)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from simulations.crowd import run_crowd
+
+    if getattr(args, "no_shared_rebuild", False):
+        import os
+
+        os.environ["HAVEALOOK_SHARED_REBUILD"] = "off"  # the peer processes inherit it (peer.commands.peer)
 
     if args.peers < 2 or args.photos_per_peer < 1:
         raise ValueError("need --peers >= 2 and --photos-per-peer >= 1")
