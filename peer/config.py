@@ -242,3 +242,6 @@ class NetworkConfig:
     generation_part_bytes: int = 4 * 1024 * 1024  # a shared generation travels in parts of this size (each a
     #                                               signed message, fragmented by Zenoh like a photo)
     generation_compress_level: int = 1  # zlib level of a shared generation (1: the word rows shrink ~4x; 0: none)
+    status_kendall: bool = False  # the status file's "store" block with the Kendall figures (Store.stats): off, a
+    #                               peer then never imports scipy.stats (~42 MB resident each) nor spends ~0.2 s a
+    #                               generation on them (`havealook store` shows them)

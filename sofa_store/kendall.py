@@ -8,7 +8,6 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy.stats import kendalltau
 
 
 def discordant_share(a: np.ndarray, b: np.ndarray) -> float:
@@ -19,6 +18,8 @@ def discordant_share(a: np.ndarray, b: np.ndarray) -> float:
         raise ValueError(f"score vectors differ in length: {len(a)} vs {len(b)}")
     if len(a) < 2:
         return float("nan")
+    from scipy.stats import kendalltau  # here: scipy.stats costs a peer process ~42 MB resident at import
+
     tau = kendalltau(a, b, variant="b").statistic
     if not np.isfinite(tau):
         return float("nan")

@@ -416,7 +416,7 @@ class Replica:
             have = set(store.photo_ids())
             signatures = store.db.signatures()  # the ingest thread owns the store: read before serving starts
             self._pin_publishers(signatures)
-            stats = _safe_stats(store)
+            stats = _safe_stats(store, self.net.status_kendall)
             jpegs: set[str] = set()
             if self.jpeg_dir is not None:
                 self.jpeg_dir.mkdir(parents=True, exist_ok=True)
@@ -456,7 +456,7 @@ class Replica:
         finally:
             self._ready.set()
             self._idle.set()
-            stats = _safe_stats(store)
+            stats = _safe_stats(store, self.net.status_kendall)
             with self._lock:
                 self._store_stats = stats
             self._store = None
@@ -829,7 +829,7 @@ class Replica:
         # ~0.2 s) once per dictionary generation, its photo count always
         stats = self._store_stats
         if state.get("generation") != stats.get("generation"):
-            stats = _safe_stats(store)
+            stats = _safe_stats(store, self.net.status_kendall)
         elif "photos" in state and state["photos"] != stats.get("photos"):
             stats = {**stats, "photos": state["photos"]}
         with self._lock:
@@ -893,7 +893,17 @@ def move_aside(db: str) -> str:
     return dest
 
 
-def _safe_stats(store: Store) -> dict[str, Any]:
+def _safe_stats(store: Store, kendall: bool = False) -> dict[str, Any]:
+    """The status file's "store" block; ``kendall`` (NetworkConfig.status_kendall): with the store's
+    full figures (Kendall distances: scipy.stats, ~42 MB resident per peer, ~0.2 s per generation)."""
+    if not kendall:
+        try:
+            words = store.ranks()[0]
+            lb = store.last_build_s
+            return {"photos": len(store), "generation": int(store.generation), "multi_view_words": int(len(words)),
+                    "last_build_s": float(lb) if np.isfinite(lb) else None}
+        except STORE_ERRORS as exc:  # a store without a dictionary yet
+            return {"photos": len(store), "error": str(exc)}
     try:
         st = store.stats()
         return {k: (v if isinstance(v, int | float | str | bool) or v is None else str(v)) for k, v in st.items()}
