@@ -235,7 +235,8 @@ class NetworkConfig:
     #                                       progress), up to this many times the limit in all
     shared_elect_s: float = 3.0  # a peer with fewer photos whose set changed this recently is catching up:
     #                              still a candidate builder (it holds the set in a moment)
-    shared_fetch_timeout_s: float = 30.0  # how long the parts of an offered generation may take to arrive
+    shared_fetch_timeout_s: float = 120.0  # how long the parts of an offered generation may take to arrive (20
+    #                                        peers fetching 14 MB each from one builder took 60 s at load 100)
     shared_spot_photos: int = 3  # own photos re-quantised with a received tree (the spot check)
     shared_spot_tolerance: float = 0.02  # share of their words that may differ (sofa_store.generation_wire:
     #                                      ~0.1% land on a sibling leaf, bridges re-word a few; forgeries most)

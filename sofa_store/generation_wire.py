@@ -94,7 +94,8 @@ def _unpack(value: Any) -> Any:
         dt = np.dtype(name).newbyteorder("<")
         if len(raw) != int(np.prod(shape, dtype=np.int64)) * dt.itemsize:
             raise GenerationRejected(f"array data is {len(raw)} bytes, shape {shape} {name} needs another size")
-        return np.frombuffer(raw, dtype=dt).astype(dt.newbyteorder("="), copy=True).reshape(shape)
+        a = np.frombuffer(raw, dtype=dt).reshape(shape)  # no copy: a view of the message's bytes (read-only)
+        return a if dt.isnative else a.astype(dt.newbyteorder("="))
     if isinstance(value, list):
         return tuple(_unpack(v) for v in value)
     return value
@@ -136,6 +137,7 @@ def decode_generation(data: bytes, max_bytes: int) -> Generation:
         body = msgpack.unpackb(raw, raw=False, strict_map_key=True, max_bin_len=max_bytes)
     except (ValueError, TypeError, msgpack.ExtraData, msgpack.FormatError, msgpack.StackError) as exc:
         raise GenerationRejected(f"generation is not msgpack: {exc}") from None
+    del raw  # the decompressed bytes: the arrays below are views of ``body``'s bytes, not copies of them
     if not isinstance(body, dict) or body.get("format") != FORMAT:
         raise GenerationRejected(f"generation format {body.get('format') if isinstance(body, dict) else '?'!r:.20} "
                                  f"unsupported (this replica: {FORMAT})")

@@ -185,6 +185,7 @@ class Replica:
         """Ask the threads to end (the caller has set ``closing``)."""
         self._ingest_q.put(None)
         self._serve_q.put(None)
+        self.shared.stop()
 
     def join(self, timeout_s: float, rebuild_timeout_s: float) -> None:
         for t in self._threads:

@@ -41,6 +41,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+import zenoh
+
 from peer.config import NetworkConfig
 from protocol import ProtocolError, encode, keys
 from protocol.limits import MAX_GENERATION_BYTES, MAX_GENERATION_PART_BYTES, MAX_GENERATION_PARTS
@@ -54,6 +56,7 @@ log = logging.getLogger("havealook.peer")
 ANNOUNCE_GAP_S = 0.25  # a changed photo set is announced at most this often (a burst changes it per batch)
 STATE_TTL_S = 30.0  # a peer's SetState older than this no longer counts (its heartbeat re-puts it every 2 s)
 MAX_STATES = 4096  # peers whose SetState is remembered at most
+MAX_SERVE_QUERIES = 1024  # gen/ queries waiting for the serving thread at most (a crowd asks parts x peers)
 
 
 @dataclass(frozen=True)
@@ -81,6 +84,8 @@ class SharedRebuild:
         #                                                            time it came, ... its photo set last changed)
         self._served: tuple[str, str, list[bytes]] | None = None  # (photo set, digest, encoded parts)
         self.building = False
+        self._queries: queue.Queue = queue.Queue(maxsize=MAX_SERVE_QUERIES)  # gen/ queries for the serving thread
+        self._server: threading.Thread | None = None  # started with the first query
         self.published_bytes = 0  # size of the last generation served (compressed), bytes
         self.counts = {"computed": 0, "installed_shared": 0, "published": 0, "rejected_shared": 0}
         # ingest thread only
@@ -280,7 +285,37 @@ class SharedRebuild:
         return len(data)
 
     def on_query(self, wire: Any, query: Any) -> None:
-        """A verified gen/<me>/* query: the part it names of the served generation (sealed now)."""
+        """A verified gen/<me>/* query (Zenoh thread): queued for the serving thread (sealing MBs
+        there, not in Zenoh's threads); beyond MAX_SERVE_QUERIES waiting: dropped (asked again)."""
+        with self._lock:
+            if self._server is None:
+                self._server = threading.Thread(target=self._serve_loop, args=(wire,), daemon=True,
+                                                name=f"gen-serve-{self.peer_id}")
+                self._server.start()
+        try:
+            self._queries.put_nowait(query)
+        except queue.Full:
+            query.drop()
+
+    def stop(self) -> None:
+        """End the serving thread (the peer is closing)."""
+        try:
+            self._queries.put_nowait(None)
+        except queue.Full:  # a daemon thread: it goes with the process
+            log.debug("generation queries still queued at close")
+
+    def _serve_loop(self, wire: Any) -> None:
+        while True:
+            query = self._queries.get()
+            if query is None:
+                return
+            try:
+                self._answer(wire, query)
+            except zenoh.ZError as exc:  # closing, or the querier went away
+                log.debug("generation query not answered: %s", exc)
+
+    def _answer(self, wire: Any, query: Any) -> None:
+        """The part a gen/<me>/* query names of the served generation (sealed now)."""
         with self._lock:
             served = self._served
         if served is None:

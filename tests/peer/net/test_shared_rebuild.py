@@ -30,7 +30,7 @@ from sofa_store import generation_wire as gw
 pytestmark = [pytest.mark.network]
 
 NET = dataclasses.replace(NetworkConfig(), keep_jpegs=False, rebuild_debounce_s=0.3, shared_wait_s=20.0)
-TIMEOUT = 60.0
+TIMEOUT = 150.0  # generous: 2 cores shared by many; the wait ends as soon as the replicas agree
 
 
 @pytest.fixture(scope="module")
