@@ -767,8 +767,8 @@ class Replica:
             self.rebuilds += 1
             if shared:
                 self.shared.count("installed_shared")
-            log.info("%s the dictionary of %d photos (%.2f s)", "installed a shared" if shared else "rebuilt",
-                     len(rb.ids), rb.seconds)
+            log.info("%s of %d photos (%.2f s)", "installed the shared dictionary" if shared else
+                     "rebuilt the dictionary", len(rb.ids), rb.seconds)
         self._refresh_store_state(store)
 
     # --- sharing rebuilds: announcements (peer.net.shared_rebuild) --------------------------------
