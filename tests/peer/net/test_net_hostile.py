@@ -410,6 +410,10 @@ def test_damaged_store_moved_aside_and_caught_up(burst) -> None:
     dam = _joiner(burst, "dam")
     try:
         assert wait_until(lambda: dam.photos() >= _want(burst, "dam"), 120), dam.log()[-2000:]
+        # its dictionary saved (a joiner among peers that hold photos gets it from the rebuild
+        # scheduling, shared or computed, not inside its first ingest: peer.net.shared_rebuild)
+        assert wait_until(lambda: ((dam.status() or {}).get("store_state") or {}).get("generation", 0) >= 1
+                          and not dam.status()["store_state"].get("rebuilding"), 120), dam.log()[-2000:]
     finally:
         stop_all([dam])
     _corrupt_state_blob(dam.db)
