@@ -21,7 +21,12 @@ What it owns
 - Rebuild scheduling: not per photo; once no photo has arrived for rebuild_debounce_s, a due
   rebuild (the store's policy) or a settle rebuild (photos added since the last one) is prepared
   in a background thread (Store.prepare_rebuild, no lock held: the store answers from its current
-  dictionary meanwhile) and installed by the ingest thread when it is prepared.
+  dictionary meanwhile) and installed by the ingest thread when it is prepared. Shared
+  (NetworkConfig.shared_rebuild, see peer.net.shared_rebuild): the lowest id among the replicas
+  holding the same photo set computes it and serves it; the others fetch, check and install it
+  instead, or compute their own after a bounded wait or a failed check. Among peers that hold
+  photos, a store without a dictionary does not build its first one inside add_photos: that too
+  comes from this scheduling.
 - Serving copies: every OTHER peer's photo it holds is served on copy/<me>/<peer>/<photo>, rebuilt
   from the store and sealed, from a serving thread (store reads may wait for an ingest batch: not
   in Zenoh's threads). ``held()`` lists them for PeerInfo.held.
