@@ -758,7 +758,7 @@ class Replica:
 
     def _stale(self, store: Store, plan: Plan) -> bool:
         """Sharing: a rebuild being computed for others is of no use to them once the set grew."""
-        return self.net.shared_rebuild and plan.photos > 0 and len(store) > plan.photos
+        return self.net.shared_rebuild and plan.for_others and len(store) > plan.photos
 
     def _install_rebuild(self, store: Store, item: tuple[PreparedRebuild | None, bool]) -> None:
         rb, shared = item

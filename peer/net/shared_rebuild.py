@@ -67,7 +67,8 @@ class Plan:
     action: str
     builder: str = ""
     offer: SetState | None = None
-    photos: int = 0  # photos of the set when planned (a computed rebuild is cancelled when it grows)
+    photos: int = 0  # photos of the set when planned
+    for_others: bool = False  # other replicas wait for it (then it is cancelled when the set grows: of no use to them)
 
 
 class SharedRebuild:
@@ -176,7 +177,8 @@ class SharedRebuild:
         builder = building[0] if building else min(
             [self.peer_id] + [p for p, st in states.items() if st.photo_set == f] + catching)
         if builder == self.peer_id:
-            return Plan("compute", photos=self.photos)
+            others = any(st.photo_set == f for st in states.values()) or bool(catching)
+            return Plan("compute", photos=self.photos, for_others=others)
         if self._wait is None or self._wait[0] != f:
             self._wait = (f, now, now)
             log.debug("waiting for %s to rebuild the set %s (%d photos)", builder, f, self.photos)
