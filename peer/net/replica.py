@@ -358,7 +358,8 @@ class Replica:
                 "n_photos": len(self._have),
                 "jpegs": len(self._have_jpeg),
                 "store": dict(self._store_stats),
-                "store_state": dict(self._store_state),
+                # with the size of the last generation it served (0: none)
+                "store_state": {**self._store_state, "shared_generation_bytes": self.shared.published_bytes},
                 "last_ingest_time": max(self.ingest_times.values(), default=None),
                 "received_keys": len(self._seen_keys),
                 "last_receive_time": self.last_receive_time,
@@ -824,7 +825,6 @@ class Replica:
                 "unsettled": int(store.unsettled()),
                 "rebuilding": rebuilding,
                 "rebuilds": self.rebuilds,
-                "shared_generation_bytes": self.shared.published_bytes,  # the last one it served (0: none)
                 "last_build_s": float(store.last_build_s) if np.isfinite(store.last_build_s) else None,
                 "time": time.time(),
             }
