@@ -63,6 +63,11 @@ class StoreConfig:
     markov_time_limit_s: float = 60.0  # the reference chain stops here; the rest is ordered by the last y
     markov_power_iters: int = 100  # power iterations per removed state (stops earlier at steady state)
     markov_tol: float = 1e-9  # L1 change of the distribution that counts as steady state
+    features_on_demand: bool = True  # a file store keeps photos' descriptors in the file, read when
+    #                                  a rebuild or a query needs them (sofa_store.ondemand): ~85%
+    #                                  of a photo's features out of memory
+    descriptor_cache_mb: float = 32.0  # ... and keeps at most this much of them cached (~128 photos
+    #                                    of 2,000 features: guidance's neighbourhood of a look)
     sofa_persist_every: int = 10  # write the SOFA state every this many ingests (and on close); photos
     #                               and words are written at every ingest, ranks replayed on reopen
     # --- intervals (paper §3.3.3) ---

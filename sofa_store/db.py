@@ -18,6 +18,7 @@ import io
 import json
 import os
 import sqlite3
+import threading
 import zipfile
 from collections.abc import Iterator
 from typing import Any, overload
@@ -139,11 +140,13 @@ class StoreDB:
     def count_photos(self) -> int:
         return int(self.db.execute("SELECT count(*) FROM photos").fetchone()[0])
 
-    def photos(self) -> Iterator[dict[str, Any]]:
-        """All photos in ingest order, arrays unpacked."""
+    def photos(self, descriptors: bool = True) -> Iterator[dict[str, Any]]:
+        """All photos in ingest order, arrays unpacked (``descriptors`` False: without the
+        descriptors, read later through a DescriptorReader; "descriptors" is then None)."""
         cur = self.db.execute(
-            "SELECT id, seq, width, height, keypoints, descriptors, scales, angles, K, meta, digest "
-            "FROM photos ORDER BY seq"
+            "SELECT id, seq, width, height, keypoints, "
+            + ("descriptors" if descriptors else "NULL")
+            + ", scales, angles, K, meta, digest FROM photos ORDER BY seq"
         )
         for r in cur:
             yield {
@@ -317,3 +320,33 @@ class StoreDB:
     def close(self) -> None:
         self.db.close()
         self._unlock()
+
+
+class DescriptorReader:
+    """Reads stored photos' descriptors from a store file on its own read-only connection (WAL:
+    it sees every committed photo and never blocks the writer). Thread-safe (one lock); used by
+    readers without the store's lock (sofa_store.ondemand)."""
+
+    def __init__(self, path: str) -> None:
+        self.path = path
+        self._lock = threading.Lock()
+        self._conn: sqlite3.Connection | None = sqlite3.connect(
+            f"file:{path}?mode=ro", uri=True, timeout=30.0, check_same_thread=False
+        )
+
+    def descriptors(self, photo_id: str) -> np.ndarray:
+        """(N, 128) uint8 descriptors of a stored photo; KeyError if it is not stored, ValueError
+        once the store is closed."""
+        with self._lock:
+            if self._conn is None:
+                raise ValueError(f"the store {self.path} is closed: its photos' descriptors are no longer readable")
+            row = self._conn.execute("SELECT descriptors FROM photos WHERE id=?", [photo_id]).fetchone()
+        if row is None:
+            raise KeyError(f"no photo {photo_id!r} in the store file {self.path}")
+        return unpack(row[0])
+
+    def close(self) -> None:
+        with self._lock:
+            if self._conn is not None:
+                self._conn.close()
+                self._conn = None

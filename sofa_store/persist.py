@@ -16,6 +16,7 @@ from sofa_store import aggregate_lsq as lsq
 from sofa_store.config import StoreConfig
 from sofa_store.db import StoreDB
 from sofa_store.features import Features
+from sofa_store.ondemand import DescriptorCache, StoredFeatures
 from sofa_store.state import Draft, PhotoSet, empty_state
 from sofa_store.table import build_table
 from sofa_store.vocabulary import VocabTree
@@ -52,17 +53,22 @@ def word_rows_of(d: Draft, ids: list[str]) -> WordRows:
     return {p: (d.generation, d.leaf[p], d.dist[p], d.ok[p]) for p in ids}
 
 
-def load_photos(db: StoreDB) -> PhotoSet:
-    """Every stored photo, in ingest order."""
+def load_photos(db: StoreDB, cache: DescriptorCache | None = None) -> PhotoSet:
+    """Every stored photo, in ingest order (with ``cache``: descriptors on demand, sofa_store.ondemand)."""
     features: dict[str, Features] = {}
     K: dict[str, np.ndarray | None] = {}
     meta: dict[str, dict | None] = {}
     digests: dict[str, str] = {}
-    for row in db.photos():
+    for row in db.photos(descriptors=cache is None):
         pid = row["id"]
-        features[pid] = Features(
-            row["keypoints"], row["descriptors"], row["scales"], row["angles"], row["width"], row["height"]
-        )
+        if cache is not None:
+            features[pid] = StoredFeatures(
+                pid, cache, row["keypoints"], row["scales"], row["angles"], row["width"], row["height"]
+            )
+        else:
+            features[pid] = Features(
+                row["keypoints"], row["descriptors"], row["scales"], row["angles"], row["width"], row["height"]
+            )
         K[pid] = row["K"]
         meta[pid] = row["meta"]
         digests[pid] = row["digest"]

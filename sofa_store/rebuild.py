@@ -69,7 +69,12 @@ def prepare(
             base_generation, frozenset(feats), d.freeze(0), {}, {"tree": None, "sofa": None}, d.last_build_s
         )
     check_cancel()
-    desc = np.concatenate([feats[p].descriptors for p in ids])
+    desc = np.empty((n_feat, 128), np.uint8)  # filled photo by photo: descriptors may be read on demand
+    start = 0
+    for pid in ids:
+        a = feats[pid].descriptors
+        desc[start : start + len(a)] = a
+        start += len(a)
     tree, leaf, dist = build_tree(
         desc,
         t_k=c.t_k,

@@ -37,24 +37,26 @@ Parts (``Store`` is the facade over them):
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 import sqlite3
 import threading
 import zipfile
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from functools import wraps
 from typing import Any, TypeVar
 
 import numpy as np
 
-from sofa_store import ingest, persist
+from sofa_store import ingest, ondemand, persist
 from sofa_store import rebuild as rebuilding  # the module; Store.rebuild is the method
 from sofa_store.config import StoreConfig
-from sofa_store.db import StoreDB
+from sofa_store.db import DescriptorReader, StoreDB
 from sofa_store.features import Features
 from sofa_store.ingest import PhotoIn
 from sofa_store.intervals import Interval
+from sofa_store.ondemand import DescriptorCache
 from sofa_store.rebuild import PreparedRebuild, RebuildCancelled
 from sofa_store.state import Draft, StoreState, empty_state
 from sofa_store.view import StoreView
@@ -96,6 +98,10 @@ class Store:
             raise ValueError(f"unknown aggregator {config.aggregator!r} (lsq or markov)")
         self._config = config
         self.db = StoreDB(path)
+        # features on demand (sofa_store.ondemand): a file store keeps descriptors in the file
+        self._desc: DescriptorCache | None = None
+        if self.db.path != ":memory:" and config.features_on_demand:
+            self._desc = DescriptorCache(DescriptorReader(self.db.path), int(config.descriptor_cache_mb * 2**20))
         self._unsaved = 0  # incremental ingests since the SOFA state was last written
         self._view = StoreView(empty_state(), config)
         try:
@@ -103,6 +109,8 @@ class Store:
                 self._load()
         except (ValueError, KeyError, EOFError, OSError, zipfile.BadZipFile, sqlite3.DatabaseError) as exc:
             self.db.close()  # and its file lock
+            if self._desc is not None:
+                self._desc.close()
             raise ValueError(
                 f"the store {path} is damaged ({type(exc).__name__}: {exc}); move it aside to start "
                 "afresh (a peer then catches up from the network)"
@@ -166,7 +174,7 @@ class Store:
         last saved SOFA state (it is saved every config.sofa_persist_every ingests and on close)
         are replayed in ingest order; out-of-date or missing state is rebuilt."""
         c = self._config
-        photos = persist.load_photos(self.db)
+        photos = persist.load_photos(self.db, self._desc)
         self._publish(empty_state(photos))
         tree_b = self.db.get_state("tree")
         sofa_b = self.db.get_state("sofa")
@@ -230,6 +238,7 @@ class Store:
         d = Draft.from_state(cur, photos=cur.photos.with_added(fresh), unsaved=self._unsaved)
         if d.tree is None:
             self.db.ingest_many(rows, {}, {})
+            self._lean(d, fresh)
             self._commit(d)
             if len(d.photos.features) >= c.min_photos_to_build:
                 self.rebuild()
@@ -237,10 +246,25 @@ class Store:
         # a failure below publishes nothing: the store stays as it was
         words, state = ingest.derive_batch(d, list(fresh), c)
         self.db.ingest_many(rows, words, state)
+        self._lean(d, fresh)
         self._commit(d)
         if (c.auto_rebuild if rebuild is None else rebuild) and ingest.needs_rebuild(self._view.state, c):
             self.rebuild()
         return result
+
+    def _lean(self, d: Draft, fresh: Mapping[str, object]) -> None:
+        """Once the photos ``fresh`` are committed to the file: their descriptors leave memory
+        (read on demand, sofa_store.ondemand); a store in memory keeps them."""
+        if self._desc is None:
+            return
+        cache = self._desc
+        feats = {p: (ondemand.lean(p, f, cache) if p in fresh else f) for p, f in d.photos.features.items()}
+        d.photos = dataclasses.replace(d.photos, features=feats)
+
+    def descriptor_cache_bytes(self) -> int:
+        """Bytes of stored photos' descriptors held in memory now (0 for a store in memory, which
+        holds them all in its photos)."""
+        return 0 if self._desc is None else self._desc.cached_bytes()
 
     # ----------------------------------------------------------------------- rebuild -------
     @_locked
@@ -375,6 +399,8 @@ class Store:
             self.flush()
         finally:
             self.db.close()
+            if self._desc is not None:
+                self._desc.close()
 
     def __enter__(self) -> Store:
         return self

@@ -10,7 +10,11 @@ then every point assigned to the nearest final centroid), with random distinct i
 drawn from a seeded generator: deterministic for the same input in the same order. Small
 groups (the last level, ~k/K^(depth-1) points each) are solved in batches of similar size with
 padding, so that the thousands of tiny k-means problems cost a few large array operations.
-Distances are Euclidean on the uint8 RootSIFT values as float32.
+Distances are Euclidean on the uint8 RootSIFT values as float32. The descriptors stay uint8
+through the build (a float32 copy of every descriptor was 4x their size, the build's largest
+array at 2,000 photos): each training sample, group and assignment block is converted when used;
+the last level's centroids are rounded to uint8 as they are made (a float32 array of every leaf
+centroid was the second largest).
 """
 
 from __future__ import annotations
@@ -149,7 +153,9 @@ def build_tree(
     levels, ``leaf_iters`` at the last (its groups hold about K points, so a few suffice); the
     root trains on at most ``train_max`` points, deeper nodes on at most ``train_per_center * K``.
     """
-    X = np.asarray(desc, np.float32)
+    X = np.asarray(desc)
+    if X.dtype != np.uint8:
+        X = X.astype(np.float32)
     n, D = X.shape
     if n < 2:
         raise ValueError(f"need at least 2 descriptors to build a vocabulary, got {n}")
@@ -163,23 +169,19 @@ def build_tree(
     for lev in range(depth):
         it = leaf_iters if lev == depth - 1 else iters
         tm = train_max if lev == 0 else min(train_max, train_per_center * K)
-        C, V, child, dist = _kmeans_groups(X, group, n_groups, K, it, tm, rng)
+        C, V, child, dist = _kmeans_groups(X, group, n_groups, K, it, tm, rng, as_uint8=lev == depth - 1)
         centroids.append(C.reshape(n_groups * K, D))
         valid.append(V.reshape(n_groups * K))
         group = group * K + child
         n_groups *= K
-        del C, V, child  # (the last level's float centroids are rounded to uint8 below, in place)
+        del C, V, child  # (the last level's centroids come rounded to uint8)
     if depth >= 1:
         # leaves are kept as uint8; re-measure distances against the stored (rounded) centroids
-        # (rounded in place: a rounded float copy of every leaf centroid was the build's peak)
         Cl = centroids[-1]
-        if Cl.dtype != np.uint8:
-            Cl = np.rint(Cl, out=Cl).astype(np.uint8)
-        centroids[-1] = Cl
         dist = np.empty(n, np.float32)
         step = max(1, _CHUNK_ELEMS // (16 * D))  # in blocks: a full-size difference array doubled the peak
         for s in range(0, n, step):
-            diff = X[s : s + step] - Cl[group[s : s + step]].astype(np.float32)
+            diff = X[s : s + step].astype(np.float32) - Cl[group[s : s + step]].astype(np.float32)
             dist[s : s + step] = np.einsum("nd,nd->n", diff, diff)
     tree = VocabTree(K=K, depth=depth, centroids=centroids, valid=valid, n_train=n)
     return tree, group, dist.astype(np.float32)
@@ -193,14 +195,16 @@ def _kmeans_groups(
     iters: int,
     train_max: int,
     rng: np.random.Generator,
+    as_uint8: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """K-means with K centres inside each group of points.
+    """K-means with K centres inside each group of points. X (N, D) uint8 or float32.
 
-    Returns centroids (G, K, D) float32, valid (G, K) bool, child index of every point (N,),
-    squared distance to it (N,).
+    Returns centroids (G, K, D) float32 (``as_uint8``: rounded to uint8, the leaves), valid
+    (G, K) bool, child index of every point (N,), squared distance to it (N,) (to the unrounded
+    centre).
     """
     n, D = X.shape
-    C = np.zeros((n_groups, K, D), np.float32)
+    C = np.zeros((n_groups, K, D), np.uint8 if as_uint8 else np.float32)
     V = np.zeros((n_groups, K), bool)
     child = np.zeros(n, np.int64)
     dist = np.zeros(n, np.float32)
@@ -216,7 +220,7 @@ def _kmeans_groups(
         # the root's group is every point in order: no copy of X (the biggest array of a build)
         Xg = X if len(idx) == n else X[idx]
         Cg, Vg, lab, dg = _kmeans_one(Xg, K, iters, train_max, rng)
-        C[g], V[g], child[idx], dist[idx] = Cg, Vg, lab, dg
+        C[g], V[g], child[idx], dist[idx] = (np.rint(Cg) if as_uint8 else Cg), Vg, lab, dg
     if small:
         small.sort(key=lambda g: (sizes[g], g))
         i = 0
@@ -240,6 +244,7 @@ def _kmeans_one(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     m = len(Xg)
     train = Xg if m <= train_max else Xg[np.sort(rng.choice(m, train_max, replace=False))]
+    train = np.asarray(train, np.float32)
     mt = len(train)
     Cg = train[np.sort(rng.choice(mt, K, replace=False))].copy()
     ones = np.ones(mt, np.float32)
@@ -257,7 +262,7 @@ def _kmeans_one(
     dg = np.empty(m, np.float32)
     step = max(1, _CHUNK_ELEMS // (4 * max(K, Xg.shape[1])))
     for s in range(0, m, step):
-        d = _sqdist(Xg[s : s + step], Cg)
+        d = _sqdist(np.asarray(Xg[s : s + step], np.float32), Cg)
         b = np.argmin(d, axis=1)
         lab[s : s + step] = b
         dg[s : s + step] = d[np.arange(len(b)), b]
@@ -279,9 +284,9 @@ def _kmeans_batch(
     dist: np.ndarray,
 ) -> None:
     """Padded batched k-means of several small groups (each at most P points).
-    X (n, D) float32; member_lists[i]: row indices of group gids[i]; writes in place the group's
-    centres C (G, K, D) float32 and valid flags V (G, K) bool, and its members' child (n,) int64
-    and squared distance dist (n,) float32."""
+    X (n, D) uint8 or float32; member_lists[i]: row indices of group gids[i]; writes in place the
+    group's centres C (G, K, D) (float32, or uint8: rounded) and valid flags V (G, K) bool, and
+    its members' child (n,) int64 and squared distance dist (n,) float32."""
     B = len(gids)
     D = X.shape[1]
     Xp = np.zeros((B, P, D), np.float32)
@@ -321,7 +326,7 @@ def _kmeans_batch(
     dmin = np.take_along_axis(d, lab[:, :, None], axis=2)[:, :, 0] + xx
     for b, (g, idx) in enumerate(zip(gids, member_lists, strict=True)):
         m = len(idx)
-        C[g, :kk] = Cb[b]
+        C[g, :kk] = np.rint(Cb[b]) if C.dtype == np.uint8 else Cb[b]
         used = np.bincount(lab[b, :m], minlength=kk) > 0
         V[g, :kk] = used & cvalid[b]
         child[idx] = lab[b, :m]
