@@ -8,6 +8,7 @@ real images are needed).
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -58,6 +59,32 @@ def make_scene(
     desc_noise: per-observation descriptor noise relative to the unit descriptor (0.06 gives
     same-point distances ~0.1-0.3). distractors: extra random features as a share of visible ones.
     """
+    points, photos = iter_scene(n_photos, n_points, width, height, distractors, desc_noise, px_noise,
+                                max_features, facade, seed)
+    cams, feats, pof, ids = [], [], [], []
+    for pid, cam, f, point in photos:
+        ids.append(pid)
+        cams.append(cam)
+        feats.append(f)
+        pof.append(point)
+    return SynthScene(points, cams, feats, pof, ids)
+
+
+def iter_scene(
+    n_photos: int = 20,
+    n_points: int = 3000,
+    width: int = 1280,
+    height: int = 720,
+    distractors: float = 0.3,
+    desc_noise: float = 0.06,
+    px_noise: float = 0.5,
+    max_features: int | None = None,
+    facade: float = 40.0,
+    seed: int = 0,
+) -> tuple[np.ndarray, Iterator[tuple[str, Camera, Features, np.ndarray]]]:
+    """``make_scene`` one photo at a time (the same photos): (points (P, 3), an iterator of
+    (photo id, camera, features, point index of each feature (N,), -1 = distractor)). For stores
+    larger than memory should hold as inputs (2,000 photos x 2,000 features: ~0.6 GB)."""
     rng = np.random.default_rng(seed)
     strength = rng.uniform(0, 1, n_points)
     pts = np.c_[
@@ -66,9 +93,26 @@ def make_scene(
     # descriptors: sparse-ish positive vectors, like RootSIFT (a few strong bins)
     base = rng.standard_normal((n_points, 128)) ** 2
     base /= np.linalg.norm(base, axis=1, keepdims=True)
+    return pts, _photos(rng, pts, base, strength, n_photos, width, height, distractors, desc_noise, px_noise,
+                        max_features, facade)
+
+
+def _photos(
+    rng: np.random.Generator,
+    pts: np.ndarray,
+    base: np.ndarray,
+    strength: np.ndarray,
+    n_photos: int,
+    width: int,
+    height: int,
+    distractors: float,
+    desc_noise: float,
+    px_noise: float,
+    max_features: int | None,
+    facade: float,
+) -> Iterator[tuple[str, Camera, Features, np.ndarray]]:
     f = 0.9 * width
     K = np.array([[f, 0, width / 2], [0, f, height / 2], [0, 0, 1.0]])
-    cams, feats, pof, ids = [], [], [], []
     for i in range(n_photos):
         c = np.array([rng.uniform(-facade / 2 + 5, facade / 2 - 5), rng.uniform(-0.5, 0.5), rng.uniform(-1, 1)])
         tgt = c * [1, 0, 0] + np.array([rng.uniform(-8, 8), rng.uniform(-2, 2), 20.0])
@@ -96,10 +140,5 @@ def make_scene(
         point = np.r_[idx, np.full(n_fake, -1)].astype(np.int64)
         order = rng.permutation(len(kp))
         n = len(order)
-        feats.append(
-            Features(kp[order], desc[order], np.full(n, 4.0, np.float32), np.zeros(n, np.float32), width, height)
-        )
-        pof.append(point[order])
-        cams.append(cam)
-        ids.append(f"p{i:04d}")
-    return SynthScene(pts, cams, feats, pof, ids)
+        feat = Features(kp[order], desc[order], np.full(n, 4.0, np.float32), np.zeros(n, np.float32), width, height)
+        yield f"p{i:04d}", cam, feat, point[order]

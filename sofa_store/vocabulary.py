@@ -130,9 +130,14 @@ class VocabTree:
         )
 
 
-def _sqdist(X: np.ndarray, C: np.ndarray) -> np.ndarray:
-    """(N, D), (M, D) float32 -> (N, M) squared Euclidean distances."""
-    return (X * X).sum(1)[:, None] - 2.0 * (X @ C.T) + (C * C).sum(1)[None, :]
+def _partial_sqdist(X: np.ndarray, C: np.ndarray, cc: np.ndarray) -> np.ndarray:
+    """(N, D), (M, D) float32, cc (M,) = squared norms of C -> (N, M) squared distances minus each
+    row's own squared norm (same argmin per row; add it back for the distance). In place on the
+    product: one (N, M) array instead of four temporaries."""
+    d = X @ C.T
+    d *= -2.0
+    d += cc[None, :]
+    return d
 
 
 def build_tree(
@@ -249,7 +254,7 @@ def _kmeans_one(
     Cg = train[np.sort(rng.choice(mt, K, replace=False))].copy()
     ones = np.ones(mt, np.float32)
     for _ in range(iters):
-        lab = np.argmin(_sqdist(train, Cg), axis=1)
+        lab = np.argmin(_partial_sqdist(train, Cg, np.einsum("kd,kd->k", Cg, Cg)), axis=1)
         A = sp.csr_matrix((ones, (lab, np.arange(mt))), shape=(K, mt))
         cnt = np.asarray(A.sum(axis=1)).ravel()
         S = A @ train
@@ -261,11 +266,13 @@ def _kmeans_one(
     lab = np.empty(m, np.int64)
     dg = np.empty(m, np.float32)
     step = max(1, _CHUNK_ELEMS // (4 * max(K, Xg.shape[1])))
+    cc = np.einsum("kd,kd->k", Cg, Cg)
     for s in range(0, m, step):
-        d = _sqdist(np.asarray(Xg[s : s + step], np.float32), Cg)
+        Xs = np.asarray(Xg[s : s + step], np.float32)
+        d = _partial_sqdist(Xs, Cg, cc)
         b = np.argmin(d, axis=1)
         lab[s : s + step] = b
-        dg[s : s + step] = d[np.arange(len(b)), b]
+        dg[s : s + step] = d[np.arange(len(b)), b] + np.einsum("nd,nd->n", Xs, Xs)
     Vg = np.bincount(lab, minlength=K) > 0
     return Cg, Vg, lab, np.maximum(dg, 0.0)
 
@@ -307,11 +314,10 @@ def _kmeans_batch(
             init[b] = np.sort(rng.choice(m, kk, replace=False))
             cvalid[b] = True
     Cb = np.take_along_axis(Xp, init[:, :, None], axis=1)  # (B, kk, D)
-    xx = (Xp * Xp).sum(-1)
+    xx = np.einsum("bpd,bpd->bp", Xp, Xp)
     need_iter = sizes > kk
     for _ in range(iters if need_iter.any() else 0):
-        d = (Cb * Cb).sum(-1)[:, None, :] - 2.0 * np.matmul(Xp, Cb.transpose(0, 2, 1))
-        d[~np.broadcast_to(cvalid[:, None, :], d.shape)] = np.inf
+        d = _partial_sqdist_batch(Xp, Cb, cvalid)
         lab = np.argmin(d, axis=2)  # (B, P)
         flat = (np.arange(B)[:, None] * kk + lab)[mask]
         cnt = np.bincount(flat, minlength=B * kk).astype(np.float32)
@@ -320,8 +326,7 @@ def _kmeans_batch(
         cnt = cnt.reshape(B, kk)
         upd = (cnt > 0) & need_iter[:, None]
         Cb[upd] = S[upd] / cnt[upd][:, None]
-    d = (Cb * Cb).sum(-1)[:, None, :] - 2.0 * np.matmul(Xp, Cb.transpose(0, 2, 1))
-    d[~np.broadcast_to(cvalid[:, None, :], d.shape)] = np.inf
+    d = _partial_sqdist_batch(Xp, Cb, cvalid)
     lab = np.argmin(d, axis=2)
     dmin = np.take_along_axis(d, lab[:, :, None], axis=2)[:, :, 0] + xx
     for b, (g, idx) in enumerate(zip(gids, member_lists, strict=True)):
@@ -331,3 +336,14 @@ def _kmeans_batch(
         V[g, :kk] = used & cvalid[b]
         child[idx] = lab[b, :m]
         dist[idx] = np.maximum(dmin[b, :m], 0.0)
+
+
+def _partial_sqdist_batch(Xp: np.ndarray, Cb: np.ndarray, cvalid: np.ndarray) -> np.ndarray:
+    """Xp (B, P, D), Cb (B, kk, D) float32, cvalid (B, kk) bool -> (B, P, kk) squared distances
+    minus each point's squared norm (as _partial_sqdist), inf for absent centres."""
+    cc = np.einsum("bkd,bkd->bk", Cb, Cb)
+    cc[~cvalid] = np.inf
+    d = np.matmul(Xp, Cb.transpose(0, 2, 1))
+    d *= -2.0
+    d += cc[:, None, :]
+    return d
