@@ -44,6 +44,18 @@ class PhotoSet:
 EMPTY_PHOTOS = PhotoSet({}, {}, {}, {})
 
 
+@dataclass
+class ColumnBuffers:
+    """Over-allocated column arrays (name -> (capacity, ...) array) whose first ``used`` rows hold
+    the rows of the longest table built on them. Tables are prefixes (views) of them: appending
+    writes rows past ``used`` only, which no published table can see, so a published table never
+    changes. Only the table that ends at ``used`` may append in place (the store appends from its
+    latest state, under its lock); any other copies (sofa_store.table.append_photo)."""
+
+    cols: dict[str, np.ndarray]
+    used: int
+
+
 @dataclass(frozen=True)
 class ObservationTable:
     """One row per kept word observation (a photo's representative feature of a leaf).
@@ -62,6 +74,9 @@ class ObservationTable:
     mv: np.ndarray  # (M,) bool: the word is seen in >= config.min_photos_per_word photos
     sw_words: np.ndarray  # (M,) int64 word of sw_rows, sorted
     sw_rows: np.ndarray  # (M,) int64 rows sorted by word
+    # the column buffers behind photo/feat/word/xy/size when they are views of longer arrays
+    # (sofa_store.table.append_photo appends in place of copying every row); not content
+    buffers: ColumnBuffers | None = field(default=None, compare=False, repr=False)
 
     def arrays(self) -> tuple[np.ndarray, ...]:
         return (self.photo, self.feat, self.word, self.xy, self.size, self.mv, self.sw_words, self.sw_rows)

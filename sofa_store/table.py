@@ -8,7 +8,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from sofa_store.features import Features
-from sofa_store.state import EMPTY_TABLE, ObservationTable
+from sofa_store.state import EMPTY_TABLE, ColumnBuffers, ObservationTable
 from sofa_store.words import multi_view_mask
 
 
@@ -68,19 +68,60 @@ def append_photo(
     if mv_new.any():
         joined = np.concatenate([sw_rows[a:b] for a, b in zip(lo[mv_new], hi[mv_new], strict=True)])
         mv[joined] = True
+    buf, cols = _append_columns(
+        t,
+        {
+            "photo": np.full(len(sel), p, np.int64),
+            "feat": sel.astype(np.int64),
+            "word": w_new.astype(np.int64),
+            "xy": f.keypoints[sel].astype(np.float64),
+            "size": np.tile([float(f.width), float(f.height)], (len(sel), 1)),
+        },
+    )
     return ObservationTable(
         t.ids + (pid,),
         {**t.pidx, pid: p},
         {**t.rows, pid: (start, start + len(sel))},
-        np.concatenate([t.photo, np.full(len(sel), p, np.int64)]),
-        np.concatenate([t.feat, sel.astype(np.int64)]),
-        np.concatenate([t.word, w_new.astype(np.int64)]),
-        np.concatenate([t.xy, f.keypoints[sel].astype(np.float64)]),
-        np.concatenate([t.size, np.tile([float(f.width), float(f.height)], (len(sel), 1))]),
+        cols["photo"],
+        cols["feat"],
+        cols["word"],
+        cols["xy"],
+        cols["size"],
         mv,
         sw_words,
         sw_rows,
+        buf,
     )
+
+
+APPEND_GROWTH = 1.25  # column buffers grow by this factor when full (amortised O(rows added) appends)
+
+
+def _append_columns(t: ObservationTable, new: dict[str, np.ndarray]) -> tuple[ColumnBuffers, dict[str, np.ndarray]]:
+    """The columns of ``t`` with the rows ``new`` (name -> (k, ...)) appended, as views of column
+    buffers: ``t``'s own when ``t`` ends where they are used up to and they have room (nothing of
+    ``t`` is copied or changed: the rows go past its end), else new ones (``t``'s rows copied once,
+    room for APPEND_GROWTH times as many). Copying every column at every photo was the cost of an
+    incremental photo in a large store (~70 bytes per observation of the whole store)."""
+    n0 = len(t.word)
+    k = len(new["word"])
+    buf = t.buffers
+    if buf is None or buf.used != n0 or len(buf.cols["word"]) < n0 + k:
+        cap = max(n0 + k, int(APPEND_GROWTH * (n0 + k)) + 256)
+        cols = {}
+        for name, add in new.items():
+            old = getattr(t, name)
+            a = np.empty((cap, *add.shape[1:]), add.dtype)
+            a[:n0] = old
+            cols[name] = a
+        buf = ColumnBuffers(cols, n0)
+    out = {}
+    for name, add in new.items():
+        a = buf.cols[name]
+        a[n0 : n0 + k] = add
+        out[name] = a[: n0 + k]
+    buf.used = n0 + k
+    return buf, out
 
 
 def mv_rows(t: ObservationTable, pid: str) -> np.ndarray:
