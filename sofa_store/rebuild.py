@@ -21,7 +21,7 @@ from sofa_store.persist import WordRows, sofa_bytes, word_rows_of
 from sofa_store.ranking import full_ranks
 from sofa_store.state import Draft, PhotoSet, StoreState, empty_state
 from sofa_store.table import build_table
-from sofa_store.vocabulary import build_tree
+from sofa_store.vocabulary import VocabTree, build_tree
 from sofa_store.words import geometric_votes, representatives, supported_mask
 
 
@@ -117,7 +117,9 @@ def prepare(
     d.built_fit = float(np.mean(fits))
     d.recent_fit = []
     words = word_rows_of(d, ids)
-    db_state: dict[str, bytes | None] = {"tree": tree.to_bytes(), "sofa": sofa_bytes(d)}
+    tree_b = tree.to_bytes()
+    d.tree = tree = VocabTree.from_bytes(tree_b)  # the same tree as views of its bytes: held once, not twice
+    db_state: dict[str, bytes | None] = {"tree": tree_b, "sofa": sofa_bytes(d)}
     d.last_build_s = time.perf_counter() - t0
     return PreparedRebuild(base_generation, frozenset(feats), d.freeze(0), words, db_state, d.last_build_s)
 

@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import io
 import math
+import struct
+import zipfile
 from dataclasses import dataclass
 from typing import Any
 
@@ -119,7 +121,11 @@ class VocabTree:
 
     @classmethod
     def from_bytes(cls, data: bytes) -> VocabTree:
-        z = np.load(io.BytesIO(data), allow_pickle=False)
+        """The tree of ``to_bytes``. Its arrays are read-only views of ``data`` (no copy: at 2,000
+        photos the leaf centroids are ~470 MB, and a rebuild holds the tree and its bytes at once)."""
+        z: Any = _npz_views(data)
+        if z is None:
+            z = np.load(io.BytesIO(data), allow_pickle=False)
         depth = int(z["depth"])
         return cls(
             K=int(z["K"]),
@@ -128,6 +134,38 @@ class VocabTree:
             valid=[z[f"v{lev}"] for lev in range(depth)],
             n_train=int(z["n_train"]),
         )
+
+
+def _npz_views(data: bytes) -> dict[str, np.ndarray] | None:
+    """The arrays of an uncompressed npz (np.savez) as read-only views of ``data``; None when an
+    entry is compressed or not a plain .npy array (then np.load reads it)."""
+    out: dict[str, np.ndarray] = {}
+    try:
+        with zipfile.ZipFile(io.BytesIO(data)) as zf:
+            for info in zf.infolist():
+                if info.compress_type != zipfile.ZIP_STORED or not info.filename.endswith(".npy"):
+                    return None
+                h = info.header_offset
+                name_len, extra_len = struct.unpack("<HH", data[h + 26 : h + 30])
+                start = h + 30 + name_len + extra_len
+                f = io.BytesIO(data[start : start + min(info.file_size, 65_536)])
+                version = np.lib.format.read_magic(f)
+                if version == (1, 0):
+                    shape, fortran, dtype = np.lib.format.read_array_header_1_0(f)
+                elif version == (2, 0):
+                    shape, fortran, dtype = np.lib.format.read_array_header_2_0(f)
+                else:
+                    return None
+                if fortran or dtype.hasobject:
+                    return None
+                count = int(np.prod(shape)) if shape else 1
+                if f.tell() + count * dtype.itemsize > info.file_size:
+                    return None
+                a = np.frombuffer(data, dtype, count, start + f.tell()).reshape(shape)
+                out[info.filename[:-4]] = a
+    except (zipfile.BadZipFile, ValueError, struct.error):
+        return None
+    return out
 
 
 def _partial_sqdist(X: np.ndarray, C: np.ndarray, cc: np.ndarray) -> np.ndarray:

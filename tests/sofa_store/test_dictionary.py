@@ -110,3 +110,24 @@ def test_geometric_votes_reject_wrong_correspondences():
     # the wrong observations of photo 1 (and their partners) are voted out, the right ones kept
     assert np.mean(bad[300:][wrong]) > 0.95
     assert np.mean(~bad[300:][~wrong]) > 0.95
+
+
+def test_tree_from_bytes_views_its_bytes_and_reads_any_npz():
+    """from_bytes shares the bytes' memory (read-only arrays, no second copy of the leaves) and
+    still reads a compressed npz (np.load) with the same result."""
+    import io
+
+    X, _, _ = _clustered(500, 3, seed=4)
+    t, _, _ = build_tree(X, seed=1)
+    b = t.to_bytes()
+    v = VocabTree.from_bytes(b)
+    assert np.shares_memory(v.centroids[-1], np.frombuffer(b, np.uint8))
+    assert not v.centroids[-1].flags.writeable
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **np.load(io.BytesIO(b)))
+    c = VocabTree.from_bytes(buf.getvalue())
+    for tree in (v, c):
+        for a, o in zip(tree.centroids + tree.valid, t.centroids + t.valid, strict=True):
+            assert a.dtype == o.dtype
+            np.testing.assert_array_equal(a, o)
+        np.testing.assert_array_equal(tree.quantize(X)[0], t.quantize(X)[0])
