@@ -310,7 +310,10 @@ def main(argv: list[str] | None = None) -> int:
                 print("baseline " + json.dumps(old[-1], default=float), flush=True)
             new.append(_child(n, None, False))
             print("new " + json.dumps(new[-1], default=float), flush=True)
-        for n in incs:
+            if n in incs:  # right after its size: on a shared machine the small figures come first
+                inc.append(_child(n, None, True))
+                print("incremental " + json.dumps(inc[-1], default=float), flush=True)
+        for n in [n for n in incs if n not in sizes]:
             inc.append(_child(n, None, True))
             print("incremental " + json.dumps(inc[-1], default=float), flush=True)
     print(f"load {os.getloadavg()[0]:.1f} at end", flush=True)
