@@ -19,6 +19,7 @@ import json
 import os
 import sqlite3
 import threading
+import urllib.parse
 import zipfile
 from collections.abc import Iterator
 from typing import Any, overload
@@ -330,9 +331,8 @@ class DescriptorReader:
     def __init__(self, path: str) -> None:
         self.path = path
         self._lock = threading.Lock()
-        self._conn: sqlite3.Connection | None = sqlite3.connect(
-            f"file:{path}?mode=ro", uri=True, timeout=30.0, check_same_thread=False
-        )
+        uri = "file:" + urllib.parse.quote(os.path.abspath(path)) + "?mode=ro"  # (a '?' or '#' in a name)
+        self._conn: sqlite3.Connection | None = sqlite3.connect(uri, uri=True, timeout=30.0, check_same_thread=False)
 
     def descriptors(self, photo_id: str) -> np.ndarray:
         """(N, 128) uint8 descriptors of a stored photo; KeyError if it is not stored, ValueError
