@@ -28,6 +28,7 @@ import numpy as np
 import sqlite_utils
 
 SCHEMA_VERSION = 2  # 2: photos.signature (the publisher's content signature; NULL = unsigned)
+BLOB_CHUNK_BYTES = 8 << 20  # state blobs larger than this are written in chunks of it (incremental blob I/O)
 SIGNATURE_BLOB_BYTES = 96  # a stored content signature: the publisher's Ed25519 public key (32) + signature (64)
 
 
@@ -266,8 +267,17 @@ class StoreDB:
         for k, v in state.items():
             if v is None:
                 self.db.execute("DELETE FROM state WHERE key=?", [k])
-            else:
+            elif len(v) <= BLOB_CHUNK_BYTES:
                 self.db.execute("INSERT OR REPLACE INTO state (key, value) VALUES (?, ?)", [k, v])
+            else:
+                # binding a blob makes SQLite copy it whole (the tree: ~470 MB at 2,000 photos, on top
+                # of the tree and its bytes): reserve the row, then write it through incremental blob I/O
+                self.db.execute("INSERT OR REPLACE INTO state (key, value) VALUES (?, zeroblob(?))", [k, len(v)])
+                rowid = self.db.execute("SELECT rowid FROM state WHERE key=?", [k]).fetchone()[0]
+                mv = memoryview(v)
+                with self.db.conn.blobopen("state", "value", rowid) as blob:
+                    for i in range(0, len(v), BLOB_CHUNK_BYTES):
+                        blob.write(mv[i : i + BLOB_CHUNK_BYTES])
 
     # --- maintenance --------------------------------------------------------------------------
     def integrity_check(self) -> str:

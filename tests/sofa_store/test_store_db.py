@@ -136,3 +136,21 @@ def test_meta_must_be_json(tmp_path):
         s.add_photo("a", sc.features[0], meta={"x": object()})
     assert s.photo_ids() == []
     s.close()
+
+
+def test_large_state_blobs_are_written_in_chunks(tmp_path, monkeypatch):
+    """A state blob above BLOB_CHUNK_BYTES (the tree) goes through incremental blob I/O: the same
+    bytes come back, from the file after reopening too, and a smaller one replaces it."""
+    from sofa_store import db as dbmod
+
+    monkeypatch.setattr(dbmod, "BLOB_CHUNK_BYTES", 1000)
+    big = np.random.default_rng(3).integers(0, 256, 12_345, dtype=np.uint8).tobytes()
+    d = dbmod.StoreDB(tmp_path / "big.db")
+    d.update({}, {"tree": big, "sofa": b"s" * 10})
+    assert d.get_state("tree") == big and d.get_state("sofa") == b"s" * 10
+    d.close()
+    d = dbmod.StoreDB(tmp_path / "big.db")
+    assert d.get_state("tree") == big
+    d.update({}, {"tree": big[:500]})
+    assert d.get_state("tree") == big[:500]
+    d.close()
