@@ -13,6 +13,7 @@ word only among photos joined by pairs sharing enough words. Pure arrays in, arr
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -155,6 +156,9 @@ def geometric_votes(
     return inl, outl, fitted
 
 
+PAIR_BLOCK = 1_000_000  # supported_mask: ordered observer pairs handled at once (bounded memory)
+
+
 def supported_mask(obs_photo: np.ndarray, obs_word: np.ndarray, n_photos: int, min_shared: int) -> np.ndarray:
     """(M,) bool: the observations kept once words no longer link photo pairs sharing fewer than
     ``min_shared`` words.
@@ -163,7 +167,9 @@ def supported_mask(obs_photo: np.ndarray, obs_word: np.ndarray, n_photos: int, m
     strong pairs among them (pairs sharing >= min_shared words, directly or through other
     observers of the word); the largest group keeps the word (ties: the group holding the lowest
     photo index), the other observations are dropped. Repeated until stable (dropping can shrink
-    other pairs below the bar). Depends only on the table's content, not on its row order."""
+    other pairs below the bar). Depends only on the table's content, not on its row order.
+    Words are handled in blocks of at most PAIR_BLOCK observer pairs (a word's groups depend on
+    that word alone): all pairs at once took ~1 GB at 2,000 photos of one venue."""
     M = len(obs_word)
     keep = np.ones(M, bool)
     if min_shared <= 1 or M == 0:
@@ -172,42 +178,73 @@ def supported_mask(obs_photo: np.ndarray, obs_word: np.ndarray, n_photos: int, m
         idx = np.flatnonzero(keep)
         if len(idx) == 0:
             return keep
-        S = shared_counts(obs_photo[idx], obs_word[idx], n_photos).tocsr()
+        strong = _strong_pairs(shared_counts(obs_photo[idx], obs_word[idx], n_photos).tocsr(), min_shared)
         order = idx[np.lexsort((obs_photo[idx], obs_word[idx]))]  # by word, then photo
         ws = obs_word[order]
         n = len(order)
         starts = np.flatnonzero(np.r_[True, ws[1:] != ws[:-1]])
         sizes = np.diff(np.r_[starts, n])
-        group = np.repeat(np.arange(len(starts)), sizes)
-        pos = np.arange(n) - starts[group]  # position inside the word's group (= photo order)
-        # every ordered pair of observers of the same word, and whether the pair is strong
-        n_pairs = sizes * sizes
-        g = np.repeat(np.arange(len(starts)), n_pairs)
-        k = np.arange(int(n_pairs.sum())) - np.repeat(np.cumsum(n_pairs) - n_pairs, n_pairs)
-        i = starts[g] + k // sizes[g]
-        j = starts[g] + k % sizes[g]
-        off = i != j
-        i, j = i[off], j[off]
-        ph = obs_photo[order]
-        strong = np.asarray(S[ph[i], ph[j]]).ravel() >= min_shared
-        i, j = i[strong], j[strong]
-        # connected groups of observers over strong pairs: propagate the lowest position
-        lab = pos.copy()
-        while True:
-            new = lab.copy()
-            np.minimum.at(new, i, lab[j])
-            if np.array_equal(new, lab):
-                break
-            lab = new
-        # per word the largest group keeps it (ties: the lowest label, i.e. the lowest photo)
-        key = group * (int(sizes.max()) + 1) + lab
-        uk, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
-        ug = uk // (int(sizes.max()) + 1)
-        pick = np.lexsort((uk, -cnt, ug))
-        first = np.r_[True, ug[pick][1:] != ug[pick][:-1]]
-        best = np.zeros(len(uk), bool)
-        best[pick[first]] = True
-        ok = best[inv] & (cnt[inv] >= 2)
+        cum = np.cumsum(sizes.astype(np.int64) ** 2)
+        ok = np.zeros(n, bool)
+        w0 = 0
+        while w0 < len(starts):
+            done = int(cum[w0 - 1]) if w0 else 0
+            w1 = max(w0 + 1, int(np.searchsorted(cum, done + PAIR_BLOCK, "right")))
+            r0, r1 = int(starts[w0]), (int(starts[w1]) if w1 < len(starts) else n)
+            ok[r0:r1] = _largest_groups(obs_photo[order[r0:r1]], starts[w0:w1] - r0, sizes[w0:w1], strong)
+            w0 = w1
         if ok.all():
             return keep
         keep[order[~ok]] = False
+
+
+def _strong_pairs(S: sp.csr_matrix, min_shared: int) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+    """A look-up (photo a (K,), photo b (K,)) -> (K,) bool: the pair shares >= min_shared words
+    (a dense (P, P) bool table up to 8,192 photos, 64 MB; the sparse counts beyond)."""
+    P = S.shape[0]
+    if P <= 8192:
+        D = np.zeros((P, P), bool)
+        coo = S.tocoo()
+        D[coo.row, coo.col] = coo.data >= min_shared
+        return lambda a, b: D[a, b]
+    return lambda a, b: np.asarray(S[a, b]).ravel() >= min_shared
+
+
+def _largest_groups(
+    ph: np.ndarray, starts: np.ndarray, sizes: np.ndarray, strong: Callable[[np.ndarray, np.ndarray], np.ndarray]
+) -> np.ndarray:
+    """For consecutive words (observer photos ``ph`` (n,), grouped by word: ``starts``/``sizes``
+    (G,), each word's observers sorted by photo), (n,) bool: the observer is in its word's largest
+    group over strong pairs (ties: the lowest photo) and that group has >= 2 observers."""
+    n = len(ph)
+    group = np.repeat(np.arange(len(starts)), sizes)
+    pos = np.arange(n) - starts[group]  # position inside the word's group (= photo order)
+    # every ordered pair of observers of the same word, and whether the pair is strong
+    n_pairs = sizes * sizes
+    g = np.repeat(np.arange(len(starts)), n_pairs)
+    k = np.arange(int(n_pairs.sum())) - np.repeat(np.cumsum(n_pairs) - n_pairs, n_pairs)
+    i = starts[g] + k // sizes[g]
+    j = starts[g] + k % sizes[g]
+    del g, k
+    off = i != j
+    i, j = i[off], j[off]
+    st = strong(ph[i], ph[j])
+    i, j = i[st], j[st]
+    # connected groups of observers over strong pairs: propagate the lowest position
+    lab = pos.copy()
+    while True:
+        new = lab.copy()
+        np.minimum.at(new, i, lab[j])
+        if np.array_equal(new, lab):
+            break
+        lab = new
+    # per word the largest group keeps it (ties: the lowest label, i.e. the lowest photo)
+    big = int(sizes.max()) + 1
+    key = group * big + lab
+    uk, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
+    ug = uk // big
+    pick = np.lexsort((uk, -cnt, ug))
+    first = np.r_[True, ug[pick][1:] != ug[pick][:-1]]
+    best = np.zeros(len(uk), bool)
+    best[pick[first]] = True
+    return best[inv] & (cnt[inv] >= 2)
