@@ -54,8 +54,12 @@ class VocabTree:
         """Squared norms of the level's centroids (inf for absent nodes), cached."""
         cache = self.__dict__.setdefault("_norm_cache", {})
         if lev not in cache:
-            C = self.centroids[lev].astype(np.float32)
-            nn = np.einsum("nd,nd->n", C, C)
+            C = self.centroids[lev]
+            nn = np.empty(len(C), np.float32)
+            step = max(1, _CHUNK_ELEMS // (4 * C.shape[1]))  # in blocks: a float32 copy of every leaf
+            for s in range(0, len(C), step):  # centroid was 1.9 GB at 2,000 photos (the first quantize)
+                c = C[s : s + step].astype(np.float32)
+                nn[s : s + step] = np.einsum("nd,nd->n", c, c)
             nn[~self.valid[lev]] = np.inf
             cache[lev] = nn
         return cache[lev]
