@@ -18,6 +18,8 @@ import io
 import json
 import os
 import sqlite3
+import threading
+import urllib.parse
 import zipfile
 from collections.abc import Iterator
 from typing import Any, overload
@@ -26,6 +28,7 @@ import numpy as np
 import sqlite_utils
 
 SCHEMA_VERSION = 2  # 2: photos.signature (the publisher's content signature; NULL = unsigned)
+BLOB_CHUNK_BYTES = 8 << 20  # state blobs larger than this are written in chunks of it (incremental blob I/O)
 SIGNATURE_BLOB_BYTES = 96  # a stored content signature: the publisher's Ed25519 public key (32) + signature (64)
 
 
@@ -139,11 +142,13 @@ class StoreDB:
     def count_photos(self) -> int:
         return int(self.db.execute("SELECT count(*) FROM photos").fetchone()[0])
 
-    def photos(self) -> Iterator[dict[str, Any]]:
-        """All photos in ingest order, arrays unpacked."""
+    def photos(self, descriptors: bool = True) -> Iterator[dict[str, Any]]:
+        """All photos in ingest order, arrays unpacked (``descriptors`` False: without the
+        descriptors, read later through a DescriptorReader; "descriptors" is then None)."""
         cur = self.db.execute(
-            "SELECT id, seq, width, height, keypoints, descriptors, scales, angles, K, meta, digest "
-            "FROM photos ORDER BY seq"
+            "SELECT id, seq, width, height, keypoints, "
+            + ("descriptors" if descriptors else "NULL")
+            + ", scales, angles, K, meta, digest FROM photos ORDER BY seq"
         )
         for r in cur:
             yield {
@@ -262,8 +267,17 @@ class StoreDB:
         for k, v in state.items():
             if v is None:
                 self.db.execute("DELETE FROM state WHERE key=?", [k])
-            else:
+            elif len(v) <= BLOB_CHUNK_BYTES:
                 self.db.execute("INSERT OR REPLACE INTO state (key, value) VALUES (?, ?)", [k, v])
+            else:
+                # binding a blob makes SQLite copy it whole (the tree: ~470 MB at 2,000 photos, on top
+                # of the tree and its bytes): reserve the row, then write it through incremental blob I/O
+                self.db.execute("INSERT OR REPLACE INTO state (key, value) VALUES (?, zeroblob(?))", [k, len(v)])
+                rowid = self.db.execute("SELECT rowid FROM state WHERE key=?", [k]).fetchone()[0]
+                mv = memoryview(v)
+                with self.db.conn.blobopen("state", "value", rowid) as blob:
+                    for i in range(0, len(v), BLOB_CHUNK_BYTES):
+                        blob.write(mv[i : i + BLOB_CHUNK_BYTES])
 
     # --- maintenance --------------------------------------------------------------------------
     def integrity_check(self) -> str:
@@ -317,3 +331,32 @@ class StoreDB:
     def close(self) -> None:
         self.db.close()
         self._unlock()
+
+
+class DescriptorReader:
+    """Reads stored photos' descriptors from a store file on its own read-only connection (WAL:
+    it sees every committed photo and never blocks the writer). Thread-safe (one lock); used by
+    readers without the store's lock (sofa_store.ondemand)."""
+
+    def __init__(self, path: str) -> None:
+        self.path = path
+        self._lock = threading.Lock()
+        uri = "file:" + urllib.parse.quote(os.path.abspath(path)) + "?mode=ro"  # (a '?' or '#' in a name)
+        self._conn: sqlite3.Connection | None = sqlite3.connect(uri, uri=True, timeout=30.0, check_same_thread=False)
+
+    def descriptors(self, photo_id: str) -> np.ndarray:
+        """(N, 128) uint8 descriptors of a stored photo; KeyError if it is not stored, ValueError
+        once the store is closed."""
+        with self._lock:
+            if self._conn is None:
+                raise ValueError(f"the store {self.path} is closed: its photos' descriptors are no longer readable")
+            row = self._conn.execute("SELECT descriptors FROM photos WHERE id=?", [photo_id]).fetchone()
+        if row is None:
+            raise KeyError(f"no photo {photo_id!r} in the store file {self.path}")
+        return unpack(row[0])
+
+    def close(self) -> None:
+        with self._lock:
+            if self._conn is not None:
+                self._conn.close()
+                self._conn = None

@@ -21,7 +21,7 @@ from sofa_store.persist import WordRows, sofa_bytes, word_rows_of
 from sofa_store.ranking import full_ranks
 from sofa_store.state import Draft, PhotoSet, StoreState, empty_state
 from sofa_store.table import build_table
-from sofa_store.vocabulary import build_tree
+from sofa_store.vocabulary import VocabTree, build_tree
 from sofa_store.words import geometric_votes, representatives, supported_mask
 
 
@@ -69,7 +69,12 @@ def prepare(
             base_generation, frozenset(feats), d.freeze(0), {}, {"tree": None, "sofa": None}, d.last_build_s
         )
     check_cancel()
-    desc = np.concatenate([feats[p].descriptors for p in ids])
+    desc = np.empty((n_feat, 128), np.uint8)  # filled photo by photo: descriptors may be read on demand
+    start = 0
+    for pid in ids:
+        a = feats[pid].descriptors
+        desc[start : start + len(a)] = a
+        start += len(a)
     tree, leaf, dist = build_tree(
         desc,
         t_k=c.t_k,
@@ -112,7 +117,9 @@ def prepare(
     d.built_fit = float(np.mean(fits))
     d.recent_fit = []
     words = word_rows_of(d, ids)
-    db_state: dict[str, bytes | None] = {"tree": tree.to_bytes(), "sofa": sofa_bytes(d)}
+    tree_b = tree.to_bytes()
+    d.tree = tree = VocabTree.from_bytes(tree_b)  # the same tree as views of its bytes: held once, not twice
+    db_state: dict[str, bytes | None] = {"tree": tree_b, "sofa": sofa_bytes(d)}
     d.last_build_s = time.perf_counter() - t0
     return PreparedRebuild(base_generation, frozenset(feats), d.freeze(0), words, db_state, d.last_build_s)
 

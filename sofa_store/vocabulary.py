@@ -10,13 +10,19 @@ then every point assigned to the nearest final centroid), with random distinct i
 drawn from a seeded generator: deterministic for the same input in the same order. Small
 groups (the last level, ~k/K^(depth-1) points each) are solved in batches of similar size with
 padding, so that the thousands of tiny k-means problems cost a few large array operations.
-Distances are Euclidean on the uint8 RootSIFT values as float32.
+Distances are Euclidean on the uint8 RootSIFT values as float32. The descriptors stay uint8
+through the build (a float32 copy of every descriptor was 4x their size, the build's largest
+array at 2,000 photos): each training sample, group and assignment block is converted when used;
+the last level's centroids are rounded to uint8 as they are made (a float32 array of every leaf
+centroid was the second largest).
 """
 
 from __future__ import annotations
 
 import io
 import math
+import struct
+import zipfile
 from dataclasses import dataclass
 from typing import Any
 
@@ -48,8 +54,12 @@ class VocabTree:
         """Squared norms of the level's centroids (inf for absent nodes), cached."""
         cache = self.__dict__.setdefault("_norm_cache", {})
         if lev not in cache:
-            C = self.centroids[lev].astype(np.float32)
-            nn = np.einsum("nd,nd->n", C, C)
+            C = self.centroids[lev]
+            nn = np.empty(len(C), np.float32)
+            step = max(1, _CHUNK_ELEMS // (4 * C.shape[1]))  # in blocks: a float32 copy of every leaf
+            for s in range(0, len(C), step):  # centroid was 1.9 GB at 2,000 photos (the first quantize)
+                c = C[s : s + step].astype(np.float32)
+                nn[s : s + step] = np.einsum("nd,nd->n", c, c)
             nn[~self.valid[lev]] = np.inf
             cache[lev] = nn
         return cache[lev]
@@ -115,7 +125,11 @@ class VocabTree:
 
     @classmethod
     def from_bytes(cls, data: bytes) -> VocabTree:
-        z = np.load(io.BytesIO(data), allow_pickle=False)
+        """The tree of ``to_bytes``. Its arrays are read-only views of ``data`` (no copy: at 2,000
+        photos the leaf centroids are ~470 MB, and a rebuild holds the tree and its bytes at once)."""
+        z: Any = _npz_views(data)
+        if z is None:
+            z = np.load(io.BytesIO(data), allow_pickle=False)
         depth = int(z["depth"])
         return cls(
             K=int(z["K"]),
@@ -126,9 +140,46 @@ class VocabTree:
         )
 
 
-def _sqdist(X: np.ndarray, C: np.ndarray) -> np.ndarray:
-    """(N, D), (M, D) float32 -> (N, M) squared Euclidean distances."""
-    return (X * X).sum(1)[:, None] - 2.0 * (X @ C.T) + (C * C).sum(1)[None, :]
+def _npz_views(data: bytes) -> dict[str, np.ndarray] | None:
+    """The arrays of an uncompressed npz (np.savez) as read-only views of ``data``; None when an
+    entry is compressed or not a plain .npy array (then np.load reads it)."""
+    out: dict[str, np.ndarray] = {}
+    try:
+        with zipfile.ZipFile(io.BytesIO(data)) as zf:
+            for info in zf.infolist():
+                if info.compress_type != zipfile.ZIP_STORED or not info.filename.endswith(".npy"):
+                    return None
+                h = info.header_offset
+                name_len, extra_len = struct.unpack("<HH", data[h + 26 : h + 30])
+                start = h + 30 + name_len + extra_len
+                f = io.BytesIO(data[start : start + min(info.file_size, 65_536)])
+                version = np.lib.format.read_magic(f)
+                if version == (1, 0):
+                    shape, fortran, dtype = np.lib.format.read_array_header_1_0(f)
+                elif version == (2, 0):
+                    shape, fortran, dtype = np.lib.format.read_array_header_2_0(f)
+                else:
+                    return None
+                if fortran or dtype.hasobject:
+                    return None
+                count = int(np.prod(shape)) if shape else 1
+                if f.tell() + count * dtype.itemsize > info.file_size:
+                    return None
+                a = np.frombuffer(data, dtype, count, start + f.tell()).reshape(shape)
+                out[info.filename[:-4]] = a
+    except (zipfile.BadZipFile, ValueError, struct.error):
+        return None
+    return out
+
+
+def _partial_sqdist(X: np.ndarray, C: np.ndarray, cc: np.ndarray) -> np.ndarray:
+    """(N, D), (M, D) float32, cc (M,) = squared norms of C -> (N, M) squared distances minus each
+    row's own squared norm (same argmin per row; add it back for the distance). In place on the
+    product: one (N, M) array instead of four temporaries."""
+    d = X @ C.T
+    d *= -2.0
+    d += cc[None, :]
+    return d
 
 
 def build_tree(
@@ -149,7 +200,9 @@ def build_tree(
     levels, ``leaf_iters`` at the last (its groups hold about K points, so a few suffice); the
     root trains on at most ``train_max`` points, deeper nodes on at most ``train_per_center * K``.
     """
-    X = np.asarray(desc, np.float32)
+    X = np.asarray(desc)
+    if X.dtype != np.uint8:
+        X = X.astype(np.float32)
     n, D = X.shape
     if n < 2:
         raise ValueError(f"need at least 2 descriptors to build a vocabulary, got {n}")
@@ -163,23 +216,19 @@ def build_tree(
     for lev in range(depth):
         it = leaf_iters if lev == depth - 1 else iters
         tm = train_max if lev == 0 else min(train_max, train_per_center * K)
-        C, V, child, dist = _kmeans_groups(X, group, n_groups, K, it, tm, rng)
+        C, V, child, dist = _kmeans_groups(X, group, n_groups, K, it, tm, rng, as_uint8=lev == depth - 1)
         centroids.append(C.reshape(n_groups * K, D))
         valid.append(V.reshape(n_groups * K))
         group = group * K + child
         n_groups *= K
-        del C, V, child  # (the last level's float centroids are rounded to uint8 below, in place)
+        del C, V, child  # (the last level's centroids come rounded to uint8)
     if depth >= 1:
         # leaves are kept as uint8; re-measure distances against the stored (rounded) centroids
-        # (rounded in place: a rounded float copy of every leaf centroid was the build's peak)
         Cl = centroids[-1]
-        if Cl.dtype != np.uint8:
-            Cl = np.rint(Cl, out=Cl).astype(np.uint8)
-        centroids[-1] = Cl
         dist = np.empty(n, np.float32)
         step = max(1, _CHUNK_ELEMS // (16 * D))  # in blocks: a full-size difference array doubled the peak
         for s in range(0, n, step):
-            diff = X[s : s + step] - Cl[group[s : s + step]].astype(np.float32)
+            diff = X[s : s + step].astype(np.float32) - Cl[group[s : s + step]].astype(np.float32)
             dist[s : s + step] = np.einsum("nd,nd->n", diff, diff)
     tree = VocabTree(K=K, depth=depth, centroids=centroids, valid=valid, n_train=n)
     return tree, group, dist.astype(np.float32)
@@ -193,14 +242,16 @@ def _kmeans_groups(
     iters: int,
     train_max: int,
     rng: np.random.Generator,
+    as_uint8: bool = False,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """K-means with K centres inside each group of points.
+    """K-means with K centres inside each group of points. X (N, D) uint8 or float32.
 
-    Returns centroids (G, K, D) float32, valid (G, K) bool, child index of every point (N,),
-    squared distance to it (N,).
+    Returns centroids (G, K, D) float32 (``as_uint8``: rounded to uint8, the leaves), valid
+    (G, K) bool, child index of every point (N,), squared distance to it (N,) (to the unrounded
+    centre).
     """
     n, D = X.shape
-    C = np.zeros((n_groups, K, D), np.float32)
+    C = np.zeros((n_groups, K, D), np.uint8 if as_uint8 else np.float32)
     V = np.zeros((n_groups, K), bool)
     child = np.zeros(n, np.int64)
     dist = np.zeros(n, np.float32)
@@ -216,7 +267,7 @@ def _kmeans_groups(
         # the root's group is every point in order: no copy of X (the biggest array of a build)
         Xg = X if len(idx) == n else X[idx]
         Cg, Vg, lab, dg = _kmeans_one(Xg, K, iters, train_max, rng)
-        C[g], V[g], child[idx], dist[idx] = Cg, Vg, lab, dg
+        C[g], V[g], child[idx], dist[idx] = (np.rint(Cg) if as_uint8 else Cg), Vg, lab, dg
     if small:
         small.sort(key=lambda g: (sizes[g], g))
         i = 0
@@ -240,11 +291,12 @@ def _kmeans_one(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     m = len(Xg)
     train = Xg if m <= train_max else Xg[np.sort(rng.choice(m, train_max, replace=False))]
+    train = np.asarray(train, np.float32)
     mt = len(train)
     Cg = train[np.sort(rng.choice(mt, K, replace=False))].copy()
     ones = np.ones(mt, np.float32)
     for _ in range(iters):
-        lab = np.argmin(_sqdist(train, Cg), axis=1)
+        lab = np.argmin(_partial_sqdist(train, Cg, np.einsum("kd,kd->k", Cg, Cg)), axis=1)
         A = sp.csr_matrix((ones, (lab, np.arange(mt))), shape=(K, mt))
         cnt = np.asarray(A.sum(axis=1)).ravel()
         S = A @ train
@@ -256,11 +308,13 @@ def _kmeans_one(
     lab = np.empty(m, np.int64)
     dg = np.empty(m, np.float32)
     step = max(1, _CHUNK_ELEMS // (4 * max(K, Xg.shape[1])))
+    cc = np.einsum("kd,kd->k", Cg, Cg)
     for s in range(0, m, step):
-        d = _sqdist(Xg[s : s + step], Cg)
+        Xs = np.asarray(Xg[s : s + step], np.float32)
+        d = _partial_sqdist(Xs, Cg, cc)
         b = np.argmin(d, axis=1)
         lab[s : s + step] = b
-        dg[s : s + step] = d[np.arange(len(b)), b]
+        dg[s : s + step] = d[np.arange(len(b)), b] + np.einsum("nd,nd->n", Xs, Xs)
     Vg = np.bincount(lab, minlength=K) > 0
     return Cg, Vg, lab, np.maximum(dg, 0.0)
 
@@ -279,9 +333,9 @@ def _kmeans_batch(
     dist: np.ndarray,
 ) -> None:
     """Padded batched k-means of several small groups (each at most P points).
-    X (n, D) float32; member_lists[i]: row indices of group gids[i]; writes in place the group's
-    centres C (G, K, D) float32 and valid flags V (G, K) bool, and its members' child (n,) int64
-    and squared distance dist (n,) float32."""
+    X (n, D) uint8 or float32; member_lists[i]: row indices of group gids[i]; writes in place the
+    group's centres C (G, K, D) (float32, or uint8: rounded) and valid flags V (G, K) bool, and
+    its members' child (n,) int64 and squared distance dist (n,) float32."""
     B = len(gids)
     D = X.shape[1]
     Xp = np.zeros((B, P, D), np.float32)
@@ -302,11 +356,10 @@ def _kmeans_batch(
             init[b] = np.sort(rng.choice(m, kk, replace=False))
             cvalid[b] = True
     Cb = np.take_along_axis(Xp, init[:, :, None], axis=1)  # (B, kk, D)
-    xx = (Xp * Xp).sum(-1)
+    xx = np.einsum("bpd,bpd->bp", Xp, Xp)
     need_iter = sizes > kk
     for _ in range(iters if need_iter.any() else 0):
-        d = (Cb * Cb).sum(-1)[:, None, :] - 2.0 * np.matmul(Xp, Cb.transpose(0, 2, 1))
-        d[~np.broadcast_to(cvalid[:, None, :], d.shape)] = np.inf
+        d = _partial_sqdist_batch(Xp, Cb, cvalid)
         lab = np.argmin(d, axis=2)  # (B, P)
         flat = (np.arange(B)[:, None] * kk + lab)[mask]
         cnt = np.bincount(flat, minlength=B * kk).astype(np.float32)
@@ -315,14 +368,24 @@ def _kmeans_batch(
         cnt = cnt.reshape(B, kk)
         upd = (cnt > 0) & need_iter[:, None]
         Cb[upd] = S[upd] / cnt[upd][:, None]
-    d = (Cb * Cb).sum(-1)[:, None, :] - 2.0 * np.matmul(Xp, Cb.transpose(0, 2, 1))
-    d[~np.broadcast_to(cvalid[:, None, :], d.shape)] = np.inf
+    d = _partial_sqdist_batch(Xp, Cb, cvalid)
     lab = np.argmin(d, axis=2)
     dmin = np.take_along_axis(d, lab[:, :, None], axis=2)[:, :, 0] + xx
     for b, (g, idx) in enumerate(zip(gids, member_lists, strict=True)):
         m = len(idx)
-        C[g, :kk] = Cb[b]
+        C[g, :kk] = np.rint(Cb[b]) if C.dtype == np.uint8 else Cb[b]
         used = np.bincount(lab[b, :m], minlength=kk) > 0
         V[g, :kk] = used & cvalid[b]
         child[idx] = lab[b, :m]
         dist[idx] = np.maximum(dmin[b, :m], 0.0)
+
+
+def _partial_sqdist_batch(Xp: np.ndarray, Cb: np.ndarray, cvalid: np.ndarray) -> np.ndarray:
+    """Xp (B, P, D), Cb (B, kk, D) float32, cvalid (B, kk) bool -> (B, P, kk) squared distances
+    minus each point's squared norm (as _partial_sqdist), inf for absent centres."""
+    cc = np.einsum("bkd,bkd->bk", Cb, Cb)
+    cc[~cvalid] = np.inf
+    d = np.matmul(Xp, Cb.transpose(0, 2, 1))
+    d *= -2.0
+    d += cc[:, None, :]
+    return d
