@@ -56,6 +56,7 @@ class GuidanceConfig:
     # --- when a transfer of the target is a final answer (peer.guidance.planner) ---
     max_final_sigma: float = 0.03  # a final answer's std along its weakest direction, share of the width ...
     max_final_sigma_rel: float = 0.15  # ... or share of its distance from the view centre (far outside the view)
+    final_line_angle_err: float = 0.0  # lines' direction error, rad: a far final's std + dist x this / sin(crossing)
     final_min_side_vote: float = 0.5  # ... and its supports' in front / behind vote at least this one-sided
     early_final_sigma: float = 0.03  # stop linking the target's photos once 3 lines give std <= this x width (0: never)
     early_final_pin_deg: float = 6.0  # ... and two of those lines cross at this many degrees or more
@@ -116,6 +117,12 @@ class GuidanceConfig:
     confirm_bootstrap: int = 32  # ... resamples of its inliers giving the located target's std
     confirm_max_sigma: float = 0.02  # ... that std at most this share of the width (a fifth of the region's half)
     confirm_sigma_k: float = 2.0  # the located target +- this many std inside the centre region: confirmed
+    confirm_guided: bool = True  # ... plus I_d's features near the target matched along their epipolar lines
+    confirm_guided_band_px: float = 2.0  # ... candidates this near the line, px (F's threshold 1.5 + JPEG)
+    confirm_guided_scale: float = 1.6  # ... scale ratio within this factor of the F inliers' median
+    confirm_guided_angle_deg: float = 25.0  # ... orientation change within this of the F inliers' mean, degrees
+    confirm_via_photos: int = 4  # no location from I_d itself: through this many of the view's supporting photos
+    confirm_closest_k: int = 8  # the matches this near the target must agree with its local map (0: no check)
     confirm_supports: bool = False  # no direct location: agreeing lines of photos matched to I_d confirm. Off: those
     #                                 photos' locations come from the same kind of local map and share its
     #                                 depth error along Alice's ray, so their lines (and I_d's) agree on it

@@ -87,7 +87,8 @@ def _snap(p: np.ndarray, line: np.ndarray) -> np.ndarray:
 
 
 def local_fix(t: np.ndarray, pair: TwoView, *, radius_px: float, min_local: int, affine_px: float,
-              near_px: float, near_k: int, seed: int, bootstrap: int, k_near: int = 24) -> tuple[LocalFix | None, str]:
+              near_px: float, near_k: int, seed: int, bootstrap: int, k_near: int = 24,
+              closest_k: int = 0) -> tuple[LocalFix | None, str]:
     """Map target t (2,) px in I_d (image a of ``pair``) into the view (image b) by the ``k_near`` F
     inliers nearest to it within ``radius_px``: a RANSAC affine (``affine_px`` px) needing ``min_local`` inliers,
     refitted with weights falling with the distance to t, snapped onto t's epipolar line; at
@@ -122,6 +123,13 @@ def local_fix(t: np.ndarray, pair: TwoView, *, radius_px: float, min_local: int,
     p = _snap(A[:, :2] @ t + A[:, 2], line)
     if near_k > 0 and int(np.sum(np.linalg.norm(q - p, axis=1) <= near_px)) < near_k:
         return None, "no local match near the mapped target in the view"
+    if closest_k > 0:
+        # the matches closest to the target (RANSAC's outliers too) are its own surface: when the
+        # map is another surface's (a trunk before a building, park2), they disagree with it
+        c = near[:closest_k]
+        res = np.linalg.norm(pair.pts_a[c] @ A[:, :2].T + A[:, 2] - pair.pts_b[c], axis=1)
+        if float(np.median(res)) > affine_px:
+            return None, "the matches closest to the target disagree with its local map"
     rng = np.random.default_rng(seed)
     pts = []
     for _ in range(bootstrap):
@@ -146,6 +154,142 @@ def local_fix(t: np.ndarray, pair: TwoView, *, radius_px: float, min_local: int,
         if Ak is not None:
             sigma = max(sigma, float(np.linalg.norm(_snap(Ak[:, :2] @ t + Ak[:, 2], line) - p)))
     return LocalFix(p, sigma, int(m.sum()), pair.n_inliers), ""
+
+
+def guided_pair(pair: TwoView, dest: Features, view: Features, t: np.ndarray, *, radius_px: float,
+                band_px: float, ratio: float, scale_tol: float, angle_tol_deg: float) -> tuple[TwoView, int]:
+    """``pair`` (I_d = a, view = b) with more correspondences around target t (2,) px in I_d: every
+    I_d keypoint within ``radius_px`` of t (not yet an inlier) matched to the view keypoints within
+    ``band_px`` of its epipolar line only (guided matching: the ratio test among those few
+    candidates, mutual, the scale ratio within ``scale_tol`` x and the orientation change within
+    ``angle_tol_deg`` of the F inliers' medians). Wide turns leave few putative matches near the
+    target (park2 wide turns: 17-26 F inliers, 6 agreeing near it); a match on the line is the
+    target's own surface at its own depth, not an extrapolation. Returns (the pair with the new
+    correspondences appended to its inliers, how many were added)."""
+    t = np.asarray(t, float).reshape(2)
+    if pair.n_inliers < 3:
+        return pair, 0
+    ka, kb = dest.keypoints.astype(np.float64), view.keypoints.astype(np.float64)
+    used_a = np.zeros(len(ka), bool)
+    used_a[pair.idx_a] = True
+    used_b = np.zeros(len(kb), bool)
+    used_b[pair.idx_b] = True
+    ia = np.flatnonzero((np.linalg.norm(ka - t, axis=1) <= radius_px) & ~used_a)
+    ib = np.flatnonzero(~used_b)
+    if not len(ia) or len(ib) < 2:
+        return pair, 0
+    lines = epipolar_lines(pair.F, ka[ia])  # (M, 3) in the view
+    band = np.abs(lines @ np.c_[kb[ib], np.ones(len(ib))].T) <= band_px  # (M, N)
+    # scale and orientation of the view's features against I_d's, as the F inliers have them
+    sr = np.log(view.scales[pair.idx_b].astype(float) / np.maximum(dest.scales[pair.idx_a].astype(float), 1e-6))
+    da = (view.angles[pair.idx_b].astype(float) - dest.angles[pair.idx_a].astype(float) + 180.0) % 360.0 - 180.0
+    s0, a0 = float(np.median(sr)), float(np.degrees(np.angle(np.mean(np.exp(1j * np.radians(da))))))
+    srab = np.log(view.scales[ib].astype(float)[None, :] / np.maximum(dest.scales[ia].astype(float)[:, None], 1e-6))
+    dang = view.angles[ib].astype(float)[None, :] - dest.angles[ia].astype(float)[:, None] - a0
+    dang = (dang + 180.0) % 360.0 - 180.0
+    band &= (np.abs(srab - s0) <= np.log(scale_tol)) & (np.abs(dang) <= angle_tol_deg)
+    if not band.any():
+        return pair, 0
+    A = dest.descriptors_float()[ia]
+    B = view.descriptors_float()[ib]
+    D = np.sum(A * A, 1)[:, None] + np.sum(B * B, 1)[None, :] - 2.0 * (A @ B.T)
+    D = np.where(band, np.maximum(D, 0.0), np.inf)
+    order = np.argsort(D, axis=1)[:, :2]
+    rows = np.arange(len(ia))
+    d1 = D[rows, order[:, 0]]
+    d2 = D[rows, order[:, 1]] if D.shape[1] > 1 else np.full(len(ia), np.inf)
+    # a lone candidate in the band passes the ratio test; the mutual check below still applies
+    ok = np.isfinite(d1) & (d1 < (ratio ** 2) * d2)
+    best_a = np.argmin(D, axis=0)  # mutual: the view feature's best among the window's on its line
+    j = order[:, 0]
+    ok &= best_a[j] == rows
+    if not ok.any():
+        return pair, 0
+    na, nb = ia[ok], ib[j[ok]]
+    grown = TwoView(pair.F, np.r_[pair.idx_a, na], np.r_[pair.idx_b, nb],
+                    np.r_[pair.pts_a, ka[na]], np.r_[pair.pts_b, kb[nb]], pair.n_putative)
+    return grown, int(len(na))
+
+
+def direct_fix(t: np.ndarray, a: Features, b: Features, pair: TwoView,
+               cfg: GuidanceConfig = _DEFAULT) -> tuple[LocalFix | None, str, dict]:
+    """Target t (2,) px of image a located in image b by their robust F ``pair`` (a -> b): guided
+    matches around it added (``confirm_guided``), then ``local_fix`` with the nearest matches and
+    with the whole window; the first fix with a std of at most ``confirm_max_sigma`` of b's width.
+    Returns (fix or None, reason when None, figures)."""
+    d: dict = {}
+    radius = cfg.confirm_window * float(np.hypot(a.width, a.height))
+    if cfg.confirm_guided:
+        pair, added = guided_pair(pair, a, b, t, radius_px=radius, band_px=cfg.confirm_guided_band_px,
+                                  ratio=cfg.ratio, scale_tol=cfg.confirm_guided_scale,
+                                  angle_tol_deg=cfg.confirm_guided_angle_deg)
+        d["guided"] = added
+    reason = "no local fix"
+    # the nearest matches first (a window as small as the texture allows: fountain-p11 case 00,
+    # where the whole window's affine is another plane's), then the whole window (park1 seed 0
+    # pairs 0 and 5: the nearest 24 all on one side of the target); each must pass every check
+    for k_near in (cfg.confirm_k_near, len(pair.pts_a)):
+        fix, why = local_fix(
+            t, pair, radius_px=radius, min_local=cfg.confirm_min_local, affine_px=cfg.confirm_affine_px,
+            near_px=cfg.target_near_share * float(np.hypot(b.width, b.height)), near_k=cfg.target_near_k,
+            seed=cfg.seed, bootstrap=cfg.confirm_bootstrap, k_near=k_near, closest_k=cfg.confirm_closest_k)
+        if fix is None:
+            reason = why
+            continue
+        d.update(sigma_px=round(fix.sigma_px, 2), local=fix.n_local, k_near=k_near)
+        if fix.sigma_px <= cfg.confirm_max_sigma * b.width:
+            return fix, "", d
+        reason = f"the direct location's std {fix.sigma_px:.1f} px is too large"
+    d["reason"] = reason
+    return None, reason, d
+
+
+def _confirm_via(t: np.ndarray, dest: Features, view: Features, via: Mapping[str, tuple[Features, TwoView]],
+                 cfg: GuidanceConfig, detail: dict) -> Confirmation | None:
+    """The target located in the view through store photos (I_d -> photo -> view, each hop a
+    ``direct_fix``), at most ``confirm_via_photos`` of them, in the given order. Each located point's
+    std: its last hop's, plus the first hop's carried through the last hop's local map. CONFIRMED
+    when one is and no other places it elsewhere (beyond both their stds); ELSEWHERE when those
+    located agree on a point off the centre; None when none is located."""
+    w, h = int(view.width), int(view.height)
+    found: list[tuple[str, np.ndarray, float, int]] = []
+    tried = 0
+    for pid, (feats, link) in via.items():
+        if tried >= cfg.confirm_via_photos:
+            break
+        tried += 1
+        dp = two_view(dest.keypoints, dest.descriptors_float(), feats.keypoints, feats.descriptors_float(),
+                      ratio=cfg.ratio, threshold_px=cfg.f_threshold_px, min_inliers=cfg.confirm_min_f_inliers,
+                      seed=cfg.seed)
+        if dp is None:
+            continue
+        f1, _, _ = direct_fix(t, dest, feats, dp, cfg)
+        if f1 is None:
+            continue
+        f2, _, _ = direct_fix(f1.point, feats, view, link, cfg)
+        if f2 is None:
+            continue
+        # the first hop's std through the second hop's map: scaled by its (local) magnification
+        near = np.argsort(np.linalg.norm(link.pts_a - f1.point, axis=1))[: max(cfg.confirm_k_near, 3)]
+        A = _affine(link.pts_a[near], link.pts_b[near], np.ones(len(near)))
+        gain = 1.0 if A is None else float(np.linalg.norm(A[:, :2], 2))
+        found.append((pid, f2.point, float(np.hypot(f2.sigma_px, gain * f1.sigma_px)), f2.n_local))
+    detail["via_tried"] = tried
+    detail["via_located"] = [[pid, round(float(p[0]), 1), round(float(p[1]), 1), round(sd, 2)]
+                             for pid, p, sd, _ in found]
+    if not found:
+        return None
+    verdicts = [judge_point(p, sd, w, h, cfg.confirm_sigma_k) for _, p, sd, _ in found]
+    for i, (pid, p, sd, n) in enumerate(found):
+        agree = all(np.linalg.norm(p - q) <= cfg.confirm_sigma_k * (sd + sq) + cfg.confirm_affine_px
+                    for _, q, sq, _ in found)
+        if not agree:
+            continue
+        if verdicts[i] == CONFIRMED:
+            return Confirmation(CONFIRMED, f"via {pid}", p, sd, n, "", detail)
+        if verdicts[i] == ELSEWHERE:
+            return Confirmation(ELSEWHERE, f"via {pid}", p, sd, n, "target found elsewhere via a store photo", detail)
+    return Confirmation(UNCONFIRMED, "", None, float("inf"), 0, "store photos place the target apart", detail)
 
 
 def judge_point(p: np.ndarray, sigma: float, width: int, height: int, k: float) -> str:
@@ -190,13 +334,16 @@ def supports_agree(lines: np.ndarray, width: int, height: int, k: float, min_lin
 
 def confirm_claim(view: Features, dest: Features, target: np.ndarray, *, lines_by_photo: Mapping[str, np.ndarray],
                   hops: Mapping[str, int], config: GuidanceConfig = _DEFAULT,
-                  groups=None) -> Confirmation:
+                  groups=None, via: Mapping[str, tuple[Features, TwoView]] | None = None) -> Confirmation:
     """The verdict on a final answer claimed in the centre region of ``view``.
 
     ``dest``: features of I_d, ``target`` (2,) px in I_d. ``lines_by_photo``: the supporting set's
     epipolar lines of the target in the view (photo id -> (3,)); ``hops``: photo id -> hops from
     I_d of the target's location there (0: matched to I_d itself). ``groups``: coarse matching
-    layouts (I_d, view) or None (exact matching)."""
+    layouts (I_d, view) or None (exact matching). ``via``: store photo id -> (its features, its F
+    with the view, a = photo, b = view): when the view does not locate the target from I_d itself
+    (no F with I_d: a wide turn, Bob far from Alice's seat), it is located in such a photo from I_d
+    and from there in the view, every hop by the same direct checks (``_confirm_via``)."""
     cfg = config
     w, h = int(view.width), int(view.height)
     t = np.asarray(target, float).reshape(2)
@@ -207,24 +354,16 @@ def confirm_claim(view: Features, dest: Features, target: np.ndarray, *, lines_b
     reason = "no F between the view and I_d"
     if pair is not None:
         detail["dest_f_inliers"] = pair.n_inliers
-        # the nearest matches first (a window as small as the texture allows: fountain-p11 case 00,
-        # where the whole window's affine is another plane's), then the whole window (park1 seed 0
-        # pairs 0 and 5: the nearest 24 all on one side of the target); each must pass every check
-        for k_near in (cfg.confirm_k_near, len(pair.pts_a)):
-            fix, why = local_fix(
-                t, pair, radius_px=cfg.confirm_window * float(np.hypot(dest.width, dest.height)),
-                min_local=cfg.confirm_min_local, affine_px=cfg.confirm_affine_px,
-                near_px=cfg.target_near_share * float(np.hypot(w, h)), near_k=cfg.target_near_k,
-                seed=cfg.seed, bootstrap=cfg.confirm_bootstrap, k_near=k_near)
-            if fix is None:
-                reason = why
-                continue
-            detail.update(dest_sigma_px=round(fix.sigma_px, 2), dest_local=fix.n_local, dest_k_near=k_near)
-            if fix.sigma_px <= cfg.confirm_max_sigma * w:
-                v = judge_point(fix.point, fix.sigma_px, w, h, cfg.confirm_sigma_k)
-                return Confirmation(v, "destination", fix.point, fix.sigma_px, fix.n_local,
-                                    "" if v == CONFIRMED else f"target found {v} in the view", detail)
-            reason = f"the direct location's std {fix.sigma_px:.1f} px is too large"
+        fix, reason, d = direct_fix(t, dest, view, pair, cfg)
+        detail.update({f"dest_{k}": v for k, v in d.items()})
+        if fix is not None:
+            v = judge_point(fix.point, fix.sigma_px, w, h, cfg.confirm_sigma_k)
+            return Confirmation(v, "destination", fix.point, fix.sigma_px, fix.n_local,
+                                "" if v == CONFIRMED else f"target found {v} in the view", detail)
+    if via:
+        c = _confirm_via(t, dest, view, via, cfg, detail)
+        if c is not None:
+            return c
     detail["dest_reason"] = reason
     if not cfg.confirm_supports:
         return Confirmation(UNCONFIRMED, "", None, float("inf"), 0, reason, detail)

@@ -233,7 +233,7 @@ class StepPlanner:
             if direct is not None and not sp.behind and np.linalg.norm(direct - sp.point) < 0.1 * size[0]:
                 sp = _replace_point(sp, direct)
                 return _result(sp, size, K, final=True, word=None, config=cfg, extra=extra)
-            if _well_determined(sp, size, cfg) and not _split_side(sp, cfg):
+            if _well_determined(sp, size, cfg, angular=True) and not _split_side(sp, cfg):
                 return _result(sp, size, K, final=True, word=None, config=cfg, extra=extra)
             # nearly parallel lines pin the target down across them only: along them it may be
             # far off (repeated arches). Lead Bob towards it as an intermediate point instead
@@ -559,7 +559,7 @@ class StepPlanner:
 
 
 def _well_determined(sp: SupportedPoint, size: tuple[int, int], cfg: GuidanceConfig,
-                     sigma: float | None = None, sigma_rel: float | None = None) -> bool:
+                     sigma: float | None = None, sigma_rel: float | None = None, angular: bool = False) -> bool:
     """Whether a transfer of the target is precise enough for a final answer: its std along the
     weakest direction (sigma_px) small against the view width, or, for a point far outside the
     view, against its distance from the centre (what matters there is the direction to turn;
@@ -571,7 +571,15 @@ def _well_determined(sp: SupportedPoint, size: tuple[int, int], cfg: GuidanceCon
     dist = float(np.hypot(t.point[0] - w / 2.0, t.point[1] - h / 2.0))
     sig = cfg.max_final_sigma if sigma is None else sigma
     rel = cfg.max_final_sigma_rel if sigma_rel is None else sigma_rel
-    return bool(t.sigma_px <= max(sig * w, rel * dist))
+    s = float(t.sigma_px)
+    if angular and cfg.final_line_angle_err > 0 and len(sp.inlier_lines) >= 2:
+        # each line's direction errs by ~final_line_angle_err rad (its F is fitted inside the view,
+        # the line is extrapolated): at ``dist`` px that moves it dist * err across itself, and
+        # their crossing dist * err / sin(crossing angle) along them. Two lines 3 deg apart 90 deg
+        # off (park2 seed 1 pair 0, step 2) put the target on the wrong side: not a final answer
+        ext = dist * cfg.final_line_angle_err / max(np.sin(np.radians(widest_crossing_deg(sp.inlier_lines))), 1e-3)
+        s = float(np.hypot(s, ext))
+    return bool(s <= max(sig * w, rel * dist))
 
 
 def _split_side(sp: SupportedPoint, cfg: GuidanceConfig) -> bool:

@@ -275,8 +275,12 @@ class GuidanceSession:
                  for p in res.support if p in links and p in pts}
         hops = {p: h for p, (_loc, h) in self._carrier.located.items()}
         dest = index_features(self._dest, self._photos.coarse())
+        # photos to locate it through when the view has no F with I_d: the supporting set first,
+        # then the other linked photos, each by its overlap with the view (F inliers)
+        order = sorted(links, key=lambda p: (p not in res.support, -links[p].n_inliers, p))
+        via = {p: (self._photos.features(p), links[p]) for p in order[: self.config.confirm_via_photos]}
         return confirm_claim(view, dest, self.target, lines_by_photo=lines, hops=hops, config=self.config,
-                             groups=match_groups(dest, view, self.config))
+                             groups=match_groups(dest, view, self.config), via=via)
 
     def _carry_on(self) -> list[str]:
         """Carry the target on to the store photos the last step linked that do not hold it yet,
