@@ -219,27 +219,31 @@ def direct_fix(t: np.ndarray, a: Features, b: Features, pair: TwoView,
     Returns (fix or None, reason when None, figures)."""
     d: dict = {}
     radius = cfg.confirm_window * float(np.hypot(a.width, a.height))
+    pairs = [pair]
     if cfg.confirm_guided:
-        pair, added = guided_pair(pair, a, b, t, radius_px=radius, band_px=cfg.confirm_guided_band_px,
-                                  ratio=cfg.ratio, scale_tol=cfg.confirm_guided_scale,
-                                  angle_tol_deg=cfg.confirm_guided_angle_deg)
+        grown, added = guided_pair(pair, a, b, t, radius_px=radius, band_px=cfg.confirm_guided_band_px,
+                                   ratio=cfg.ratio, scale_tol=cfg.confirm_guided_scale,
+                                   angle_tol_deg=cfg.confirm_guided_angle_deg)
         d["guided"] = added
+        if added:
+            pairs.append(grown)  # the F inliers alone first, then with the guided matches
     reason = "no local fix"
     # the nearest matches first (a window as small as the texture allows: fountain-p11 case 00,
     # where the whole window's affine is another plane's), then the whole window (park1 seed 0
     # pairs 0 and 5: the nearest 24 all on one side of the target); each must pass every check
-    for k_near in (cfg.confirm_k_near, len(pair.pts_a)):
-        fix, why = local_fix(
-            t, pair, radius_px=radius, min_local=cfg.confirm_min_local, affine_px=cfg.confirm_affine_px,
-            near_px=cfg.target_near_share * float(np.hypot(b.width, b.height)), near_k=cfg.target_near_k,
-            seed=cfg.seed, bootstrap=cfg.confirm_bootstrap, k_near=k_near, closest_k=cfg.confirm_closest_k)
-        if fix is None:
-            reason = why
-            continue
-        d.update(sigma_px=round(fix.sigma_px, 2), local=fix.n_local, k_near=k_near)
-        if fix.sigma_px <= cfg.confirm_max_sigma * b.width:
-            return fix, "", d
-        reason = f"the direct location's std {fix.sigma_px:.1f} px is too large"
+    for pr in pairs:
+        for k_near in (cfg.confirm_k_near, len(pr.pts_a)):
+            fix, why = local_fix(
+                t, pr, radius_px=radius, min_local=cfg.confirm_min_local, affine_px=cfg.confirm_affine_px,
+                near_px=cfg.target_near_share * float(np.hypot(b.width, b.height)), near_k=cfg.target_near_k,
+                seed=cfg.seed, bootstrap=cfg.confirm_bootstrap, k_near=k_near, closest_k=cfg.confirm_closest_k)
+            if fix is None:
+                reason = why
+                continue
+            d.update(sigma_px=round(fix.sigma_px, 2), local=fix.n_local, k_near=k_near, with_guided=pr is not pair)
+            if fix.sigma_px <= cfg.confirm_max_sigma * b.width:
+                return fix, "", d
+            reason = f"the direct location's std {fix.sigma_px:.1f} px is too large"
     d["reason"] = reason
     return None, reason, d
 

@@ -166,3 +166,101 @@ def test_the_session_claims_only_what_the_evidence_confirms(urban, session_store
     assert s.outcome is None and r.final and r.extra["reaim"] == 1
     assert np.linalg.norm(r.point - _truth(cam, X)) < 3.0
     assert not in_centre_region(r.point, cam.width, cam.height)
+
+
+# park2 world seed 0 (a tuning seed) pair 2 (71 deg turn): I_d is crowd photo 13, P_T the scene point
+# behind its centre, Bob's seat camera from the evaluation's pair
+PARK2_S0_P2 = {
+    "destination": 13, "target": [49.586713982717356, 64.0, 5.847005085407789],
+    "initial": {"K": [[1108.5125168440816, 0.0, 634.5], [0.0, 1108.5125168440816, 362.5], [0.0, 0.0, 1.0]],
+                "R": [[0.9027618819611907, 0.4301406182643642, 0.00018165087392315717],
+                      [-0.02211921412589999, 0.04684465842057656, -0.9986572576935054],
+                      [-0.4295715596316195, 0.9015456874150141, 0.0518039444352253]],
+                "t": [26.433428101444754, 1.495583673623045, -3.253811332459465], "width": 1280, "height": 720},
+}
+# urban3 world seed 0 pair 1 (138 deg turn): I_d crowd photo 140; crowd photos 154 and 228 see P_T near Bob
+URBAN3_S0_P1 = {
+    "destination": 140, "target": [37.60573071937387, 9.739779478508044, 6.832682475979852],
+    "initial": {"K": [[948.8390198481536, 0.0, 642.5], [0.0, 948.8390198481536, 364.5], [0.0, 0.0, 1.0]],
+                "R": [[0.5458284451750702, 0.8364413747629129, 0.049367347736065485],
+                      [-0.03616068924274958, 0.08237838554503164, -0.9959448810795121],
+                      [-0.8371163079233702, 0.5418298885994777, 0.07521076272065703]],
+                "t": [7.421548584851334, 0.8737688025641848, -14.955765732716856], "width": 1280, "height": 720},
+}
+OLD_RULE = GuidanceConfig(confirm_guided=False, confirm_closest_k=0)  # last session's evidence rule
+
+
+def _turned(cam: Camera, share: float) -> Camera:
+    """cam yawed so that its centre's point lands ``share`` of the width off the centre."""
+    return cam.rotated(yaw_pitch(float(np.degrees(np.arctan(share * cam.width / cam.K[0, 0])))))
+
+
+@pytest.fixture(scope="module")
+def park2_p2():
+    world = make_world("park2", 0)
+    img_d, cam_d = world.photo(PARK2_S0_P2["destination"])
+    X = np.asarray(PARK2_S0_P2["target"], float)
+    t = np.array([cam_d.width / 2.0, cam_d.height / 2.0])
+    assert np.linalg.norm(_truth(cam_d, X) - t) < 1.0  # P_T is I_d's centre
+    bob = face_point(Camera.from_json(PARK2_S0_P2["initial"]), X)
+    return {"world": world, "dest": extract_features(img_d), "t": t, "X": X, "bob": bob}
+
+
+def test_a_true_success_the_old_rule_left_unconfirmed_is_confirmed(park2_p2):
+    # Bob faced 0.06 W beside P_T (truly centred): 36 F inliers with I_d, 6 near the target agree
+    # on a local map; I_d's features around the target matched along their epipolar lines add ~300
+    cam = _turned(park2_p2["bob"], 0.06)
+    truth = _truth(cam, park2_p2["X"])
+    assert in_centre_region(truth, cam.width, cam.height)
+    view = extract_features(_view(park2_p2["world"], cam))
+    old = confirm_claim(view, park2_p2["dest"], park2_p2["t"], lines_by_photo={}, hops={}, config=OLD_RULE)
+    assert old.verdict == UNCONFIRMED
+    c = confirm_claim(view, park2_p2["dest"], park2_p2["t"], lines_by_photo={}, hops={})
+    assert c.verdict == CONFIRMED and c.how == "destination" and c.detail["dest_guided"] > 50
+    assert np.linalg.norm(c.point - truth) < 3.0
+
+
+@pytest.mark.parametrize("share", [0.14, 0.25])
+def test_a_near_miss_is_never_claimed(park2_p2, share):
+    # P_T just outside the centre region (its half-width is 0.1 W) and farther: never confirmed;
+    # where the view locates it, that is where it truly is
+    cam = _turned(park2_p2["bob"], share)
+    truth = _truth(cam, park2_p2["X"])
+    assert not in_centre_region(truth, cam.width, cam.height)
+    c = confirm_claim(extract_features(_view(park2_p2["world"], cam)), park2_p2["dest"], park2_p2["t"],
+                      lines_by_photo={}, hops={})
+    assert c.verdict != CONFIRMED
+    if c.point is not None:
+        assert c.verdict == ELSEWHERE and np.linalg.norm(c.point - truth) < 3.0
+
+
+def test_a_view_is_confirmed_through_store_photos_and_finds_a_miss_there():
+    # urban3 seed 0 pair 1, Bob faced at P_T: the view's own matches with I_d closest to the target
+    # disagree with their local map (no direct location); crowd photos 154 and 228 (both see P_T)
+    # locate it from I_d, and the view from them: confirmed at the truth. Turned 0.25 W: elsewhere
+    from peer.geometry.fundamental import two_view
+
+    world = make_world("urban3", 0)
+    img_d, cam_d = world.photo(URBAN3_S0_P1["destination"])
+    X = np.asarray(URBAN3_S0_P1["target"], float)
+    t = np.array([cam_d.width / 2.0, cam_d.height / 2.0])
+    dest = extract_features(img_d)
+    photos = {f"p{i}": extract_features(world.photo(i)[0]) for i in (154, 228)}
+    cfg = GuidanceConfig()
+    bob = face_point(Camera.from_json(URBAN3_S0_P1["initial"]), X)
+    for share, want in ((0.0, CONFIRMED), (0.25, ELSEWHERE)):
+        cam = _turned(bob, share) if share else bob
+        truth = _truth(cam, X)
+        view = extract_features(_view(world, cam))
+        via = {}
+        for pid, f in photos.items():
+            link = two_view(f.keypoints, f.descriptors_float(), view.keypoints, view.descriptors_float(),
+                            ratio=cfg.ratio, threshold_px=cfg.f_threshold_px, min_inliers=cfg.min_f_inliers, seed=0)
+            assert link is not None
+            via[pid] = (f, link)
+        alone = confirm_claim(view, dest, t, lines_by_photo={}, hops={})
+        assert alone.verdict == UNCONFIRMED  # the view alone does not place it
+        c = confirm_claim(view, dest, t, lines_by_photo={}, hops={}, via=via)
+        assert c.verdict == want and c.how.startswith("via ")
+        assert np.linalg.norm(c.point - truth) < 5.0
+        assert len(c.detail["via_located"]) == 2
