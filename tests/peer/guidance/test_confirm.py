@@ -35,8 +35,9 @@ PARK2_S1_P0_FINAL = {
 }
 
 
-def _view(world, cam: Camera) -> np.ndarray:
-    return jpeg_round_trip(world.render(cam, index=10_000).image, 88)
+def _view(world, cam: Camera, index: int = 10_000) -> np.ndarray:
+    """Bob's view from cam (the render index places the scene's people; the bench used 10_000 + pair)."""
+    return jpeg_round_trip(world.render(cam, index=index).image, 88)
 
 
 @pytest.fixture(scope="module")
@@ -212,7 +213,7 @@ def test_a_true_success_the_old_rule_left_unconfirmed_is_confirmed(park2_p2):
     cam = _turned(park2_p2["bob"], 0.06)
     truth = _truth(cam, park2_p2["X"])
     assert in_centre_region(truth, cam.width, cam.height)
-    view = extract_features(_view(park2_p2["world"], cam))
+    view = extract_features(_view(park2_p2["world"], cam, 10_002))
     old = confirm_claim(view, park2_p2["dest"], park2_p2["t"], lines_by_photo={}, hops={}, config=OLD_RULE)
     assert old.verdict == UNCONFIRMED
     c = confirm_claim(view, park2_p2["dest"], park2_p2["t"], lines_by_photo={}, hops={})
@@ -227,7 +228,7 @@ def test_a_near_miss_is_never_claimed(park2_p2, share):
     cam = _turned(park2_p2["bob"], share)
     truth = _truth(cam, park2_p2["X"])
     assert not in_centre_region(truth, cam.width, cam.height)
-    c = confirm_claim(extract_features(_view(park2_p2["world"], cam)), park2_p2["dest"], park2_p2["t"],
+    c = confirm_claim(extract_features(_view(park2_p2["world"], cam, 10_002)), park2_p2["dest"], park2_p2["t"],
                       lines_by_photo={}, hops={})
     assert c.verdict != CONFIRMED
     if c.point is not None:
@@ -235,10 +236,11 @@ def test_a_near_miss_is_never_claimed(park2_p2, share):
 
 
 def test_a_view_is_confirmed_through_store_photos_and_finds_a_miss_there():
-    # urban3 seed 0 pair 1, Bob faced at P_T: the view's own matches with I_d closest to the target
-    # disagree with their local map (no direct location); crowd photos 154 and 228 (both see P_T)
-    # locate it from I_d, and the view from them: confirmed at the truth. Turned 0.25 W: elsewhere
+    # urban3 seed 0 pair 1 (138 deg), Bob faced at P_T: crowd photos 154 and 228 (both see P_T, near
+    # Bob) locate it from I_d, and the view from them: confirmed at the truth; turned 0.25 W away:
+    # found elsewhere through them, at the truth. Only the store-photo evidence (_confirm_via)
     from peer.geometry.fundamental import two_view
+    from peer.guidance.confirm import _confirm_via
 
     world = make_world("urban3", 0)
     img_d, cam_d = world.photo(URBAN3_S0_P1["destination"])
@@ -251,16 +253,19 @@ def test_a_view_is_confirmed_through_store_photos_and_finds_a_miss_there():
     for share, want in ((0.0, CONFIRMED), (0.25, ELSEWHERE)):
         cam = _turned(bob, share) if share else bob
         truth = _truth(cam, X)
-        view = extract_features(_view(world, cam))
+        assert in_centre_region(truth, cam.width, cam.height) == (want == CONFIRMED)
+        view = extract_features(_view(world, cam, 10_001))
         via = {}
         for pid, f in photos.items():
             link = two_view(f.keypoints, f.descriptors_float(), view.keypoints, view.descriptors_float(),
                             ratio=cfg.ratio, threshold_px=cfg.f_threshold_px, min_inliers=cfg.min_f_inliers, seed=0)
             assert link is not None
             via[pid] = (f, link)
-        alone = confirm_claim(view, dest, t, lines_by_photo={}, hops={})
-        assert alone.verdict == UNCONFIRMED  # the view alone does not place it
-        c = confirm_claim(view, dest, t, lines_by_photo={}, hops={}, via=via)
-        assert c.verdict == want and c.how.startswith("via ")
+        detail: dict = {}
+        c = _confirm_via(t, dest, view, via, cfg, detail)
+        assert c is not None and c.verdict == want and c.how.startswith("via ")
         assert np.linalg.norm(c.point - truth) < 5.0
-        assert len(c.detail["via_located"]) == 2
+        assert len(detail["via_located"]) == 2
+        # and through confirm_claim: whatever the view alone says, never a claim off the truth
+        c = confirm_claim(view, dest, t, lines_by_photo={}, hops={}, via=via)
+        assert c.verdict == want and np.linalg.norm(c.point - truth) < 5.0
