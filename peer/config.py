@@ -56,7 +56,7 @@ class GuidanceConfig:
     # --- when a transfer of the target is a final answer (peer.guidance.planner) ---
     max_final_sigma: float = 0.03  # a final answer's std along its weakest direction, share of the width ...
     max_final_sigma_rel: float = 0.15  # ... or share of its distance from the view centre (far outside the view)
-    final_line_angle_err: float = 0.0  # lines' direction error, rad: a far final's std + dist x this / sin(crossing)
+    final_line_angle_err: float = 0.0  # lines' direction error, rad: far final std + dist x it / sin(crossing); 0: off
     final_min_side_vote: float = 0.5  # ... and its supports' in front / behind vote at least this one-sided
     early_final_sigma: float = 0.03  # stop linking the target's photos once 3 lines give std <= this x width (0: never)
     early_final_pin_deg: float = 6.0  # ... and two of those lines cross at this many degrees or more
