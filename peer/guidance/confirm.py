@@ -9,7 +9,13 @@ rest on that chain:
 1. ``destination``: the view matched directly against I_d; the robust F's inliers within a window
    around the target in I_d fit a local affine map (RANSAC), the target is mapped into the view
    and snapped onto its epipolar line; its uncertainty is the spread of the same fit over
-   bootstrap resamples of those inliers (std along the worst direction, px).
+   bootstrap resamples of those inliers (std along the worst direction, px). Tried with the F
+   inliers alone, then with I_d's features around the target matched along their epipolar lines
+   (``guided_pair``); the matches closest to the target must agree with the map (a map of the
+   surface behind a near target is refused).
+1b. ``via``: when the view does not locate it from I_d itself (no F with I_d after a wide turn,
+   or a check fails), the same direct location I_d -> store photo -> view through the step's
+   supporting photos (``_confirm_via``).
 2. ``supports`` (only with ``confirm_supports``, off by default: see its comment): when the view
    does not place the target by matches around it (another viewpoint
    or scale, or the target before a farther surface), the epipolar lines of supporting photos that
