@@ -209,6 +209,16 @@ def _pixel_grids(width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
     return x, y
 
 
+def _compare_scalar(a: np.ndarray, v: float, op: int) -> np.ndarray:
+    """cv2.compare of (h, w) ``a`` with the scalar ``v``: a 0/255 uint8 mask of a's shape.
+
+    OpenCV takes a one-element array for a scalar too: for a 1x1 ``a`` it answered a (4, 1) mask
+    (a one-pixel quad crashed the renderer's copyTo), so there the scalar is an array of a's shape."""
+    if a.size == 1:
+        return cv2.compare(a, np.full(a.shape, v, a.dtype), op)
+    return cv2.compare(a, v, op)
+
+
 def _clip_near(P: np.ndarray, near: float) -> np.ndarray:
     """Clip a convex polygon (N, 3) in camera coordinates to z >= near (Sutherland-Hodgman)."""
     out = []
@@ -350,10 +360,10 @@ def render_quads(camera: Camera, quads: QuadSet, textures: list[list[np.ndarray]
         invz = cv2.addWeighted(xgrid[y0:y1, x0:x1], float(g[0]), ygrid[y0:y1, x0:x1], float(g[1]), float(g[2]))
         ib = ibuf[y0:y1, x0:x1]
         # masks as 0/255 uint8 with OpenCV (numpy masked copies are ~50x slower here)
-        mask = cv2.compare(cv2.extractChannel(warped, 3), 127, cv2.CMP_GT)
+        mask = _compare_scalar(cv2.extractChannel(warped, 3), 127, cv2.CMP_GT)
         mask = cv2.bitwise_and(mask, cv2.compare(invz, ib, cv2.CMP_GT))
         if not front[q]:
-            mask = cv2.bitwise_and(mask, cv2.compare(invz, 1.0 / NEAR, cv2.CMP_LT))
+            mask = cv2.bitwise_and(mask, _compare_scalar(invz, 1.0 / NEAR, cv2.CMP_LT))
         cv2.copyTo(invz, mask, ib)
         cv2.copyTo(warped, mask, colour[y0:y1, x0:x1])
         qsrc = qconst[: y1 - y0, : x1 - x0]

@@ -83,3 +83,19 @@ def test_projection_of_known_points_lands_where_renderer_drew_them():
         assert np.mean(err < 0.01) > 0.95
         # and the drawn depth agrees with the camera-frame z
         assert np.mean(np.abs(r.depth[ij[:, 1], ij[:, 0]] - z) / z < 0.01) > 0.95
+
+
+def test_scalar_masks_have_the_shape_of_their_region_even_for_one_pixel():
+    # OpenCV answers a (4, 1) mask for a 1x1 array compared with a scalar; a one-pixel quad then
+    # crashed the renderer (seen in a 20-peer crowd: 2 of 34 answers "copyTo: size() == mask.size()")
+    import cv2
+
+    from simulations.render import _compare_scalar
+
+    rng = np.random.default_rng(0)
+    for shape in [(1, 1), (1, 4), (4, 1), (2, 1), (3, 5)]:
+        a = rng.uniform(0, 255, shape).astype(np.float32)
+        for v, op, ref in [(127.0, cv2.CMP_GT, a > 127.0), (127.0, cv2.CMP_LT, a < 127.0)]:
+            m = _compare_scalar(a, v, op)
+            assert m.shape == shape and m.dtype == np.uint8
+            assert np.array_equal(m == 255, ref)
