@@ -27,6 +27,8 @@ from typing import Any, overload
 import numpy as np
 import sqlite_utils
 
+from sofa_store.npy_lock import NPY_LOCK
+
 SCHEMA_VERSION = 2  # 2: photos.signature (the publisher's content signature; NULL = unsigned)
 BLOB_CHUNK_BYTES = 8 << 20  # state blobs larger than this are written in chunks of it (incremental blob I/O)
 SIGNATURE_BLOB_BYTES = 96  # a stored content signature: the publisher's Ed25519 public key (32) + signature (64)
@@ -47,7 +49,8 @@ def unpack(b: None) -> None: ...
 def unpack(b: bytes | None) -> np.ndarray | None:
     if b is None:
         return None
-    return np.load(io.BytesIO(b), allow_pickle=False)
+    with NPY_LOCK:  # see sofa_store.npy_lock
+        return np.load(io.BytesIO(b), allow_pickle=False)
 
 
 class StoreLocked(ValueError):
@@ -321,7 +324,7 @@ class StoreDB:
                 problems.append(f"word row {pid}: does not decode: {exc}")
         for key, b in self.db.execute("SELECT key, value FROM state"):
             try:
-                with np.load(io.BytesIO(b), allow_pickle=False) as z:
+                with NPY_LOCK, np.load(io.BytesIO(b), allow_pickle=False) as z:  # see sofa_store.npy_lock
                     for name in z.files:
                         z[name]
             except (ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:

@@ -16,6 +16,7 @@ from sofa_store import aggregate_lsq as lsq
 from sofa_store.config import StoreConfig
 from sofa_store.db import StoreDB
 from sofa_store.features import Features
+from sofa_store.npy_lock import NPY_LOCK
 from sofa_store.ondemand import DescriptorCache, StoredFeatures
 from sofa_store.state import Draft, PhotoSet, empty_state
 from sofa_store.table import build_table
@@ -89,16 +90,17 @@ class SavedSofa:
 
 
 def decode_sofa(b: bytes) -> SavedSofa:
-    z = np.load(io.BytesIO(b), allow_pickle=False)
-    return SavedSofa(
-        int(z["generation"]),
-        [str(s) for s in z["ids"]],
-        z["wids"].astype(np.int64),
-        int(z["built_photos"]),
-        float(z["built_fit"]),
-        [float(v) for v in z["recent_fit"]],
-        [lsq.LsqSolution(z[f"r{a}"], z[f"s{a}"], z[f"b{a}"], np.ones(0), float(z[f"sig{a}"])) for a in (0, 1)],
-    )
+    with NPY_LOCK:  # the npz's members are parsed as they are read (see sofa_store.npy_lock)
+        z = np.load(io.BytesIO(b), allow_pickle=False)
+        return SavedSofa(
+            int(z["generation"]),
+            [str(s) for s in z["ids"]],
+            z["wids"].astype(np.int64),
+            int(z["built_photos"]),
+            float(z["built_fit"]),
+            [float(v) for v in z["recent_fit"]],
+            [lsq.LsqSolution(z[f"r{a}"], z[f"s{a}"], z[f"b{a}"], np.ones(0), float(z[f"sig{a}"])) for a in (0, 1)],
+        )
 
 
 def restore(photos: PhotoSet, tree: VocabTree, saved: SavedSofa, words: WordRows, c: StoreConfig) -> Draft:

@@ -29,6 +29,8 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
+from sofa_store.npy_lock import NPY_LOCK
+
 _CHUNK_ELEMS = 24_000_000  # float32 elements per temporary distance/gather block (~96 MB)
 
 
@@ -127,17 +129,18 @@ class VocabTree:
     def from_bytes(cls, data: bytes) -> VocabTree:
         """The tree of ``to_bytes``. Its arrays are read-only views of ``data`` (no copy: at 2,000
         photos the leaf centroids are ~470 MB, and a rebuild holds the tree and its bytes at once)."""
-        z: Any = _npz_views(data)
-        if z is None:
-            z = np.load(io.BytesIO(data), allow_pickle=False)
-        depth = int(z["depth"])
-        return cls(
-            K=int(z["K"]),
-            depth=depth,
-            centroids=[z[f"c{lev}"] for lev in range(depth)],
-            valid=[z[f"v{lev}"] for lev in range(depth)],
-            n_train=int(z["n_train"]),
-        )
+        with NPY_LOCK:  # headers are parsed here and in lazy npz reads (see sofa_store.npy_lock)
+            z: Any = _npz_views(data)
+            if z is None:
+                z = np.load(io.BytesIO(data), allow_pickle=False)
+            depth = int(z["depth"])
+            return cls(
+                K=int(z["K"]),
+                depth=depth,
+                centroids=[z[f"c{lev}"] for lev in range(depth)],
+                valid=[z[f"v{lev}"] for lev in range(depth)],
+                n_train=int(z["n_train"]),
+            )
 
 
 def _npz_views(data: bytes) -> dict[str, np.ndarray] | None:
