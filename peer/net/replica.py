@@ -572,7 +572,8 @@ class Replica:
         # rebuild scheduling fetches the builder's generation or computes it in the background
         config = store.config
         others_hold = self.shared.peers_hold_photos() or any(i.photo_ids or i.held for i in self._infos.values())
-        if store.tree is None and self.net.shared_rebuild and others_hold:
+        had_tree = store.tree is not None
+        if not had_tree and self.net.shared_rebuild and others_hold:
             store.config = dataclasses.replace(config, min_photos_to_build=1 << 30)
         try:
             store.add_photos(items, rebuild=rebuild)
@@ -587,6 +588,8 @@ class Replica:
         finally:
             store.db.clear_staged()
             store.config = config
+        if not had_tree and store.tree is not None:  # a first dictionary, built inside add_photos (counted apart)
+            self.shared.count("built_inline")
         now = time.time()
         with self._lock:
             self._have.update(stored)

@@ -88,7 +88,9 @@ class SharedRebuild:
         self._queries: queue.Queue = queue.Queue(maxsize=MAX_SERVE_QUERIES)  # gen/ queries for the serving thread
         self._server: threading.Thread | None = None  # started with the first query
         self.published_bytes = 0  # size of the last generation served (compressed), bytes
-        self.counts = {"computed": 0, "installed_shared": 0, "published": 0, "rejected_shared": 0}
+        # computed: rebuilds this replica prepared itself in the background; built_inline: a first
+        # dictionary built while ingesting (before it heard of a peer holding photos)
+        self.counts = {"computed": 0, "installed_shared": 0, "published": 0, "rejected_shared": 0, "built_inline": 0}
         # ingest thread only
         self.photo_set = ""  # fingerprint of the photo set the store holds now
         self.photos = 0
@@ -207,7 +209,7 @@ class SharedRebuild:
     def figures(self) -> dict[str, int]:
         """The status file's "rebuilds" object."""
         with self._lock:
-            return {k: self.counts[k] for k in ("computed", "installed_shared", "published")}
+            return {k: self.counts[k] for k in ("computed", "installed_shared", "published", "built_inline")}
 
     # --- fetching (rebuild thread) -----------------------------------------------------------------
 

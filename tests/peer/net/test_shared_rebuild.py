@@ -56,7 +56,7 @@ def _settled(peers: list[Peer], n: int) -> bool:
 
 
 def _rebuilds(peers: list[Peer]) -> dict[str, int]:
-    out = {"computed": 0, "installed_shared": 0, "published": 0}
+    out = {"computed": 0, "installed_shared": 0, "published": 0, "built_inline": 0}
     for p in peers:
         for k, v in p.status()["rebuilds"].items():
             out[k] += v
@@ -109,6 +109,10 @@ def test_a_forged_generation_is_rejected_and_the_replica_computes_its_own(tmp_pa
         a.store_replica.shared.publish = forged  # type: ignore[method-assign]
         assert wait_until(lambda: len(a.present()) == 1 and len(b.present()) == 1, 20)
         _publish(a, scene, [0, 1, 2, 3])
+        # b's own photos only once it holds a's and knows a holds photos: else b may get all 8 in one
+        # ingest batch before a's set state, build its dictionary inline and never need a's generation
+        rb = b.store_replica
+        assert wait_until(lambda: len(rb.photo_ids()) == 4 and rb.shared.peers_hold_photos(), 30)
         _publish(b, scene, [4, 5, 6, 7])
         assert wait_until(lambda: _settled([a, b], 8), TIMEOUT), [p.status()["store_state"] for p in (a, b)]
         assert b.status()["rebuilds"]["installed_shared"] == 0
