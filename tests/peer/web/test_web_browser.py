@@ -27,16 +27,9 @@ from _browser_util import (
     write_y4m,
 )
 
+from peer.net.launch import wait_until
+
 pytestmark = [pytest.mark.network, pytest.mark.slow]
-
-
-def _wait(cond, timeout: float) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.1)
-    return cond()
 
 
 def test_snap_through_the_fake_camera_lands_in_a_python_peers_store(tmp_path, gateway, python_peer) -> None:
@@ -56,14 +49,14 @@ def test_snap_through_the_fake_camera_lands_in_a_python_peers_store(tmp_path, ga
             page.wait_for_function("document.body.dataset.connected === 'yes'", timeout=20_000)
             page.wait_for_function("document.getElementById('video').videoWidth > 0", timeout=20_000)
             phone = page.evaluate("document.body.dataset.phone")
-            assert _wait(lambda: phone in python_peer.present(), 15)
+            assert wait_until(lambda: phone in python_peer.present(), 15)
             page.click("#snap")
             page.wait_for_function("!!document.body.dataset.snapped", timeout=60_000)
             gid = page.evaluate("document.body.dataset.snapped")
         finally:
             browser.close()
     assert gid.startswith(phone + ".")
-    assert _wait(lambda: gid in python_peer.photo_ids(), 30), python_peer.photo_ids()
+    assert wait_until(lambda: gid in python_peer.photo_ids(), 30), python_peer.photo_ids()
     # the very frame the fake camera showed: the gateway's copy of the JPEG against the rendered one
     got = cv2.imread(str(gateway.peer.jpeg_dir / f"{gid}.jpg"))
     assert got.shape == frame.shape
@@ -125,7 +118,7 @@ def _guide(sync_api, browser, gateway, python_peer, world, case, asker: str, *, 
         pa.click("#ask")
     else:
         gid = python_peer.publish_photo(f"view{len(python_peer.photo_ids())}", alice_view, K)
-        assert _wait(lambda: gateway.peer.store_replica.has(gid), 30)
+        assert wait_until(lambda: gateway.peer.store_replica.has(gid), 30)
         handle = python_peer.look(gid)
     pb.wait_for_selector("#look-list li button", timeout=60_000)
     pb.click("#look-list li button")
@@ -214,7 +207,7 @@ def test_closed_loop_a_phone_is_guided_to_a_look(tmp_path, gateway, python_peer,
         assert phone_b and dict(progress)[phone_b[0]] == "success", progress
     else:  # the Python asker got B's answers as from any peer
         b = r["phone_b"]  # B's answer (phone A, offered the look too, answers "not accepted" after 30 s)
-        assert _wait(lambda: b in handle.done, 30), handle.summary()
+        assert wait_until(lambda: b in handle.done, 30), handle.summary()
         assert handle.done[b].outcome == "success", handle.summary()
 
 
@@ -240,7 +233,7 @@ def test_closed_loop_over_several_pairs_success_by_ground_truth(tmp_path, gatewa
                 case = _case(world, skip=i)
                 r = _guide(sync_api, browser, gateway, python_peer, world, case, "python")
                 h, b = r["handle"], r["phone_b"]
-                _wait(lambda h=h, b=b: b in h.done, 30)
+                wait_until(lambda h=h, b=b: b in h.done, 30)
                 outcome = h.done[b].outcome if b in h.done else "no answer"  # B's (A declines the look)
                 centred = bool(target_centred(r["bob"].camera, case.target))
                 kind = ("success" if outcome == "success" and centred else
@@ -279,7 +272,7 @@ def test_closed_loop_with_the_phones_rotation_sensor(tmp_path, gateway, python_p
         finally:
             browser.close()
     h, b = r["handle"], r["phone_b"]
-    _wait(lambda: b in h.done, 30)
+    wait_until(lambda: b in h.done, 30)
     outcomes = [h.done[b].outcome] if b in h.done else []  # B's (phone A, offered the look too, declines)
     h.close()
     guided = [o for o, s in zip(r["orientation"], r["states"], strict=True) if s in ("turn", "centred")]
@@ -316,7 +309,7 @@ def test_what_the_rotation_sensor_buys(tmp_path, gateway, python_peer, max_turn)
                     r = _guide(sync_api, browser, gateway, python_peer, world, case, "python", orientation=orient,
                                max_turn_deg=max_turn, seed=i)
                     h, b = r["handle"], r["phone_b"]
-                    _wait(lambda h=h, b=b: b in h.done, 30)
+                    wait_until(lambda h=h, b=b: b in h.done, 30)
                     outcomes = [h.done[b].outcome] if b in h.done else []
                     h.close()
                     centred = bool(target_centred(r["bob"].camera, case.target))

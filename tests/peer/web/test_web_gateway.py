@@ -20,6 +20,7 @@ import pytest
 from _web_util import SECRET, SESSION, make_gateway
 
 from peer.config import NetworkConfig
+from peer.net.launch import wait_until
 from peer.net.node import Peer
 from peer.net.zenoh_config import free_port, make_config
 from peer.web.cert import ensure_certificate
@@ -27,15 +28,6 @@ from peer.web.gateway import Gateway
 from peer.web.token import join_token, token_ok
 
 pytestmark = [pytest.mark.network]
-
-
-def _wait(cond, timeout: float) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.05)
-    return cond()
 
 
 def _textured(seed: int = 1, w: int = 640, h: int = 480) -> bytes:
@@ -78,7 +70,7 @@ def test_no_or_wrong_token_is_refused_with_nothing_else(gateway, caplog) -> None
 
 
 def test_status_and_page_with_the_token(gateway, python_peer) -> None:
-    assert _wait(lambda: "alice" in gateway.peer.present(), 15)
+    assert wait_until(lambda: "alice" in gateway.peer.present(), 15)
 
     async def go():
         async with aiohttp.ClientSession() as s:
@@ -108,10 +100,10 @@ def test_phone_is_a_member_and_its_snap_lands_in_a_python_peers_store(gateway, p
     async def go():
         async with aiohttp.ClientSession() as s:
             ws, pid = await _phone(s, gateway)
-            assert await asyncio.to_thread(_wait, lambda: pid in python_peer.present(), 15)
+            assert await asyncio.to_thread(wait_until, lambda: pid in python_peer.present(), 15)
             await ws.send_bytes(b"S" + jpeg)
             snapped = json.loads((await ws.receive(timeout=60)).data)
-            got = await asyncio.to_thread(_wait, lambda: snapped["gid"] in python_peer.photo_ids(), 30)
+            got = await asyncio.to_thread(wait_until, lambda: snapped["gid"] in python_peer.photo_ids(), 30)
             status = gateway.status()
             q = {"t": gateway.token}
             async with s.get(_base(gateway) + "/api/photos", params=q) as r:
@@ -121,7 +113,7 @@ def test_phone_is_a_member_and_its_snap_lands_in_a_python_peers_store(gateway, p
             async with s.get(_base(gateway) + "/session", params=q) as r:
                 session_page = await r.text()
             await ws.close()
-            gone = await asyncio.to_thread(_wait, lambda: pid not in python_peer.present(), 15)
+            gone = await asyncio.to_thread(wait_until, lambda: pid not in python_peer.present(), 15)
             return pid, snapped, got, status, gone, ids, jpeg_back, session_page
 
     pid, snapped, got, status, gone, ids, jpeg_back, session_page = asyncio.run(go())
@@ -179,7 +171,7 @@ def test_bad_input_one_line_each_and_the_others_go_on(tmp_path, caplog) -> None:
         assert sum("does not decode" in m for m in lines) == 1
         assert sum("bad JSON" in m for m in lines) == 1
         assert sum("Message size" in m or "too big" in m.lower() for m in lines) == 1, lines
-        assert _wait(lambda: gw.status()["phones"] == [], 10)
+        assert wait_until(lambda: gw.status()["phones"] == [], 10)
     finally:
         gw.stop()
 
@@ -267,7 +259,7 @@ def test_a_phone_that_stops_reading_is_closed_and_the_others_go_on(tmp_path, cap
                     await good.send_str(json.dumps({"type": "accept", "request_id": "nope"}))
                     m = json.loads((await good.receive(timeout=10)).data)
                     answers += m == {"type": "error", "message": "no such look"}
-                dropped = await asyncio.to_thread(_wait, lambda: gw.status()["phones"] == [good_id], 60)
+                dropped = await asyncio.to_thread(wait_until, lambda: gw.status()["phones"] == [good_id], 60)
                 await good.send_bytes(b"S" + _textured(3))  # and after: a snap still works
                 ok = json.loads((await good.receive(timeout=60)).data)
                 stalled.close()
@@ -303,7 +295,7 @@ def test_phones_that_do_not_accept_a_look_answer_not_accepted(tmp_path, caplog) 
                 taker, taker_id = await _phone(s, gw)
                 idle, idle_id = await _phone(s, gw)
                 assert await asyncio.to_thread(
-                    _wait, lambda: {"gw", taker_id, idle_id} <= alice.verified_present(), 20)
+                    wait_until, lambda: {"gw", taker_id, idle_id} <= alice.verified_present(), 20)
                 h = alice.look("alice.p0001")
                 offer = json.loads((await taker.receive(timeout=10)).data)
                 offer_idle = json.loads((await idle.receive(timeout=10)).data)

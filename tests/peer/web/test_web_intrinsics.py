@@ -18,20 +18,12 @@ from PIL import ExifTags, Image
 
 from peer.geometry.camera import Camera
 from peer.intrinsics.exif import DIAGONAL_35MM
+from peer.net.launch import wait_until
 from peer.web.phone import default_K
 from simulations.rotating import RotatingCamera, yaw_pitch
 from simulations.world import make_world
 
 pytestmark = [pytest.mark.network]
-
-
-def _wait(cond, timeout: float) -> bool:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.1)
-    return cond()
 
 
 def _photo_file(path, img_bgr: np.ndarray, f35: int | None) -> None:
@@ -69,7 +61,7 @@ def test_uploaded_photo_gets_its_exif_focal_and_a_plain_one_the_default(tmp_path
             browser.close()
     assert gids["exif"][1] == "yes" and gids["plain"][1] == "no"
     for gid, _ in gids.values():
-        assert _wait(lambda g=gid: g in python_peer.photo_ids(), 30), python_peer.photo_ids()
+        assert wait_until(lambda g=gid: g in python_peer.photo_ids(), 30), python_peer.photo_ids()
     view = python_peer.store_replica.read_view()
     K_exif, K_plain = view.photo_K(gids["exif"][0]), view.photo_K(gids["plain"][0])
     w, h = 1280, 960  # downscaled to max_frame_px
@@ -91,7 +83,7 @@ def test_a_guiding_phone_refines_the_focal_length_from_its_preview(tmp_path, gat
     case = next(c for c in world.look_cases(60, seed=3) if overlap(c) >= 0.28)  # Bob's view overlaps Alice's
     alice = world.render(Camera(K_true, case.alice.R, case.alice.t, W, H), index=0).image
     gid = python_peer.publish_photo("view", alice, K_true)
-    assert _wait(lambda: gateway.peer.store_replica.has(gid), 30)
+    assert wait_until(lambda: gateway.peer.store_replica.has(gid), 30)
     bob = RotatingCamera(world, Camera(K_true, case.bob.R, case.bob.t, W, H), index=20_000)
     px, _ = bob.camera.project(case.target[None])
     away = -1.0 if px[0, 0] > W / 2 else 1.0  # the user turns away from the target and back, never onto it
@@ -105,7 +97,7 @@ def test_a_guiding_phone_refines_the_focal_length_from_its_preview(tmp_path, gat
         async with aiohttp.ClientSession() as s:
             ws = await s.ws_connect(f"http://127.0.0.1:{gateway.port}/ws", params={"t": gateway.token})
             pid = json.loads((await ws.receive(timeout=10)).data)["phone_id"]
-            assert await asyncio.to_thread(_wait, lambda: pid in python_peer.present(), 15)
+            assert await asyncio.to_thread(wait_until, lambda: pid in python_peer.present(), 15)
             python_peer.look(gid)
             i, focals = 0, []
             end = time.monotonic() + 120
