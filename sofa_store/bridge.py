@@ -21,6 +21,7 @@ from scipy.sparse.csgraph import connected_components
 from sofa_store.config import StoreConfig
 from sofa_store.features import Features
 from sofa_store.matching import Matcher, fit_two_view, match_descriptors
+from sofa_store.threads import ordered_map
 from sofa_store.words import shared_counts
 
 _DEFAULT = StoreConfig()
@@ -70,13 +71,15 @@ def find_bridges(
     max_iters: int = _DEFAULT.geo_max_iters,
     confidence: float = _DEFAULT.geo_confidence,
     max_photos: int = _DEFAULT.bridge_max_photos,
+    threads: int = 1,
 ) -> list[tuple[int, int, np.ndarray, np.ndarray]]:
     """Verified matches between each photo outside component 0 and its best partners in
     component 0. feats: the photos' features (P,), label: (P,) from ``components``. Returns
     (photo a, photo b, features of a (M,), features of b (M,)) per bridged pair, a outside the
     main component; at most ``max_photos`` photos are bridged (smallest components last). The
     full matching uses each photo's ``match_features`` largest-scale features (cost bound);
-    ``threshold`` is the F fit's, pixels."""
+    ``threshold`` is the F fit's, pixels. The weak photos are matched on ``threads`` threads and
+    their bridges listed in weak-photo order: the same result as one thread."""
     main = np.flatnonzero(label == 0)
     weak = np.flatnonzero(label != 0)
     if len(main) == 0 or len(weak) == 0:
@@ -85,8 +88,8 @@ def find_bridges(
     cidx = [_coarse(feats[p], coarse) for p in main]
     cdesc = np.concatenate([feats[p].descriptors_float()[c] for p, c in zip(main, cidx, strict=True)])
     cown = np.concatenate([np.full(len(c), k) for k, c in enumerate(cidx)])
-    out = []
-    for a in weak:
+
+    def bridges_of(a: int) -> list[tuple[int, int, np.ndarray, np.ndarray]]:
         fa = feats[a]
         da_all = fa.descriptors_float()
         qa = da_all[_coarse(fa, coarse)]
@@ -97,6 +100,7 @@ def find_bridges(
         _, nearest = match_descriptors(qa, cdesc, ratio=ratio, mutual=False, matcher=Matcher.UNIT_DOT)
         votes = np.bincount(cown[nearest], minlength=len(main))
         cand = np.lexsort((main, -votes))[:partners]
+        out = []
         for k in cand:
             if votes[k] == 0:
                 continue
@@ -109,4 +113,7 @@ def find_bridges(
             if tv is None or tv.n_inliers / tv.n_putative < min_inlier_share:
                 continue
             out.append((int(a), b, tv.idx_a, tv.idx_b))
+        return out
+
+    out = [br for per in ordered_map(bridges_of, [int(a) for a in weak], threads) for br in per]
     return out

@@ -16,6 +16,8 @@ class StoreConfig:
     kmeans_leaf_iters: int = 1  # Lloyd iterations at the last level (its groups hold ~K points)
     kmeans_train_per_center: int = 8  # deeper nodes train on at most this many points per centre
     seed: int = 0  # all randomness of the dictionary (subsampling, k-means++ seeds)
+    build_threads: int = 2  # a rebuild fits pair geometry and matches bridges on this many threads (numpy
+    #                         and OpenCV release the GIL; the results are merged in order: the same store)
     min_photos_to_build: int = 2  # the dictionary is built automatically once this many photos are in
     # --- rebuild policy (when the tree no longer fits, see Store.add_photo) ---
     auto_rebuild: bool = True  # rebuild inside add_photo when the policy below says so

@@ -177,20 +177,29 @@ def _match_unit_dot(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Matcher.UNIT_DOT: unit-norm da (Na, D), db (Nb, D), Na, Nb >= 2. Index arrays (M,), (M,) sorted by a."""
     sim = da @ db.T
+    na, nb = sim.shape
+    r, c = np.arange(na), np.arange(nb)
     ab = np.argmax(sim, axis=1)
+    s1a = sim[r, ab]
+    # the two largest products of each row (and column): the largest, then the largest once it is
+    # masked out (a tie between them fails the ratio test, so which of tied entries argmax picked
+    # never matters); this is what a partial sort gives, without its copies of the whole product
     if mutual:
         ba = np.argmax(sim, axis=0)
-        ia = np.flatnonzero(ba[ab] == np.arange(len(da)))
+        ia = np.flatnonzero(ba[ab] == r)
     else:
-        ia = np.arange(len(da))
+        ia = r
     ib = ab[ia]
-    # the two largest products of each row: a tie between them fails the ratio test, so which of
-    # tied columns argmax picked never matters
-    top2a = -np.partition(-(sim[ia] if mutual else sim), 1, axis=1)[:, :2]
-    ok = _unit_distance(top2a[:, 0]) < ratio * _unit_distance(top2a[:, 1])
     if ratio_both_ways:
-        top2b = -np.partition(-sim[:, ib].T, 1, axis=1)[:, :2]
-        ok &= _unit_distance(top2b[:, 0]) < ratio * _unit_distance(top2b[:, 1])
+        s1b = sim[ba, c]
+        sim[ba, c] = -np.inf
+        s2b = sim.max(axis=0)
+        sim[ba, c] = s1b
+    sim[r, ab] = -np.inf
+    s2a = sim.max(axis=1)
+    ok = _unit_distance(s1a[ia]) < ratio * _unit_distance(s2a[ia])
+    if ratio_both_ways:
+        ok &= _unit_distance(s1b[ib]) < ratio * _unit_distance(s2b[ib])
     return ia[ok].astype(np.int64), ib[ok].astype(np.int64)
 
 

@@ -84,6 +84,7 @@ def prepare(
         seed=c.seed,
         leaf_iters=c.kmeans_leaf_iters,
         train_per_center=c.kmeans_train_per_center,
+        threads=c.build_threads,
     )
     d.tree = tree
     start = 0
@@ -140,6 +141,7 @@ def geometric_check(d: Draft, c: StoreConfig) -> None:
         max_iters=c.geo_max_iters,
         confidence=c.geo_confidence,
         min_inlier_share=c.geo_min_inlier_share,
+        threads=c.build_threads,
     )
     bad = rows[outl > inl]
     d.reject(t, bad)
@@ -187,6 +189,7 @@ def add_bridges(d: Draft, c: StoreConfig) -> bool:
         max_iters=c.geo_max_iters,
         confidence=c.geo_confidence,
         max_photos=c.bridge_max_photos,
+        threads=c.build_threads,
     )
     if not bridges:
         return False

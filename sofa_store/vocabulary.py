@@ -30,6 +30,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from sofa_store.npy_lock import NPY_LOCK
+from sofa_store.threads import ordered_map
 
 _CHUNK_ELEMS = 24_000_000  # float32 elements per temporary distance/gather block (~96 MB)
 
@@ -194,6 +195,7 @@ def build_tree(
     seed: int = 0,
     leaf_iters: int = 3,
     train_per_center: int = 16,
+    threads: int = 1,
 ) -> tuple[VocabTree, np.ndarray, np.ndarray]:
     """Hierarchical k-means of (N, 128) uint8 descriptors.
 
@@ -202,6 +204,8 @@ def build_tree(
     what ``tree.quantize`` gives up to float rounding. ``iters`` Lloyd iterations at inner
     levels, ``leaf_iters`` at the last (its groups hold about K points, so a few suffice); the
     root trains on at most ``train_max`` points, deeper nodes on at most ``train_per_center * K``.
+    The groups of a level are solved on ``threads`` threads, their random draws made in order
+    beforehand: the same tree whatever the thread count.
     """
     X = np.asarray(desc)
     if X.dtype != np.uint8:
@@ -219,7 +223,8 @@ def build_tree(
     for lev in range(depth):
         it = leaf_iters if lev == depth - 1 else iters
         tm = train_max if lev == 0 else min(train_max, train_per_center * K)
-        C, V, child, dist = _kmeans_groups(X, group, n_groups, K, it, tm, rng, as_uint8=lev == depth - 1)
+        C, V, child, dist = _kmeans_groups(X, group, n_groups, K, it, tm, rng, as_uint8=lev == depth - 1,
+                                           threads=threads)
         centroids.append(C.reshape(n_groups * K, D))
         valid.append(V.reshape(n_groups * K))
         group = group * K + child
@@ -246,6 +251,7 @@ def _kmeans_groups(
     train_max: int,
     rng: np.random.Generator,
     as_uint8: bool = False,
+    threads: int = 1,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """K-means with K centres inside each group of points. X (N, D) uint8 or float32.
 
@@ -265,17 +271,24 @@ def _kmeans_groups(
     # big groups one by one (dense GEMM), small ones batched by similar size
     big = [g for g in range(n_groups) if sizes[g] > 4 * K]
     small = [g for g in range(n_groups) if 0 < sizes[g] <= 4 * K]
-    for g in big:
+    # the random draws of every group, in the order a single thread makes them (big groups, then
+    # the small ones batch by batch), so that the groups may then be solved in any order
+    draws = [_draw_one(int(sizes[g]), K, train_max, rng) for g in big]
+
+    def solve_big(k: int) -> None:
+        g = big[k]
         idx = members[g]
         # the root's group is every point in order: no copy of X (the biggest array of a build)
         Xg = X if len(idx) == n else X[idx]
-        Cg, Vg, lab, dg = _kmeans_one(Xg, K, iters, train_max, rng)
+        Cg, Vg, lab, dg = _kmeans_one(Xg, K, iters, *draws[k])
         C[g], V[g], child[idx], dist[idx] = (np.rint(Cg) if as_uint8 else Cg), Vg, lab, dg
+
+    ordered_map(solve_big, list(range(len(big))), threads)  # each writes its own group's rows
+    batches: list[tuple[list[int], int, np.ndarray, np.ndarray]] = []
     if small:
         small.sort(key=lambda g: (sizes[g], g))
         i = 0
         while i < len(small):
-            P = int(sizes[small[min(len(small) - 1, i)]])
             # batch of groups whose padded size is the size of the last in the batch
             j = i
             budget = max(1, _CHUNK_ELEMS // (K * D))  # padded points per batch
@@ -284,19 +297,50 @@ def _kmeans_groups(
             j = max(j, i + 1)
             batch = small[i:j]
             P = int(sizes[batch[-1]])
-            _kmeans_batch(X, [members[g] for g in batch], batch, P, K, iters, rng, C, V, child, dist)
+            batches.append((batch, P, *_draw_batch(sizes[batch], min(K, P), rng)))
             i = j
+
+    def solve_batch(k: int) -> None:
+        batch, P, init, cvalid = batches[k]
+        _kmeans_batch(X, [members[g] for g in batch], batch, P, K, iters, init, cvalid, C, V, child, dist)
+
+    ordered_map(solve_batch, list(range(len(batches))), threads)  # disjoint groups and points
     return C, V, child, dist
 
 
+def _draw_one(m: int, K: int, train_max: int, rng: np.random.Generator) -> tuple[np.ndarray | None, np.ndarray]:
+    """The random draws of one big group of m points: its training rows (sorted; None: all) and
+    its K initial centres among them (sorted)."""
+    train = None if m <= train_max else np.sort(rng.choice(m, train_max, replace=False))
+    mt = m if train is None else train_max
+    return train, np.sort(rng.choice(mt, K, replace=False))
+
+
+def _draw_batch(sizes: np.ndarray, kk: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """The random draws of a batch of small groups (sizes (B,)): initial centre rows (B, kk) int64,
+    kk distinct members per group (groups with <= kk points: every member), and their validity."""
+    B = len(sizes)
+    init = np.zeros((B, kk), np.int64)
+    cvalid = np.zeros((B, kk), bool)
+    for b, m in enumerate(sizes.tolist()):
+        if m <= kk:
+            init[b, :m] = np.arange(m)
+            cvalid[b, :m] = True
+        else:
+            init[b] = np.sort(rng.choice(m, kk, replace=False))
+            cvalid[b] = True
+    return init, cvalid
+
+
 def _kmeans_one(
-    Xg: np.ndarray, K: int, iters: int, train_max: int, rng: np.random.Generator
+    Xg: np.ndarray, K: int, iters: int, train_rows: np.ndarray | None, init_rows: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """K-means of one big group Xg (m, D) from its draws (_draw_one)."""
     m = len(Xg)
-    train = Xg if m <= train_max else Xg[np.sort(rng.choice(m, train_max, replace=False))]
+    train = Xg if train_rows is None else Xg[train_rows]
     train = np.asarray(train, np.float32)
     mt = len(train)
-    Cg = train[np.sort(rng.choice(mt, K, replace=False))].copy()
+    Cg = train[init_rows].copy()
     ones = np.ones(mt, np.float32)
     for _ in range(iters):
         lab = np.argmin(_partial_sqdist(train, Cg, np.einsum("kd,kd->k", Cg, Cg)), axis=1)
@@ -329,7 +373,8 @@ def _kmeans_batch(
     P: int,
     K: int,
     iters: int,
-    rng: np.random.Generator,
+    init: np.ndarray,
+    cvalid: np.ndarray,
     C: np.ndarray,
     V: np.ndarray,
     child: np.ndarray,
@@ -347,17 +392,7 @@ def _kmeans_batch(
     for b, idx in enumerate(member_lists):
         Xp[b, : len(idx)] = X[idx]
         mask[b, : len(idx)] = True
-    kk = min(K, P)
-    # initial centres: kk distinct members per group (groups with <= K points: every member)
-    init = np.zeros((B, kk), np.int64)
-    cvalid = np.zeros((B, kk), bool)
-    for b, m in enumerate(sizes):
-        if m <= kk:
-            init[b, :m] = np.arange(m)
-            cvalid[b, :m] = True
-        else:
-            init[b] = np.sort(rng.choice(m, kk, replace=False))
-            cvalid[b] = True
+    kk = min(K, P)  # initial centres: ``init`` (B, kk), drawn by _draw_batch
     Cb = np.take_along_axis(Xp, init[:, :, None], axis=1)  # (B, kk, D)
     xx = np.einsum("bpd,bpd->bp", Xp, Xp)
     need_iter = sizes > kk

@@ -21,6 +21,7 @@ import scipy.sparse as sp
 
 from sofa_store.config import StoreConfig
 from sofa_store.matching import estimate_fundamental
+from sofa_store.threads import ordered_map
 
 _DEFAULT = StoreConfig()
 
@@ -118,12 +119,15 @@ def geometric_votes(
     confidence: float = _DEFAULT.geo_confidence,
     min_inlier_share: float = _DEFAULT.geo_min_inlier_share,
     only: np.ndarray | None = None,
+    threads: int = 1,
 ) -> tuple[np.ndarray, np.ndarray, int]:
     """Inlier and outlier votes (M,) int64 of each observation, and the number of pairs fitted.
 
     Observations are the rows of multi-view words (one per photo per word), obs_xy (M, 2) their
     pixel positions; a pair's word correspondences are checked by a robust F (threshold in pixels).
     With ``only`` (photo indices) just the pairs of those photos are checked (incremental ingest).
+    The pairs are fitted on ``threads`` threads (OpenCV's USAC seeds its own generator per call:
+    the same fits in any thread) and their votes added in pair order: the same result.
     """
     M = len(obs_word)
     inl = np.zeros(M, np.int64)
@@ -134,20 +138,25 @@ def geometric_votes(
     order = np.lexsort((obs_word, obs_photo))
     bounds = np.searchsorted(obs_photo[order], np.arange(n_photos + 1))
     per_photo = [order[bounds[p] : bounds[p + 1]] for p in range(n_photos)]
-    fitted = 0
-    for a, b in pairs:
-        ra, rb = per_photo[a], per_photo[b]
+    def fit(pair: tuple[int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        ra, rb = per_photo[pair[0]], per_photo[pair[1]]
         _, ia, ib = np.intersect1d(obs_word[ra], obs_word[rb], assume_unique=True, return_indices=True)
         if len(ia) < max(8, min_shared):
-            continue
+            return None
         ra, rb = ra[ia], rb[ib]
         # any inlier count is a fit here (min_inliers=0): the share below decides; the store never
         # seeds OpenCV's RNG (seed=None)
         est = estimate_fundamental(obs_xy[ra], obs_xy[rb], threshold_px=threshold, confidence=confidence,
                                    max_iters=max_iters, min_inliers=0, seed=None)
         if est is None or est[1].mean() < min_inlier_share:
+            return None
+        return ra, rb, est[1]
+
+    fitted = 0
+    for r in ordered_map(fit, list(pairs), threads):
+        if r is None:
             continue
-        mask = est[1]
+        ra, rb, mask = r
         fitted += 1
         np.add.at(inl, ra[mask], 1)
         np.add.at(inl, rb[mask], 1)

@@ -359,7 +359,9 @@ class Replica:
                 "jpegs": len(self._have_jpeg),
                 "store": dict(self._store_stats),
                 # with the size of the last generation it served (0: none)
-                "store_state": {**self._store_state, "shared_generation_bytes": self.shared.published_bytes},
+                # (and when each phase of its latest rebuild ended: peer.net.shared_rebuild.SharedRebuild.mark)
+                "store_state": {**self._store_state, "shared_generation_bytes": self.shared.published_bytes,
+                                "rebuild_phases": self.shared.phases()},
                 "last_ingest_time": max(self.ingest_times.values(), default=None),
                 "received_keys": len(self._seen_keys),
                 "last_receive_time": self.last_receive_time,
@@ -711,6 +713,7 @@ class Replica:
         if plan.action == "wait":
             return
         self.shared.done_waiting()
+        self.shared.mark("planned", first=True)
         with self._lock:
             self._rebuilding = True
         self._refresh_store_state(store)
@@ -725,6 +728,7 @@ class Replica:
         thread; a computed one is then published (peer.net.shared_rebuild)."""
         if plan.action == "fetch" and self.wire is not None:
             t0 = time.perf_counter()
+            self.shared.mark("fetch_start")
             try:
                 rb = self.shared.fetch(self.wire, plan, store.snapshot(), self._closing)
                 self._ingest_q.put(("rebuilt", "", (rb, True)))
@@ -738,9 +742,11 @@ class Replica:
         rb = None
         self.shared.building = True
         self._announce(force=True)
+        self.shared.mark("compute_start")
         try:
             rb = store.prepare_rebuild(cancel=lambda: self._closing.is_set() or self._stale(store, plan))
             self.shared.count("computed")
+            self.shared.mark("computed")
         except RebuildCancelled:
             if not self._closing.is_set():  # its set grew: planned again after the debounce
                 log.info("rebuild of %d photos cancelled: more photos came (sharing: the others wait for "
@@ -772,6 +778,7 @@ class Replica:
         if rb is None:
             return
         ok = store.install_rebuild(rb)  # a guidance session keeps its own view meanwhile
+        self.shared.mark("installed")
         if ok:
             self.rebuilds += 1
             if shared:

@@ -91,6 +91,9 @@ class SharedRebuild:
         # computed: rebuilds this replica prepared itself in the background; built_inline: a first
         # dictionary built while ingesting (before it heard of a peer holding photos)
         self.counts = {"computed": 0, "installed_shared": 0, "published": 0, "rejected_shared": 0, "built_inline": 0}
+        # wall-clock times (time.time(), s) of the phases of the latest rebuild: planned, fetch_start,
+        # parts_received, checked (fetch) or compute_start, computed, published (compute); installed
+        self._phases: dict[str, float] = {}
         # ingest thread only
         self.photo_set = ""  # fingerprint of the photo set the store holds now
         self.photos = 0
@@ -206,6 +209,18 @@ class SharedRebuild:
         with self._lock:
             self.counts[name] += 1
 
+    def mark(self, phase: str, first: bool = False) -> None:
+        """Note the wall-clock time of a phase of the current rebuild (``first``: it begins one)."""
+        with self._lock:
+            if first:
+                self._phases = {}
+            self._phases[phase] = time.time()
+
+    def phases(self) -> dict[str, float]:
+        """The status file's "rebuild_phases": when each phase of the latest rebuild ended (time.time())."""
+        with self._lock:
+            return dict(self._phases)
+
     def figures(self) -> dict[str, int]:
         """The status file's "rebuilds" object."""
         with self._lock:
@@ -249,11 +264,14 @@ class SharedRebuild:
                 continue  # a part of another generation of it (it rebuilt meanwhile): not this one
             parts[m.index] = m
         data = b"".join(parts[i].chunk for i in range(offer.parts))
+        self.mark("parts_received")
         if hashlib.sha256(data).hexdigest() != offer.digest:
             raise gw.GenerationRejected("the parts do not make the announced digest")
         first = parts[0]
-        return gw.receive(view, data, max_bytes=MAX_GENERATION_BYTES, fingerprint=first.fingerprint,
-                          spot=self.net.shared_spot_photos, salt=self.peer_id, tolerance=self.net.shared_spot_tolerance)
+        rb = gw.receive(view, data, max_bytes=MAX_GENERATION_BYTES, fingerprint=first.fingerprint,
+                        spot=self.net.shared_spot_photos, salt=self.peer_id, tolerance=self.net.shared_spot_tolerance)
+        self.mark("checked")
+        return rb
 
     def refuse(self, plan: Plan) -> None:
         if plan.offer is not None:
@@ -286,6 +304,7 @@ class SharedRebuild:
             self._served = (photo_set, digest, bodies)
             self.counts["published"] += 1
             self.published_bytes = len(data)
+        self.mark("published")
         return len(data)
 
     def on_query(self, wire: Any, query: Any) -> None:
