@@ -757,13 +757,16 @@ class Replica:
             log.exception("rebuild failed: %s", exc)
         finally:
             self.shared.building = False
-        self._ingest_q.put(("rebuilt", "", (rb, False)))
+        # published before it is installed here: the others wait for it, its own install (a SQLite
+        # write) is no one's wait
         if rb is not None and self.net.shared_rebuild and rb.state.tree is not None:
             try:
                 n = self.shared.publish(rb, store.config, photo_set_fingerprint(rb.state.photos))
                 log.info("sharing the generation of %d photos (%d bytes)", len(rb.ids), n)
             except (ValueError, ProtocolError) as exc:  # a generation over the limits is not shared
                 log.warning("generation not shared: %s", exc)
+            self._announce(force=True)
+        self._ingest_q.put(("rebuilt", "", (rb, False)))
         self._announce(force=True)
 
     def _stale(self, store: Store, plan: Plan) -> bool:

@@ -200,3 +200,45 @@ def test_match_config_is_frozen_and_holds_the_defaults():
         Matcher.EXACT_L2, 0.8, True, False)
     assert (DEFAULT.threshold_px, DEFAULT.confidence, DEFAULT.max_iters, DEFAULT.min_inliers, DEFAULT.seed) == (
         1.5, 0.999, 5000, 15, 0)
+
+
+def _two_best_by_sorting(sim: np.ndarray, axis: int) -> tuple[np.ndarray, np.ndarray]:
+    s = np.sort(sim, axis=axis)
+    return (s[:, -1], s[:, -2]) if axis == 1 else (s[-1], s[-2])
+
+
+@pytest.mark.parametrize("mutual,both", [(False, False), (True, False), (True, True)])
+def test_unit_dot_matches_are_the_ratio_test_on_the_two_best_products(mutual, both):
+    """The unit-dot matcher (argmax, then the max with the best masked out) against a plain
+    definition: a's nearest b by the largest product, kept when its unit distance is below
+    ratio x the second nearest's (by a full sort), mutual and both-ways as documented. Ties
+    (rounded descriptors) included: a tie fails the ratio test."""
+    rng = np.random.default_rng(4)
+    for t in range(60):
+        na, nb = (int(x) for x in rng.integers(2, 120, 2))
+        base = rng.normal(size=(nb, 16))
+        da = base[rng.integers(0, nb, na)] + rng.normal(0, rng.uniform(0.05, 1.0), (na, 16))
+        if t % 3 == 0:
+            da, base = np.round(da), np.round(base)  # exact ties among products
+        da = (da / np.maximum(np.linalg.norm(da, axis=1, keepdims=True), 1e-9)).astype(np.float32)
+        db = (base / np.maximum(np.linalg.norm(base, axis=1, keepdims=True), 1e-9)).astype(np.float32)
+        ia, ib = match_descriptors(da, db, ratio=0.8, mutual=mutual, ratio_both_ways=both, matcher=Matcher.UNIT_DOT)
+        sim = da @ db.T
+
+        def dist(s):
+            return np.sqrt(np.maximum(0.0, 2.0 - 2.0 * s))
+
+        a1, a2 = _two_best_by_sorting(sim, 1)
+        b1, b2 = _two_best_by_sorting(sim, 0)
+        ab, ba = sim.argmax(axis=1), sim.argmax(axis=0)
+        want = []
+        for i in range(na):
+            j = int(ab[i])
+            if mutual and ba[j] != i:
+                continue
+            if not dist(a1[i]) < 0.8 * dist(a2[i]):
+                continue
+            if both and not dist(b1[j]) < 0.8 * dist(b2[j]):
+                continue
+            want.append((i, j))
+        assert list(zip(ia.tolist(), ib.tolist(), strict=True)) == want

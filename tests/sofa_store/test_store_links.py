@@ -220,3 +220,22 @@ def test_incremental_ingest_after_a_bridged_rebuild():
     iv = s.interval(last[0])
     assert np.isfinite(iv).all()
     assert _side_error(s, photos, truth, side) < 0.1
+
+
+def test_rebuild_on_one_or_several_threads_is_the_same_store(tmp_path):
+    """StoreConfig.build_threads: pair fits, bridges and k-means groups on threads give the same
+    tree bytes, words and ranks as one thread (SQLite files, a scene that bridges)."""
+    photos, _, side = _scene(seed=1)
+    out = []
+    for threads in (1, 3):
+        s = Store(str(tmp_path / f"t{threads}.sqlite"),
+                  replace(StoreConfig(), min_photos_to_build=10**9, auto_rebuild=False, build_threads=threads))
+        s.add_photos([(pid, f, K, None) for pid, f, K in photos])
+        rb = s.prepare_rebuild()
+        assert s.install_rebuild(rb)
+        out.append((s.fingerprint(), rb.db_state["tree"], {p: s.words_of(p).tolist() for p in s.photo_ids()}))
+        assert (s.ranks()[0] >= s.bridge_word_base()).any()  # bridges were found: the threaded path ran
+        s.close()
+    assert out[0][0] == out[1][0]
+    assert out[0][1] == out[1][1]
+    assert out[0][2] == out[1][2]

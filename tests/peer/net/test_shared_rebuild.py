@@ -87,6 +87,12 @@ def test_one_replica_computes_the_others_install_and_a_late_joiner_fetches(tmp_p
         assert b.status()["rebuilds"]["computed"] == 0 and c.status()["rebuilds"]["computed"] == 0, r
         fp = a.status()["store_state"]["fingerprint"]
         assert fp == _own_fingerprint(scene, 12)
+        # the status tells when each phase of the latest rebuild ended (simulations.bench.rebuild_phases)
+        ph = a.status()["store_state"]["rebuild_phases"]
+        assert ph["planned"] <= ph["compute_start"] <= ph["computed"] <= ph["published"], ph
+        for p in (b, c):
+            ph = p.status()["store_state"]["rebuild_phases"]
+            assert ph["planned"] <= ph["fetch_start"] <= ph["parts_received"] <= ph["checked"] <= ph["installed"], ph
         # a late joiner: catches up the photos, fetches the generation, computes nothing
         with _peer("p3", ep, tmp_path) as d:
             assert wait_until(lambda: _settled(peers + [d], 12), TIMEOUT), d.status()["store_state"]
