@@ -207,7 +207,7 @@ class StoreDB:
         self,
         photo: dict[str, Any],
         words: dict[str, tuple[int, np.ndarray, np.ndarray, np.ndarray]],
-        state: dict[str, bytes | None],
+        state: dict[str, bytes | bytearray | None],
     ) -> None:
         """Insert one photo, (re)write word rows of the given photos and state keys atomically."""
         self.ingest_many([photo], words, state)
@@ -216,7 +216,7 @@ class StoreDB:
         self,
         photos: list[dict[str, Any]],
         words: dict[str, tuple[int, np.ndarray, np.ndarray, np.ndarray]],
-        state: dict[str, bytes | None],
+        state: dict[str, bytes | bytearray | None],
     ) -> None:
         """Insert several photos, (re)write word rows and state keys, all in ONE transaction."""
         with self.db.atomic():
@@ -244,7 +244,7 @@ class StoreDB:
             self._write_state(state)
 
     def replace_derived(
-        self, words: dict[str, tuple[int, np.ndarray, np.ndarray, np.ndarray]], state: dict[str, bytes | None]
+        self, words: dict[str, tuple[int, np.ndarray, np.ndarray, np.ndarray]], state: dict[str, bytes | bytearray | None]
     ) -> None:
         """Rewrite all word rows and state (after a rebuild) in one transaction."""
         with self.db.atomic():
@@ -253,7 +253,7 @@ class StoreDB:
             self._write_state(state)
 
     def update(
-        self, words: dict[str, tuple[int, np.ndarray, np.ndarray, np.ndarray]], state: dict[str, bytes | None]
+        self, words: dict[str, tuple[int, np.ndarray, np.ndarray, np.ndarray]], state: dict[str, bytes | bytearray | None]
     ) -> None:
         with self.db.atomic():
             self._write_words(words)
@@ -266,7 +266,7 @@ class StoreDB:
                 [pid, int(gen), pack(leaf), pack(dist), pack(ok)],
             )
 
-    def _write_state(self, state: dict[str, bytes | None]) -> None:
+    def _write_state(self, state: dict[str, bytes | bytearray | None]) -> None:
         for k, v in state.items():
             if v is None:
                 self.db.execute("DELETE FROM state WHERE key=?", [k])

@@ -120,7 +120,7 @@ class Generation:
     base_generation: int
     seconds: float
     words: dict[str, tuple]
-    db_state: dict[str, bytes | None]
+    db_state: dict[str, bytes | bytearray | None]
 
 
 def decode_generation(data: bytes, max_bytes: int) -> Generation:
@@ -169,7 +169,7 @@ def prepared_for(view: StoreView, gen: Generation) -> PreparedRebuild:
     new_gen = int(st.generation) + 1
     try:
         tree = VocabTree.from_bytes(tree_b)
-        saved0 = persist.decode_sofa(sofa_b)
+        saved0 = persist.decode_sofa(bytes(sofa_b))  # (bytes from the wire: no copy)
         words: persist.WordRows = {}
         for p, row in gen.words.items():
             n = len(photos.features[p])

@@ -202,13 +202,13 @@ def _note_fit(d: Draft, pid: str, c: StoreConfig) -> None:
     d.recent_fit = d.recent_fit[-max(1, c.rebuild_fit_window) :]
 
 
-def derive_batch(d: Draft, new: list[str], c: StoreConfig) -> tuple[WordRows, dict[str, bytes | None]]:
+def derive_batch(d: Draft, new: list[str], c: StoreConfig) -> tuple[WordRows, dict[str, bytes | bytearray | None]]:
     """Words and ranks of newly stored photos (in d.photos, not yet in d.table) into ``d``.
     Returns (word rows, state) to persist."""
     assert d.tree is not None
     if len(new) <= max(1, c.batch_incremental_max):
         words: WordRows = {}
-        state: dict[str, bytes | None] = {}
+        state: dict[str, bytes | bytearray | None] = {}
         for pid in new:
             w, st = ingest_derived(d, pid, c)
             words.update(w)
@@ -235,7 +235,7 @@ def derive_batch(d: Draft, new: list[str], c: StoreConfig) -> tuple[WordRows, di
     return words, {"sofa": sofa_bytes(d)}
 
 
-def ingest_derived(d: Draft, pid: str, c: StoreConfig) -> tuple[WordRows, dict[str, bytes | None]]:
+def ingest_derived(d: Draft, pid: str, c: StoreConfig) -> tuple[WordRows, dict[str, bytes | bytearray | None]]:
     """Quantise a stored photo into the existing dictionary, clean its words, update the ranks
     incrementally (warm start). Returns (word rows, state) to persist: the SOFA state every
     config.sofa_persist_every ingests."""
@@ -276,7 +276,7 @@ def ingest_derived(d: Draft, pid: str, c: StoreConfig) -> tuple[WordRows, dict[s
     words = {pid: (d.generation, rep, dist.astype(np.float32), ok)}
     apply(d, pid, rep, dist.astype(np.float32), ok, c)
     d.unsaved += 1
-    state: dict[str, bytes | None] = {}
+    state: dict[str, bytes | bytearray | None] = {}
     if d.unsaved >= max(1, c.sofa_persist_every):
         state["sofa"] = sofa_bytes(d)
         d.unsaved = 0

@@ -37,7 +37,7 @@ class PreparedRebuild:
     ids: frozenset  # the photos it covers
     state: StoreState  # the rebuilt dictionary, words and ranks of those photos
     words: WordRows  # what install_rebuild writes: the word rows ...
-    db_state: dict[str, bytes | None]  # ... and the state keys (tree, sofa)
+    db_state: dict[str, bytes | bytearray | None]  # ... and the state keys (tree, sofa)
     seconds: float  # wall time of the rebuild
 
 
@@ -120,7 +120,7 @@ def prepare(
     words = word_rows_of(d, ids)
     tree_b = tree.to_bytes()
     d.tree = tree = VocabTree.from_bytes(tree_b)  # the same tree as views of its bytes: held once, not twice
-    db_state: dict[str, bytes | None] = {"tree": tree_b, "sofa": sofa_bytes(d)}
+    db_state: dict[str, bytes | bytearray | None] = {"tree": tree_b, "sofa": sofa_bytes(d)}
     d.last_build_s = time.perf_counter() - t0
     return PreparedRebuild(base_generation, frozenset(feats), d.freeze(0), words, db_state, d.last_build_s)
 

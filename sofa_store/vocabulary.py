@@ -23,6 +23,7 @@ import io
 import math
 import struct
 import zipfile
+import zlib
 from dataclasses import dataclass
 from typing import Any
 
@@ -117,23 +118,30 @@ class VocabTree:
             node = node * self.K + child
         return node, np.maximum(best_d + xx, 0.0).astype(np.float32)
 
-    def to_bytes(self) -> bytes:
-        buf = io.BytesIO()
-        arrs: dict[str, Any] = {"K": np.int64(self.K), "depth": np.int64(self.depth), "n_train": np.int64(self.n_train)}
+    def to_bytes(self) -> bytes | bytearray:
+        """The tree as an uncompressed .npz (np.load reads it; so does ``from_bytes``, without a
+        copy). A tree made by ``build_tree`` was built inside these bytes: they are returned as they
+        are (a bytearray: at 2,000 photos the leaf centroids are ~470 MB, and a second copy of them
+        was the rebuild's peak); any other tree is copied into a new one."""
+        own = self.__dict__.get("_buffer")
+        if own is not None:
+            return own
+        tb = TreeBuffer(self.K, self.depth, self.centroids[0].shape[1], self.n_train,
+                        [c.dtype for c in self.centroids])
         for lev in range(self.depth):
-            arrs[f"c{lev}"] = self.centroids[lev]
-            arrs[f"v{lev}"] = self.valid[lev]
-        np.savez(buf, **arrs)
-        return buf.getvalue()
+            tb.array(f"c{lev}")[...] = self.centroids[lev]
+            tb.array(f"v{lev}")[...] = self.valid[lev]
+        return tb.finish()
 
     @classmethod
-    def from_bytes(cls, data: bytes) -> VocabTree:
-        """The tree of ``to_bytes``. Its arrays are read-only views of ``data`` (no copy: at 2,000
-        photos the leaf centroids are ~470 MB, and a rebuild holds the tree and its bytes at once)."""
+    def from_bytes(cls, data: bytes | bytearray) -> VocabTree:
+        """The tree of ``to_bytes`` (or of any .npz of its arrays). Its arrays are read-only views of
+        ``data`` (no copy: at 2,000 photos the leaf centroids are ~470 MB, and a rebuild holds the
+        tree and its bytes at once)."""
         with NPY_LOCK:  # headers are parsed here and in lazy npz reads (see sofa_store.npy_lock)
             z: Any = _npz_views(data)
             if z is None:
-                z = np.load(io.BytesIO(data), allow_pickle=False)
+                z = np.load(io.BytesIO(bytes(data)), allow_pickle=False)
             depth = int(z["depth"])
             return cls(
                 K=int(z["K"]),
@@ -144,12 +152,111 @@ class VocabTree:
             )
 
 
-def _npz_views(data: bytes) -> dict[str, np.ndarray] | None:
+class _ViewFile(io.RawIOBase):
+    """A read-only file over a buffer without copying it (io.BytesIO copies a bytearray)."""
+
+    def __init__(self, data: bytes | bytearray | memoryview) -> None:
+        self._mv = memoryview(data)
+        self._pos = 0
+
+    def readable(self) -> bool:
+        return True
+
+    def seekable(self) -> bool:
+        return True
+
+    def tell(self) -> int:
+        return self._pos
+
+    def seek(self, pos: int, whence: int = 0) -> int:
+        base = {0: 0, 1: self._pos, 2: len(self._mv)}[whence]
+        self._pos = max(0, base + pos)
+        return self._pos
+
+    def read(self, n: int | None = -1) -> bytes:
+        end = len(self._mv) if n is None or n < 0 else min(len(self._mv), self._pos + n)
+        out = bytes(self._mv[self._pos : end])
+        self._pos = max(self._pos, end)
+        return out
+
+
+_ZIP_LOCAL = struct.Struct("<IHHHHHIIIHH")  # local file header (30 bytes), then the name
+_ZIP_CENTRAL = struct.Struct("<IHHHHHHIIIHHHHHII")  # central directory header (46 bytes), then the name
+_ZIP_END = struct.Struct("<IHHHHIIH")  # end of central directory (22 bytes)
+_ZIP_DATE = (1 << 5) | 1  # 1980-01-01: fixed, so the same tree gives the same bytes
+
+
+class TreeBuffer:
+    """The bytes of a tree's .npz (stored, uncompressed), laid out before its arrays are computed:
+    ``array(name)`` is a writable view of an entry's data ("K", "depth", "n_train" 0-d int64,
+    "c<l>" (K**(l+1), D) centroids of ``dtypes[l]``, "v<l>" (K**(l+1),) bool), so the build
+    writes the centroids into the file's bytes directly; ``finish`` writes the headers and CRCs
+    and returns the bytes (a bytearray). Entries over 2 GiB are not supported (no ZIP64)."""
+
+    def __init__(self, K: int, depth: int, D: int, n_train: int, dtypes: list[np.dtype]) -> None:
+        specs: list[tuple[str, np.dtype, tuple[int, ...]]] = [
+            ("K", np.dtype("<i8"), ()), ("depth", np.dtype("<i8"), ()), ("n_train", np.dtype("<i8"), ())]
+        for lev in range(depth):
+            specs.append((f"c{lev}", np.dtype(dtypes[lev]), (K ** (lev + 1), D)))
+            specs.append((f"v{lev}", np.dtype(bool), (K ** (lev + 1),)))
+        self._entries: list[tuple[str, int, int, int]] = []  # (name, local header offset, data offset, size)
+        self._arrays: dict[str, tuple[np.dtype, tuple[int, ...], int, int]] = {}
+        off = 0
+        heads: list[tuple[int, bytes]] = []
+        for name, dt, shape in specs:
+            f = io.BytesIO()
+            np.lib.format.write_array_header_1_0(f, {"descr": np.lib.format.dtype_to_descr(dt),
+                                                     "fortran_order": False, "shape": shape})
+            head = f.getvalue()  # magic, version 1.0 and the header dict, padded to 64 bytes
+            fname = (name + ".npy").encode()
+            nbytes = int(np.prod(shape, dtype=np.int64)) * dt.itemsize
+            size = len(head) + nbytes
+            if size >= 1 << 31:
+                raise ValueError(f"tree entry {name} of {size} bytes: too large for a stored zip entry")
+            data_off = off + _ZIP_LOCAL.size + len(fname)
+            self._entries.append((name, off, data_off, size))
+            self._arrays[name] = (dt, shape, data_off + len(head), nbytes)
+            heads.append((data_off, head))
+            off = data_off + size
+        self._cd_off = off
+        cd_size = sum(_ZIP_CENTRAL.size + len(n) + 4 for n, *_ in self._entries)
+        self.buffer = bytearray(off + cd_size + _ZIP_END.size)
+        for data_off, head in heads:
+            self.buffer[data_off : data_off + len(head)] = head
+        self.array("K")[...] = K
+        self.array("depth")[...] = depth
+        self.array("n_train")[...] = n_train
+
+    def array(self, name: str) -> np.ndarray:
+        dt, shape, off, nbytes = self._arrays[name]
+        return np.frombuffer(self.buffer, dt, nbytes // dt.itemsize, off).reshape(shape)
+
+    def finish(self) -> bytearray:
+        buf = self.buffer
+        mv = memoryview(buf)
+        cd = self._cd_off
+        for name, hoff, doff, size in self._entries:
+            fname = (name + ".npy").encode()
+            crc = zlib.crc32(mv[doff : doff + size])
+            buf[hoff : hoff + _ZIP_LOCAL.size] = _ZIP_LOCAL.pack(
+                0x04034B50, 20, 0, 0, 0, _ZIP_DATE, crc, size, size, len(fname), 0)
+            buf[hoff + _ZIP_LOCAL.size : doff] = fname
+            rec = _ZIP_CENTRAL.pack(0x02014B50, 20, 20, 0, 0, 0, _ZIP_DATE, crc, size, size, len(fname), 0, 0, 0, 0,
+                                    0, hoff) + fname
+            buf[cd : cd + len(rec)] = rec
+            cd += len(rec)
+        n = len(self._entries)
+        buf[cd : cd + _ZIP_END.size] = _ZIP_END.pack(0x06054B50, 0, 0, n, n, cd - self._cd_off, self._cd_off, 0)
+        del mv
+        return buf
+
+
+def _npz_views(data: bytes | bytearray) -> dict[str, np.ndarray] | None:
     """The arrays of an uncompressed npz (np.savez) as read-only views of ``data``; None when an
     entry is compressed or not a plain .npy array (then np.load reads it)."""
     out: dict[str, np.ndarray] = {}
     try:
-        with zipfile.ZipFile(io.BytesIO(data)) as zf:
+        with zipfile.ZipFile(_ViewFile(data)) as zf:
             for info in zf.infolist():
                 if info.compress_type != zipfile.ZIP_STORED or not info.filename.endswith(".npy"):
                     return None
@@ -170,6 +277,7 @@ def _npz_views(data: bytes) -> dict[str, np.ndarray] | None:
                 if f.tell() + count * dtype.itemsize > info.file_size:
                     return None
                 a = np.frombuffer(data, dtype, count, start + f.tell()).reshape(shape)
+                a.flags.writeable = False  # (views of a bytearray would be writable)
                 out[info.filename[:-4]] = a
     except (zipfile.BadZipFile, ValueError, struct.error):
         return None
@@ -215,6 +323,8 @@ def build_tree(
         raise ValueError(f"need at least 2 descriptors to build a vocabulary, got {n}")
     K = branching(n, t_k, depth)
     rng = np.random.default_rng(seed)
+    # the tree is built inside its own bytes (VocabTree.to_bytes): no second copy of its centroids
+    tb = TreeBuffer(K, depth, D, n, [np.dtype(np.float32)] * (depth - 1) + [np.dtype(np.uint8)])
     group = np.zeros(n, np.int64)  # node index of each point at the previous level (root = 0)
     n_groups = 1
     centroids: list[np.ndarray] = []
@@ -223,8 +333,8 @@ def build_tree(
     for lev in range(depth):
         it = leaf_iters if lev == depth - 1 else iters
         tm = train_max if lev == 0 else min(train_max, train_per_center * K)
-        C, V, child, dist = _kmeans_groups(X, group, n_groups, K, it, tm, rng, as_uint8=lev == depth - 1,
-                                           threads=threads)
+        C, V = tb.array(f"c{lev}").reshape(n_groups, K, D), tb.array(f"v{lev}").reshape(n_groups, K)
+        child, dist = _kmeans_groups(X, group, n_groups, K, it, tm, rng, C, V, threads=threads)
         centroids.append(C.reshape(n_groups * K, D))
         valid.append(V.reshape(n_groups * K))
         group = group * K + child
@@ -238,7 +348,10 @@ def build_tree(
         for s in range(0, n, step):
             diff = X[s : s + step].astype(np.float32) - Cl[group[s : s + step]].astype(np.float32)
             dist[s : s + step] = np.einsum("nd,nd->n", diff, diff)
-    tree = VocabTree(K=K, depth=depth, centroids=centroids, valid=valid, n_train=n)
+    del centroids, valid
+    buf = tb.finish()
+    tree = VocabTree.from_bytes(buf)
+    tree.__dict__["_buffer"] = buf  # to_bytes returns it
     return tree, group, dist.astype(np.float32)
 
 
@@ -250,18 +363,18 @@ def _kmeans_groups(
     iters: int,
     train_max: int,
     rng: np.random.Generator,
-    as_uint8: bool = False,
+    C: np.ndarray,
+    V: np.ndarray,
     threads: int = 1,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray]:
     """K-means with K centres inside each group of points. X (N, D) uint8 or float32.
 
-    Returns centroids (G, K, D) float32 (``as_uint8``: rounded to uint8, the leaves), valid
-    (G, K) bool, child index of every point (N,), squared distance to it (N,) (to the unrounded
-    centre).
+    Writes the centroids into C (G, K, D), zeros on entry: float32, or uint8 (the leaves: rounded),
+    and the valid flags into V (G, K) bool; returns the child index of every point (N,) and its
+    squared distance to it (N,) (to the unrounded centre).
     """
     n, D = X.shape
-    C = np.zeros((n_groups, K, D), np.uint8 if as_uint8 else np.float32)
-    V = np.zeros((n_groups, K), bool)
+    as_uint8 = C.dtype == np.uint8
     child = np.zeros(n, np.int64)
     dist = np.zeros(n, np.float32)
     order = np.argsort(group, kind="stable")
@@ -305,7 +418,7 @@ def _kmeans_groups(
         _kmeans_batch(X, [members[g] for g in batch], batch, P, K, iters, init, cvalid, C, V, child, dist)
 
     ordered_map(solve_batch, list(range(len(batches))), threads)  # disjoint groups and points
-    return C, V, child, dist
+    return child, dist
 
 
 def _draw_one(m: int, K: int, train_max: int, rng: np.random.Generator) -> tuple[np.ndarray | None, np.ndarray]:

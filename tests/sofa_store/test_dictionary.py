@@ -131,3 +131,28 @@ def test_tree_from_bytes_views_its_bytes_and_reads_any_npz():
             assert a.dtype == o.dtype
             np.testing.assert_array_equal(a, o)
         np.testing.assert_array_equal(tree.quantize(X)[0], t.quantize(X)[0])
+
+
+def test_a_built_tree_lives_in_its_own_bytes_a_valid_npz():
+    """build_tree writes the centroids into the tree's .npz bytes (no second copy of the leaves at
+    to_bytes); the bytes are a stored zip whose CRCs check, np.load reads the same arrays, and a
+    tree copied from them gives the same bytes (deterministic layout)."""
+    import io
+    import zipfile
+
+    X, _, _ = _clustered(400, 3, seed=5)
+    t, leaf, _ = build_tree(X, seed=2)
+    b = t.to_bytes()
+    assert t.to_bytes() is b  # returned as built, not copied
+    assert np.shares_memory(t.centroids[-1], np.frombuffer(b, np.uint8))
+    assert not t.centroids[-1].flags.writeable
+    with zipfile.ZipFile(io.BytesIO(bytes(b))) as zf:
+        assert zf.testzip() is None
+    z = np.load(io.BytesIO(bytes(b)))
+    assert int(z["K"]) == t.K and int(z["depth"]) == t.depth and int(z["n_train"]) == len(X)
+    for lev in range(t.depth):
+        np.testing.assert_array_equal(z[f"c{lev}"], t.centroids[lev])
+        np.testing.assert_array_equal(z[f"v{lev}"], t.valid[lev])
+    copy = VocabTree(t.K, t.depth, [np.array(c) for c in t.centroids], [np.array(v) for v in t.valid], t.n_train)
+    assert bytes(copy.to_bytes()) == bytes(b)
+    np.testing.assert_array_equal(t.quantize(X)[0], leaf)
