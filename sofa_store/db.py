@@ -244,7 +244,8 @@ class StoreDB:
             self._write_state(state)
 
     def replace_derived(
-        self, words: dict[str, tuple[int, np.ndarray, np.ndarray, np.ndarray]], state: dict[str, bytes | bytearray | None]
+        self, words: dict[str, tuple[int, np.ndarray, np.ndarray, np.ndarray]],
+        state: dict[str, bytes | bytearray | None],
     ) -> None:
         """Rewrite all word rows and state (after a rebuild) in one transaction."""
         with self.db.atomic():
@@ -253,7 +254,8 @@ class StoreDB:
             self._write_state(state)
 
     def update(
-        self, words: dict[str, tuple[int, np.ndarray, np.ndarray, np.ndarray]], state: dict[str, bytes | bytearray | None]
+        self, words: dict[str, tuple[int, np.ndarray, np.ndarray, np.ndarray]],
+        state: dict[str, bytes | bytearray | None],
     ) -> None:
         with self.db.atomic():
             self._write_words(words)
