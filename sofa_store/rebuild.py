@@ -94,7 +94,7 @@ def prepare(
         d.dist[pid] = dist[start : start + n].astype(np.float32)
         d.ok[pid] = np.ones(n, bool)
         start += n
-    del desc
+    del desc, leaf, dist  # (every feature's leaf and distance: 48 MB at 2,000 photos, copied per photo above)
     d.table = build_table(ids, feats, d.leaf, d.ok, c.min_photos_per_word)
     check_cancel()
     if c.geo_check:
