@@ -9,9 +9,11 @@ the draft into the prepared state.
 
 from __future__ import annotations
 
+import ctypes
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -23,6 +25,23 @@ from sofa_store.state import Draft, PhotoSet, StoreState, empty_state
 from sofa_store.table import build_table
 from sofa_store.vocabulary import VocabTree, build_tree
 from sofa_store.words import geometric_votes, representatives, supported_mask
+
+
+def release_free_memory() -> None:
+    """Hand the allocator's free pages back to the system (glibc malloc_trim; elsewhere nothing).
+    The k-means leaves many freed blocks of a few MB inside the heap: without this the rank fit
+    that follows grows the resident size on top of them (the 2,000-photo build's peak)."""
+    global _TRIM
+    if _TRIM is None:
+        try:
+            _TRIM = ctypes.CDLL("libc.so.6").malloc_trim
+        except (OSError, AttributeError):
+            _TRIM = False
+    if _TRIM:
+        _TRIM(0)
+
+
+_TRIM: Any = None  # glibc's malloc_trim once looked up (False: not available)
 
 
 class RebuildCancelled(Exception):
@@ -95,6 +114,7 @@ def prepare(
         d.ok[pid] = np.ones(n, bool)
         start += n
     del desc, leaf, dist  # (every feature's leaf and distance: 48 MB at 2,000 photos, copied per photo above)
+    release_free_memory()
     d.table = build_table(ids, feats, d.leaf, d.ok, c.min_photos_per_word)
     check_cancel()
     if c.geo_check:
