@@ -97,16 +97,53 @@ def extract_features(image: np.ndarray, config: FeatureConfig | None = None) -> 
         edgeThreshold=config.edge_threshold,
         sigma=config.sigma,
     )
-    kps, desc = sift.detectAndCompute(gray, None)
-    if not kps or desc is None:
+    kp = np.zeros((0, 5), np.float32)  # x, y (px of gray), size, angle, response
+    descs = [np.zeros((0, DESCRIPTOR_DIM), np.float32)]
+    rows = [kp]
+    for (x0, x1, y0, y1), (a0, a1, b0, b1) in sift_tiles(gray.shape[1], gray.shape[0], config.tile_side,
+                                                         config.tile_margin):
+        kps, desc = sift.detectAndCompute(gray[b0:b1, a0:a1], None)  # a view of gray: no copy
+        if not kps or desc is None:
+            continue
+        r = np.array([(k.pt[0] + a0, k.pt[1] + b0, k.size, k.angle, k.response) for k in kps], np.float32)
+        core = (r[:, 0] >= x0) & (r[:, 0] < x1) & (r[:, 1] >= y0) & (r[:, 1] < y1)  # each keypoint once
+        rows.append(r[core])
+        descs.append(np.asarray(desc, np.float32)[core])
+        del kps, desc  # the tile's pyramid is already freed by OpenCV; its keypoint objects go here
+    kp = np.concatenate(rows)
+    if len(kp) == 0:
         z = np.zeros(0, np.float32)
         return Features(
             np.zeros((0, 2), np.float32), np.zeros((0, DESCRIPTOR_DIM), np.uint8), z, z.copy(), w, h
         )
-    response = np.array([k.response for k in kps], np.float32)
-    order = np.argsort(-response, kind="stable")[: config.max_features]
-    pts = np.array([kps[i].pt for i in order], np.float32) / scale
-    sizes = np.array([kps[i].size for i in order], np.float32) / scale
-    angles = np.array([kps[i].angle for i in order], np.float32)
-    d = rootsift_uint8(desc[order], config.descriptor_scale)
-    return Features(pts.reshape(-1, 2), d, sizes, angles, w, h)
+    order = np.argsort(-kp[:, 4], kind="stable")[: config.max_features]
+    pts = kp[order, :2] / scale
+    sizes = kp[order, 2] / scale
+    angles = kp[order, 3].copy()
+    d = rootsift_uint8(np.concatenate(descs)[order], config.descriptor_scale)
+    return Features(np.ascontiguousarray(pts, np.float32).reshape(-1, 2), d, sizes, angles, w, h)
+
+
+def sift_tiles(
+    width: int, height: int, tile_side: int, margin: int
+) -> list[tuple[tuple[int, int, int, int], tuple[int, int, int, int]]]:
+    """How extract_features cuts a (height, width) image: [(core (x0, x1, y0, y1), padded (a0, a1,
+    b0, b1))], px, half-open. The cores cover the image once; the padded boxes add ``margin`` px of
+    context each side (clipped to the image). Core origins are multiples of 64 px, so that SIFT's
+    2x first octave and its halvings sample the same pixel grid as in the whole image. One tile
+    (the whole image) when tile_side is 0 or the image fits in one."""
+    if tile_side <= 0 or (width <= tile_side and height <= tile_side):
+        return [((0, width, 0, height), (0, width, 0, height))]
+
+    def cuts(n: int) -> list[int]:
+        k = -(-n // tile_side)  # tiles along this side
+        xs = [min(n, round(n * i / k / 64) * 64) for i in range(k)] + [n]
+        return sorted(set(xs))
+
+    xs, ys = cuts(width), cuts(height)
+    out = []
+    for y0, y1 in zip(ys[:-1], ys[1:], strict=True):
+        for x0, x1 in zip(xs[:-1], xs[1:], strict=True):
+            pad = (max(0, x0 - margin), min(width, x1 + margin), max(0, y0 - margin), min(height, y1 + margin))
+            out.append(((x0, x1, y0, y1), pad))
+    return out

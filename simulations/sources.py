@@ -4,6 +4,10 @@ Seat s of S shares the crowd photos i with i % S == s (at most photos_per_seat o
 camera is Bob's rotating camera at bob_cameras(S, seed)[s] (a seat not among the crowd photos);
 guide() runs the simulated user (simulations.user.SimulatedUser) who follows the overlay.
 report() gives the ground truth of the final view so a demo can score success.
+
+The camera is simulated: where $HAVEALOOK_RENDER_SOCKET names a render service
+(simulations.render_service, shared by a crowd's seats) the seat asks it for its photos and frames
+and holds no World; otherwise it builds the World in its own process (same images either way).
 """
 
 from __future__ import annotations
@@ -16,9 +20,10 @@ import numpy as np
 
 from peer.geometry.camera import Camera
 from peer.sources.base import ImageSource, SourcePhoto
+from simulations.render_service import world_for_seat
 from simulations.rotating import RotatingCamera
+from simulations.scenes import SCENES
 from simulations.user import SimulatedUser, UserConfig
-from simulations.world import SCENES, make_world
 
 
 def seat_indices(n_photos: int, seat: int, seats: int, per_seat: int | None = None) -> list[int]:
@@ -74,7 +79,7 @@ class WorldSource(ImageSource):
         if not 0 <= int(seat) < int(seats):
             raise ValueError(f"seat {seat} outside 0..{int(seats) - 1}")
         self.scene, self.seat, self.seats, self.seed = scene, int(seat), int(seats), int(seed)
-        self.world = make_world(scene, seed=self.seed)
+        self.world = world_for_seat(scene, self.seed)  # a World, or a RemoteWorld of the render service
         self.indices = seat_indices(self.world.n_photos, self.seat, self.seats, photos_per_seat)
         bob = self.world.bob_cameras(self.seats, seed=self.seed)[self.seat]
         self.camera = _UserCamera(RotatingCamera(self.world, bob, index=10_000 + self.seat))
@@ -108,6 +113,11 @@ class WorldSource(ImageSource):
                              seed=self.user_seed)
         self.last_run = user.run(make_session)
         return str(self.last_run.outcome)
+
+    def close(self) -> None:
+        close = getattr(self.world, "close", None)  # a RemoteWorld's connection to the render service
+        if callable(close):
+            close()
 
     def report(self) -> dict[str, Any]:
         """Ground truth of the current (final) view: camera pose and intrinsics."""

@@ -73,6 +73,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="print the figures as one JSON object on the last line")
     p.add_argument("--no-shared-rebuild", action="store_true",
                    help="every peer computes its own rebuilds (the baseline of shared rebuilds)")
+    p.add_argument("--render-in-peers", action="store_true",
+                   help="world seats render their simulated cameras in their own processes (each holds the World), "
+                   "not in the one render service the crowd starts by default (simulations.render_service)")
     p.set_defaults(func=run)
 
 
@@ -115,7 +118,8 @@ def run(args: argparse.Namespace) -> int:
         wd = Path(args.out) if args.out else Path(tmp)
         r = run_crowd(args.peers, args.photos_per_peer, args.looks, args.max_features, wd,
                       timeout=args.timeout, scene=scene, seed=args.seed, say=say, data=args.data,
-                      routers=args.routers, link=link, look_timeout_s=args.look_timeout)
+                      routers=args.routers, link=link, look_timeout_s=args.look_timeout,
+                      render_service=not getattr(args, "render_in_peers", False))
     for k, v in r.items():
         print(f"{k}: {v:.3f}" if isinstance(v, float) else f"{k}: {v}")
     if args.json:

@@ -94,3 +94,57 @@ def test_read_image(tmp_path):
         read_image(tmp_path / "corrupt.jpg")
     with pytest.raises(FileNotFoundError):
         read_image(tmp_path / "missing.jpg")
+
+
+# --- tiled SIFT (memory: a tile's pyramid instead of the whole image's) ----------------------------
+
+
+def _textured(h: int, w: int, seed: int = 0) -> np.ndarray:
+
+    rng = np.random.default_rng(seed)
+    img = cv2.resize((rng.random((h // 8, w // 8)) * 255).astype(np.uint8), (w, h), interpolation=cv2.INTER_CUBIC)
+    return cv2.GaussianBlur(img, (0, 0), 1.0)
+
+
+def test_sift_tiles_cover_the_image_once_on_the_64_px_grid():
+    from peer.features import sift_tiles
+
+    for w, h in ((1280, 720), (1536, 1024), (700, 300), (641, 641)):
+        tiles = sift_tiles(w, h, 640, 96)
+        cover = np.zeros((h, w), int)
+        for (x0, x1, y0, y1), (a0, a1, b0, b1) in tiles:
+            cover[y0:y1, x0:x1] += 1
+            assert x0 % 64 == 0 and y0 % 64 == 0 and x1 - x0 <= 640 + 64
+            assert (a0, b0) == (max(0, x0 - 96), max(0, y0 - 96)) and (a1, b1) == (min(w, x1 + 96), min(h, y1 + 96))
+        assert (cover == 1).all() and len(tiles) > 1
+    assert sift_tiles(480, 360, 640, 96) == [((0, 480, 0, 360), (0, 480, 0, 360))]
+    assert len(sift_tiles(1280, 720, 0, 96)) == 1
+
+
+def test_tiled_features_are_the_untiled_ones():
+    """A 1280 x 720 image cut into 4 tiles: >= 98% of the features (position, size, angle and
+    descriptor) are those of the whole image, and as many are kept, strongest first."""
+    from dataclasses import replace
+
+    img = _textured(720, 1280)
+    whole = extract_features(img, replace(FeatureConfig(), max_features=1500, tile_side=0))
+    tiled = extract_features(img, replace(FeatureConfig(), max_features=1500, tile_side=640))
+    assert len(whole) == len(tiled) == 1500
+
+    def rows(f):
+        return {(round(float(x), 2), round(float(y), 2), round(float(s), 2), round(float(a), 1)): bytes(d)
+                for (x, y), s, a, d in zip(f.keypoints, f.scales, f.angles, f.descriptors, strict=True)}
+
+    a, b = rows(whole), rows(tiled)
+    same = sum(1 for k, d in a.items() if b.get(k) == d)
+    assert same >= 0.98 * len(a)
+
+
+def test_an_image_in_one_tile_gives_exactly_the_untiled_features():
+    from dataclasses import replace
+
+    img = _textured(360, 480, seed=1)
+    a = extract_features(img, replace(FeatureConfig(), max_features=800, tile_side=0))
+    b = extract_features(img, replace(FeatureConfig(), max_features=800, tile_side=640))
+    for x, y in ((a.keypoints, b.keypoints), (a.descriptors, b.descriptors), (a.scales, b.scales), (a.angles, b.angles)):
+        assert np.array_equal(x, y)
