@@ -100,7 +100,6 @@ def test_read_image(tmp_path):
 
 
 def _textured(h: int, w: int, seed: int = 0) -> np.ndarray:
-
     rng = np.random.default_rng(seed)
     img = cv2.resize((rng.random((h // 8, w // 8)) * 255).astype(np.uint8), (w, h), interpolation=cv2.INTER_CUBIC)
     return cv2.GaussianBlur(img, (0, 0), 1.0)
@@ -146,5 +145,5 @@ def test_an_image_in_one_tile_gives_exactly_the_untiled_features():
     img = _textured(360, 480, seed=1)
     a = extract_features(img, replace(FeatureConfig(), max_features=800, tile_side=0))
     b = extract_features(img, replace(FeatureConfig(), max_features=800, tile_side=640))
-    for x, y in ((a.keypoints, b.keypoints), (a.descriptors, b.descriptors), (a.scales, b.scales), (a.angles, b.angles)):
-        assert np.array_equal(x, y)
+    for name in ("keypoints", "descriptors", "scales", "angles"):
+        assert np.array_equal(getattr(a, name), getattr(b, name))
