@@ -162,6 +162,9 @@ def local_fix(t: np.ndarray, pair: TwoView, *, radius_px: float, min_local: int,
     return LocalFix(p, sigma, int(m.sum()), pair.n_inliers), ""
 
 
+_GUIDED_BLOCK = 1 << 18  # guided_pair: (rows x view features) entries per block of its distance matrix
+
+
 def guided_pair(pair: TwoView, dest: Features, view: Features, t: np.ndarray, *, radius_px: float,
                 band_px: float, ratio: float, scale_tol: float, angle_tol_deg: float) -> tuple[TwoView, int]:
     """``pair`` (I_d = a, view = b) with more correspondences around target t (2,) px in I_d: every
@@ -185,28 +188,52 @@ def guided_pair(pair: TwoView, dest: Features, view: Features, t: np.ndarray, *,
     if not len(ia) or len(ib) < 2:
         return pair, 0
     lines = epipolar_lines(pair.F, ka[ia])  # (M, 3) in the view
-    band = np.abs(lines @ np.c_[kb[ib], np.ones(len(ib))].T) <= band_px  # (M, N)
     # scale and orientation of the view's features against I_d's, as the F inliers have them
     sr = np.log(view.scales[pair.idx_b].astype(float) / np.maximum(dest.scales[pair.idx_a].astype(float), 1e-6))
     da = (view.angles[pair.idx_b].astype(float) - dest.angles[pair.idx_a].astype(float) + 180.0) % 360.0 - 180.0
     s0, a0 = float(np.median(sr)), float(np.degrees(np.angle(np.mean(np.exp(1j * np.radians(da))))))
-    srab = np.log(view.scales[ib].astype(float)[None, :] / np.maximum(dest.scales[ia].astype(float)[:, None], 1e-6))
-    dang = view.angles[ib].astype(float)[None, :] - dest.angles[ia].astype(float)[:, None] - a0
-    dang = (dang + 180.0) % 360.0 - 180.0
-    band &= (np.abs(srab - s0) <= np.log(scale_tol)) & (np.abs(dang) <= angle_tol_deg)
-    if not band.any():
-        return pair, 0
-    A = dest.descriptors_float()[ia]
+    A_all = dest.descriptors_float()
     B = view.descriptors_float()[ib]
-    D = np.sum(A * A, 1)[:, None] + np.sum(B * B, 1)[None, :] - 2.0 * (A @ B.T)
-    D = np.where(band, np.maximum(D, 0.0), np.inf)
-    order = np.argsort(D, axis=1)[:, :2]
-    rows = np.arange(len(ia))
-    d1 = D[rows, order[:, 0]]
-    d2 = D[rows, order[:, 1]] if D.shape[1] > 1 else np.full(len(ia), np.inf)
+    hb = np.c_[kb[ib], np.ones(len(ib))].T  # (3, N)
+    sb, ab, nb2 = view.scales[ib].astype(float), view.angles[ib].astype(float), np.sum(B * B, 1)
+    # (M, N) distances row block by row block (memory: a few (rows, N) float64 arrays at a time,
+    # not a dozen (M, N) ones: ~150 MB for M ~ 1,000 window features and N = 4,000 view features);
+    # per row the same sort as on the whole matrix, per column the first minimum: the same result
+    M, N = len(ia), len(ib)
+    order = np.zeros((M, 2), np.int64)
+    d1, d2 = np.full(M, np.inf), np.full(M, np.inf)
+    col_min, best_a = np.full(N, np.inf), np.zeros(N, np.int64)
+    any_band = False
+    step = max(1, _GUIDED_BLOCK // max(N, 1))
+    for r0 in range(0, M, step):
+        r1 = min(M, r0 + step)
+        rows_ia = ia[r0:r1]
+        band = np.abs(lines[r0:r1] @ hb) <= band_px  # (m, N)
+        srab = np.log(sb[None, :] / np.maximum(dest.scales[rows_ia].astype(float)[:, None], 1e-6))
+        dang = ab[None, :] - dest.angles[rows_ia].astype(float)[:, None] - a0
+        dang = (dang + 180.0) % 360.0 - 180.0
+        band &= (np.abs(srab - s0) <= np.log(scale_tol)) & (np.abs(dang) <= angle_tol_deg)
+        del srab, dang
+        if not band.any():  # no candidate for these rows: d1 stays inf, they match nothing
+            continue
+        any_band = True
+        A = A_all[rows_ia]
+        D = np.sum(A * A, 1)[:, None] + nb2[None, :] - 2.0 * (A @ B.T)
+        D = np.where(band, np.maximum(D, 0.0), np.inf)
+        o = np.argsort(D, axis=1)[:, :2]
+        rr = np.arange(r1 - r0)
+        order[r0:r1] = o
+        d1[r0:r1] = D[rr, o[:, 0]]
+        d2[r0:r1] = D[rr, o[:, 1]]
+        cm = np.argmin(D, axis=0)  # mutual: each view feature's best among the window's on its line
+        cv = D[cm, np.arange(N)]
+        better = cv < col_min  # strictly: an earlier block keeps a tie, as argmin keeps the first
+        col_min[better], best_a[better] = cv[better], cm[better] + r0
+    if not any_band:
+        return pair, 0
+    rows = np.arange(M)
     # a lone candidate in the band passes the ratio test; the mutual check below still applies
     ok = np.isfinite(d1) & (d1 < (ratio ** 2) * d2)
-    best_a = np.argmin(D, axis=0)  # mutual: the view feature's best among the window's on its line
     j = order[:, 0]
     ok &= best_a[j] == rows
     if not ok.any():

@@ -60,6 +60,7 @@ import zenoh
 from peer.config import GuidanceConfig, NetworkConfig
 from peer.features import extract_features
 from peer.net.look_handle import LookHandle
+from peer.net.memprofile import start_from_environment as _memprofile
 from peer.net.photos import encode_jpeg, features_message, store_features
 from peer.net.replica import Replica
 from peer.net.responder import ACCEPTED, Responder
@@ -203,6 +204,7 @@ class Peer:
         return load_or_create(path)
 
     def open(self) -> None:
+        self._memprofile = _memprofile()  # $HAVEALOOK_MEMPROFILE: where the memory goes (diagnostics)
         if self.identity is None:
             self.identity = self._load_identity()
         self.wire = Wire(
@@ -268,6 +270,8 @@ class Peer:
         self._status_file.write(force=True)
         if self.source is not None:
             self.source.close()
+        if getattr(self, "_memprofile", None) is not None:
+            self._memprofile.close()
         log.info("peer %s left session %s", self.peer_id, self.session)
 
     def zid(self) -> str:
