@@ -208,6 +208,15 @@ class NetworkConfig:
     photo_jpeg_quality: int = 90  # JPEG quality of published photos
     keep_jpegs: bool = True  # write received JPEGs next to the store (<db>.photos/); off for crowds
     status_interval_s: float = 0.5  # at most one status-file write per this interval
+    # Memory (glibc malloc, peer.net.memory): a peer frees big transient arrays (SIFT pyramids,
+    # distance blocks, decoded photos) from many threads; glibc's dynamic mmap threshold grows to
+    # the largest freed block (up to 32 MB) and keeps later ones in per-thread arenas that are not
+    # given back. A fixed threshold maps every block >= it apart (given back at free), fewer arenas
+    # bound the fragmentation, and a trim at each heartbeat returns what the heap keeps free.
+    # Measured on a 4-seat urban3 crowd: peak 414 -> 357 MB, RSS after the looks 385 -> 274 MB.
+    malloc_mmap_threshold: int = 1 << 20  # bytes; 0: glibc's dynamic threshold
+    malloc_arena_max: int = 2  # 0: glibc's default (8 x cores)
+    malloc_trim: bool = True  # malloc_trim(0) at every heartbeat
     ingest_batch_max: int = 256  # messages the ingest thread takes from its queue at once; the photos
     #                              among them go into the store in ONE transaction (Store.add_photos)
     background_rebuild: bool = True  # dictionary rebuilds in a background thread after a burst (the

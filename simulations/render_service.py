@@ -206,6 +206,11 @@ class RenderService:
 
 def main(argv: list[str] | None = None) -> None:
     args = sys.argv[1:] if argv is None else argv
+    from peer.config import NetworkConfig
+    from peer.net import memory
+
+    net = NetworkConfig()
+    memory.configure(net.malloc_mmap_threshold, net.malloc_arena_max)  # the peers' settings: a fair figure
     server = RenderServer(args[0])
     try:
         server.serve_forever()

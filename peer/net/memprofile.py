@@ -3,7 +3,8 @@
 With $HAVEALOOK_MEMPROFILE=FILE a peer traces Python allocations (numpy arrays included: numpy
 reports them to tracemalloc) and every ``interval_s`` takes a snapshot when the traced total is
 the highest seen so far; at close it writes FILE: the peak traced MiB, the process's VmHWM, and
-the 25 biggest allocation sites (file:line, MiB, count) of the highest snapshot, as JSON. Tracing
+the 25 biggest allocation sites (file:line, MiB, count) of the highest snapshot and of what is
+still allocated at close, as JSON. Tracing
 slows the peer and adds its own memory: figures from a traced run are for finding sites, never
 for quoting peak memory.
 """
@@ -38,19 +39,24 @@ class MemProfile:
     def close(self) -> None:
         self._stop.set()
         self._thread.join(5.0)
-        _, peak = tracemalloc.get_traced_memory()
+        cur, peak = tracemalloc.get_traced_memory()
         best, snap = self._best
-        top = []
-        if snap is not None:
-            for st in snap.statistics("traceback")[:25]:
-                top.append({"mb": round(st.size / 2**20, 2), "count": st.count,
-                            "where": [f"{f.filename.split('/work/')[-1]}:{f.lineno}" for f in st.traceback][-6:]})
+
+        def top_of(sn: tracemalloc.Snapshot | None) -> list[dict]:
+            if sn is None:
+                return []
+            return [{"mb": round(st.size / 2**20, 2), "count": st.count,
+                     "where": [f"{f.filename.split('/work/')[-1]}:{f.lineno}" for f in st.traceback][-6:]}
+                    for st in sn.statistics("traceback")[:25]]
+
+        top, end = top_of(snap), top_of(tracemalloc.take_snapshot())
         hwm = None
         for line in Path("/proc/self/status").read_text().splitlines():
             if line.startswith("VmHWM:"):
                 hwm = int(line.split()[1]) / 1024.0
         self.path.write_text(json.dumps({"traced_peak_mb": peak / 2**20, "snapshot_total_mb": best / 2**20,
-                                         "vmhwm_mb": hwm, "top": top}, indent=1))
+                                         "vmhwm_mb": hwm, "end_mb": cur / 2**20, "top": top, "end": end},
+                                        indent=1))
         tracemalloc.stop()
 
 

@@ -59,6 +59,7 @@ import zenoh
 
 from peer.config import GuidanceConfig, NetworkConfig
 from peer.features import extract_features
+from peer.net import memory
 from peer.net.look_handle import LookHandle
 from peer.net.memprofile import start_from_environment as _memprofile
 from peer.net.photos import encode_jpeg, features_message, store_features
@@ -205,6 +206,7 @@ class Peer:
 
     def open(self) -> None:
         self._memprofile = _memprofile()  # $HAVEALOOK_MEMPROFILE: where the memory goes (diagnostics)
+        memory.configure(self.net.malloc_mmap_threshold, self.net.malloc_arena_max)  # before Zenoh's threads
         if self.identity is None:
             self.identity = self._load_identity()
         self.wire = Wire(
@@ -361,6 +363,8 @@ class Peer:
                 log.debug("heartbeat: %s", exc)
             if self.replica:
                 self._replica.announce()  # the photo set it holds, the generation it shares
+            if self.net.malloc_trim:
+                memory.trim()  # what guidance and rebuilds freed goes back to the system
             # An own photo whose ingest failed (a store error) is retried like anyone else's.
             with self._own_lock:
                 own = list(self._own.items())
