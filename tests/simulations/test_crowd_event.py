@@ -7,14 +7,17 @@ outcome counting is checked on answers whose ground truth is known.
 from __future__ import annotations
 
 import json
+import os
 import random
 import socket
+import subprocess
+import sys
 import threading
 import time
 
 import pytest
 
-from simulations.crowd import count_outcomes, run_crowd, sum_rebuilds
+from simulations.crowd import count_outcomes, memory_phase, process_memory_mb, run_crowd, sum_rebuilds
 from simulations.link_relay import MSS, LinkConfig, release_time, start_relay
 
 
@@ -131,3 +134,19 @@ def test_crowd_of_clients_of_two_routers_behind_venue_wifi_completes_and_agrees(
     st = r["link_stats"]
     assert st["connections"] >= 4 and st["bytes_down"] > 0 and st["lost"] > 0
     assert r["rebuilds"] is None or r["rebuilds"]["peers_reporting"] == 4
+    # the seats' cameras were rendered by the one render service, its memory counted apart
+    assert r["simulator"].startswith("render service") and r["simulator_memory_mb"]["peak_rss_mb"] > 50
+    for phase in ("complete", "agreed"):
+        m = r["memory_by_phase"][phase]
+        assert m["processes"] == 4
+        assert 0 < m["RssAnon_median"] < m["VmRSS_median"] <= m["VmHWM_median"] <= m["VmHWM_max"]
+
+
+def test_memory_of_a_process_is_read_from_proc_and_a_gone_one_is_empty():
+    me = process_memory_mb(os.getpid())
+    assert set(me) == {"VmHWM", "VmRSS", "RssAnon", "RssFile"} and me["VmHWM"] >= me["VmRSS"] > 0
+    p = subprocess.Popen([sys.executable, "-c", "pass"])
+    p.wait()
+    assert process_memory_mb(p.pid) == {}
+    m = memory_phase([os.getpid(), p.pid])
+    assert m["processes"] == 1 and m["VmHWM_max"] == m["VmHWM_median"] >= m["VmRSS_median"]
