@@ -272,6 +272,9 @@ def _run_scenario(sc: Scenario, result: dict, cfg: ScenarioConfig, ids: list[str
     ok = wait_until(lambda: all(p.status() and p.status()["n_photos"] == total for p in procs), timeout, 0.5)
     mem["complete"] = memory_phase(pids)
     say("replicas complete" if ok else "replicas NOT complete within the timeout")
+    if ok:  # the last publisher may hold every photo a moment before its status says it published
+        wait_until(lambda: all((p.status() or {}).get("published_time") and (p.status() or {}).get(
+            "last_ingest_time") for p in procs), 15.0, 0.2)
     sts = [p.status() or {} for p in procs]
     pub = [s.get("published_time") for s in sts]
     last_ing = [s.get("last_ingest_time") for s in sts]
