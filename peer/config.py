@@ -212,8 +212,8 @@ class NetworkConfig:
     # distance blocks, decoded photos) from many threads; glibc's dynamic mmap threshold grows to
     # the largest freed block (up to 32 MB) and keeps later ones in per-thread arenas that are not
     # given back. A fixed threshold maps every block >= it apart (given back at free), fewer arenas
-    # bound the fragmentation, and a trim at each heartbeat returns what the heap keeps free.
-    # Measured on a 4-seat urban3 crowd: peak 414 -> 357 MB, RSS after the looks 385 -> 274 MB.
+    # bound the fragmentation, and a trim at each heartbeat returns what the heap keeps free
+    # (tests/peer/net/test_memory_settings.py: 160 MB freed by a worker thread, 60 MB kept without).
     malloc_mmap_threshold: int = 1 << 20  # bytes; 0: glibc's dynamic threshold
     malloc_arena_max: int = 2  # 0: glibc's default (8 x cores)
     malloc_trim: bool = True  # malloc_trim(0) at every heartbeat
