@@ -26,6 +26,7 @@ import os
 import secrets
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from multiprocessing.connection import Client, Connection, Listener
@@ -164,7 +165,11 @@ class RenderService:
     ``env()`` is what its seats need in their environment; ``peak_rss_mb()`` its VmHWM."""
 
     def __init__(self, folder: str | os.PathLike, warm: tuple[str, int] | None = None) -> None:
+        Path(folder).mkdir(parents=True, exist_ok=True)  # a crowd's --out folder may not exist yet
         self.address = str(Path(folder) / "render.sock")
+        if len(self.address.encode()) > 100:  # a Unix socket path holds at most 107 bytes
+            self._tmp = tempfile.mkdtemp(prefix="havealook_render_")
+            self.address = str(Path(self._tmp) / "render.sock")
         self.key = secrets.token_hex(16)
         env = dict(os.environ, **{KEY_ENV: self.key})
         self.proc = subprocess.Popen([sys.executable, "-m", "simulations.render_service", self.address], env=env)

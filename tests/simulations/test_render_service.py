@@ -55,3 +55,13 @@ def test_a_bad_request_is_an_error_not_a_hang(service):
 def test_the_service_costs_its_own_process(service):
     mem = service.memory_mb()
     assert mem["peak_rss_mb"] is not None and mem["peak_rss_mb"] > 50  # it holds the World, not the seat
+
+
+def test_the_service_starts_in_a_folder_not_made_yet(tmp_path):
+    svc = rs.RenderService(tmp_path / "not" / "yet")
+    try:
+        w = rs.RemoteWorld(svc.address, "park1", 0, bytes.fromhex(svc.key))
+        assert w.n_photos > 0
+        w.close()
+    finally:
+        svc.close()
