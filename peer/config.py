@@ -24,11 +24,11 @@ class FeatureConfig:
     max_side: int = 0  # downscale so the longer side is at most this (0 = keep size); keypoints in input px
     descriptor_scale: float = 510.0  # RootSIFT component v in [0, 0.5] -> uint8 round(v * 510) (255 ~ 0.5)
     # Memory: OpenCV SIFT doubles the image for its first octave and keeps every float32 Gaussian
-    # and DoG layer, ~225 bytes per input pixel (+207 MB for one 1280 x 720 view). A larger image is
+    # and DoG layer, ~225 bytes per input pixel (+208 MB for one 1280 x 720 view). A larger image is
     # cut into tiles of at most tile_side px (plus tile_margin px of context each side, so that
     # keypoints in a tile's core see what they would see in the whole image) and the strongest
     # max_features over all tiles are kept: on a 1280 x 720 world render 99.6% of the keypoints are
-    # the same as untiled, at ~1/3 of the peak. 0: never tile.
+    # the same as untiled, at ~2/5 of the peak (+82 MB instead of +208). 0: never tile.
     tile_side: int = 640  # px of a tile's core (origins multiples of 64 px keep every octave's pixel grid)
     tile_margin: int = 96  # px of context around a tile's core
 
