@@ -23,6 +23,14 @@ class FeatureConfig:
     n_octave_layers: int = 3  # OpenCV SIFT layers per octave
     max_side: int = 0  # downscale so the longer side is at most this (0 = keep size); keypoints in input px
     descriptor_scale: float = 510.0  # RootSIFT component v in [0, 0.5] -> uint8 round(v * 510) (255 ~ 0.5)
+    # Memory: OpenCV SIFT doubles the image for its first octave and keeps every float32 Gaussian
+    # and DoG layer, ~225 bytes per input pixel (+208 MB for one 1280 x 720 view). A larger image is
+    # cut into tiles of at most tile_side px (plus tile_margin px of context each side, so that
+    # keypoints in a tile's core see what they would see in the whole image) and the strongest
+    # max_features over all tiles are kept: on a 1280 x 720 world render 99.6% of the keypoints are
+    # the same as untiled, at ~2/5 of the peak (+82 MB instead of +208). 0: never tile.
+    tile_side: int = 640  # px of a tile's core (origins multiples of 64 px keep every octave's pixel grid)
+    tile_margin: int = 96  # px of context around a tile's core
 
 
 # --- guidance -------------------------------------------------------------------------------
@@ -200,6 +208,15 @@ class NetworkConfig:
     photo_jpeg_quality: int = 90  # JPEG quality of published photos
     keep_jpegs: bool = True  # write received JPEGs next to the store (<db>.photos/); off for crowds
     status_interval_s: float = 0.5  # at most one status-file write per this interval
+    # Memory (glibc malloc, peer.net.memory): a peer frees big transient arrays (SIFT pyramids,
+    # distance blocks, decoded photos) from many threads; glibc's dynamic mmap threshold grows to
+    # the largest freed block (up to 32 MB) and keeps later ones in per-thread arenas that are not
+    # given back. A fixed threshold maps every block >= it apart (given back at free), fewer arenas
+    # bound the fragmentation, and a trim at each heartbeat returns what the heap keeps free
+    # (tests/peer/net/test_memory_settings.py: 160 MB freed by a worker thread, 60 MB kept without).
+    malloc_mmap_threshold: int = 1 << 20  # bytes; 0: glibc's dynamic threshold
+    malloc_arena_max: int = 2  # 0: glibc's default (8 x cores)
+    malloc_trim: bool = True  # malloc_trim(0) at every heartbeat
     ingest_batch_max: int = 256  # messages the ingest thread takes from its queue at once; the photos
     #                              among them go into the store in ONE transaction (Store.add_photos)
     background_rebuild: bool = True  # dictionary rebuilds in a background thread after a burst (the
