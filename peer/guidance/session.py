@@ -48,6 +48,7 @@ from peer.guidance.link import index_features, match_groups
 from peer.guidance.pair_check import PhotoPairCheck
 from peer.guidance.photos import SessionPhotos
 from peer.guidance.planner import StepPlanner, StepResult
+from peer.guidance.shared_setup import SessionSetup, install_setup
 from peer.guidance.target import TargetCarrier, carry_targets
 from peer.live.overlay import OverlayState, in_centre_region, state_in_frame, with_frame_status
 from peer.live.tracker import FrameTracker
@@ -97,10 +98,14 @@ def target_ranks(store, dest: Features, dw: np.ndarray, t: np.ndarray, dest_id: 
 class GuidanceSession:
     """One guidance from a first captured view to the destination's target (see module doc)."""
 
-    def __init__(self, store, frame: np.ndarray, K: np.ndarray | None, destination: np.ndarray | str,
+    def __init__(self, store, frame: np.ndarray | None, K: np.ndarray | None, destination: np.ndarray | str,
                  target: tuple[float, float] | np.ndarray | None = None,
-                 config: GuidanceConfig = _DEFAULT) -> None:
+                 config: GuidanceConfig = _DEFAULT, setup: SessionSetup | None = None) -> None:
+        # frame None: set up only (the first capture takes step 0); setup: the setup another peer
+        # computed for this look, installed instead of computed (peer.guidance.shared_setup; it
+        # raises SetupRejected when it does not fit this store)
         self.store = store
+        self._setup = setup
         self.config = config
         self.K = None if K is None else np.asarray(K, float)
         if self.K is not None and self.K.shape != (3, 3):
@@ -142,7 +147,8 @@ class GuidanceSession:
         self.outcome: str | None = None
         self._tracker: FrameTracker | None = None
         self._frame: np.ndarray | None = None
-        self.capture(frame, K=self.K)
+        if frame is not None:
+            self.capture(frame, K=self.K)
 
     def _locate_target(self, dest: Features, dw: np.ndarray, tgt: np.ndarray,
                        dest_id: str | None) -> tuple[TargetCarrier, list[str]]:
@@ -170,6 +176,9 @@ class GuidanceSession:
         if config.target_check_px > 0:
             pair = partial(self._photos.photo_pair, min_inliers=config.target_min_f_inliers)
             check = PhotoPairCheck(pair, photos, config.target_check_px)
+        if self._setup is not None:  # located once by another peer for this look: installed, not computed
+            return install_setup(self._setup, photos, ids, self._photos.features, config, affinity, check, tgt,
+                                 set(gids))
         carrier = carry_targets(dest, tgt, photos, ids, dest_photo_id=dest_id, config=config,
                                 affinity=affinity, word_pairs=self._word_pairs(dest, dw, tgt), check=check)
         carried_on: list[str] = []
