@@ -247,6 +247,11 @@ class NetworkConfig:
     shared_spot_photos: int = 3  # own photos re-quantised with a received tree (the spot check)
     shared_spot_tolerance: float = 0.02  # share of their words that may differ (sofa_store.generation_wire:
     #                                      ~0.1% land on a sibling leaf, bridges re-word a few; forgeries most)
+    shared_setup: bool = True  # set up once, share it: one responder of a look (elected by the request id among
+    #                            the replicas holding the same photos) computes the guidance setup and puts it;
+    #                            the others install it (peer.net.responder); off: each computes its own
+    shared_setup_wait_s: float = 30.0  # a responder waits this long for the elected builder's setup (a 200-photo
+    #                                    setup took 3.6 s CPU alone) before computing its own (the fallback)
     generation_part_bytes: int = 4 * 1024 * 1024  # a shared generation travels in parts of this size (each a
     #                                               signed message, fragmented by Zenoh like a photo)
     generation_compress_level: int = 1  # zlib level of a shared generation (1: the word rows shrink ~4x; 0: none)

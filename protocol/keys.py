@@ -15,6 +15,8 @@ Layout (every chunk after the session is an id in [A-Za-z0-9_-]):
                                                      generation it can share; put with the heartbeat)
     havealook/<session>/gen/<builder>/<part>         GenerationPart of the builder's shared rebuild
                                                      (queried, never put)
+    havealook/<session>/setup/<request>/<builder>    GuidanceSetup: a look's guidance setup computed
+                                                     once by its builder (put, and served there)
 
 A photo's id in a store replica is global: "<peer>.<photo>" ('.' never occurs in an id, so the
 split is unambiguous).
@@ -138,6 +140,23 @@ def generation_parts(session: str, builder: str) -> str:
     return _key(session, "gen", (builder, "peer id")) + "/*"
 
 
+def setup(session: str, request_id: str, builder: str) -> str:
+    """Key of the guidance setup ``builder`` computed for look ``request_id``."""
+    return _key(session, "setup", (request_id, "request id"), (builder, "peer id"))
+
+
+def setups(session: str, request_id: str | None = None) -> str:
+    """Every shared guidance setup of the session, or of one look."""
+    if request_id is None:
+        return _key(session, "setup") + "/*/*"
+    return _key(session, "setup", (request_id, "request id")) + "/*"
+
+
+def setups_by(session: str, builder: str) -> str:
+    """Every guidance setup ``builder`` computed (its queryable)."""
+    return _key(session, "setup") + "/*/" + validate_id(builder, "peer id")
+
+
 def parse(key: str, session: str) -> tuple[str, list[str]]:
     """Split a concrete key of ``session`` into (kind, [ids]); ProtocolError if it is not one of ours."""
     parts = str(key).split("/")
@@ -145,7 +164,7 @@ def parse(key: str, session: str) -> tuple[str, list[str]]:
         raise ProtocolError(f"key {key!r} is not in session {session!r}")
     kind, ids = parts[2], parts[3:]
     arity = {"peer": 1, "info": 1, "photo": 2, "features": 2, "copy": 3, "look": 2, "answer": 2, "cancel": 1,
-             "set": 1, "gen": 2}
+             "set": 1, "gen": 2, "setup": 2}
     if kind not in arity:
         raise ProtocolError(f"unknown key kind {kind!r} in {key!r}")
     if len(ids) != arity[kind]:

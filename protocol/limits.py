@@ -23,3 +23,4 @@ MAX_ORIGINS = 16384  # senders (origins) a receiver's replay guard remembers (le
 MAX_GENERATION_PART_BYTES = 4 * 1024 * 1024  # one part of a shared dictionary generation (GenerationPart.chunk)
 MAX_GENERATION_PARTS = 64  # parts of one generation at most (~256 MiB compressed: a 2,000-photo store fits)
 MAX_GENERATION_BYTES = 1024 * 1024 * 1024  # a generation's content once decompressed (zip-bomb bound)
+MAX_SETUP_BYTES = 4 * 1024 * 1024  # one shared guidance setup (GuidanceSetup.body; ~30 kB for 48 photos)

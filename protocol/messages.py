@@ -24,6 +24,7 @@ from protocol.limits import (
     MAX_JPEG_BYTES,
     MAX_LIST,
     MAX_OVERLAY_BYTES,
+    MAX_SETUP_BYTES,
     MAX_STEPS,
     MAX_STRING,
 )
@@ -428,11 +429,43 @@ class GenerationPart:
         _set(self, "timestamp", _float(self.timestamp, "timestamp"))
 
 
+@dataclass(frozen=True, eq=False)
+class GuidanceSetup:
+    """A look's guidance setup, computed once by one responder for the others (the target located
+    in the store photos: peer.guidance.shared_setup's bytes), bound to the look, the store it was
+    computed on and the guidance parameters; put on setup/<request>/<builder> and served there."""
+
+    KIND: ClassVar[str] = "setup"
+    request_id: str  # the LookRequest it is for
+    builder: str  # peer id of the responder that computed it
+    photo_id: str  # global id of I_d (the look's photo)
+    fingerprint: str  # the builder's store fingerprint (StoreView.fingerprint) it was computed on
+    config: str  # digest of the builder's GuidanceConfig (peer.guidance.shared_setup.config_digest)
+    body: bytes  # the setup (peer.guidance.shared_setup.encode_setup)
+    target: tuple[float, float] | None = None  # the look's target pixel (None: I_d's centre)
+    setup_s: float = 0.0  # how long the builder took, seconds
+    timestamp: float = 0.0  # seconds since the epoch, sender's clock
+
+    def __post_init__(self) -> None:
+        validate_id(self.request_id, "request_id")
+        validate_id(self.builder, "builder")
+        try:
+            split_global_photo_id(self.photo_id)
+        except ProtocolError as exc:
+            raise ProtocolError(f"photo_id: {exc}") from None
+        _set(self, "fingerprint", _hex(self.fingerprint, "fingerprint"))
+        _set(self, "config", _hex(self.config, "config"))
+        _set(self, "body", _bytes(self.body, "body", MAX_SETUP_BYTES))
+        _set(self, "target", _xy(self.target, "target"))
+        _set(self, "setup_s", _float(self.setup_s, "setup_s"))
+        _set(self, "timestamp", _float(self.timestamp, "timestamp"))
+
+
 Message = (Query | PeerInfo | PhotoPublished | PhotoFeatures | LookRequest | GuidanceUpdate | GuidanceDone | Cancelled
-           | SetState | GenerationPart)
+           | SetState | GenerationPart | GuidanceSetup)
 
 MESSAGE_TYPES: dict[str, type] = {
     t.KIND: t
     for t in (Query, PeerInfo, PhotoPublished, PhotoFeatures, LookRequest, GuidanceUpdate, GuidanceDone, Cancelled,
-              SetState, GenerationPart)
+              SetState, GenerationPart, GuidanceSetup)
 }

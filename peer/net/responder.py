@@ -14,6 +14,20 @@ GuidanceConfig on a read view of the store, driven by the image source's closed 
 JPEG drawn on the captured view), the end as a GuidanceDone. A Cancelled for the request (or the
 peer closing) stops it at its next step.
 
+Set up once, share it (NetworkConfig.shared_setup): a session's setup (the target located in the
+store photos, peer.guidance.shared_setup) is the same for every responder holding the same store,
+so one computes it: the builder, elected per look without a coordinator as the first by
+sha256(request id / peer id) among this peer and the present replicas announcing the same photo
+set (peer.net.shared_rebuild's SetStates; the requester is never one). The builder puts it as a
+signed GuidanceSetup on setup/<request>/<builder> (and serves it there for a responder that comes
+to the look later); the others wait for it, at most NetworkConfig.shared_setup_wait_s and only
+while the builder is present, and install it when it is for this look (photo, target), this
+store (fingerprint) and these guidance parameters (config digest), and it decodes and fits
+(the first photos it names are those this store gives for I_d). Otherwise (not heard in time,
+forged: the wire refuses it; mismatched or not fitting: refused here, one RejectLog line) a
+responder computes its own, as without sharing. Counters: setup_computed, setup_installed,
+setup_published, setup_rejected, setup_waited_out.
+
 Runs in the guidance thread only (``guide-<me>``), never in the ingest path: the session is built
 and stepped on ``Replica.read_view()`` (Store.snapshot(), taken when guidance starts) with no
 lock held, so ingest, rebuilds and copies go on while a look is being answered. Photos first: the
@@ -24,6 +38,7 @@ machine, one core.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import os
@@ -39,18 +54,24 @@ import zenoh
 
 from peer.config import GuidanceConfig, NetworkConfig
 from peer.guidance import GuidanceSession
+from peer.guidance.shared_setup import SetupRejected, config_digest, decode_setup, encode_setup, export_setup
 from peer.live.overlay import draw_overlay, in_centre_region
 from peer.net.photos import encode_jpeg
 from peer.net.replica import Replica
 from peer.net.wire import Wire
 from peer.sources.base import ImageSource
-from protocol import Cancelled, GuidanceDone, GuidanceUpdate, LookRequest, ProtocolError, keys
+from protocol import Cancelled, GuidanceDone, GuidanceUpdate, LookRequest, ProtocolError, encode, keys
+from protocol.limits import MAX_SETUP_BYTES
+from protocol.messages import GuidanceSetup
 from sofa_store import StoreView
+from sofa_store.generation_wire import photo_set_fingerprint
 
 log = logging.getLogger("havealook.peer")
 
 ACCEPTED = "accepted"  # state of the first update a responder sends: it has started guidance
 MAX_OVERLAY_BYTES = 400_000  # a larger overlay JPEG is not sent (the update goes without it)
+MAX_HEARD_SETUPS = 16  # shared setups of other builders kept until their look is answered (bounded memory)
+MAX_SERVED_SETUPS = 8  # own setups served on setup/<request>/<me> (the latest looks)
 
 
 class _Stop(Exception):
@@ -85,8 +106,16 @@ class Responder:
         self._seen: OrderedDict[str, str] = OrderedDict()  # request id -> its requester, queued once (bounded)
         self._waiting = 0  # requests in _q
         self._thread = threading.Thread(target=self._loop, name=f"guide-{peer_id}", daemon=True)
+        # shared setups (under _setup_cond): (request id, builder) -> a heard GuidanceSetup
+        self._setup_cond = threading.Condition()
+        self._heard: OrderedDict[tuple[str, str], GuidanceSetup] = OrderedDict()
+        self._served: OrderedDict[str, bytes] = OrderedDict()  # request id -> encoded own setup
+        self._config_digest = config_digest(guidance)
 
     def start(self) -> None:
+        if self.net.shared_setup:  # before the thread: a setup put meanwhile is heard
+            self.wire.subscribe(keys.setups(self.session), self.on_setup, remote_only=True)
+            self.wire.queryable(keys.setups_by(self.session, self.peer_id), self.on_setup_query)
         self._thread.start()
 
     def stop(self) -> None:
@@ -132,6 +161,30 @@ class Responder:
         if not mine:
             self.wire.reject(str(sample.key_expr),
                              ProtocolError(f"cancel of {msg.request_id} by {msg.requester}, asked by {asker}"))
+
+    def on_setup(self, sample: Any) -> None:
+        """A GuidanceSetup put (or a reply to this peer's get): kept, verified by the wire, for the
+        guidance thread (it decides whether to install it)."""
+        self._heard_setup(str(sample.key_expr), sample.payload.to_bytes())
+
+    def _heard_setup(self, key: str, payload: bytes) -> None:
+        r = self.wire.open(key, payload, "setup", GuidanceSetup, _setup_fits)
+        if r is None:
+            return
+        msg = r[0]
+        with self._setup_cond:
+            self._heard[(msg.request_id, msg.builder)] = msg
+            while len(self._heard) > MAX_HEARD_SETUPS:
+                self._heard.popitem(last=False)
+            self._setup_cond.notify_all()
+
+    def on_setup_query(self, query: Any) -> None:
+        """A verified get of setup/<request>/<me>: the setup this peer computed for that look, if any."""
+        ke = query.key_expr
+        with self._setup_cond:
+            served = list(self._served.items())
+        self.wire.reply(query, [(keys.setup(self.session, rid, self.peer_id), self.wire.seal_body(body))
+                                for rid, body in served if ke.intersects(keys.setup(self.session, rid, self.peer_id))])
 
     def cancelled(self, request_id: str) -> bool:
         """Whether the member that asked ``request_id`` cancelled it."""
@@ -191,9 +244,13 @@ class Responder:
         view = _PhotosFirst(snapshot, self.replica, self.net.guidance_yield_s, self.net.guidance_yield_budget_s)
         source = self.source
         holder: dict[str, _ReportingSession] = {}
+        # set up before the first capture: shared by the look's builder, or computed here (and
+        # shared when this peer is the builder); the first capture then takes step 0
+        inner = self._set_up(req, snapshot, view, source.K)
 
         def make_session(frame: np.ndarray) -> _ReportingSession:
-            inner = GuidanceSession(view, frame, source.K, req.photo_id, target=req.target, config=self.guidance)
+            self.check(req)
+            inner.capture(frame)
             holder["s"] = _ReportingSession(self, req, inner, frame)
             return holder["s"]
 
@@ -216,6 +273,111 @@ class Responder:
             support=tuple(getattr(res, "support", ()) or ()),
             detail=detail,
         )
+
+    # --- set up once, share it ----------------------------------------------------------------------
+
+    def _session(self, req: LookRequest, view: Any, K: np.ndarray | None, setup: Any = None) -> GuidanceSession:
+        return GuidanceSession(view, None, K, req.photo_id, target=req.target, config=self.guidance, setup=setup)
+
+    def builder_of(self, req: LookRequest, snapshot: StoreView) -> tuple[str, str]:
+        """(the elected builder of ``req``'s setup, the photo set it was elected on): the first by
+        sha256(request id / peer id) among this peer and the present replicas announcing this
+        store's photo set, the requester left out (module docstring)."""
+        photo_set = photo_set_fingerprint(snapshot.state.photos)
+        if not self.net.shared_setup or not self.net.shared_rebuild:
+            return self.peer_id, photo_set
+        cands = {self.peer_id} | set(self.replica.shared.peers_with_set(photo_set))
+        cands.discard(req.requester)
+        rank = {p: hashlib.sha256(f"{req.request_id}/{p}".encode()).hexdigest() for p in cands}
+        return min(cands, key=lambda p: (rank[p], p)), photo_set
+
+    def _set_up(self, req: LookRequest, snapshot: StoreView, view: Any, K: np.ndarray | None) -> GuidanceSession:
+        """The look's session, set up (not yet stepped): the builder's shared setup installed, or
+        computed here (and put for the others when this peer is the builder)."""
+        builder, photo_set = self.builder_of(req, snapshot)
+        counters = self.wire.counters
+        if builder == self.peer_id:
+            t0 = time.perf_counter()
+            s = self._session(req, view, K)
+            counters.add("setup_computed")
+            if self.net.shared_setup and self.replica.shared.peers_with_set(photo_set):
+                self._publish_setup(req, s, snapshot, time.perf_counter() - t0)
+            return s
+        msg = self._await_setup(req, builder, photo_set)
+        if msg is not None:
+            key = keys.setup(self.session, req.request_id, builder)
+            try:
+                self._fits_look(msg, req, snapshot)
+                s = self._session(req, view, K, setup=decode_setup(msg.body, MAX_SETUP_BYTES))
+                counters.add("setup_installed")
+                log.info("look %s: installed the setup %s computed (%d photos, %.2f s there)", req.request_id,
+                         builder, s.setup_photos, msg.setup_s)
+                return s
+            except SetupRejected as exc:
+                counters.add("setup_rejected")
+                self.wire.reject(key, ProtocolError(f"setup refused, computing my own: {exc}"))
+        else:
+            counters.add("setup_waited_out")
+        self.check(req)
+        s = self._session(req, view, K)
+        counters.add("setup_computed")
+        return s
+
+    def _fits_look(self, msg: GuidanceSetup, req: LookRequest, snapshot: StoreView) -> None:
+        """SetupRejected unless ``msg`` is for this look, this store and these guidance parameters."""
+        if msg.photo_id != req.photo_id or msg.target != req.target:
+            raise SetupRejected(f"for {msg.photo_id} at {msg.target}, the look asks {req.photo_id} at {req.target}")
+        fp = snapshot.fingerprint()
+        if msg.fingerprint != fp:
+            raise SetupRejected(f"computed on the store {msg.fingerprint}, mine is {fp}")
+        if msg.config != self._config_digest:
+            raise SetupRejected(f"guidance parameters {msg.config}, mine are {self._config_digest}")
+
+    def _publish_setup(self, req: LookRequest, s: GuidanceSession, snapshot: StoreView, setup_s: float) -> None:
+        """Put this peer's setup of ``req`` for the other responders and serve it."""
+        try:
+            body = encode_setup(export_setup(s))
+            msg = GuidanceSetup(req.request_id, self.peer_id, req.photo_id, snapshot.fingerprint(),
+                                self._config_digest, body, target=req.target, setup_s=setup_s, timestamp=time.time())
+            sealed = self.wire.seal(msg)
+        except (ValueError, ProtocolError) as exc:  # too large, or I_d not a store photo: each computes its own
+            log.warning("look %s: setup not shared: %s", req.request_id, exc)
+            return
+        with self._setup_cond:
+            self._served[req.request_id] = encode(msg)  # sealed afresh for each query
+            while len(self._served) > MAX_SERVED_SETUPS:
+                self._served.popitem(last=False)
+        self.wire.put(keys.setup(self.session, req.request_id, self.peer_id), sealed=sealed)
+        self.wire.counters.add("setup_published")
+        log.info("look %s: setup computed in %.2f s and shared (%d photos, %d bytes)", req.request_id, setup_s,
+                 s.setup_photos, len(body))
+
+    def _await_setup(self, req: LookRequest, builder: str, photo_set: str) -> GuidanceSetup | None:
+        """The builder's setup of ``req`` once heard (asked for once, in case it was put before this
+        peer listened); None when it does not come within shared_setup_wait_s or the builder is
+        gone (no longer announcing this photo set)."""
+        rid = req.request_id
+        self.wire.get(keys.setup(self.session, rid, builder), lambda kind, k, p: self._heard_setup(k, p),
+                      self.net.shared_setup_wait_s)
+        end = time.monotonic() + self.net.shared_setup_wait_s
+        t0 = time.monotonic()
+        while True:
+            with self._setup_cond:
+                msg = self._heard.pop((rid, builder), None)
+                if msg is None and time.monotonic() < end:
+                    self._setup_cond.wait(0.2)
+                    msg = self._heard.pop((rid, builder), None)
+            if msg is not None:
+                return msg
+            self.check(req)
+            if time.monotonic() >= end:
+                log.info("look %s: no setup from %s within %.1f s: computing my own", rid, builder,
+                         self.net.shared_setup_wait_s)
+                return None
+            if builder not in self.replica.shared.peers_with_set(photo_set):
+                log.info("look %s: the builder %s left (or its photos changed) after %.1f s: computing my own",
+                         rid, builder, time.monotonic() - t0)
+                return None
 
     def _wait_for_rebuild(self, req: LookRequest) -> None:
         """Right after a burst the dictionary is the interim one (built from the first photos, words
@@ -311,6 +473,11 @@ class Responder:
 def _look_fits(msg: LookRequest, ids: list[str]) -> None:
     if [msg.requester, msg.request_id] != ids:
         raise ProtocolError("look request does not match its key")
+
+
+def _setup_fits(msg: GuidanceSetup, ids: list[str]) -> None:
+    if [msg.request_id, msg.builder] != ids:
+        raise ProtocolError("guidance setup does not match its key")
 
 
 def _cancel_fits(msg: Cancelled, ids: list[str]) -> None:

@@ -152,6 +152,10 @@ class SharedRebuild:
         with self._lock:
             return {p: (st, c) for p, (st, t, c) in self._states.items() if p in present and now - t < STATE_TTL_S}
 
+    def peers_with_set(self, photo_set: str) -> list[str]:
+        """The present peers (not this one) announcing the photo set ``photo_set`` (sorted ids)."""
+        return sorted(p for p, st in self._fresh_states().items() if st.photo_set == photo_set)
+
     def peers_hold_photos(self) -> bool:
         """Whether a present peer announces a photo set (a generation may come from it)."""
         return self.net.shared_rebuild and any(st.photos > 0 for st in self._fresh_states().values())

@@ -52,7 +52,8 @@ MAX_BUCKETS = 4096  # per-key rate buckets kept (least recently used dropped)
 MAX_REPLY_ITEMS = 4  # messages one query is answered with at most (exact keys ask for one)
 MAX_REPLY_BYTES = 8 * 1024 * 1024  # ... and bytes (at least one message is sent)
 # kind -> which id of the key (index) the signer speaks for; cancel: Cancelled.requester
-CLAIMED_ID = {"info": 0, "photo": 0, "features": 0, "copy": 0, "look": 0, "answer": 1, "set": 0, "gen": 0}
+CLAIMED_ID = {"info": 0, "photo": 0, "features": 0, "copy": 0, "look": 0, "answer": 1, "set": 0, "gen": 0,
+              "setup": 1}
 REJECT_LOG_INTERVAL_S = 60.0  # RejectLog: each sender's rejections are logged once per this interval
 REJECT_LOG_LINES = 20  # ... for at most this many senders per interval; the others share one line
 
@@ -65,7 +66,7 @@ def reject_sender(key: str, reason: str = "") -> str:
         return "an unknown asker"
     parts = str(key).split("/")
     kind = parts[2] if len(parts) > 2 else ""
-    i = {"answer": 4, "cancel": -1}.get(kind, 3)
+    i = {"answer": 4, "cancel": -1, "setup": 4}.get(kind, 3)
     return parts[i][:64] if 0 <= i < len(parts) else "?"
 
 

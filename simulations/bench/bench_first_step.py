@@ -135,12 +135,14 @@ def main(argv: list[str] | None = None) -> None:
         return
     keys = sorted({k for r in rows for k in r["phases"]})
     print(f"{len(rows)} sessions for {args.look}: total wall median "
-          f"{statistics.median(r['total'][0] for r in rows):.2f} s, CPU {statistics.median(r['total'][1] for r in rows):.2f} s; "
+          f"{statistics.median(r['total'][0] for r in rows):.2f} s, "
+          f"CPU {statistics.median(r['total'][1] for r in rows):.2f} s; "
           f"setup median {statistics.median(r['setup_s'] for r in rows):.2f} s")
     for k in keys:
         ws = [r["phases"].get(k, (0.0, 0.0))[0] for r in rows]
         cs = [r["phases"].get(k, (0.0, 0.0))[1] for r in rows]
-        print(f"  {k:28s} wall median {statistics.median(ws):7.3f} max {max(ws):7.3f}   CPU median {statistics.median(cs):7.3f}")
+        print(f"  {k:28s} wall median {statistics.median(ws):7.3f} max {max(ws):7.3f}   "
+              f"CPU median {statistics.median(cs):7.3f}")
     for r in rows:
         print(f"  {Path(r['frame']).parent.name}/{Path(r['frame']).name}: {r['status']} outcome={r['outcome']} "
               f"setup {r['setup_s']:.2f} s, total {r['total'][0]:.2f} s, setup photos {r['setup_photos']}")

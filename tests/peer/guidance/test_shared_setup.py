@@ -60,8 +60,8 @@ def _answers(s: GuidanceSession) -> list[dict]:
     return [{k: v for k, v in r.to_json().items() if k not in drop} for r in s.steps]
 
 
-def _run(store, frames, setup=None, config=GuidanceConfig()) -> GuidanceSession:
-    s = GuidanceSession(store, None, frames[0][1], "p0003", config=config, setup=setup)
+def _run(store, frames, setup=None) -> GuidanceSession:
+    s = GuidanceSession(store, None, frames[0][1], "p0003", setup=setup)
     for img, K in frames:
         s.capture(img, K=K)
     return s
