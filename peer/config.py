@@ -250,6 +250,9 @@ class NetworkConfig:
     shared_setup: bool = True  # set up once, share it: one responder of a look (elected by the request id among
     #                            the replicas holding the same photos) computes the guidance setup and puts it;
     #                            the others install it (peer.net.responder); off: each computes its own
+    guidance_pair_cache: int = 2048  # photo-photo F's a responder keeps from one look's session for the next
+    #                                  on the same store (a pure memo; ~20 kB each; 0: none): a 200-photo setup
+    #                                  took 3.2 s CPU cold, 1.5-1.6 s for other I_d's after three looks
     shared_setup_wait_s: float = 30.0  # a responder waits this long for the elected builder's setup (a 200-photo
     #                                    setup took 3.6 s CPU alone) before computing its own (the fallback)
     generation_part_bytes: int = 4 * 1024 * 1024  # a shared generation travels in parts of this size (each a

@@ -100,10 +100,12 @@ class GuidanceSession:
 
     def __init__(self, store, frame: np.ndarray | None, K: np.ndarray | None, destination: np.ndarray | str,
                  target: tuple[float, float] | np.ndarray | None = None,
-                 config: GuidanceConfig = _DEFAULT, setup: SessionSetup | None = None) -> None:
+                 config: GuidanceConfig = _DEFAULT, setup: SessionSetup | None = None,
+                 pairs: dict | None = None) -> None:
         # frame None: set up only (the first capture takes step 0); setup: the setup another peer
         # computed for this look, installed instead of computed (peer.guidance.shared_setup; it
-        # raises SetupRejected when it does not fit this store)
+        # raises SetupRejected when it does not fit this store); pairs: the photo-photo F cache of
+        # earlier sessions on this same store and config (a pure memo: the same answers, sooner)
         self.store = store
         self._setup = setup
         self.config = config
@@ -130,6 +132,8 @@ class GuidanceSession:
         self._dest = dest  # I_d's features: the final view is matched to them before a success claim
         self.reaims = 0  # times the confirmation found the target off the centre and led Bob there
         self._photos = SessionPhotos(store, config)
+        if pairs is not None:
+            self._photos._photo_pairs = pairs
         dw = self._photos.quantize(dest)
         self._carrier, carried_on = self._locate_target(dest, dw, tgt, dest_id)
         self.setup_photos = len(self._carrier.tried)  # photos the target was tried in at setup

@@ -111,6 +111,9 @@ class Responder:
         self._heard: OrderedDict[tuple[str, str], GuidanceSetup] = OrderedDict()
         self._served: OrderedDict[str, bytes] = OrderedDict()  # request id -> encoded own setup
         self._config_digest = config_digest(guidance)
+        # the photo-photo F's the sessions computed, kept for the next looks on the same store (guidance
+        # thread only): (store fingerprint, the cache); a new generation starts a new one
+        self._pairs: tuple[str, dict] = ("", {})
 
     def start(self) -> None:
         if self.net.shared_setup:  # before the thread: a setup put meanwhile is heard
@@ -276,8 +279,21 @@ class Responder:
 
     # --- set up once, share it ----------------------------------------------------------------------
 
-    def _session(self, req: LookRequest, view: Any, K: np.ndarray | None, setup: Any = None) -> GuidanceSession:
-        return GuidanceSession(view, None, K, req.photo_id, target=req.target, config=self.guidance, setup=setup)
+    def _session(self, req: LookRequest, snapshot: StoreView, view: Any, K: np.ndarray | None,
+                 setup: Any = None) -> GuidanceSession:
+        return GuidanceSession(view, None, K, req.photo_id, target=req.target, config=self.guidance, setup=setup,
+                               pairs=self._pair_cache(snapshot))
+
+    def _pair_cache(self, snapshot: StoreView) -> dict | None:
+        """The store photos' F cache for sessions on ``snapshot`` (NetworkConfig.guidance_pair_cache
+        pairs at most: emptied when full; None: off). Keyed by the store fingerprint: F's of
+        another generation are never reused."""
+        if self.net.guidance_pair_cache <= 0:
+            return None
+        fp = snapshot.fingerprint()
+        if self._pairs[0] != fp or len(self._pairs[1]) > self.net.guidance_pair_cache:
+            self._pairs = (fp, {})
+        return self._pairs[1]
 
     def builder_of(self, req: LookRequest, snapshot: StoreView) -> tuple[str, str]:
         """(the elected builder of ``req``'s setup, the photo set it was elected on): the first by
@@ -298,7 +314,7 @@ class Responder:
         counters = self.wire.counters
         if builder == self.peer_id:
             t0 = time.perf_counter()
-            s = self._session(req, view, K)
+            s = self._session(req, snapshot, view, K)
             counters.add("setup_computed")
             if self.net.shared_setup and self.replica.shared.peers_with_set(photo_set):
                 self._publish_setup(req, s, snapshot, time.perf_counter() - t0)
@@ -308,7 +324,7 @@ class Responder:
             key = keys.setup(self.session, req.request_id, builder)
             try:
                 self._fits_look(msg, req, snapshot)
-                s = self._session(req, view, K, setup=decode_setup(msg.body, MAX_SETUP_BYTES))
+                s = self._session(req, snapshot, view, K, setup=decode_setup(msg.body, MAX_SETUP_BYTES))
                 counters.add("setup_installed")
                 log.info("look %s: installed the setup %s computed (%d photos, %.2f s there)", req.request_id,
                          builder, s.setup_photos, msg.setup_s)
@@ -319,7 +335,7 @@ class Responder:
         else:
             counters.add("setup_waited_out")
         self.check(req)
-        s = self._session(req, view, K)
+        s = self._session(req, snapshot, view, K)
         counters.add("setup_computed")
         return s
 

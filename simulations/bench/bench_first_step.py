@@ -107,6 +107,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--db", required=True)
     ap.add_argument("--look", required=True, help="global id of I_d")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--shared", action="store_true", help="also: the setup built once, installed per frame")
     ap.add_argument("frames", nargs="+")
     args = ap.parse_args(argv)
     tmp = Path(tempfile.mkdtemp(prefix="bench_first_step_"))
@@ -119,22 +120,46 @@ def main(argv: list[str] | None = None) -> None:
         t = Timers()
         instrument(t)
         rows = []
+        shared = None
+        if args.shared:
+            from peer.guidance.shared_setup import decode_setup, encode_setup, export_setup  # not in older trees
+
+            w0, c0 = time.perf_counter(), time.process_time()
+            built = session_mod.GuidanceSession(view, None, None, args.look, target=None, config=cfg)
+            data = encode_setup(export_setup(built))
+            print(f"setup built once: {time.perf_counter() - w0:.2f} s wall, {time.process_time() - c0:.2f} s CPU, "
+                  f"{len(data)} bytes")
+            t.take()
         for fpath in args.frames:
             frame = read_image(fpath)
-            w0, c0 = time.perf_counter(), time.process_time()
-            s = session_mod.GuidanceSession(view, frame, None, args.look, target=None, config=cfg)
-            total = (time.perf_counter() - w0, time.process_time() - c0)
-            r = s.step_result
-            rows.append({"frame": fpath, "total": total, "setup_s": s.setup_s, "status": r.status,
-                         "outcome": s.outcome, "setup_photos": s.setup_photos, "phases": t.take()})
+            for mode in ("local", "shared") if args.shared else ("local",):
+                if mode == "shared":
+                    shared = decode_setup(data, 1 << 24)
+                w0, c0 = time.perf_counter(), time.process_time()
+                s = session_mod.GuidanceSession(view, frame, None, args.look, target=None, config=cfg,
+                                                setup=shared if mode == "shared" else None)
+                total = (time.perf_counter() - w0, time.process_time() - c0)
+                r = s.step_result
+                drop = {"step_s", "setup_s"}
+                rows.append({"frame": fpath, "mode": mode, "total": total, "setup_s": s.setup_s, "status": r.status,
+                             "outcome": s.outcome, "setup_photos": s.setup_photos, "phases": t.take(),
+                             "answer": {k: v for k, v in r.to_json().items() if k not in drop}})
         store.close()
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     if args.json:
         print(json.dumps(rows))
         return
+    for mode in sorted({r["mode"] for r in rows}):
+        report(args.look, [r for r in rows if r["mode"] == mode], mode)
+    if args.shared:
+        same = [a["answer"] == b["answer"] for a, b in zip(rows[0::2], rows[1::2], strict=True)]
+        print(f"shared vs local first steps identical: {sum(same)}/{len(same)}")
+
+
+def report(look: str, rows: list[dict], mode: str) -> None:
     keys = sorted({k for r in rows for k in r["phases"]})
-    print(f"{len(rows)} sessions for {args.look}: total wall median "
+    print(f"{mode}: {len(rows)} sessions for {look}: total wall median "
           f"{statistics.median(r['total'][0] for r in rows):.2f} s, "
           f"CPU {statistics.median(r['total'][1] for r in rows):.2f} s; "
           f"setup median {statistics.median(r['setup_s'] for r in rows):.2f} s")

@@ -1,6 +1,7 @@
 """Set up once, share it (peer.guidance.shared_setup): a session built on a setup computed by
 another session, sent as bytes and installed, takes exactly the steps of one that computed its
-own (same answers, same outcome) on a synthetic world; a setup that does not fit is refused."""
+own (same answers, same outcome) on a synthetic world, and so does one given the photo-photo F's of
+earlier sessions; a setup that does not fit is refused."""
 
 from __future__ import annotations
 
@@ -32,9 +33,11 @@ def urban():
 
     world = make_world("urban3", 0)
     cams = world.crowd_cameras()
-    d = cams[3].center
-    near = sorted(range(len(cams)), key=lambda i: np.linalg.norm(cams[i].center - d))
-    ids = [i for i in near[:22] if i != 132]
+    # the photos nearest I_d (camera 3) and those nearest Bob's seat (camera 132): the target is
+    # carried from the first to the second, and Bob's first view needs an intermediate point
+    near_d = sorted(range(len(cams)), key=lambda i: np.linalg.norm(cams[i].center - cams[3].center))
+    near_b = sorted(range(len(cams)), key=lambda i: np.linalg.norm(cams[i].center - cams[132].center))
+    ids = sorted(set(near_d[:6] + near_b[1:16]) - {132})
     store = Store(":memory:", StoreConfig(min_photos_to_build=len(ids)))
     for i in ids:
         img, cam = world.photo(i)
@@ -60,8 +63,8 @@ def _answers(s: GuidanceSession) -> list[dict]:
     return [{k: v for k, v in r.to_json().items() if k not in drop} for r in s.steps]
 
 
-def _run(store, frames, setup=None) -> GuidanceSession:
-    s = GuidanceSession(store, None, frames[0][1], "p0003", setup=setup)
+def _run(store, frames, setup=None, pairs=None) -> GuidanceSession:
+    s = GuidanceSession(store, None, frames[0][1], "p0003", setup=setup, pairs=pairs)
     for img, K in frames:
         s.capture(img, K=K)
     return s
@@ -69,7 +72,7 @@ def _run(store, frames, setup=None) -> GuidanceSession:
 
 def test_a_shared_setup_gives_the_same_steps_as_a_local_one(urban):
     store = urban["store"].snapshot()
-    frames = _frames(urban, [50.0, 25.0, 3.0])
+    frames = _frames(urban, [70.0, 35.0, 5.0])
     local = _run(store, frames)
     builder = GuidanceSession(store, None, frames[0][1], "p0003")
     sent = encode_setup(export_setup(builder))
@@ -84,10 +87,14 @@ def test_a_shared_setup_gives_the_same_steps_as_a_local_one(urban):
     assert list(a.located) == list(b.located) and a.tried == b.tried
     for p in a.located:
         assert np.array_equal(a.located[p][0].point, b.located[p][0].point) and a.located[p][1] == b.located[p][1]
-    # the test exercised more than step 0: the answers moved and the target was carried on
-    assert len(local.steps) == 3 and len(b.located) >= len(got.located)
+    # three steps, the first an intermediate point, the last a confirmed success
+    assert [r.status for r in local.steps][0] == "intermediate" and local.outcome == "success"
     # a round trip of the wire form is exact
     assert encode_setup(decode_setup(sent, MAX)) == sent
+    # the photo-photo F's of those sessions, handed to the next one (a responder's cache): same steps
+    pairs = dict(local._photos._photo_pairs)
+    assert pairs
+    assert _answers(_run(store, frames, setup=got, pairs=pairs)) == _answers(local)
 
 
 def test_a_setup_that_does_not_fit_is_refused(urban):
