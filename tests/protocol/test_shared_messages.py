@@ -49,7 +49,7 @@ def test_keys_and_the_existing_messages() -> None:
         keys.parse("havealook/s/gen/ann", "s")  # a part needs its number
     # the messages before shared rebuilds keep their kinds and fields (byte-compatible)
     assert set(MESSAGE_TYPES) == {"query", "peer_info", "photo", "features", "look", "update", "done", "cancel",
-                                  "set_state", "generation_part"}
+                                  "set_state", "generation_part", "setup"}
     info = PeerInfo("ann", photos=1, photo_ids=("p",), timestamp=3.0)
     assert decode(encode(info)) == info
     assert b"photo_set" not in encode(info)
