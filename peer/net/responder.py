@@ -329,7 +329,8 @@ class Responder:
                 log.info("look %s: installed the setup %s computed (%d photos, %.2f s there)", req.request_id,
                          builder, s.setup_photos, msg.setup_s)
                 return s
-            except SetupRejected as exc:
+            except (SetupRejected, ValueError, KeyError, TypeError) as exc:  # SetupRejected: does not fit; the
+                # others: a shape this build does not expect (a setup is never trusted to be well formed)
                 counters.add("setup_rejected")
                 self.wire.reject(key, ProtocolError(f"setup refused, computing my own: {exc}"))
         else:
