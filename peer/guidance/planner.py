@@ -196,6 +196,16 @@ class StepPlanner:
         have_words = any(s > 0 for _, s in order)
         # Photos to link: those holding the target first (most shared words first), then others.
         ranked = [pid for pid, s in order if s > 0 or not have_words]
+        extra: dict = {}
+        if cfg.wide_below > 0 and sum(1 for _, s in order if s >= cfg.wide_min_words) < cfg.wide_below:
+            # the words name too few photos (few of the view's features lie on a multi-view word):
+            # the others by tree-node similarity, so that photos overlapping the view but sharing
+            # no word with it are linked too (the caps below still bound the linking)
+            rich = [pid for pid, s in order if s >= cfg.wide_min_words]
+            sim = [pid for pid, _ in self.photos.similar_order(view) if pid not in set(rich)]
+            if sim:
+                ranked = rich + sim
+                extra["wide"] = True
         tgt = [p for p in ranked if p in self.target_points][: cfg.max_f_candidates]
         photos = {p: self.features(p) for p in ranked}
         wp = {p: self.word_pairs(p, vw) for p in ranked} if have_words else None
@@ -204,7 +214,6 @@ class StepPlanner:
         last = self._view_memo
         memo = last[1] if last is not None and last[0] is view else {}
         self._view_memo = (view, memo)
-        extra: dict = {}
         if cfg.early_final_sigma > 0:
             # photo by photo: stop once the target's lines already pin it down (~20 ms CPU per photo not linked)
             links = {}
@@ -245,9 +254,20 @@ class StepPlanner:
             return _result(SupportedPoint(t, [], z, sp.inlier_lines, sp.candidates), size, K,
                            final=True, word=None, config=cfg, extra=extra)
         # Intermediate point: link the other overlapping photos as well.
-        others = [p for p in ranked if p not in cache][: max(0, cfg.max_f_candidates * 2 - len(cache))]
+        # (wide search: the similarity ranks overlapping photos loosely, link as many as a last try would)
+        first = cfg.max_link_photos if extra.get("wide") else cfg.max_f_candidates * 2
+        others = [p for p in ranked if p not in cache][: max(0, first - len(cache))]
         links.update(link_view(view, photos, others, cfg, wp, cache, memo))
         extra["linked"] = len(links)
+        if not links:
+            # before "no overlapping photo": a wider search, photos by tree-node similarity
+            # whatever their words (a sparse crowd: the view may share no word with a photo it overlaps)
+            wide = [p for p, _ in self.photos.similar_order(view) if p not in cache][: cfg.wide_link_photos]
+            for p in wide:
+                photos.setdefault(p, self.features(p))
+            if wide:
+                links.update(link_view(view, photos, wide, cfg, wp, cache, memo))
+                extra.update(linked=len(links), wide_tried=len(wide))
         if not links:
             return failure(NO_OVERLAP, extra)
         inter = self._intermediate(view, vw, links, size, K, extra, weak)
