@@ -50,7 +50,7 @@ class GuidanceConfig:
     # word, while 23 photos overlap it by 14-32%): link candidates also by tree-node similarity (wide search)
     wide_min_words: int = 5  # a photo sharing this many words with the view counts as found by its words ...
     wide_below: int = 6  # ... fewer photos found so: the others by similarity of level-1 tree nodes too (0: off)
-    wide_link_photos: int = 48  # no photo linked at all: this many more (by that similarity) before "no overlapping photo"
+    wide_link_photos: int = 48  # no photo linked at all: this many more (that similarity) before "no overlapping photo"
     seed: int = 0  # RANSAC / MAGSAC seed
     # --- supporting sets and the transfer (peer.guidance.support) ---
     max_support: int = 4  # photos in a supporting set (paper: < 5); chosen for their crossing angles
