@@ -10,6 +10,7 @@ worded features of every photo in one table, the photo-overlap graph and photo-p
 from __future__ import annotations
 
 import logging
+from typing import Any
 
 import numpy as np
 
@@ -40,7 +41,7 @@ class SessionPhotos:
         self._shared_graph: tuple[list[str], np.ndarray] | None = None
         self._photo_pairs: dict[tuple[str, str], TwoView | None] = {}
         # (photo ids, tf-idf rows (P, G1) csr, idf (G1,)) of level-1 tree nodes, for similar_order
-        self._node_index: tuple[list[str], object, np.ndarray] | None = None
+        self._node_index: tuple[list[str], Any, np.ndarray] | None = None
 
     def photo_ids(self) -> list[str]:
         return self.store.photo_ids()
@@ -169,7 +170,7 @@ class SessionPhotos:
             M = csr_matrix(M.multiply(1.0 / np.maximum(norm, 1e-12)[:, None]))
             idx = self._node_index = (ids, M, idf)
         _, M, idf = idx
-        q = np.bincount(self._level1(tree, index_features(view, self.coarse())), minlength=g1) * idf
+        q = np.bincount(self._level1(tree, index_features(view, self.coarse())), minlength=g1).astype(np.float64) * idf
         q = q / max(float(q.sum()), 1e-12)
         # |q - d|_1 = |q|_1 + |d|_1 - 2 sum_i min(q_i, d_i) over the nodes both hold (both norms 1)
         score = np.zeros(len(ids))
@@ -180,7 +181,7 @@ class SessionPhotos:
         return out
 
     @staticmethod
-    def _level1(tree, f: IndexedFeatures) -> np.ndarray:
+    def _level1(tree: Any, f: IndexedFeatures) -> np.ndarray:
         """(N,) int64 level-1 node of each feature: its level-0 node (the matching's coarse node,
         cached on ``f``), then the nearest valid child. Squared distances on the uint8 scale."""
         n0 = f.nodes(1)
