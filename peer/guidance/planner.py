@@ -268,6 +268,10 @@ class StepPlanner:
             if wide:
                 links.update(link_view(view, photos, wide, cfg, wp, cache, memo))
                 extra.update(linked=len(links), wide_tried=len(wide))
+        if not links and cfg.weak_f_inliers > 0:
+            weak_step = self._weak_step(view, vw, photos, ranked, wp, size, K, extra)
+            if weak_step is not None:
+                return weak_step
         if not links:
             return failure(NO_OVERLAP, extra)
         inter = self._intermediate(view, vw, links, size, K, extra, weak)
@@ -281,6 +285,34 @@ class StepPlanner:
         if weak is not None:  # nothing better: the weak transfer of the target, as an intermediate point
             return _result(weak, size, K, final=False, word=None, config=cfg, extra=dict(extra, weak=True))
         return failure(NO_SUPPORT, extra)
+
+    def _weak_step(self, view: Features, vw: np.ndarray, photos: dict[str, Features], ranked: list[str],
+                   wp: Mapping[str, tuple[np.ndarray, np.ndarray]] | None, size: tuple[int, int],
+                   K: np.ndarray | None, extra: dict) -> StepResult | None:
+        """No photo links to the view with a reliable F: links of ``cfg.weak_f_inliers`` inliers at
+        ``cfg.weak_ratio`` (a view seen 2-3x nearer than the crowd's photos of a sparse park) may
+        still say which way to go. Only an intermediate point comes from them (a word of the rank box,
+        or the target's own loose transfer), never a final answer: it leads Bob on to a view that
+        links reliably. None when nothing links even so, or links but gives no point (then the step
+        says "no supporting set": the view does overlap photos, if weakly)."""
+        cfg = self.config
+        order = [p for p, _ in self.photos.similar_order(view)] or list(ranked)
+        cand = order[: max(cfg.wide_link_photos, cfg.max_link_photos)]
+        for p in cand:
+            photos.setdefault(p, self.features(p))
+        wcfg = replace(cfg, min_f_inliers=cfg.weak_f_inliers, ratio=cfg.weak_ratio, words_first=False)
+        wl = link_view(view, photos, cand, wcfg, wp)
+        if not wl:
+            return None
+        extra = dict(extra, weak_links=len(wl))
+        inter = self._intermediate(view, vw, wl, size, K, extra)
+        if inter is None and self.target_points:
+            sp = transfer_supported(wl, self.target_points, size, cfg)
+            if sp.point is not None and len(sp.support) >= cfg.min_support:
+                inter = _result(sp, size, K, final=False, word=None, config=cfg, extra=dict(extra, weak=True))
+        if inter is None:
+            return failure(NO_SUPPORT, extra)
+        return replace(inter, final=False, status="intermediate", extra=dict(inter.extra, weak_link=True))
 
     def _direct(self, view: Features) -> np.ndarray | None:
         """The target found in the view itself from I_d (when the view sees its neighbourhood)."""
