@@ -304,7 +304,7 @@ class StepPlanner:
         wl = link_view(view, photos, cand, wcfg, wp)
         if not wl:
             return None
-        extra = dict(extra, weak_links=len(wl))
+        extra = dict(extra, weak_links=sorted(wl))
         inter = self._intermediate(view, vw, wl, size, K, extra)
         if inter is None and self.target_points:
             sp = transfer_supported(wl, self.target_points, size, cfg)

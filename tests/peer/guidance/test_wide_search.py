@@ -14,7 +14,7 @@ import pytest
 from peer.config import GuidanceConfig
 from peer.features import extract_features
 from peer.guidance.photos import SessionPhotos
-from peer.guidance.planner import NO_OVERLAP, StepPlanner
+from peer.guidance.planner import NO_OVERLAP, NO_SUPPORT, StepPlanner
 from simulations.rotating import yaw_pitch
 from simulations.world import make_world
 
@@ -104,3 +104,17 @@ def test_no_overlapping_photo_is_true_by_ground_truth(scene, yaw):
         assert gt < 0.1, gt
     if gt >= 0.33:
         assert r.status != NO_OVERLAP
+
+
+def test_weak_links_are_true_overlaps_and_never_final(scene):
+    """No reliable F (min_f_inliers out of reach): the weak links of the last try are photos that
+    overlap the view by ground truth, and what comes of them is no final answer."""
+    store, view = scene["store"], scene["view"]
+    tp = {}
+    planner = StepPlanner(store, tp, None, GuidanceConfig(min_f_inliers=100000))
+    r = planner.step(view, scene["bob"].K)
+    assert r.status == NO_SUPPORT and not r.final  # it overlaps photos, weakly: not "no overlapping photo"
+    weak = r.extra["weak_links"]
+    assert weak and all(_gt(scene, p) > 0.1 for p in weak), {p: _gt(scene, p) for p in weak}
+    off = StepPlanner(store, tp, None, GuidanceConfig(min_f_inliers=100000, weak_f_inliers=0))
+    assert off.step(view, scene["bob"].K).status == NO_OVERLAP
