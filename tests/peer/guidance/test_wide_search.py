@@ -106,15 +106,16 @@ def test_no_overlapping_photo_is_true_by_ground_truth(scene, yaw):
         assert r.status != NO_OVERLAP
 
 
-def test_weak_links_are_true_overlaps_and_never_final(scene):
-    """No reliable F (min_f_inliers out of reach): the weak links of the last try are photos that
-    overlap the view by ground truth, and what comes of them is no final answer."""
+def test_weak_links_never_give_a_final_answer(scene):
+    """No reliable F (min_f_inliers out of reach): the weak links of the last try hold every photo
+    that sees most of the view by ground truth, and what comes of them is no final answer. They are
+    not all true: on this world photos that see none of the view also reach 15 inliers at ratio 0.9
+    (up to 23 of 375 matches), which is why they may only lead Bob on."""
     store, view = scene["store"], scene["view"]
-    tp = {}
-    planner = StepPlanner(store, tp, None, GuidanceConfig(min_f_inliers=100000))
+    planner = StepPlanner(store, {}, None, GuidanceConfig(min_f_inliers=100000))
     r = planner.step(view, scene["bob"].K)
-    assert r.status == NO_SUPPORT and not r.final  # it overlaps photos, weakly: not "no overlapping photo"
-    weak = r.extra["weak_links"]
-    assert weak and all(_gt(scene, p) > 0.1 for p in weak), {p: _gt(scene, p) for p in weak}
-    off = StepPlanner(store, tp, None, GuidanceConfig(min_f_inliers=100000, weak_f_inliers=0))
+    assert r.status == NO_SUPPORT and not r.final and r.point is None  # overlaps photos, weakly
+    weak = set(r.extra["weak_links"])
+    assert {f"p{j:03d}" for j in scene["near"]} <= weak, {p: _gt(scene, p) for p in weak}
+    off = StepPlanner(store, {}, None, GuidanceConfig(min_f_inliers=100000, weak_f_inliers=0))
     assert off.step(view, scene["bob"].K).status == NO_OVERLAP
