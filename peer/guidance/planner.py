@@ -380,17 +380,18 @@ class StepPlanner:
         lies within a view width of the centre, in front; then the fallbacks that depart from the
         paper (a word on B_T's side, the chained rotations' direction)."""
         cfg = self.config
-        if self.target_ranks is None:
-            return None
         w, h = size
         ok = vw >= 0
-        if not ok.any():
-            return None
-        rx, ry = self.store.rank_of(vw[ok])
-        d = np.linalg.norm(view.keypoints[ok] - np.array([w / 2, h / 2]), axis=1)
+        rx, ry = self.store.rank_of(vw[ok]) if ok.any() else (np.zeros(0), np.zeros(0))
         fin = np.isfinite(rx)
-        if not fin.any():
-            return None
+        if self.target_ranks is None or not fin.any():
+            # no rank box: the target has no SOFA rank, or the view holds no ranked word (park3
+            # seed 1 pair 0: a view sharing no word with any photo, one photo linked by the wide
+            # search). The rotations chained from the linked photos to the target's still say
+            # which way it lies (the chain needs no word of the view)
+            self._chain_side(links, K, 0.0, extra)
+            return self._chain_point(links, size, K, dict(extra, no_rank_box=True))
+        d = np.linalg.norm(view.keypoints[ok] - np.array([w / 2, h / 2]), axis=1)
         near = np.argsort(np.where(fin, d, np.inf))[: min(10, int(fin.sum()))]
         alpha, alpha_p = float(np.median(rx[near])), float(np.median(ry[near]))
         gamma, gamma_p = self.target_ranks
