@@ -107,7 +107,8 @@ def test_no_overlapping_photo_is_true_by_ground_truth(scene, yaw):
 
 
 def test_weak_links_never_give_a_final_answer(scene):
-    """No reliable F (min_f_inliers out of reach), weak links on (off by default): the weak links of the last try hold every photo
+    """No reliable F (min_f_inliers out of reach), weak links on (off by default): the weak links of
+    the last try hold every photo
     that sees most of the view by ground truth, and what comes of them is no final answer. They are
     not all true: on this world photos that see none of the view also reach 15 inliers at ratio 0.9
     (up to 23 of 375 matches), which is why they may only lead Bob on."""
