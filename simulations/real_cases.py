@@ -38,7 +38,8 @@ class CaseGenConfig:
     jpeg_quality: int = 95  # crops as guide_cases.py writes its re-aimed crops
 
 
-def read_colmap(model: Path) -> tuple[dict[int, str], dict[int, np.ndarray], list[tuple[np.ndarray, float, list]], float]:
+def read_colmap(model: Path) -> tuple[dict[int, str], dict[int, np.ndarray],
+                                     list[tuple[np.ndarray, float, list]], float]:
     """COLMAP text model: (image id -> name, image id -> its 2D points (N, 2) px, points
     [(X (3,), reprojection error px, [(image id, point2D index), ...])], radial k of
     SIMPLE_RADIAL (0 for other models))."""

@@ -16,7 +16,7 @@ from __future__ import annotations
 import json
 import logging
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import cv2
@@ -273,6 +273,7 @@ class CaseClaims:
     outcomes: list[str]  # the session's outcome of each step ("" while it went on)
     false_centred: int  # steps whose session claimed success while the truth is not in the centre region
     unconfirmed_centred: int  # steps that ended "unconfirmed" while the truth is in the centre region
+    steps: list[dict] = field(default_factory=list)  # per-step diagnostics (_guide_step)
 
 
 def _store_db(cases: Path, photos: Path, work: Path, case: dict) -> Path:
@@ -298,10 +299,14 @@ def _store_db(cases: Path, photos: Path, work: Path, case: dict) -> Path:
 
 
 def _guide_step(store: Store, dest: np.ndarray, tgt: np.ndarray, img: np.ndarray, truth: np.ndarray,
-                w: int, h: int, gcfg, reencode: bool = True) -> tuple[np.ndarray | None, bool, str, bool]:
+                w: int, h: int, gcfg, reencode: bool = True,
+                truth_in: dict[str, np.ndarray] | None = None) -> tuple[np.ndarray | None, bool, str, bool, dict]:
     """One `havealook guide` step in process on crop ``img`` (BGR; JPEG'd as the tool's crops when
     ``reencode``):
-    (point or None, final, the session's outcome or "", the truth (2,) px in the crop's centre region)."""
+    (point or None, final, the session's outcome or "", the truth (2,) px in the crop's centre region,
+    diagnostics: status, error of the point against the truth (share of the width), the supporting
+    photos and, with ``truth_in`` (store photo id -> P_T's true pixel there), how far the target's
+    location in each of them is from the truth (px), and the confirmation's figures)."""
     from peer.live.overlay import in_centre_region
 
     frame = img
@@ -311,23 +316,40 @@ def _guide_step(store: Store, dest: np.ndarray, tgt: np.ndarray, img: np.ndarray
     s = GuidanceSession(store, frame, None, dest, tgt, config=gcfg)
     r = s.step_result
     point = None if r.point is None else np.asarray(r.point, float)
-    return point, bool(r.final), str(s.outcome or ""), in_centre_region(truth, w, h)
+    diag: dict = {"status": str(r.status), "final": bool(r.final),
+                  "error_w": None if point is None else round(float(np.linalg.norm(point - truth)) / w, 4),
+                  "support": list(r.support), "sigma_px": round(float(r.sigma_px), 1)
+                  if np.isfinite(r.sigma_px) else None}
+    if truth_in:
+        pts = s._carrier.points()
+        hops = {p: hh for p, (_loc, hh) in s._carrier.located.items()}
+        diag["support_err_px"] = {p: [round(float(np.linalg.norm(np.asarray(pts[p][0]) - truth_in[p])), 1), hops.get(p)]
+                                  for p in r.support if p in pts and p in truth_in}
+        diag["held_err_px"] = {p: round(float(np.linalg.norm(np.asarray(v[0]) - truth_in[p])), 1)
+                               for p, v in sorted(pts.items()) if p in truth_in}
+    if "confirm" in r.extra:
+        diag["confirm"] = r.extra["confirm"]
+    return point, bool(r.final), str(s.outcome or ""), in_centre_region(truth, w, h), diag
 
 
 def _run_case(name: str, store: Store, dest: np.ndarray, tgt: np.ndarray, gt: np.ndarray, off: np.ndarray,
-              A: np.ndarray, first: np.ndarray, size: tuple[int, int], gcfg, reaims: int) -> CaseClaims:
+              A: np.ndarray, first: np.ndarray, size: tuple[int, int], gcfg, reaims: int,
+              truth_in: dict[str, np.ndarray] | None = None) -> CaseClaims:
     """One guide case: the step from Bob's crop ``first`` (at ``off`` in his photo A), then up to
     ``reaims`` crops of A centred on each answer. ``gt``: the truth in the first crop's pixels."""
     w, h = size
     outcomes: list[str] = []
+    steps: list[dict] = []
     false_c = unconf_c = 0
     answered = right = False
     est = None
     o = off
     img = first
     for k in range(reaims + 1):
-        point, final, outcome, centred = _guide_step(store, dest, tgt, img, gt + off - o, w, h, gcfg, reencode=k > 0)
+        point, final, outcome, centred, diag = _guide_step(store, dest, tgt, img, gt + off - o, w, h, gcfg,
+                                                           reencode=k > 0, truth_in=truth_in)
         outcomes.append(outcome)
+        steps.append(dict(diag, outcome=outcome, truth_centred=bool(centred)))
         false_c += int(outcome == "success" and not centred)
         unconf_c += int(outcome == "unconfirmed" and centred)
         if k == 0:
@@ -342,11 +364,30 @@ def _run_case(name: str, store: Store, dest: np.ndarray, tgt: np.ndarray, gt: np
                      float)
         img = np.ascontiguousarray(A[int(o[1]):int(o[1]) + h, int(o[0]):int(o[0]) + w])
     err = float("inf") if est is None else float(np.linalg.norm(est - (gt + off)) / w)
-    return CaseClaims(name, answered, right, err, outcomes, false_c, unconf_c)
+    return CaseClaims(name, answered, right, err, outcomes, false_c, unconf_c, steps)
+
+
+def _truth_in_photos(photos: Path, case: dict, folder: Path, truth_a: np.ndarray, tgt: np.ndarray,
+                     cams: dict[str, Camera] | None) -> dict[str, np.ndarray] | None:
+    """Store photo id (file stem) -> P_T's true pixel (2,) there (diagnostics only; not occlusion
+    aware): P_T triangulated from its truth in Bob's photo A (``truth_a``, px of A) and the target in
+    Alice's photo B (her crop found in B by template matching), with the set's cameras.json."""
+    if cams is None or case["initial_photo"] not in cams or case["destination_photo"] not in cams:
+        return None
+    B = cv2.imread(str(photos / case["destination_photo"]))
+    crop = cv2.imread(str(folder / "destination.jpg"))
+    ob = np.array(cv2.minMaxLoc(cv2.matchTemplate(B, crop, cv2.TM_SQDIFF))[2], float)
+    X = triangulate([cams[case["initial_photo"]], cams[case["destination_photo"]]], [truth_a, tgt + ob])
+    out = {}
+    for n, cam in cams.items():
+        px, z = cam.project(X[None])
+        if z[0] > 0:
+            out[Path(n).stem] = px[0]
+    return out
 
 
 def guide_case_claims(cases: Path, photos: Path, work: Path, guidance_config=None, progress=None,
-                      reaims: int = 4) -> dict:
+                      reaims: int = 4, only: set[str] | None = None) -> dict:
     """The shared guide cases (``cases``/case_*/, photos of the set in ``photos``) run the way
     ../shared/tools/guide_cases.py runs them (one step from Bob's crop, then up to ``reaims``
     crops of his photo centred on each answer, each a new session as `havealook guide` makes one),
@@ -359,8 +400,11 @@ def guide_case_claims(cases: Path, photos: Path, work: Path, guidance_config=Non
     gcfg = guidance_config if guidance_config is not None else GuidanceConfig()
     rows: list[CaseClaims] = []
     stores: dict[Path, Store] = {}
+    cams = load_cameras(photos.parent)[0] if (photos.parent / "cameras.json").is_file() else None
     try:
         for c in sorted(cases.glob("case_*")):
+            if only and c.name not in only:
+                continue
             case = json.loads((c / "case.json").read_text())
             w, h = case["initial_size"]
             gt, tgt = np.array(case["truth"], float), np.array(case["target"], float)
@@ -372,7 +416,8 @@ def guide_case_claims(cases: Path, photos: Path, work: Path, guidance_config=Non
             A = cv2.imread(str(photos / case["initial_photo"]))
             first = read_image(c / "initial.jpg")
             off = np.array(cv2.minMaxLoc(cv2.matchTemplate(A, first, cv2.TM_SQDIFF))[2], float)
-            row = _run_case(c.name, store, dest, tgt, gt, off, A, first, (w, h), gcfg, reaims)
+            truth_in = _truth_in_photos(photos, case, c, gt + off, tgt, cams)
+            row = _run_case(c.name, store, dest, tgt, gt, off, A, first, (w, h), gcfg, reaims, truth_in)
             rows.append(row)
             say(f"{cases.parent.name} {c.name}: answered {row.answered}, direction "
                 f"{'right' if row.right_direction else 'wrong'}, closed loop {row.closed_error_share:.3f} W, "
@@ -401,7 +446,8 @@ if __name__ == "__main__":  # python -m simulations.real_eval CASES_DIR PHOTOS_D
     import sys
 
     logging.basicConfig(level=logging.WARNING)
-    if len(sys.argv) != 4:
-        sys.exit("usage: python -m simulations.real_eval CASES_DIR PHOTOS_DIR WORK_DIR")
+    if len(sys.argv) not in (4, 5):
+        sys.exit("usage: python -m simulations.real_eval CASES_DIR PHOTOS_DIR WORK_DIR [case_00,case_03]")
     print(json.dumps(guide_case_claims(*map(Path, sys.argv[1:4]),
-                                       progress=lambda m: print(m, file=sys.stderr, flush=True))))
+                                       progress=lambda m: print(m, file=sys.stderr, flush=True),
+                                       only=set(sys.argv[4].split(",")) if len(sys.argv) == 5 else None)))
