@@ -105,6 +105,8 @@ class GuidanceConfig:
     target_pin_deg: float = 6.0  # a carried target needs a second epipolar line crossing its first at this (deg)
     target_check_px: float = 8.0  # a carried target must lie this near its epipolar line, px (0: no check)
     check_max_refs: int = 4  # photos holding the target a carried location is checked against, at most
+    one_photo_step: bool = True  # no supporting set, no word: the way to turn from one linked photo holding the target
+    target_pin_image_dest: bool = True  # I_d an image, not a store photo: its similarity-only locations pinned too
     # --- the session ---
     max_steps: int = 8  # captured views in one session before it stops ("too many steps")
     # --- evidence before a success claim (peer.guidance.confirm; docs/guidance-notes.md) ---
@@ -128,6 +130,8 @@ class GuidanceConfig:
     #                                 depth error along Alice's ray, so their lines (and I_d's) agree on it
     confirm_min_support: int = 3  # ... this many lines must agree (when on)
     confirm_max_reaims: int = 2  # the target found off the centre: Bob is led there at most this many times
+    confirm_reaim_border: bool = True  # ... so too when located inside the region but too near its border to confirm
+    confirm_report_located: bool = True  # a confirmed claim answers the evidence's location, not the transfer's
 
 
 # --- live tracker and overlay ---------------------------------------------------------------

@@ -329,6 +329,9 @@ def _guide_step(store: Store, dest: np.ndarray, tgt: np.ndarray, img: np.ndarray
                                for p, v in sorted(pts.items()) if p in truth_in}
     if "confirm" in r.extra:
         diag["confirm"] = r.extra["confirm"]
+        cp = r.extra["confirm"].get("point")
+        if cp is not None:  # the evidence's own location of the target, checked by ground truth
+            diag["confirm_err_px"] = round(float(np.linalg.norm(np.asarray(cp, float) - truth)), 1)
     return point, bool(r.final), str(s.outcome or ""), in_centre_region(truth, w, h), diag
 
 
@@ -349,7 +352,9 @@ def _run_case(name: str, store: Store, dest: np.ndarray, tgt: np.ndarray, gt: np
         point, final, outcome, centred, diag = _guide_step(store, dest, tgt, img, gt + off - o, w, h, gcfg,
                                                            reencode=k > 0, truth_in=truth_in)
         outcomes.append(outcome)
-        steps.append(dict(diag, outcome=outcome, truth_centred=bool(centred)))
+        steps.append(dict(diag, outcome=outcome, truth_centred=bool(centred), offset=[int(o[0]), int(o[1])],
+                          point=None if point is None else [round(float(v), 1) for v in point],
+                          truth=[round(float(v), 1) for v in gt + off - o]))
         false_c += int(outcome == "success" and not centred)
         unconf_c += int(outcome == "unconfirmed" and centred)
         if k == 0:

@@ -179,6 +179,7 @@ def run(args: argparse.Namespace) -> int:
             raise OSError(f"cannot write overlay image: {args.out} (does its folder exist?)")
     d = r.to_json()
     d["setup_s"] = round(session.setup_s, 3)
+    d["outcome"] = session.outcome  # "success" (confirmed), "unconfirmed", a failure, or None (go on)
     if r.point is None:
         print(f"guide: {r.status}")
     else:

@@ -138,3 +138,22 @@ def reprojection_errors(H: np.ndarray, src: np.ndarray, dst: np.ndarray) -> np.n
     """|H src - dst| in px for matched pixels (N, 2); returns (N,)."""
     return np.linalg.norm(transform_points(H, np.asarray(src, float).reshape(-1, 2))
                           - np.asarray(dst, float).reshape(-1, 2), axis=1)
+
+
+def map_point_by_inliers(src: np.ndarray, dst: np.ndarray, p: np.ndarray, *, threshold: float = 4.0,
+                         min_inliers: int = 12, line: np.ndarray | None = None) -> np.ndarray | None:
+    """Point p (2,) px of image a carried into image b by the robust homography of matched pixels
+    src -> dst (N, 2) each (a plane's map: right for a facade, only roughly so elsewhere, so the
+    result is a way to turn, not a target position), snapped onto ``line`` (3,) (p's epipolar line
+    in b, unit normal) when given. None with fewer than ``min_inliers`` RANSAC inliers or when p
+    maps to infinity."""
+    got = find_homography(src, dst, threshold=threshold)
+    if got is None or int(got[1].sum()) < min_inliers:
+        return None
+    q = transform_points_h(got[0], np.asarray(p, float).reshape(1, 2))[0]
+    if not q[2] > 1e-9:
+        return None
+    q = q[:2] / q[2]
+    if line is not None:
+        q = q - float(line[:2] @ q + line[2]) * np.asarray(line[:2], float)
+    return q

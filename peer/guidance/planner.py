@@ -30,6 +30,7 @@ import numpy as np
 from peer.config import GuidanceConfig
 from peer.geometry.ept import Transfer, widest_crossing_deg
 from peer.geometry.fundamental import TwoView, epipolar_lines, two_view
+from peer.geometry.homography import map_point_by_inliers
 from peer.geometry.rotation import axis_angle_to_center
 from peer.guidance.chain import ChainDirection, RotationChains
 from peer.guidance.graph import lookup
@@ -89,6 +90,25 @@ class StepResult:
 def failure(reason: str, extra: dict | None = None) -> StepResult:
     z = np.zeros((0, 3))
     return StepResult(reason, None, False, False, [], z, z, None, None, 0.0, extra=extra or {})
+
+
+def _one_photo_point(links: Mapping[str, TwoView], target_points: Mapping[str, tuple[np.ndarray, float]],
+                     size: tuple[int, int]) -> SupportedPoint | None:
+    """No supporting set and no word to lead to, but a linked photo holds the target (entry-p10
+    case_03: Bob's view at the end of the row overlaps one photo only, which had the target
+    right): the target carried into the view by that link's homography, snapped onto its line
+    (peer.geometry.homography.map_point_by_inliers); the best-linked such photo. An intermediate
+    point, never final: it says which way to turn, and the next view overlaps more photos."""
+    held = sorted((p for p in links if p in target_points), key=lambda p: (-links[p].n_inliers, p))
+    for pid in held:
+        tv, t = links[pid], np.asarray(target_points[pid][0], float)
+        line = epipolar_lines(tv.F, t[None])[0]
+        q = map_point_by_inliers(tv.pts_a, tv.pts_b, t, line=line)
+        if q is None:
+            continue
+        tr = Transfer(q, np.ones(1, bool), np.zeros(1), 0.0, float("inf"), np.array([1.0, 0.0]), "one photo")
+        return SupportedPoint(tr, [pid], line[None], np.zeros((0, 3)), [pid])
+    return None
 
 
 def _result(sp: SupportedPoint, view_size: tuple[int, int], K: np.ndarray | None, *, final: bool,
@@ -260,6 +280,9 @@ class StepPlanner:
             return inter
         if weak is not None:  # nothing better: the weak transfer of the target, as an intermediate point
             return _result(weak, size, K, final=False, word=None, config=cfg, extra=dict(extra, weak=True))
+        one = _one_photo_point(links, self.target_points, size) if cfg.one_photo_step else None
+        if one is not None:  # one linked photo holds the target: the way to turn from it alone
+            return _result(one, size, K, final=False, word=None, config=cfg, extra=dict(extra, one_photo=True))
         return failure(NO_SUPPORT, extra)
 
     def _direct(self, view: Features) -> np.ndarray | None:

@@ -14,7 +14,9 @@ I_d around the target, or the lines of photos that each found the target from I_
 does not claim success); with a failure reason when a step fails, and with "too many steps" after
 ``config.max_steps`` captures (it never loops forever). When the evidence finds the target
 elsewhere in the view, that location is the step's answer and Bob is led there (at most
-``config.confirm_max_reaims`` times).
+``config.confirm_max_reaims`` times); so it is when the evidence locates it inside the region but too
+near its border to confirm (``confirm_reaim_border``). A confirmed claim's answer is the evidence's
+location of the target (``confirm_report_located``).
 
 At setup the target is located in I_d's best-overlapping photos and carried on from them (at most
 ``target_propagate_photos``; through the rest of the store when fewer than ``target_sparse_below``
@@ -260,8 +262,15 @@ class GuidanceSession:
         extra = dict(res.extra, confirm=c.to_json())
         if c.verdict == CONFIRMED:
             self.outcome = "success"
-            return replace(res, extra=extra)
-        if c.verdict == ELSEWHERE and c.point is not None and self.reaims < self.config.confirm_max_reaims:
+            if c.point is None or not self.config.confirm_report_located:
+                return replace(res, extra=extra)
+            # the answer is where the evidence located the target (matched to I_d around it), not
+            # the transfer's point: the transfer is the less precise of the two (fountain-p11)
+            return _moved(res, c.point, c.sigma_px, view, self.K, dict(extra, transfer_point=_xy(res.point)))
+        located = c.point is not None and (c.verdict == ELSEWHERE or self.config.confirm_reaim_border)
+        if located and self.reaims < self.config.confirm_max_reaims:
+            # found off the centre region, or inside it but too near its border to confirm: Bob is
+            # led to where the evidence located it, and the next view centres it
             self.reaims += 1
             return _moved(res, c.point, c.sigma_px, view, self.K, dict(extra, reaim=self.reaims))
         self.outcome = UNCONFIRMED
@@ -372,6 +381,10 @@ class GuidanceSession:
         if self._tracker is None:
             self._tracker = FrameTracker(self._frame, K=self.K)
         return self._tracker.update(np.asarray(frame))
+
+
+def _xy(p: np.ndarray | None) -> list[float] | None:
+    return None if p is None else [round(float(v), 2) for v in np.asarray(p, float).reshape(-1)]
 
 
 def _moved(res: StepResult, p: np.ndarray, sigma_px: float, view: Features, K: np.ndarray | None,

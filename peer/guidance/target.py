@@ -631,8 +631,11 @@ def carry_targets(
             loc = _checked(loc, check, dest_photo_id, pid, t, max_refs=cfg.check_max_refs)
         if loc is not None:
             direct[pid] = loc
-    if check is not None and dest_photo_id is not None:
-        direct = pinned_direct(direct, check, dest_photo_id, cfg.target_pin_deg, cfg.check_max_refs)
+    if check is not None and (dest_photo_id is not None or cfg.target_pin_image_dest):
+        # also when I_d is an image (a guide case's crop): entry-p10 case_03, photo 0007 placed it
+        # by 4 matches' similarities 969 px along I_d's line, within 1 px of the 7 other direct
+        # photos' lines (all near parallel to it), and 0008 took it from there
+        direct = pinned_direct(direct, check, dest_photo_id or "", cfg.target_pin_deg, cfg.check_max_refs)
     carrier = TargetCarrier(direct, photos, cfg, affinity, check)
     carrier.extend(ids)
     return carrier
