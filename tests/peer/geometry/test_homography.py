@@ -9,6 +9,7 @@ from peer.geometry.camera import Camera
 from peer.geometry.homography import (
     compose,
     find_homography,
+    map_point_by_inliers,
     normalize_homography,
     reprojection_errors,
     rotation_homography,
@@ -95,3 +96,22 @@ def test_fit_too_few_points_and_bad_input():
         normalize_homography(np.zeros((3, 3)))
     with pytest.raises(ValueError, match="finite"):
         normalize_homography(np.full((3, 3), np.nan))
+
+
+def test_a_point_is_carried_by_the_plane_of_its_matches_and_snapped_onto_its_line():
+    # a facade z = 10 seen by two cameras 1 m apart: the plane's homography carries a point of it
+    # exactly, also one outside both images' matches; with too few matches there is no answer
+    K = np.array([[800.0, 0, 320], [0, 800.0, 240], [0, 0, 1]])
+    a = Camera(K, np.eye(3), np.zeros(3), 640, 480)
+    b = Camera(K, axis_angle_matrix(np.array([0.0, 1.0, 0.0]), 5.0), np.array([-1.0, 0, 0]), 640, 480)
+    rng = np.random.default_rng(0)
+    X = np.c_[rng.uniform(-3, 3, (60, 2)), np.full(60, 10.0)]
+    pa, pb = a.project(X)[0], b.project(X)[0]
+    T = np.array([[6.0, 1.5, 10.0]])  # on the plane, beside the matches
+    ta, tb = a.project(T)[0][0], b.project(T)[0][0]
+    line = np.array([0.0, 1.0, -tb[1] - 7.0])  # a line 7 px off the truth: the result lies on it
+    q = map_point_by_inliers(pa, pb, ta)
+    assert q is not None and np.linalg.norm(q - tb) < 1e-3
+    q = map_point_by_inliers(pa, pb, ta, line=line)
+    assert abs(line[:2] @ q + line[2]) < 1e-9 and np.linalg.norm(q - tb) < 7.0 + 1e-6
+    assert map_point_by_inliers(pa[:8], pb[:8], ta) is None  # fewer than min_inliers

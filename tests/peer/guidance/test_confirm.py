@@ -269,3 +269,42 @@ def test_a_view_is_confirmed_through_store_photos_and_finds_a_miss_there():
         # and through confirm_claim: whatever the view alone says, never a claim off the truth
         c = confirm_claim(view, dest, t, lines_by_photo={}, hops={}, via=via)
         assert c.verdict == want and np.linalg.norm(c.point - truth) < 5.0
+
+
+def test_a_confirmed_claim_answers_where_the_evidence_located_the_target(urban, session_store):
+    # Bob turned so that P_T lies 0.05 W off the centre (truly centred); the transfer's claim is
+    # taken at the very centre: success, and the answer is the direct location, at the truth
+    world, X = urban["world"], urban["X"]
+    cam = _turned(urban["bob"], 0.05)
+    truth = _truth(cam, X)
+    assert in_centre_region(truth, cam.width, cam.height)
+    frame = _view(world, cam)
+    s = GuidanceSession(session_store, frame, cam.K, urban["dest_img"], tuple(urban["t"]))
+    s.outcome = None
+    r = s._claim(extract_features(frame), _claim_at_centre(cam.width, cam.height))
+    assert s.outcome == "success" and r.extra["confirm"]["verdict"] == CONFIRMED
+    assert np.linalg.norm(r.point - truth) < 3.0 and r.extra["transfer_point"] == [cam.width / 2.0, cam.height / 2.0]
+
+
+def test_a_target_located_at_the_border_of_the_centre_region_leads_bob_there(urban, session_store):
+    # P_T just inside the centre region (0.7 px within its border, 0.1 W off the centre): located
+    # there but too near the border to confirm. Not "unconfirmed" (the old end): Bob is led to the
+    # located target, which is the truth
+    world, X = urban["world"], urban["X"]
+    cam = _turned(urban["bob"], 0.1 - 0.7 / urban["bob"].width)
+    truth = _truth(cam, X)
+    assert in_centre_region(truth, cam.width, cam.height)
+    frame = _view(world, cam)
+    view = extract_features(frame)
+    c = confirm_claim(view, urban["dest"], urban["t"], lines_by_photo={}, hops={})
+    assert c.verdict == UNCONFIRMED and c.point is not None and np.linalg.norm(c.point - truth) < 3.0
+    s = GuidanceSession(session_store, frame, cam.K, urban["dest_img"], tuple(urban["t"]))
+    s.outcome, s.reaims = None, 0  # the claim as the first one of this session
+    r = s._claim(view, _claim_at_centre(cam.width, cam.height))
+    assert s.outcome is None and r.final and r.extra["reaim"] == 1
+    assert np.linalg.norm(r.point - truth) < 3.0
+    off = GuidanceConfig(confirm_reaim_border=False)  # the old end of the same claim
+    s = GuidanceSession(session_store, frame, cam.K, urban["dest_img"], tuple(urban["t"]), config=off)
+    s.outcome, s.reaims = None, 0
+    s._claim(view, _claim_at_centre(cam.width, cam.height))
+    assert s.outcome == "unconfirmed"
