@@ -28,8 +28,11 @@ class FeatureConfig:
     # cut into tiles of at most tile_side px (plus tile_margin px of context each side, so that
     # keypoints in a tile's core see what they would see in the whole image) and the strongest
     # max_features over all tiles are kept: on a 1280 x 720 world render 99.6% of the keypoints are
-    # the same as untiled, at ~2/5 of the peak (+82 MB instead of +208). 0: never tile.
-    tile_side: int = 640  # px of a tile's core (origins multiples of 64 px keep every octave's pixel grid)
+    # the same as untiled, at ~2/5 of the peak (+82 MB instead of +208). 0: never tile. Off by
+    # default: the accuracy tables (Table 1, the real sets) were measured untiled this session, and
+    # the 0.4-0.7% of features that change moved one carried target 10.4 px in the planner test
+    # (bound 10 px); turn it on (640) where memory matters more, once those tables are re-run with it.
+    tile_side: int = 0  # px of a tile's core (origins multiples of 64 px keep every octave's pixel grid)
     tile_margin: int = 96  # px of context around a tile's core
 
 
