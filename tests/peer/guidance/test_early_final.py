@@ -53,7 +53,10 @@ def test_early_stop_waits_for_crossing_lines(shared_data):
     0009, 0011) cross at 2-3 degrees and agree to a few px: their sigma says 8 px while the point
     lies 70 px along them (11-12% of the width). With early_final_pin_deg linking goes on until two
     lines cross at that angle: no answer is farther from the true projection, and their median
-    is within 10% of the width (where centring it puts P_T in the centre region)."""
+    is within 10% of the width (where centring it puts P_T in the centre region). The pinning of
+    similarity-only locations for an image I_d (target_pin_image_dest) removes the bad lines
+    before linking, so it is off for the with/without-pin pair and checked on its own: with the
+    defaults the answer is within 10% of the width too."""
     import cv2
 
     from sofa_store import Store, StoreConfig
@@ -70,6 +73,7 @@ def test_early_stop_waits_for_crossing_lines(shared_data):
     store = Store(":memory:", StoreConfig(min_photos_to_build=len(names)))
     pin = GuidanceConfig().early_final_pin_deg
     err: dict[float, list[float]] = {0.0: [], pin: []}
+    defaults: list[float] = []
     try:
         for name in names:
             store.add_photo(name, extract_features(read_image(hj / "images" / name)))
@@ -78,11 +82,15 @@ def test_early_stop_waits_for_crossing_lines(shared_data):
                           int(np.clip(truth[1] - h / 2, 0, full.shape[0] - h))])
             view = np.ascontiguousarray(full[o[1]:o[1] + h, o[0]:o[0] + w])
             for p in err:
-                cfg = dataclasses.replace(GuidanceConfig(), early_final_pin_deg=p)
+                cfg = dataclasses.replace(GuidanceConfig(), early_final_pin_deg=p, target_pin_image_dest=False)
                 r = GuidanceSession(store, view, None, dest, tuple(case["target"]), config=cfg).step_result
                 assert r.final
                 err[p].append(float(np.linalg.norm(r.point - (truth - o))))
+            r = GuidanceSession(store, view, None, dest, tuple(case["target"])).step_result
+            assert r.final
+            defaults.append(float(np.linalg.norm(r.point - (truth - o))))
     finally:
         store.close()
     assert all(a <= b + 0.5 for a, b in zip(err[pin], err[0.0], strict=True)), err
     assert np.median(err[pin]) <= 0.1 * w < np.median(err[0.0]), err
+    assert max(defaults) <= 0.1 * w, defaults
