@@ -150,8 +150,11 @@ class GuidanceConfig:
     #                                 depth error along Alice's ray, so their lines (and I_d's) agree on it
     confirm_min_support: int = 3  # ... this many lines must agree (when on)
     confirm_max_reaims: int = 2  # the target found off the centre: Bob is led there at most this many times
-    confirm_reaim_border: bool = True  # ... so too when located inside the region but too near its border to confirm
-    confirm_report_located: bool = True  # a confirmed claim answers the evidence's location, not the transfer's
+    # The two below are off: merged with the wide search (planner) they gave one false success claim
+    # in the browser closed loop (park1 pair 1, CI of 2026-12-25: claimed, P_T not centred); each
+    # branch alone gave none. The confirmation rule that was validated on 84 held-out runs stays.
+    confirm_reaim_border: bool = False  # ... so too when located inside the region but too near its border to confirm
+    confirm_report_located: bool = False  # a confirmed claim answers the evidence's location, not the transfer's
 
 
 # --- live tracker and overlay ---------------------------------------------------------------
