@@ -279,7 +279,8 @@ def test_a_confirmed_claim_answers_where_the_evidence_located_the_target(urban, 
     truth = _truth(cam, X)
     assert in_centre_region(truth, cam.width, cam.height)
     frame = _view(world, cam)
-    s = GuidanceSession(session_store, frame, cam.K, urban["dest_img"], tuple(urban["t"]))
+    on = GuidanceConfig(confirm_report_located=True)  # opt-in since the merge (peer/config.py says why)
+    s = GuidanceSession(session_store, frame, cam.K, urban["dest_img"], tuple(urban["t"]), config=on)
     s.outcome = None
     r = s._claim(extract_features(frame), _claim_at_centre(cam.width, cam.height))
     assert s.outcome == "success" and r.extra["confirm"]["verdict"] == CONFIRMED
@@ -298,7 +299,8 @@ def test_a_target_located_at_the_border_of_the_centre_region_leads_bob_there(urb
     view = extract_features(frame)
     c = confirm_claim(view, urban["dest"], urban["t"], lines_by_photo={}, hops={})
     assert c.verdict == UNCONFIRMED and c.point is not None and np.linalg.norm(c.point - truth) < 3.0
-    s = GuidanceSession(session_store, frame, cam.K, urban["dest_img"], tuple(urban["t"]))
+    on = GuidanceConfig(confirm_reaim_border=True)  # opt-in since the merge (peer/config.py says why)
+    s = GuidanceSession(session_store, frame, cam.K, urban["dest_img"], tuple(urban["t"]), config=on)
     s.outcome, s.reaims = None, 0  # the claim as the first one of this session
     r = s._claim(view, _claim_at_centre(cam.width, cam.height))
     assert s.outcome is None and r.final and r.extra["reaim"] == 1
