@@ -131,4 +131,8 @@ def test_one_responder_sets_up_the_others_install_a_forged_one_is_refused(imgs, 
         assert sum(a["rejected"] for a in added.values()) == 2, added
         assert sum(a["computed"] for a in added.values()) == 3 and not any(a["installed"] for a in added.values())
         assert len(set(third.values())) == 1, third
+        # a sender's second rejection within the reject log's interval is only counted (peer.net.wire
+        # RejectLog): when this look elects the same builder as the last, its reason is in the count line
+        for p in peers:
+            p.wire.rejects.flush()
         assert any("setup refused" in r.getMessage() and "first photos" in r.getMessage() for r in caplog.records)
