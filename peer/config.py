@@ -57,15 +57,6 @@ class GuidanceConfig:
     coarse_match: bool = True  # view <-> photo matching only within shared top vocabulary-tree nodes (~5x faster)
     coarse_view_nodes: int = 6  # top nodes each view feature is searched in (6: F as accurate as exact)
     max_link_photos: int = 24  # photos linked at most in a step that finds no intermediate point among the first
-    # a view whose features fall on few SOFA words (park1 seed 1 pair 0: 3 of 1971 worded, 4 photos sharing one
-    # word, while 23 photos overlap it by 14-32%): link candidates also by tree-node similarity (wide search)
-    wide_min_words: int = 5  # a photo sharing this many words with the view counts as found by its words ...
-    wide_below: int = 2  # ... fewer photos found so: the others by similarity of level-1 tree nodes too (0: off)
-    wide_link_photos: int = 48  # no photo linked at all: this many more (that similarity) before "no overlapping photo"
-    # still no link: F's of this many inliers at this ratio (a park3 view 2-3x nearer than 20 crowd photos: 13-22
-    # inliers where 42% overlap) give an intermediate point, never a final answer (0: off)
-    weak_f_inliers: int = 0
-    weak_ratio: float = 0.9
     seed: int = 0  # RANSAC / MAGSAC seed
     # --- supporting sets and the transfer (peer.guidance.support) ---
     max_support: int = 4  # photos in a supporting set (paper: < 5); chosen for their crossing angles

@@ -10,7 +10,6 @@ worded features of every photo in one table, the photo-overlap graph and photo-p
 from __future__ import annotations
 
 import logging
-from typing import Any
 
 import numpy as np
 
@@ -40,8 +39,6 @@ class SessionPhotos:
         self._pair_view: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._shared_graph: tuple[list[str], np.ndarray] | None = None
         self._photo_pairs: dict[tuple[str, str], TwoView | None] = {}
-        # (photo ids, tf-idf rows (P, G1) csr, idf (G1,)) of level-1 tree nodes, for similar_order
-        self._node_index: tuple[list[str], Any, np.ndarray] | None = None
 
     def photo_ids(self) -> list[str]:
         return self.store.photo_ids()
@@ -138,68 +135,6 @@ class SessionPhotos:
         if g is None or g[0] != self.store.photo_ids():
             g = self._shared_graph = shared_words({p: self.words_of(p) for p in self.store.photo_ids()})
         return g
-
-    def similar_order(self, view: Features) -> list[tuple[str, float]]:
-        """Stored photos by the similarity of their level-1 vocabulary-tree node histograms to the
-        view's (tf-idf vectors, L1-normalised, score 2 - |q - d|_1 in 0..2), best first; ties by
-        photo id. Empty without a tree of 2+ levels.
-
-        Used where the view's SOFA words are too few to tell which photos overlap it (a word needs
-        a feature within the word radius of a multi-view cluster; a node only a nearest centre):
-        every feature has a node. On park1 seed 1 pair 0 (3 of 1971 view features worded) the 5
-        photos that link to the view ranked 6-17 of 90 (presence and cosine instead: 11-35; the
-        leaves: 0-14, but quantizing every photo to the leaves took 9.5 s CPU)."""
-        tree = getattr(self.store, "tree", None)
-        if tree is None or getattr(tree, "depth", 0) < 2 or self.coarse() is None:
-            return []
-        from scipy.sparse import csr_matrix  # only the wide search needs it
-
-        ids = self.store.photo_ids()
-        g1 = int(len(tree.centroids[1]))
-        idx = self._node_index
-        if idx is None or idx[0] != ids:
-            nodes = [self._level1(tree, self.features(p)) for p in ids]
-            df = np.zeros(g1)
-            for u in nodes:
-                df[np.unique(u)] += 1.0
-            idf = np.log(max(len(ids), 1) / np.maximum(df, 1.0))
-            r = np.repeat(np.arange(len(ids)), [len(u) for u in nodes])
-            c = np.concatenate(nodes) if nodes else np.zeros(0, np.int64)
-            M = csr_matrix((idf[c], (r, c)), shape=(len(ids), g1))  # duplicates summed: tf x idf
-            norm = np.asarray(M.sum(axis=1)).ravel()
-            M = csr_matrix(M.multiply(1.0 / np.maximum(norm, 1e-12)[:, None]))
-            idx = self._node_index = (ids, M, idf)
-        _, M, idf = idx
-        q = np.bincount(self._level1(tree, index_features(view, self.coarse())), minlength=g1).astype(np.float64) * idf
-        q = q / max(float(q.sum()), 1e-12)
-        # |q - d|_1 = |q|_1 + |d|_1 - 2 sum_i min(q_i, d_i) over the nodes both hold (both norms 1)
-        score = np.zeros(len(ids))
-        Mc = M.tocoo()
-        np.add.at(score, Mc.row, np.minimum(Mc.data, q[Mc.col]))
-        out = [(pid, float(2.0 * x)) for pid, x in zip(ids, score.tolist(), strict=True)]
-        out.sort(key=lambda t: (-t[1], t[0]))
-        return out
-
-    @staticmethod
-    def _level1(tree: Any, f: IndexedFeatures) -> np.ndarray:
-        """(N,) int64 level-1 node of each feature: its level-0 node (the matching's coarse node,
-        cached on ``f``), then the nearest valid child. Squared distances on the uint8 scale."""
-        n0 = f.nodes(1)
-        if n0 is None or not len(f):
-            return np.zeros(0, np.int64)
-        n0 = n0[:, 0]
-        K = int(tree.K)
-        C = tree.centroids[1]
-        valid = np.asarray(tree.valid[1], bool)
-        X = np.asarray(f.descriptors, np.float32)
-        out = np.empty(len(X), np.int64)
-        for par in np.unique(n0).tolist():
-            sel = np.flatnonzero(n0 == par)
-            block = np.asarray(C[par * K:(par + 1) * K], np.float32)
-            d = np.einsum("kd,kd->k", block, block)[None, :] - 2.0 * (X[sel] @ block.T)
-            d[:, ~valid[par * K:(par + 1) * K]] = np.inf
-            out[sel] = par * K + np.argmin(d, axis=1)
-        return out
 
     def photo_pair(self, a: str, b: str, min_inliers: int) -> TwoView | None:
         """The robust F between store photos a and b (descriptor matches within shared coarse

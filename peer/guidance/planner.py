@@ -216,16 +216,6 @@ class StepPlanner:
         have_words = any(s > 0 for _, s in order)
         # Photos to link: those holding the target first (most shared words first), then others.
         ranked = [pid for pid, s in order if s > 0 or not have_words]
-        extra: dict = {}
-        if cfg.wide_below > 0 and sum(1 for _, s in order if s >= cfg.wide_min_words) < cfg.wide_below:
-            # the words name too few photos (few of the view's features lie on a multi-view word):
-            # the others by tree-node similarity, so that photos overlapping the view but sharing
-            # no word with it are linked too (the caps below still bound the linking)
-            rich = [pid for pid, s in order if s >= cfg.wide_min_words]
-            sim = [pid for pid, _ in self.photos.similar_order(view) if pid not in set(rich)]
-            if sim:
-                ranked = rich + sim
-                extra["wide"] = True
         tgt = [p for p in ranked if p in self.target_points][: cfg.max_f_candidates]
         photos = {p: self.features(p) for p in ranked}
         wp = {p: self.word_pairs(p, vw) for p in ranked} if have_words else None
@@ -234,6 +224,7 @@ class StepPlanner:
         last = self._view_memo
         memo = last[1] if last is not None and last[0] is view else {}
         self._view_memo = (view, memo)
+        extra: dict = {}
         if cfg.early_final_sigma > 0:
             # photo by photo: stop once the target's lines already pin it down (~20 ms CPU per photo not linked)
             links = {}
@@ -274,24 +265,9 @@ class StepPlanner:
             return _result(SupportedPoint(t, [], z, sp.inlier_lines, sp.candidates), size, K,
                            final=True, word=None, config=cfg, extra=extra)
         # Intermediate point: link the other overlapping photos as well.
-        # (wide search: the similarity ranks overlapping photos loosely, link as many as a last try would)
-        first = cfg.max_link_photos if extra.get("wide") else cfg.max_f_candidates * 2
-        others = [p for p in ranked if p not in cache][: max(0, first - len(cache))]
+        others = [p for p in ranked if p not in cache][: max(0, cfg.max_f_candidates * 2 - len(cache))]
         links.update(link_view(view, photos, others, cfg, wp, cache, memo))
         extra["linked"] = len(links)
-        if not links:
-            # before "no overlapping photo": a wider search, photos by tree-node similarity
-            # whatever their words (a sparse crowd: the view may share no word with a photo it overlaps)
-            wide = [p for p, _ in self.photos.similar_order(view) if p not in cache][: cfg.wide_link_photos]
-            for p in wide:
-                photos.setdefault(p, self.features(p))
-            if wide:
-                links.update(link_view(view, photos, wide, cfg, wp, cache, memo))
-                extra.update(linked=len(links), wide_tried=len(wide))
-        if not links and cfg.weak_f_inliers > 0:
-            weak_step = self._weak_step(view, vw, photos, ranked, wp, size, K, extra)
-            if weak_step is not None:
-                return weak_step
         if not links:
             return failure(NO_OVERLAP, extra)
         inter = self._intermediate(view, vw, links, size, K, extra, weak)
@@ -308,34 +284,6 @@ class StepPlanner:
         if one is not None:  # one linked photo holds the target: the way to turn from it alone
             return _result(one, size, K, final=False, word=None, config=cfg, extra=dict(extra, one_photo=True))
         return failure(NO_SUPPORT, extra)
-
-    def _weak_step(self, view: Features, vw: np.ndarray, photos: dict[str, Features], ranked: list[str],
-                   wp: Mapping[str, tuple[np.ndarray, np.ndarray]] | None, size: tuple[int, int],
-                   K: np.ndarray | None, extra: dict) -> StepResult | None:
-        """No photo links to the view with a reliable F: links of ``cfg.weak_f_inliers`` inliers at
-        ``cfg.weak_ratio`` (a view seen 2-3x nearer than the crowd's photos of a sparse park) may
-        still say which way to go. Only an intermediate point comes from them (a word of the rank box,
-        or the target's own loose transfer), never a final answer: it leads Bob on to a view that
-        links reliably. None when nothing links even so, or links but gives no point (then the step
-        says "no supporting set": the view does overlap photos, if weakly)."""
-        cfg = self.config
-        order = [p for p, _ in self.photos.similar_order(view)] or list(ranked)
-        cand = order[: max(cfg.wide_link_photos, cfg.max_link_photos)]
-        for p in cand:
-            photos.setdefault(p, self.features(p))
-        wcfg = replace(cfg, min_f_inliers=cfg.weak_f_inliers, ratio=cfg.weak_ratio, words_first=False)
-        wl = link_view(view, photos, cand, wcfg, wp)
-        if not wl:
-            return None
-        extra = dict(extra, weak_links=sorted(wl))
-        inter = self._intermediate(view, vw, wl, size, K, extra)
-        if inter is None and self.target_points:
-            sp = transfer_supported(wl, self.target_points, size, cfg)
-            if sp.point is not None and len(sp.support) >= cfg.min_support:
-                inter = _result(sp, size, K, final=False, word=None, config=cfg, extra=dict(extra, weak=True))
-        if inter is None:
-            return failure(NO_SUPPORT, extra)
-        return replace(inter, final=False, status="intermediate", extra=dict(inter.extra, weak_link=True))
 
     def _direct(self, view: Features) -> np.ndarray | None:
         """The target found in the view itself from I_d (when the view sees its neighbourhood)."""
@@ -403,18 +351,17 @@ class StepPlanner:
         lies within a view width of the centre, in front; then the fallbacks that depart from the
         paper (a word on B_T's side, the chained rotations' direction)."""
         cfg = self.config
+        if self.target_ranks is None:
+            return None
         w, h = size
         ok = vw >= 0
-        rx, ry = self.store.rank_of(vw[ok]) if ok.any() else (np.zeros(0), np.zeros(0))
-        fin = np.isfinite(rx)
-        if self.target_ranks is None or not fin.any():
-            # no rank box: the target has no SOFA rank, or the view holds no ranked word (park3
-            # seed 1 pair 0: a view sharing no word with any photo, one photo linked by the wide
-            # search). The rotations chained from the linked photos to the target's still say
-            # which way it lies (the chain needs no word of the view)
-            self._chain_side(links, K, 0.0, extra)
-            return self._chain_point(links, size, K, dict(extra, no_rank_box=True))
+        if not ok.any():
+            return None
+        rx, ry = self.store.rank_of(vw[ok])
         d = np.linalg.norm(view.keypoints[ok] - np.array([w / 2, h / 2]), axis=1)
+        fin = np.isfinite(rx)
+        if not fin.any():
+            return None
         near = np.argsort(np.where(fin, d, np.inf))[: min(10, int(fin.sum()))]
         alpha, alpha_p = float(np.median(rx[near])), float(np.median(ry[near]))
         gamma, gamma_p = self.target_ranks
